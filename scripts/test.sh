@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Every test of the project, from a fresh clone: the README's test command and
+# what CI runs (.ci/run calls this and nothing else).
+#
+# Stages, each fatal on failure:
+#   1. lint:    cargo fmt --check, cargo clippy -D warnings
+#   2. tests:   every unit, property and system test of the workspace
+#   3. interop: python-can and python canopen against the project (venv made here)
+#
+# Set-up it does itself: Python packages into .venv (scripts/python-env.sh).
+# Nothing is skipped silently: a stage that cannot run fails.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+stage() { printf '\n=== %s ===\n' "$*"; }
+started=$(date +%s)
+
+stage "lint: cargo fmt --check"
+cargo fmt --all --check
+
+stage "lint: cargo clippy"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
+stage "build: release binaries for the system and interop tests"
+cargo build --workspace --release --locked --bins --examples
+
+stage "tests: workspace"
+if command -v cargo-nextest >/dev/null 2>&1; then
+    cargo nextest run --workspace --locked --no-fail-fast
+    cargo test --workspace --locked --doc
+else
+    cargo test --workspace --locked --no-fail-fast
+fi
+
+for s in scripts/interop.sh; do
+    stage "interop: $s"
+    bash "$s"
+done
+
+stage "all stages passed in $(( $(date +%s) - started )) s"
