@@ -1,1 +1,1 @@
-//! (in progress)
+//! pdo (in progress)
