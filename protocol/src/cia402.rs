@@ -1212,7 +1212,7 @@ mod tests {
     }
 
     fn any_flags() -> impl Strategy<Value = StatusFlags> {
-        (any::<u16>()).prop_map(|b| StatusFlags::from_bits(b))
+        any::<u16>().prop_map(StatusFlags::from_bits)
     }
 
     proptest! {
