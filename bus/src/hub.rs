@@ -1,0 +1,614 @@
+//! The hub: a socketcand-compatible TCP server that forwards every frame a
+//! client sends to all the other clients, whatever channel each opened.
+//!
+//! It exists so that the multi-process system runs without kernel CAN and so
+//! that python-can's `socketcand` interface can join the bus (design §3).
+//!
+//! Guarantees:
+//! - Binds [`DEFAULT_LISTEN`] (127.0.0.1:29536) unless told otherwise, and
+//!   warns when the address is not loopback (there is no authentication).
+//! - The handshake is what python-can expects byte for byte: `< hi >` alone
+//!   on connect, `< ok >` alone after `< open CH >` and after `< rawmode >`.
+//!   No frame is forwarded to a client before its rawmode `< ok >`, nor until
+//!   the client has spoken (any message) or [`HubConfig::join_grace`] has
+//!   passed, so that a frame never shares a read with that `< ok >`.
+//! - Frames reach the other clients in the order the hub received them, each
+//!   stamped once with the hub's clock.
+//! - A client that sends garbage or an unexpected message, or disconnects, is
+//!   dropped without disturbing the others. A client that does not read has a
+//!   bounded queue ([`HubConfig::client_queue`]); what does not fit is dropped
+//!   for that client only and counted ([`HubStats::frames_dropped`]).
+//! - With [`HubConfig::candump`], every forwarded frame is written to a
+//!   candump `-L` log (interface field = the sender's channel name), flushed
+//!   whenever the hub is idle and at shutdown.
+//!
+//! Does not do: socketcand's bcm, control or isotp modes, filters, the UDP
+//! discovery beacon.
+
+use std::future::Future;
+use std::io::{self, Write};
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use bytes::Bytes;
+use protocol::Frame;
+use protocol::candump::LogLine;
+use tokio::io::AsyncWriteExt;
+use tokio::net::tcp::OwnedWriteHalf;
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinSet;
+
+use crate::codec::{Decoder, Message};
+use crate::socketcand::read_message;
+use crate::spec::valid_interface;
+
+/// 127.0.0.1:29536, socketcand's port on loopback.
+pub const DEFAULT_LISTEN: SocketAddr =
+    SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, crate::spec::SOCKETCAND_DEFAULT_PORT));
+
+/// How the hub runs.
+#[derive(Debug, Clone)]
+pub struct HubConfig {
+    /// Address to listen on.
+    pub listen: SocketAddr,
+    /// Write a candump `-L` log of every forwarded frame here (truncated at start).
+    pub candump: Option<PathBuf>,
+    /// Messages queued per client before frames for it are dropped.
+    pub client_queue: usize,
+    /// How long after its rawmode `< ok >` a silent client starts receiving.
+    pub join_grace: Duration,
+    /// Time allowed for a client's handshake.
+    pub handshake_timeout: Duration,
+}
+
+impl Default for HubConfig {
+    fn default() -> HubConfig {
+        HubConfig {
+            listen: DEFAULT_LISTEN,
+            candump: None,
+            client_queue: 4096,
+            join_grace: Duration::from_millis(50),
+            handshake_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+/// Counters of a hub.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HubStats {
+    /// TCP connections accepted.
+    pub clients_accepted: u64,
+    /// Clients currently forwarding (handshake done).
+    pub clients_active: u64,
+    /// Clients dropped for garbage, an unexpected message or a failed handshake.
+    pub clients_refused: u64,
+    /// Frames received from clients (and forwarded).
+    pub frames_forwarded: u64,
+    /// Copies delivered to clients' queues.
+    pub frames_delivered: u64,
+    /// Copies dropped because a client's queue was full.
+    pub frames_dropped: u64,
+    /// Lines written to the candump log.
+    pub frames_logged: u64,
+}
+
+/// Why the hub could not start or lost its log.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum HubError {
+    /// The listen address could not be bound.
+    #[error("hub cannot listen on {addr}: {error}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// What the system said.
+        error: io::Error,
+    },
+    /// The candump log could not be created or written.
+    #[error("hub candump log {path:?}: {error}")]
+    Log {
+        /// The log file.
+        path: PathBuf,
+        /// What the system said.
+        error: io::Error,
+    },
+}
+
+/// A bound hub, not yet running.
+#[derive(Debug)]
+pub struct Hub {
+    listener: TcpListener,
+    config: HubConfig,
+    log: Option<std::fs::File>,
+    counters: Arc<Counters>,
+}
+
+/// A hub running in a task of its own.
+#[derive(Debug)]
+pub struct HubHandle {
+    addr: SocketAddr,
+    counters: Arc<Counters>,
+    stop: oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<HubStats, HubError>>,
+}
+
+impl Hub {
+    /// Bind the listen address and create the log file.
+    pub async fn bind(config: HubConfig) -> Result<Hub, HubError> {
+        let listener = TcpListener::bind(config.listen)
+            .await
+            .map_err(|error| HubError::Bind {
+                addr: config.listen,
+                error,
+            })?;
+        if !config.listen.ip().is_loopback() {
+            tracing::warn!(
+                addr = %config.listen,
+                "hub listens on a non-loopback address: anyone who can reach it can read and write the bus"
+            );
+        }
+        let log = match &config.candump {
+            Some(path) => Some(std::fs::File::create(path).map_err(|error| HubError::Log {
+                path: path.clone(),
+                error,
+            })?),
+            None => None,
+        };
+        Ok(Hub {
+            listener,
+            config,
+            log,
+            counters: Arc::default(),
+        })
+    }
+
+    /// The address actually bound (useful with port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.listener.local_addr().unwrap_or(self.config.listen)
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> HubStats {
+        self.counters.snapshot()
+    }
+
+    /// Run in a task of its own; stop it with [`HubHandle::shutdown`].
+    pub fn spawn(self) -> HubHandle {
+        let addr = self.local_addr();
+        let counters = self.counters.clone();
+        let (stop, stopped) = oneshot::channel();
+        let task = tokio::spawn(self.run_until(async move {
+            // A dropped handle stops the hub too.
+            let _ = stopped.await;
+        }));
+        HubHandle {
+            addr,
+            counters,
+            stop,
+            task,
+        }
+    }
+
+    /// Serve until `shutdown` completes; then drop every client, flush and
+    /// close the log, and return the final counters.
+    pub async fn run_until(self, shutdown: impl Future<Output = ()>) -> Result<HubStats, HubError> {
+        let Hub {
+            listener,
+            config,
+            log,
+            counters,
+        } = self;
+        tracing::info!(addr = %listener.local_addr().unwrap_or(config.listen), "hub listening");
+        let (log_tx, log_thread) = match (log, &config.candump) {
+            (Some(file), Some(path)) => {
+                let (tx, rx) = mpsc::channel::<String>(8192);
+                let path = path.clone();
+                let counters = counters.clone();
+                let thread = std::thread::Builder::new()
+                    .name("hub-candump".into())
+                    .spawn(move || write_log(file, rx, &counters))
+                    .map_err(|error| HubError::Log {
+                        path: path.clone(),
+                        error,
+                    })?;
+                (Some(tx), Some((thread, path)))
+            }
+            _ => (None, None),
+        };
+        let (router_tx, router_rx) = mpsc::channel(4096);
+        let router = tokio::spawn(route(router_rx, log_tx, counters.clone()));
+        let mut clients = JoinSet::new();
+        let mut next_id = 0u64;
+        tokio::pin!(shutdown);
+        loop {
+            tokio::select! {
+                () = &mut shutdown => break,
+                accepted = listener.accept() => match accepted {
+                    Ok((stream, peer)) => {
+                        next_id += 1;
+                        counters.clients_accepted.fetch_add(1, Ordering::Relaxed);
+                        let client = Client {
+                            id: next_id,
+                            peer,
+                            router: router_tx.clone(),
+                            config: config.clone(),
+                            counters: counters.clone(),
+                        };
+                        clients.spawn(client.serve(stream));
+                    }
+                    Err(error) => {
+                        // Out of descriptors and the like: wait a little, go on.
+                        tracing::warn!("hub accept failed: {error}");
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                    }
+                },
+                Some(_) = clients.join_next(), if !clients.is_empty() => {}
+            }
+        }
+        tracing::info!("hub shutting down");
+        clients.shutdown().await;
+        drop(router_tx);
+        // The router ends once every client's sender is gone; it drops the
+        // log sender, which ends the log thread after a final flush.
+        let _ = router.await;
+        if let Some((thread, path)) = log_thread {
+            let joined = tokio::task::spawn_blocking(move || thread.join()).await;
+            match joined {
+                Ok(Ok(Ok(()))) => {}
+                Ok(Ok(Err(error))) => return Err(HubError::Log { path, error }),
+                _ => {
+                    return Err(HubError::Log {
+                        path,
+                        error: io::Error::other("log writer thread panicked"),
+                    });
+                }
+            }
+        }
+        Ok(counters.snapshot())
+    }
+}
+
+impl HubHandle {
+    /// The address the hub listens on.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> HubStats {
+        self.counters.snapshot()
+    }
+
+    /// Stop the hub; returns once every client is dropped and the log is
+    /// flushed and closed.
+    pub async fn shutdown(self) -> Result<HubStats, HubError> {
+        let _ = self.stop.send(());
+        match self.task.await {
+            Ok(result) => result,
+            Err(join) => Err(HubError::Log {
+                path: PathBuf::new(),
+                error: io::Error::other(format!("hub task failed: {join}")),
+            }),
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Counters {
+    clients_accepted: AtomicU64,
+    clients_active: AtomicU64,
+    clients_refused: AtomicU64,
+    frames_forwarded: AtomicU64,
+    frames_delivered: AtomicU64,
+    frames_dropped: AtomicU64,
+    frames_logged: AtomicU64,
+}
+
+impl Counters {
+    fn snapshot(&self) -> HubStats {
+        let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        HubStats {
+            clients_accepted: get(&self.clients_accepted),
+            clients_active: get(&self.clients_active),
+            clients_refused: get(&self.clients_refused),
+            frames_forwarded: get(&self.frames_forwarded),
+            frames_delivered: get(&self.frames_delivered),
+            frames_dropped: get(&self.frames_dropped),
+            frames_logged: get(&self.frames_logged),
+        }
+    }
+}
+
+/// What client tasks tell the router.
+#[derive(Debug)]
+enum ToRouter {
+    /// Start forwarding to this client's queue.
+    Join { id: u64, queue: mpsc::Sender<Bytes> },
+    /// Stop forwarding to it.
+    Leave { id: u64 },
+    /// A frame from client `from`, on its channel, received at `at`.
+    Frame {
+        from: u64,
+        channel: Arc<str>,
+        frame: Frame,
+        at: Duration,
+    },
+    /// Answer `< echo >` through the client's queue (after its Join).
+    Echo { id: u64 },
+}
+
+struct Slot {
+    id: u64,
+    queue: mpsc::Sender<Bytes>,
+    dropped: u64,
+}
+
+/// The one task that owns the forwarding table: a single order for all frames.
+async fn route(
+    mut rx: mpsc::Receiver<ToRouter>,
+    mut log: Option<mpsc::Sender<String>>,
+    counters: Arc<Counters>,
+) {
+    let mut slots: Vec<Slot> = Vec::new();
+    let echo = Bytes::from(Message::Echo.to_bytes());
+    while let Some(msg) = rx.recv().await {
+        match msg {
+            ToRouter::Join { id, queue } => {
+                slots.push(Slot {
+                    id,
+                    queue,
+                    dropped: 0,
+                });
+                counters.clients_active.store(slots.len() as u64, Ordering::Relaxed);
+            }
+            ToRouter::Leave { id } => {
+                slots.retain(|s| s.id != id);
+                counters.clients_active.store(slots.len() as u64, Ordering::Relaxed);
+            }
+            ToRouter::Echo { id } => {
+                if let Some(s) = slots.iter().find(|s| s.id == id) {
+                    let _ = s.queue.try_send(echo.clone());
+                }
+            }
+            ToRouter::Frame {
+                from,
+                channel,
+                frame,
+                at,
+            } => {
+                counters.frames_forwarded.fetch_add(1, Ordering::Relaxed);
+                if let Some(tx) = &log {
+                    let line = LogLine {
+                        timestamp: at,
+                        interface: channel.to_string(),
+                        frame,
+                    }
+                    .to_string();
+                    if tx.send(line).await.is_err() {
+                        tracing::error!("candump log writer stopped; no longer logging");
+                        log = None;
+                    }
+                }
+                let bytes = Bytes::from(Message::Frame { frame, timestamp: at }.to_bytes());
+                for slot in slots.iter_mut().filter(|s| s.id != from) {
+                    match slot.queue.try_send(bytes.clone()) {
+                        Ok(()) => {
+                            counters.frames_delivered.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(mpsc::error::TrySendError::Full(_)) => {
+                            counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
+                            slot.dropped += 1;
+                            if slot.dropped.is_power_of_two() {
+                                tracing::warn!(
+                                    client = slot.id,
+                                    dropped = slot.dropped,
+                                    "client does not keep up; frames for it dropped"
+                                );
+                            }
+                        }
+                        // The client is leaving; its Leave follows.
+                        Err(mpsc::error::TrySendError::Closed(_)) => {}
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The log thread: write lines as they come, flush whenever the queue is empty.
+fn write_log(file: std::fs::File, mut rx: mpsc::Receiver<String>, counters: &Counters) -> io::Result<()> {
+    let mut out = io::BufWriter::with_capacity(64 * 1024, file);
+    while let Some(line) = rx.blocking_recv() {
+        writeln!(out, "{line}")?;
+        counters.frames_logged.fetch_add(1, Ordering::Relaxed);
+        while let Ok(line) = rx.try_recv() {
+            writeln!(out, "{line}")?;
+            counters.frames_logged.fetch_add(1, Ordering::Relaxed);
+        }
+        out.flush()?;
+    }
+    out.flush()?;
+    out.get_ref().sync_data()
+}
+
+struct Client {
+    id: u64,
+    peer: SocketAddr,
+    router: mpsc::Sender<ToRouter>,
+    config: HubConfig,
+    counters: Arc<Counters>,
+}
+
+/// Why a client was dropped.
+#[derive(Debug, thiserror::Error)]
+enum End {
+    #[error("{0}")]
+    Io(#[from] io::Error),
+    #[error("{0}")]
+    Protocol(String),
+    #[error("disconnected")]
+    Eof,
+    #[error("handshake timed out")]
+    Timeout,
+}
+
+impl Client {
+    async fn serve(self, stream: TcpStream) {
+        let id = self.id;
+        let peer = self.peer;
+        match self.run(stream).await {
+            Ok(()) | Err(End::Eof) => tracing::info!(client = id, %peer, "client left"),
+            Err(End::Io(e)) => tracing::info!(client = id, %peer, "client connection lost: {e}"),
+            Err(e) => tracing::warn!(client = id, %peer, "client dropped: {e}"),
+        }
+    }
+
+    async fn run(self, stream: TcpStream) -> Result<(), End> {
+        let _ = stream.set_nodelay(true);
+        let (mut rd, mut wr) = stream.into_split();
+        let mut decoder = Decoder::new();
+        let handshake = tokio::time::timeout(
+            self.config.handshake_timeout,
+            self.handshake(&mut rd, &mut wr, &mut decoder),
+        )
+        .await;
+        let channel = match handshake {
+            Ok(Ok(channel)) => channel,
+            Ok(Err(e)) => {
+                if !matches!(e, End::Eof | End::Io(_)) {
+                    self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+                }
+                return Err(e);
+            }
+            Err(_) => {
+                self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+                return Err(End::Timeout);
+            }
+        };
+        tracing::info!(client = self.id, peer = %self.peer, %channel, "client in rawmode");
+        let (queue, queued) = mpsc::channel(self.config.client_queue.max(1));
+        let writer = tokio::spawn(write_queue(wr, queued));
+        let result = self.forward(&mut rd, &mut decoder, channel, queue).await;
+        if let Err(End::Protocol(_)) = &result {
+            self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+        }
+        let _ = self.router.send(ToRouter::Leave { id: self.id }).await;
+        writer.abort();
+        result
+    }
+
+    /// `< hi >`, `< open CH >` → `< ok >`, `< rawmode >` → `< ok >`; each
+    /// answer written alone.
+    async fn handshake(
+        &self,
+        rd: &mut tokio::net::tcp::OwnedReadHalf,
+        wr: &mut OwnedWriteHalf,
+        decoder: &mut Decoder,
+    ) -> Result<Arc<str>, End> {
+        wr.write_all(&Message::Hi.to_bytes()).await?;
+        let channel = match next(rd, decoder).await? {
+            Message::Open { channel } if valid_interface(&channel) => channel,
+            Message::Open { channel } => {
+                let refusal = Message::Error {
+                    text: "channel name must be 1..=15 characters without white space, '/', ':' or '#'".into(),
+                };
+                let _ = wr.write_all(&refusal.to_bytes()).await;
+                return Err(End::Protocol(format!("bad channel name {channel:?}")));
+            }
+            other => return Err(End::Protocol(format!("expected < open CH >, got {other}"))),
+        };
+        wr.write_all(&Message::Ok.to_bytes()).await?;
+        match next(rd, decoder).await? {
+            Message::RawMode => {}
+            other => {
+                let refusal = Message::Error {
+                    text: "this hub only speaks rawmode".into(),
+                };
+                let _ = wr.write_all(&refusal.to_bytes()).await;
+                return Err(End::Protocol(format!("expected < rawmode >, got {other}")));
+            }
+        }
+        wr.write_all(&Message::Ok.to_bytes()).await?;
+        Ok(channel.into())
+    }
+
+    /// Read the client's messages; join the forwarding table on its first
+    /// message or after the grace period.
+    async fn forward(
+        &self,
+        rd: &mut tokio::net::tcp::OwnedReadHalf,
+        decoder: &mut Decoder,
+        channel: Arc<str>,
+        queue: mpsc::Sender<Bytes>,
+    ) -> Result<(), End> {
+        let mut queue = Some(queue);
+        let grace = tokio::time::sleep(self.config.join_grace);
+        tokio::pin!(grace);
+        loop {
+            let message = tokio::select! {
+                () = &mut grace, if queue.is_some() => {
+                    self.join(&mut queue).await?;
+                    continue;
+                }
+                m = next(rd, decoder) => m?,
+            };
+            self.join(&mut queue).await?;
+            let to_router = match message {
+                Message::Send { frame } => ToRouter::Frame {
+                    from: self.id,
+                    channel: channel.clone(),
+                    frame,
+                    at: SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default(),
+                },
+                Message::Echo => ToRouter::Echo { id: self.id },
+                other => return Err(End::Protocol(format!("unexpected {other} in rawmode"))),
+            };
+            self.router
+                .send(to_router)
+                .await
+                .map_err(|_| End::Protocol("hub is shutting down".into()))?;
+        }
+    }
+
+    async fn join(&self, queue: &mut Option<mpsc::Sender<Bytes>>) -> Result<(), End> {
+        if let Some(queue) = queue.take() {
+            self.router
+                .send(ToRouter::Join { id: self.id, queue })
+                .await
+                .map_err(|_| End::Protocol("hub is shutting down".into()))?;
+        }
+        Ok(())
+    }
+}
+
+/// The next well-formed message; garbage, a malformed message or the end of
+/// the stream ends the client.
+async fn next(rd: &mut tokio::net::tcp::OwnedReadHalf, decoder: &mut Decoder) -> Result<Message, End> {
+    match read_message(rd, decoder).await? {
+        Some(Ok(m)) => Ok(m),
+        Some(Err(e)) => Err(End::Protocol(e.to_string())),
+        None => Err(End::Eof),
+    }
+}
+
+/// Write a client's queue to its socket, coalescing what is waiting.
+async fn write_queue(mut wr: OwnedWriteHalf, mut queued: mpsc::Receiver<Bytes>) {
+    let mut buf = Vec::with_capacity(16 * 1024);
+    while let Some(first) = queued.recv().await {
+        buf.clear();
+        buf.extend_from_slice(&first);
+        while buf.len() < 16 * 1024 {
+            match queued.try_recv() {
+                Ok(more) => buf.extend_from_slice(&more),
+                Err(_) => break,
+            }
+        }
+        if wr.write_all(&buf).await.is_err() {
+            return;
+        }
+    }
+}
