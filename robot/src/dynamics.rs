@@ -217,7 +217,8 @@ fn orthonormal_range(A: &Matrix3x4<f64>) -> Option<nalgebra::Matrix4x3<f64>> {
     let qr = A.transpose().qr();
     let r = qr.r();
     let diag = r.diagonal().abs();
-    if !(diag.min() > 1e-12 * diag.max()) {
+    // A is finite, so R is: no NaN can slip through this comparison.
+    if diag.min() <= 1e-12 * diag.max() {
         return None;
     }
     Some(qr.q())

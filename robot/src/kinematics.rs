@@ -6,7 +6,7 @@ use std::f64::consts::TAU;
 
 use nalgebra::{Matrix3, Matrix4x3, Vector2, Vector3, Vector4};
 
-use crate::params::{ParamError, Pose, RobotParams};
+use crate::params::{ParamError, RobotParams};
 
 /// The 4×RPR mechanism built from one parameter set (nominal, calibrated or
 /// true). Cheap to clone; every method is allocation-free.
@@ -340,14 +340,13 @@ impl Mechanism {
         leg_velocities_m_per_s * (TAU / self.lead_m)
     }
 
-    /// Pose of the platform anchors' leg vector dᵢ = p + R(φ)bᵢ − aᵢ, m.
+    /// The leg vector dᵢ = p + R(φ)bᵢ − aᵢ of leg `leg` (0..=3), m, from the base
+    /// anchor to the platform anchor.
+    ///
+    /// # Panics
+    /// If `leg` > 3.
     pub fn leg_vector_at(&self, q: &Vector3<f64>, leg: usize) -> Vector2<f64> {
         self.leg_vector(q, q.z.cos(), q.z.sin(), leg)
-    }
-
-    /// The pose q as a [`Pose`].
-    pub fn pose(q: &Vector3<f64>) -> Pose {
-        Pose::from_vector(q)
     }
 
     fn leg_vector(&self, q: &Vector3<f64>, c: f64, s: f64, i: usize) -> Vector2<f64> {

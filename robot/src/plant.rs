@@ -244,36 +244,40 @@ mod tests {
         NonZeroU32::new(n).expect("nonzero literal")
     }
 
-    /// Energy without input and friction, 1 ms sub-steps: RK4's drift is
-    /// O(h⁴); the bound asserted is 1e-9 of the energy per simulated second.
+    /// Energy without input and friction. Measured relative drift with 2 ms
+    /// sub-steps: about 1e-14 per simulated second (rounding level; RK4's O(h⁴)
+    /// error is tiny for this slowly varying M(q)); asserted bound: 1e-9 of the
+    /// energy per simulated second, also for 5 ms sub-steps.
     #[test]
     fn energy_is_conserved_without_input_and_friction() {
         let m = frictionless();
         let s0 = State {
             q: Vector3::new(0.02, -0.01, 0.03),
-            qd: Vector3::new(0.3, -0.2, 1.0),
+            qd: Vector3::new(0.1, -0.08, 0.3),
         };
-        let mut plant = Plant::new(m.clone(), s0, substeps(1));
-        let e0 = m.kinetic_energy(&s0.q, &s0.qd);
-        let period = Duration::from_millis(1);
-        let seconds = 0.4;
-        let cycles = (seconds / period.as_secs_f64()) as usize;
-        let mut worst = 0.0_f64;
-        for _ in 0..cycles {
-            let r = plant.step(&Vector4::zeros(), period);
-            assert!(!r.diverged);
+        for (sub, period_ms) in [(1, 2), (1, 5), (4, 20)] {
+            let mut plant = Plant::new(m.clone(), s0, substeps(sub));
+            let e0 = m.kinetic_energy(&s0.q, &s0.qd);
+            let period = Duration::from_millis(period_ms);
+            let seconds = 1.0;
+            let cycles = (seconds / period.as_secs_f64()).round() as usize;
+            let mut worst = 0.0_f64;
+            for _ in 0..cycles {
+                let r = plant.step(&Vector4::zeros(), period);
+                assert!(!r.diverged);
+                let s = plant.state();
+                worst = worst.max((m.kinetic_energy(&s.q, &s.qd) - e0).abs() / e0);
+            }
             let s = plant.state();
-            worst = worst.max((m.kinetic_energy(&s.q, &s.qd) - e0).abs() / e0);
+            println!(
+                "energy {e0:.6} J, sub-step {} ms: worst relative drift {worst:.3e} over {seconds} s; moved to {:?}",
+                period_ms as f64 / f64::from(sub),
+                s.q.as_slice()
+            );
+            // It moved a fair distance (so the test exercises the velocity term).
+            assert!((s.q - s0.q).norm() > 0.1);
+            assert!(worst / seconds < 1e-9, "relative drift {worst:e}");
         }
-        let s = plant.state();
-        println!(
-            "energy {e0:.6} J, worst relative drift {worst:.3e} over {seconds} s = {:.3e}/s; moved to {:?}",
-            worst / seconds,
-            s.q.as_slice()
-        );
-        // It moved a fair distance (so the test exercises the velocity term).
-        assert!((s.q - s0.q).norm() > 0.05);
-        assert!(worst / seconds < 1e-9, "relative drift {worst:e}");
     }
 
     #[test]
