@@ -189,7 +189,9 @@ pub struct Dynamics {
     pub coulomb_friction_n: [f64; 4],
     /// Velocity scale v_s of the smooth Coulomb law F_c·tanh(l̇/v_s), m/s.
     /// Default 0.002 m/s (2 mm/s, 0.2 motor rev/s): small against working speeds
-    /// (0.1 m/s), large enough that RK4 sub-steps of 1 ms stay stable.
+    /// (0.1 m/s), large enough that RK4 stays stable at rest: the linearised
+    /// damping F_c/v_s = 10⁴ N·s/m gives eigenvalues up to ≈ 490 1/s (rotation),
+    /// so RK4 is stable for sub-steps below ≈ 5.7 ms; use 1–2 ms.
     pub coulomb_smoothing_m_per_s: f64,
     /// Rated motor torque, N·m; the unit of CiA 402 torque values (0x6076).
     /// Default 1 N·m (design §6).

@@ -104,8 +104,8 @@ pub struct Plant {
 
 impl Plant {
     /// A plant at `state`, integrating each cycle in `substeps` RK4 steps. With
-    /// the default friction smoothing (2 mm/s) sub-steps up to about 2 ms are
-    /// stable; 1 ms is a safe choice.
+    /// the default friction smoothing (2 mm/s) RK4 is stable for sub-steps below
+    /// about 5.7 ms (see `coulomb_smoothing_m_per_s`); 1–2 ms is a safe choice.
     pub fn new(mechanism: Mechanism, state: State, substeps: NonZeroU32) -> Self {
         Self {
             mechanism,
@@ -287,7 +287,8 @@ mod tests {
             q: Vector3::zeros(),
             qd: Vector3::new(0.2, 0.1, 0.5),
         };
-        let mut plant = Plant::new(m.clone(), s0, substeps(2));
+        // 2 ms sub-steps: stable through the stiff tanh region at rest.
+        let mut plant = Plant::new(m.clone(), s0, substeps(1));
         let mut e = m.kinetic_energy(&s0.q, &s0.qd);
         for _ in 0..200 {
             plant.step(&Vector4::zeros(), Duration::from_millis(2));
