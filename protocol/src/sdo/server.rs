@@ -6,6 +6,16 @@
 //! response (an abort for anything malformed or refused); a segmented
 //! transfer the client abandons is aborted with 0x05040000 by
 //! [`SdoServer::handle_timeout`]. Expedited transfers do not allocate.
+//!
+//! Aborts it sends besides those of [`ObjectDictionary::sdo_read`] and
+//! [`ObjectDictionary::sdo_write`]: 0x05040001 for an unknown command
+//! specifier, a block transfer, or a segment outside a transfer; 0x05030000
+//! for a toggle bit that did not alternate; 0x06070010 when a segmented
+//! download's indicated size differs from the bytes received (0x06070012 /
+//! 0x06070013 when it differs from the object's fixed size); 0x05040005
+//! above [`SdoServer::set_max_download`]; 0x08000000 for a frame that is not
+//! 8 bytes long; 0x05040000 on timeout. A client's abort ends the transfer
+//! silently. A new initiate request abandons the transfer in progress.
 
 use core::time::Duration;
 use std::collections::VecDeque;
