@@ -51,12 +51,18 @@ impl fmt::Display for ParseError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             ParseError::BadTimestamp(s) => {
-                write!(f, "expected a timestamp like (1700000000.123456), found {s:?}")
+                write!(
+                    f,
+                    "expected a timestamp like (1700000000.123456), found {s:?}"
+                )
             }
             ParseError::BadInterface(s) => write!(f, "bad interface name {s:?}"),
             ParseError::MissingSeparator(s) => write!(f, "frame {s:?} has no '#'"),
             ParseError::BadId(s) => {
-                write!(f, "identifier {s:?} is not 3 (standard) or 8 (extended) hex digits in range")
+                write!(
+                    f,
+                    "identifier {s:?} is not 3 (standard) or 8 (extended) hex digits in range"
+                )
             }
             ParseError::BadData(s) => write!(f, "data {s:?} is not 0..=8 bytes of hex pairs"),
             ParseError::BadRemoteLength(s) => write!(f, "remote frame length {s:?} is not 0..=8"),
@@ -134,7 +140,8 @@ pub fn parse_frame(text: &str) -> Result<Frame, ParseError> {
                 .ok_or_else(|| ParseError::BadRemoteLength(t.to_owned()))?,
             t => return Err(ParseError::BadRemoteLength(t.to_owned())),
         };
-        return Frame::remote(id, dlc).map_err(|_| ParseError::BadRemoteLength(len_text.to_owned()));
+        return Frame::remote(id, dlc)
+            .map_err(|_| ParseError::BadRemoteLength(len_text.to_owned()));
     }
     let bytes = data_text.as_bytes();
     if bytes.len() % 2 != 0 || bytes.len() > 16 {
@@ -155,15 +162,18 @@ fn split_timestamp(line: &str) -> Result<(Duration, &str), ParseError> {
     let inner = line.strip_prefix('(').ok_or_else(bad)?;
     let inner = &inner[..inner_end - 1];
     let (secs, micros) = inner.split_once('.').ok_or_else(bad)?;
-    if secs.is_empty() || micros.len() != 6 || !secs.bytes().chain(micros.bytes()).all(|b| b.is_ascii_digit()) {
+    if secs.is_empty()
+        || micros.len() != 6
+        || !secs
+            .bytes()
+            .chain(micros.bytes())
+            .all(|b| b.is_ascii_digit())
+    {
         return Err(bad());
     }
     let secs: u64 = secs.parse().map_err(|_| bad())?;
     let micros: u32 = micros.parse().map_err(|_| bad())?;
-    Ok((
-        Duration::new(secs, micros * 1_000),
-        &line[inner_end + 1..],
-    ))
+    Ok((Duration::new(secs, micros * 1_000), &line[inner_end + 1..]))
 }
 
 fn parse_id(text: &str) -> Result<CanId, ParseError> {
@@ -228,23 +238,36 @@ mod tests {
     #[test]
     fn malformed_lines_are_clear_errors() {
         use ParseError::*;
-        let cases: &[(&str, fn(&ParseError) -> bool)] = &[
+        type Check = fn(&ParseError) -> bool;
+        let cases: &[(&str, Check)] = &[
             ("", |e| matches!(e, BadTimestamp(_))),
-            ("1700000000.123456 vcan0 123#00", |e| matches!(e, BadTimestamp(_))),
+            ("1700000000.123456 vcan0 123#00", |e| {
+                matches!(e, BadTimestamp(_))
+            }),
             ("(17.12) vcan0 123#00", |e| matches!(e, BadTimestamp(_))),
             ("(17.123456)", |e| matches!(e, BadInterface(_))),
             ("(17.123456) vcan0", |e| matches!(e, MissingSeparator(_))),
-            ("(17.123456) vcan0 12300", |e| matches!(e, MissingSeparator(_))),
+            ("(17.123456) vcan0 12300", |e| {
+                matches!(e, MissingSeparator(_))
+            }),
             ("(17.123456) vcan0 12#00", |e| matches!(e, BadId(_))),
             ("(17.123456) vcan0 800#00", |e| matches!(e, BadId(_))),
             ("(17.123456) vcan0 12G#00", |e| matches!(e, BadId(_))),
             ("(17.123456) vcan0 123#0", |e| matches!(e, BadData(_))),
             ("(17.123456) vcan0 123#ZZ", |e| matches!(e, BadData(_))),
-            ("(17.123456) vcan0 123#000000000000000000", |e| matches!(e, BadData(_))),
-            ("(17.123456) vcan0 123#R9", |e| matches!(e, BadRemoteLength(_))),
+            ("(17.123456) vcan0 123#000000000000000000", |e| {
+                matches!(e, BadData(_))
+            }),
+            ("(17.123456) vcan0 123#R9", |e| {
+                matches!(e, BadRemoteLength(_))
+            }),
             ("(17.123456) vcan0 123##100", |e| matches!(e, CanFd)),
-            ("(17.123456) vcan0 20000004#0000000000000000", |e| matches!(e, ErrorFrame(4))),
-            ("(17.123456) vcan0 123#00 T", |e| matches!(e, TrailingInput(_))),
+            ("(17.123456) vcan0 20000004#0000000000000000", |e| {
+                matches!(e, ErrorFrame(4))
+            }),
+            ("(17.123456) vcan0 123#00 T", |e| {
+                matches!(e, TrailingInput(_))
+            }),
         ];
         for (line, ok) in cases {
             let err = LogLine::parse(line).expect_err(line);

@@ -245,7 +245,10 @@ mod tests {
         let r = Frame::remote(CanId::Extended(0x1ABCDE), 4).unwrap();
         assert_eq!(r.to_string(), "001ABCDE#R4");
         assert!(r.data().is_empty());
-        assert_eq!(Frame::new(CanId::Standard(0x80), &[]).unwrap().to_string(), "080#");
+        assert_eq!(
+            Frame::new(CanId::Standard(0x80), &[]).unwrap().to_string(),
+            "080#"
+        );
     }
 
     #[test]
