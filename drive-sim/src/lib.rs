@@ -1,0 +1,19 @@
+//! The simulated world of the Moving Slide gateway (design §4–6), as a
+//! library behind the `drive-sim` binary: the plant process (true mechanism,
+//! lockstep with the drives, truth log, mechanical calibration data), the
+//! CiA 402 servo drive (one CANopen node per process), the `up` orchestration
+//! and the drive's EDS.
+//!
+//! What it guarantees: the world moves in lockstep with the bus's SYNC, so the
+//! same seed gives a byte-identical truth log; nothing read off the bus, the
+//! plant link or a file panics the process. What it does not do: the CANopen
+//! protocol itself (the `protocol` crate's state machines) or moving frames
+//! (the `bus` crate); the drivers here are thin loops around them.
+
+pub mod config;
+pub mod link;
+pub mod lockstep;
+pub mod sensor;
+pub mod world;
+pub mod calibration;
+pub mod plant;

@@ -1,0 +1,253 @@
+//! `drive-sim plant`: the process that owns the true mechanism. A thin tokio
+//! driver around [`crate::world::World`] and [`crate::lockstep::Lockstep`]:
+//! it accepts drives on a Unix socket, collects their SYNC reports, steps the
+//! world, answers with sensors and appends one truth-log row per cycle
+//! (flushed, so the log is complete up to any fault).
+//!
+//! Guarantees: a drive that sends garbage, disconnects or stalls is dropped and
+//! counts as unpowered (zero torque); the others go on. Does not do: CAN.
+
+use crate::calibration::{self, CalibrationData};
+use crate::config::Config;
+use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
+use crate::lockstep::{Lockstep, Report};
+use crate::world::{InitialPose, World};
+use anyhow::Context as _;
+use protocol::Timestamp;
+use std::collections::BTreeMap;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tokio::net::{UnixListener, UnixStream};
+use tokio::sync::mpsc;
+
+/// What the plant is told on its command line.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// Unix socket path to listen on (replaced if it exists).
+    pub link: PathBuf,
+    /// The configuration.
+    pub config: Config,
+    /// World seed.
+    pub seed: u64,
+    /// Initial pose.
+    pub initial_pose: InitialPose,
+    /// Truth log (CSV) path; `None` for no log.
+    pub truth: Option<PathBuf>,
+    /// Where to write the mechanical calibration data, if anywhere.
+    pub calibration: Option<PathBuf>,
+    /// Nodes the plant has legs for and waits for at start-up.
+    pub drives: Vec<u8>,
+    /// Stop after this many cycles (bench and tests); `None` runs forever.
+    pub max_cycles: Option<u64>,
+}
+
+enum Event {
+    Hello(u64, u8, u16, mpsc::UnboundedSender<ToDrive>),
+    Msg(u64, ToPlant),
+    Gone(u64),
+}
+
+/// Run the plant until `max_cycles` or until the future is dropped.
+pub async fn run(opts: PlantOptions) -> anyhow::Result<()> {
+    let world = World::new(&opts.config, opts.seed, opts.initial_pose).context("building the world")?;
+    let _ = std::fs::remove_file(&opts.link);
+    let listener = UnixListener::bind(&opts.link).with_context(|| format!("binding {}", opts.link.display()))?;
+    serve(listener, world, opts).await
+}
+
+/// Write the mechanical calibration data of a seed's world.
+pub fn write_calibration_data(cfg: &Config, seed: u64, out: &Path) -> anyhow::Result<()> {
+    let world = World::new(cfg, seed, InitialPose::Random).context("building the world")?;
+    std::fs::write(out, CalibrationData::of(&world).to_toml()).with_context(|| format!("writing {}", out.display()))
+}
+
+async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> anyhow::Result<()> {
+    let epoch = tokio::time::Instant::now();
+    let now = || Timestamp::from_duration(epoch.elapsed());
+    let mut lockstep = Lockstep::new(
+        opts.drives.iter().copied(),
+        Duration::from_millis(opts.config.plant.stall_timeout_ms),
+        Duration::from_millis(opts.config.plant.startup_timeout_ms),
+    );
+    let mut truth = match &opts.truth {
+        Some(p) => {
+            let f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            writeln!(w, "{}", World::truth_header())?;
+            w.flush()?;
+            let meta = p.with_extension("meta.toml");
+            let angles: [f64; 4] = std::array::from_fn(|i| world.sensors(i).motor_angle_rad);
+            std::fs::write(&meta, calibration::truth_meta_toml(&world, opts.seed, angles))
+                .with_context(|| format!("writing {}", meta.display()))?;
+            Some(w)
+        }
+        None => None,
+    };
+    if let Some(p) = &opts.calibration {
+        std::fs::write(p, CalibrationData::of(&world).to_toml()).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let default_period = Duration::from_micros(u64::from(opts.config.drive.cycle_period_us));
+    let (ev_tx, mut ev_rx) = mpsc::unbounded_channel::<Event>();
+    let mut conns: BTreeMap<u64, (u8, mpsc::UnboundedSender<ToDrive>)> = BTreeMap::new();
+    let mut by_node: BTreeMap<u8, u64> = BTreeMap::new();
+    let mut next_conn = 0u64;
+    tracing::info!(seed = opts.seed, pose = ?world.initial_pose(), link = %opts.link.display(), "plant ready");
+
+    loop {
+        let deadline = lockstep.poll_timeout().map(|t| epoch + t.since_epoch());
+        tokio::select! {
+            acc = listener.accept() => {
+                match acc {
+                    Ok((stream, _)) => {
+                        next_conn += 1;
+                        tokio::spawn(connection(next_conn, stream, ev_tx.clone()));
+                    }
+                    Err(e) => tracing::warn!("accept: {e}"),
+                }
+            }
+            Some(ev) = ev_rx.recv() => match ev {
+                Event::Hello(id, node, version, tx) => {
+                    if version != LINK_VERSION {
+                        let _ = tx.send(ToDrive::Refused { reason: format!("link version {version}, plant speaks {LINK_VERSION}") });
+                        continue;
+                    }
+                    match lockstep.connect(node) {
+                        Ok(()) => {
+                            let leg = usize::from(node) - 1;
+                            let _ = tx.send(ToDrive::Welcome { sensors: world.sensors(leg), lead_m: world.leg(leg).screw.lead_m });
+                            tracing::info!(node, cycle = lockstep.cycle(), "drive connected");
+                            conns.insert(id, (node, tx));
+                            by_node.insert(node, id);
+                        }
+                        Err(e) => {
+                            let _ = tx.send(ToDrive::Refused { reason: e.to_string() });
+                        }
+                    }
+                }
+                Event::Msg(id, msg) => {
+                    let Some((node, _)) = conns.get(&id).map(|(n, t)| (*n, t.clone())) else { continue };
+                    match msg {
+                        ToPlant::Report { cycle, torque_nm, period_us } => {
+                            let torque_nm = if torque_nm.is_finite() { torque_nm } else { 0.0 };
+                            if let Err(e) = lockstep.report(now(), node, cycle, Report { torque_nm, period_us }) {
+                                tracing::warn!(node, "dropping drive: {e}");
+                                drop_conn(&mut conns, &mut by_node, &mut lockstep, id);
+                            }
+                        }
+                        ToPlant::Hello { .. } => {
+                            tracing::warn!(node, "dropping drive: second Hello");
+                            drop_conn(&mut conns, &mut by_node, &mut lockstep, id);
+                        }
+                    }
+                }
+                Event::Gone(id) => {
+                    if let Some((node, _)) = conns.get(&id) {
+                        tracing::warn!(node, cycle = lockstep.cycle(), "drive disconnected: unpowered from now on");
+                    }
+                    drop_conn(&mut conns, &mut by_node, &mut lockstep, id);
+                }
+            },
+            _ = async { match deadline { Some(d) => tokio::time::sleep_until(d).await, None => std::future::pending().await } } => {}
+        }
+        while let Some(step) = lockstep.poll_step(now()) {
+            while let Some(node) = lockstep.poll_dropped() {
+                tracing::warn!(node, cycle = step.cycle, "drive stalled: unpowered from now on");
+                if let Some(id) = by_node.get(&node).copied() {
+                    conns.remove(&id);
+                    by_node.remove(&node);
+                }
+            }
+            let mut torques = [0.0f64; 4];
+            let mut powered = [false; 4];
+            let mut period_us = None;
+            for (node, r) in &step.reports {
+                let leg = usize::from(*node).saturating_sub(1).min(3);
+                torques[leg] = r.torque_nm;
+                powered[leg] = true;
+                if r.period_us > 0 {
+                    match period_us {
+                        None => period_us = Some(r.period_us),
+                        Some(p) if p != r.period_us => {
+                            tracing::warn!(node, p, other = r.period_us, "drives disagree on 0x1006; using the lowest node's");
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            let period = period_us.map_or(default_period, |p| Duration::from_micros(u64::from(p)));
+            if let Some(w) = truth.as_mut() {
+                writeln!(w, "{}", world.truth_row(torques, powered)).context("writing the truth log")?;
+                w.flush().context("flushing the truth log")?;
+            }
+            let sensors = world.step(torques, period);
+            for node in step.reports.keys() {
+                let leg = usize::from(*node).saturating_sub(1).min(3);
+                if let Some((_, tx)) = by_node.get(node).and_then(|id| conns.get(id)) {
+                    let _ = tx.send(ToDrive::Sensors(sensors[leg].clone()));
+                }
+            }
+            if opts.max_cycles.is_some_and(|m| world.cycle() >= m) {
+                if let Some(w) = truth.as_mut() {
+                    writeln!(w, "{}", world.truth_row([0.0; 4], [false; 4]))?;
+                    w.flush()?;
+                }
+                return Ok(());
+            }
+        }
+    }
+}
+
+fn drop_conn(
+    conns: &mut BTreeMap<u64, (u8, mpsc::UnboundedSender<ToDrive>)>,
+    by_node: &mut BTreeMap<u8, u64>,
+    lockstep: &mut Lockstep,
+    id: u64,
+) {
+    if let Some((node, _)) = conns.remove(&id) {
+        by_node.remove(&node);
+        lockstep.disconnect(node);
+    }
+}
+
+async fn connection(id: u64, stream: UnixStream, events: mpsc::UnboundedSender<Event>) {
+    let (mut rd, mut wr) = stream.into_split();
+    let hello: Option<ToPlant> = match link::read_msg(&mut rd).await {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::warn!("link: {e}");
+            None
+        }
+    };
+    let Some(ToPlant::Hello { node, version }) = hello else {
+        return;
+    };
+    let (tx, mut rx) = mpsc::unbounded_channel::<ToDrive>();
+    if events.send(Event::Hello(id, node, version, tx)).is_err() {
+        return;
+    }
+    let writer = tokio::spawn(async move {
+        while let Some(m) = rx.recv().await {
+            let refused = matches!(m, ToDrive::Refused { .. });
+            if link::write_msg(&mut wr, &m).await.is_err() || refused {
+                break;
+            }
+        }
+    });
+    loop {
+        match link::read_msg::<_, ToPlant>(&mut rd).await {
+            Ok(Some(m)) => {
+                if events.send(Event::Msg(id, m)).is_err() {
+                    break;
+                }
+            }
+            Ok(None) => break,
+            Err(e) => {
+                tracing::warn!(node, "link: {e}");
+                break;
+            }
+        }
+    }
+    let _ = events.send(Event::Gone(id));
+    writer.abort();
+}
