@@ -1,1 +1,66 @@
-fn main() {}
+//! `drive-sim`: the simulated world of the Moving Slide gateway — the
+//! socketcand hub today; the plant, the CiA 402 drives and `up` come later.
+//!
+//! Each subcommand lives in a module of its own (`hub_cmd`, …) with an
+//! `Args` struct and an `async fn run(args)`; [`Command`] dispatches to them.
+//! Logging goes through `tracing` with the level from `RUST_LOG` (default
+//! `info`), on standard error.
+
+mod hub_cmd;
+
+use clap::{Parser, Subcommand};
+use tracing_subscriber::EnvFilter;
+
+/// The simulated world: socketcand hub, plant process, CiA 402 drive processes.
+#[derive(Debug, Parser)]
+#[command(name = "drive-sim", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// A socketcand-compatible hub that forwards every frame to every other client.
+    Hub(hub_cmd::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        match cli.command {
+            Command::Hub(args) => hub_cmd::run(args).await,
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn hub_defaults_to_loopback() {
+        let cli = Cli::try_parse_from(["drive-sim", "hub"]).unwrap();
+        let Command::Hub(args) = cli.command;
+        assert_eq!(args.listen, bus::hub::DEFAULT_LISTEN);
+        assert_eq!(args.candump, None);
+        let cli = Cli::try_parse_from(["drive-sim", "hub", "--listen", "0.0.0.0:4000", "--candump", "x.log"]).unwrap();
+        let Command::Hub(args) = cli.command;
+        assert_eq!(args.listen.port(), 4000);
+        assert_eq!(args.candump.as_deref(), Some(std::path::Path::new("x.log")));
+        assert!(Cli::try_parse_from(["drive-sim", "hub", "--listen", "nonsense"]).is_err());
+    }
+}
