@@ -70,7 +70,10 @@ async fn run() -> Result<bool, Box<dyn std::error::Error>> {
 
     let go = Frame::from_array(CanId::Standard(0x7E0), *b"GO");
     loop {
-        let r = bus.recv_timeout(WAIT).await?.ok_or("no GO frame from python within 20 s")?;
+        let r = bus
+            .recv_timeout(WAIT)
+            .await?
+            .ok_or("no GO frame from python within 20 s")?;
         if r.frame == go {
             break;
         }
@@ -86,14 +89,18 @@ async fn run() -> Result<bool, Box<dyn std::error::Error>> {
             .await?
             .ok_or_else(|| format!("python frame {i} ({want}) did not arrive within 20 s"))?;
         if got.frame != want {
-            eprintln!("interop_peer: MISMATCH python frame {i}: want {want}, got {}", got.frame);
+            eprintln!(
+                "interop_peer: MISMATCH python frame {i}: want {want}, got {}",
+                got.frame
+            );
             ok = false;
         } else {
             eprintln!("interop_peer: from python ok: {}", got.frame);
         }
     }
     let verdict = if ok { 0x00 } else { 0x01 };
-    bus.send(Frame::from_array(CanId::Standard(0x7E1), [verdict])).await?;
+    bus.send(Frame::from_array(CanId::Standard(0x7E1), [verdict]))
+        .await?;
     // Give the hub the DONE frame before the connection closes.
     tokio::time::sleep(Duration::from_millis(100)).await;
     bus.close().await?;

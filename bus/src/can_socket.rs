@@ -46,9 +46,15 @@ impl CanLink {
     pub(crate) async fn send(&self, frame: &Frame) -> Result<(), BusError> {
         let can = to_socketcan(frame).ok_or_else(|| BusError::SocketCanIo {
             interface: self.interface.clone(),
-            error: io::Error::new(io::ErrorKind::InvalidInput, format!("frame {frame} not representable")),
+            error: io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("frame {frame} not representable"),
+            ),
         })?;
-        self.socket.write_frame(can).await.map_err(|error| self.io_error(error))
+        self.socket
+            .write_frame(can)
+            .await
+            .map_err(|error| self.io_error(error))
     }
 
     pub(crate) async fn recv(&self) -> Result<BusEvent, BusError> {

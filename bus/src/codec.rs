@@ -158,7 +158,10 @@ impl Message {
     /// Parse one complete message, `<` to `>` inclusive. Surrounding white
     /// space is ignored.
     pub fn parse(bytes: &[u8]) -> Result<Message, MessageError> {
-        if !bytes.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace()) {
+        if !bytes
+            .iter()
+            .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+        {
             return Err(MessageError::NotAscii);
         }
         // Checked above: every byte is ASCII.
@@ -249,7 +252,9 @@ impl Message {
                     text: args.join(" "),
                 })
             }
-            other => Err(MessageError::UnknownCommand(other.chars().take(32).collect())),
+            other => Err(MessageError::UnknownCommand(
+                other.chars().take(32).collect(),
+            )),
         }
     }
 
@@ -367,7 +372,11 @@ impl Decoder {
         self.buf.advance(skip);
         let first = *self.buf.first()?;
         if first != b'<' {
-            let len = self.buf.iter().position(|&b| b == b'<').unwrap_or(self.buf.len());
+            let len = self
+                .buf
+                .iter()
+                .position(|&b| b == b'<')
+                .unwrap_or(self.buf.len());
             return Some(Err(self.discard(len)));
         }
         // A second '<' before the closing '>' means the first message was cut:
@@ -376,10 +385,12 @@ impl Decoder {
         match end.map(|i| (i + 1, self.buf[i + 1])) {
             Some((i, b'>')) if i < MAX_MESSAGE_LEN => {
                 let raw = self.buf.split_to(i + 1);
-                Some(Message::parse(&raw).map_err(|reason| DecodeError::Malformed {
-                    text: String::from_utf8_lossy(&raw).chars().take(80).collect(),
-                    reason,
-                }))
+                Some(
+                    Message::parse(&raw).map_err(|reason| DecodeError::Malformed {
+                        text: String::from_utf8_lossy(&raw).chars().take(80).collect(),
+                        reason,
+                    }),
+                )
             }
             Some((i, b'<')) if i < MAX_MESSAGE_LEN => Some(Err(self.discard(i))),
             Some(_) => {
@@ -539,7 +550,13 @@ mod tests {
             channel: "vcan0".into(),
         };
         assert_eq!(open.to_bytes(), b"< open vcan0 >");
-        for m in [Message::Hi, Message::Ok, Message::RawMode, Message::Echo, open] {
+        for m in [
+            Message::Hi,
+            Message::Ok,
+            Message::RawMode,
+            Message::Echo,
+            open,
+        ] {
             assert_eq!(Message::parse(&m.to_bytes()), Ok(m));
         }
     }
@@ -561,7 +578,10 @@ mod tests {
             timestamp: Duration::new(1_700_000_000, 0),
         };
         assert_eq!(sync.to_bytes(), b"< frame 080 1700000000.000000  >");
-        assert_eq!(Message::parse(b"< frame 080 1700000000.000000  >"), Ok(sync));
+        assert_eq!(
+            Message::parse(b"< frame 080 1700000000.000000  >"),
+            Ok(sync)
+        );
 
         // Extended: 8 hex digits.
         let x = Message::Frame {
@@ -571,7 +591,9 @@ mod tests {
         assert_eq!(x.to_string(), "< frame 1ABCDEF0 1700000000.123456 01 >");
         // An extended id below 0x800 is still extended: the digit count decides.
         let low = Message::parse(b"< frame 00000123 1.000000 00 >").unwrap();
-        assert!(matches!(low, Message::Frame { frame, .. } if frame.id() == CanId::Extended(0x123)));
+        assert!(
+            matches!(low, Message::Frame { frame, .. } if frame.id() == CanId::Extended(0x123))
+        );
 
         // Other servers space the bytes; both are read.
         assert_eq!(
@@ -580,12 +602,17 @@ mod tests {
         );
         // Fewer fraction digits are scaled.
         let t = Message::parse(b"< frame 123 1680000000.5 01 >").unwrap();
-        assert!(matches!(t, Message::Frame { timestamp, .. } if timestamp == Duration::from_millis(1_680_000_000_500)));
+        assert!(
+            matches!(t, Message::Frame { timestamp, .. } if timestamp == Duration::from_millis(1_680_000_000_500))
+        );
     }
 
     #[test]
     fn send_fixtures() {
-        let f = Frame::from_array(std_id(0x60A), [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0x00, 0x00]);
+        let f = Frame::from_array(
+            std_id(0x60A),
+            [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0x00, 0x00],
+        );
         let m = Message::Send { frame: f };
         assert_eq!(m.to_string(), "< send 60A 8 2B 17 10 00 E8 03 00 00 >");
         // python-can: lower-case, no zero padding, DLC in hex.
@@ -644,7 +671,8 @@ mod tests {
     #[test]
     fn malformed_messages_are_clear_errors() {
         use MessageError::*;
-        let cases: &[(&[u8], fn(&MessageError) -> bool)] = &[
+        type Case = (&'static [u8], fn(&MessageError) -> bool);
+        let cases: &[Case] = &[
             (b"< >", |e| matches!(e, Empty)),
             (b"< hello >", |e| matches!(e, UnknownCommand(_))),
             (b"< hi there >", |e| matches!(e, WrongFieldCount { .. })),
@@ -654,11 +682,17 @@ mod tests {
             (b"< frame 800 1.000000 00 >", |e| matches!(e, BadId(_))),
             (b"< frame 20000000 1.000000 00 >", |e| matches!(e, BadId(_))),
             (b"< frame 123 1,5 00 >", |e| matches!(e, BadTimestamp(_))),
-            (b"< frame 123 1.0000000000 00 >", |e| matches!(e, BadTimestamp(_))),
+            (b"< frame 123 1.0000000000 00 >", |e| {
+                matches!(e, BadTimestamp(_))
+            }),
             (b"< frame 123 1.000000 0 >", |e| matches!(e, BadData(_))),
-            (b"< frame 123 1.000000 000000000000000000 >", |e| matches!(e, BadData(_))),
+            (b"< frame 123 1.000000 000000000000000000 >", |e| {
+                matches!(e, BadData(_))
+            }),
             (b"< send 123 9 >", |e| matches!(e, BadDlc(_))),
-            (b"< send 123 2 01 >", |e| matches!(e, DlcMismatch { dlc: 2, found: 1 })),
+            (b"< send 123 2 01 >", |e| {
+                matches!(e, DlcMismatch { dlc: 2, found: 1 })
+            }),
             (b"< send 123 1 100 >", |e| matches!(e, BadData(_))),
             (b"< send 123 1 zz >", |e| matches!(e, BadData(_))),
             (b"< hi \xff >", |e| matches!(e, NotAscii)),
@@ -666,7 +700,11 @@ mod tests {
         ];
         for (bytes, ok) in cases {
             let err = Message::parse(bytes).expect_err(&String::from_utf8_lossy(bytes));
-            assert!(ok(&err), "{:?} gave {err:?}", String::from_utf8_lossy(bytes));
+            assert!(
+                ok(&err),
+                "{:?} gave {err:?}",
+                String::from_utf8_lossy(bytes)
+            );
             assert!(!err.to_string().is_empty());
         }
     }
@@ -699,7 +737,10 @@ mod tests {
     #[test]
     fn decoder_resynchronises_after_garbage() {
         let got = decode_all(b"GET / HTTP/1.1\r\n< hi >< frame 12");
-        assert!(matches!(&got[0], Err(DecodeError::Garbage { len: 16, .. })), "{got:?}");
+        assert!(
+            matches!(&got[0], Err(DecodeError::Garbage { len: 16, .. })),
+            "{got:?}"
+        );
         assert_eq!(got[1], Ok(Message::Hi));
         assert_eq!(got.len(), 2);
         // A message cut by a new '<' is discarded up to that '<'.
@@ -722,15 +763,18 @@ mod tests {
     }
 
     fn any_frame() -> impl Strategy<Value = Frame> {
-        (any_id(), any::<bool>(), proptest::collection::vec(any::<u8>(), 0..=8)).prop_map(
-            |(id, remote, data)| {
+        (
+            any_id(),
+            any::<bool>(),
+            proptest::collection::vec(any::<u8>(), 0..=8),
+        )
+            .prop_map(|(id, remote, data)| {
                 if remote {
                     Frame::remote(id, data.len() as u8).unwrap()
                 } else {
                     Frame::new(id, &data).unwrap()
                 }
-            },
-        )
+            })
     }
 
     fn any_timestamp() -> impl Strategy<Value = Duration> {
@@ -751,7 +795,8 @@ mod tests {
                 .prop_map(|(class, timestamp)| Message::ErrorFrame { class, timestamp }),
             // Words with a letter outside hex, so that the text never reads as
             // an error frame's class and time.
-            "(unknown|no|bus|[g-z]{1,8})( [a-z]{1,8}){0,3}".prop_map(|text| Message::Error { text }),
+            "(unknown|no|bus|[g-z]{1,8})( [a-z]{1,8}){0,3}"
+                .prop_map(|text| Message::Error { text }),
         ]
     }
 

@@ -47,8 +47,10 @@ use crate::socketcand::read_message;
 use crate::spec::valid_interface;
 
 /// 127.0.0.1:29536, socketcand's port on loopback.
-pub const DEFAULT_LISTEN: SocketAddr =
-    SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, crate::spec::SOCKETCAND_DEFAULT_PORT));
+pub const DEFAULT_LISTEN: SocketAddr = SocketAddr::V4(SocketAddrV4::new(
+    Ipv4Addr::LOCALHOST,
+    crate::spec::SOCKETCAND_DEFAULT_PORT,
+));
 
 /// How the hub runs.
 #[derive(Debug, Clone)]
@@ -71,7 +73,7 @@ impl Default for HubConfig {
             listen: DEFAULT_LISTEN,
             candump: None,
             client_queue: 4096,
-            join_grace: Duration::from_millis(50),
+            join_grace: Duration::from_millis(100),
             handshake_timeout: Duration::from_secs(10),
         }
     }
@@ -363,11 +365,15 @@ async fn route(
                     queue,
                     dropped: 0,
                 });
-                counters.clients_active.store(slots.len() as u64, Ordering::Relaxed);
+                counters
+                    .clients_active
+                    .store(slots.len() as u64, Ordering::Relaxed);
             }
             ToRouter::Leave { id } => {
                 slots.retain(|s| s.id != id);
-                counters.clients_active.store(slots.len() as u64, Ordering::Relaxed);
+                counters
+                    .clients_active
+                    .store(slots.len() as u64, Ordering::Relaxed);
             }
             ToRouter::Echo { id } => {
                 if let Some(s) = slots.iter().find(|s| s.id == id) {
@@ -393,7 +399,13 @@ async fn route(
                         log = None;
                     }
                 }
-                let bytes = Bytes::from(Message::Frame { frame, timestamp: at }.to_bytes());
+                let bytes = Bytes::from(
+                    Message::Frame {
+                        frame,
+                        timestamp: at,
+                    }
+                    .to_bytes(),
+                );
                 for slot in slots.iter_mut().filter(|s| s.id != from) {
                     match slot.queue.try_send(bytes.clone()) {
                         Ok(()) => {
@@ -420,7 +432,11 @@ async fn route(
 }
 
 /// The log thread: write lines as they come, flush whenever the queue is empty.
-fn write_log(file: std::fs::File, mut rx: mpsc::Receiver<String>, counters: &Counters) -> io::Result<()> {
+fn write_log(
+    file: std::fs::File,
+    mut rx: mpsc::Receiver<String>,
+    counters: &Counters,
+) -> io::Result<()> {
     let mut out = io::BufWriter::with_capacity(64 * 1024, file);
     while let Some(line) = rx.blocking_recv() {
         writeln!(out, "{line}")?;
@@ -480,12 +496,16 @@ impl Client {
             Ok(Ok(channel)) => channel,
             Ok(Err(e)) => {
                 if !matches!(e, End::Eof | End::Io(_)) {
-                    self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+                    self.counters
+                        .clients_refused
+                        .fetch_add(1, Ordering::Relaxed);
                 }
                 return Err(e);
             }
             Err(_) => {
-                self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+                self.counters
+                    .clients_refused
+                    .fetch_add(1, Ordering::Relaxed);
                 return Err(End::Timeout);
             }
         };
@@ -494,7 +514,9 @@ impl Client {
         let writer = tokio::spawn(write_queue(wr, queued));
         let result = self.forward(&mut rd, &mut decoder, channel, queue).await;
         if let Err(End::Protocol(_)) = &result {
-            self.counters.clients_refused.fetch_add(1, Ordering::Relaxed);
+            self.counters
+                .clients_refused
+                .fetch_add(1, Ordering::Relaxed);
         }
         let _ = self.router.send(ToRouter::Leave { id: self.id }).await;
         writer.abort();
@@ -562,7 +584,9 @@ impl Client {
                     from: self.id,
                     channel: channel.clone(),
                     frame,
-                    at: SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default(),
+                    at: SystemTime::now()
+                        .duration_since(UNIX_EPOCH)
+                        .unwrap_or_default(),
                 },
                 Message::Echo => ToRouter::Echo { id: self.id },
                 other => return Err(End::Protocol(format!("unexpected {other} in rawmode"))),
@@ -587,7 +611,10 @@ impl Client {
 
 /// The next well-formed message; garbage, a malformed message or the end of
 /// the stream ends the client.
-async fn next(rd: &mut tokio::net::tcp::OwnedReadHalf, decoder: &mut Decoder) -> Result<Message, End> {
+async fn next(
+    rd: &mut tokio::net::tcp::OwnedReadHalf,
+    decoder: &mut Decoder,
+) -> Result<Message, End> {
     match read_message(rd, decoder).await? {
         Some(Ok(m)) => Ok(m),
         Some(Err(e)) => Err(End::Protocol(e.to_string())),

@@ -64,7 +64,9 @@ impl Received {
     /// The timestamp as time since the Unix epoch (zero for a time before it),
     /// as candump logs and socketcand messages write it.
     pub fn since_epoch(&self) -> Duration {
-        self.timestamp.duration_since(UNIX_EPOCH).unwrap_or_default()
+        self.timestamp
+            .duration_since(UNIX_EPOCH)
+            .unwrap_or_default()
     }
 }
 
@@ -329,7 +331,11 @@ impl BusReceiver {
             match self.recv_event().await? {
                 BusEvent::Frame(r) => return Ok(r),
                 BusEvent::ErrorFrame(e) => {
-                    tracing::warn!(class = format_args!("0x{:08X}", e.class), "CAN error frame: {}", e.description);
+                    tracing::warn!(
+                        class = format_args!("0x{:08X}", e.class),
+                        "CAN error frame: {}",
+                        e.description
+                    );
                 }
             }
         }
@@ -428,7 +434,10 @@ mod tests {
         #[cfg(target_os = "linux")]
         assert!(matches!(err, BusError::SocketCanOpen { .. }), "{err:?}");
         #[cfg(not(target_os = "linux"))]
-        assert!(matches!(err, BusError::SocketCanUnsupported { .. }), "{err:?}");
+        assert!(
+            matches!(err, BusError::SocketCanUnsupported { .. }),
+            "{err:?}"
+        );
     }
 
     #[tokio::test]
@@ -459,7 +468,9 @@ mod tests {
         let (tx, _rx) = a.split();
         let sender = tokio::spawn(async move {
             for i in 0..10u8 {
-                tx.send(Frame::from_array(CanId::Standard(0x100), [i])).await.unwrap();
+                tx.send(Frame::from_array(CanId::Standard(0x100), [i]))
+                    .await
+                    .unwrap();
             }
             tx.stats()
         });
@@ -470,6 +481,9 @@ mod tests {
         }
         assert_eq!(sender.await.unwrap().frames_sent, 10);
         assert_eq!(b.stats().frames_received, 10);
-        assert_eq!(b.recv_timeout(Duration::from_millis(10)).await.unwrap(), None);
+        assert_eq!(
+            b.recv_timeout(Duration::from_millis(10)).await.unwrap(),
+            None
+        );
     }
 }

@@ -101,7 +101,9 @@ struct Shared {
 impl Shared {
     fn lock(&self) -> std::sync::MutexGuard<'_, Vec<(u64, mpsc::UnboundedSender<Received>)>> {
         // A panic elsewhere while holding the lock leaves a valid Vec.
-        self.endpoints.lock().unwrap_or_else(PoisonError::into_inner)
+        self.endpoints
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
     }
 }
 
@@ -174,7 +176,10 @@ mod tests {
         // The listeners see the same interleaving, in the sending order.
         assert_eq!(orders[2], orders[3]);
         for (k, f) in orders[2].iter().enumerate() {
-            assert_eq!(*f, frame(if k % 2 == 0 { 0x100 } else { 0x200 }, (k / 2) as u8));
+            assert_eq!(
+                *f,
+                frame(if k % 2 == 0 { 0x100 } else { 0x200 }, (k / 2) as u8)
+            );
         }
     }
 
@@ -185,7 +190,13 @@ mod tests {
         let mut private = MemBus::new().endpoint();
         a.send(frame(0x80, 1)).await.unwrap();
         assert_eq!(b.recv().await.unwrap().frame, frame(0x80, 1));
-        assert_eq!(private.recv_timeout(Duration::from_millis(5)).await.unwrap(), None);
+        assert_eq!(
+            private
+                .recv_timeout(Duration::from_millis(5))
+                .await
+                .unwrap(),
+            None
+        );
         assert_eq!(b.spec().to_string(), "mem:mem-test-meet");
     }
 

@@ -184,11 +184,14 @@ impl SocketcandRx {
 
     /// Wait for one handshake answer; anything else fails the handshake.
     async fn expect(&mut self, wanted: Message, what: &str) -> Result<(), BusError> {
-        let got = tokio::time::timeout(HANDSHAKE_TIMEOUT, read_message(&mut self.reader, &mut self.decoder))
-            .await
-            .map_err(|_| self.handshake(format!("no {what} within {HANDSHAKE_TIMEOUT:?}")))?
-            .map_err(|error| self.io_error(error))?
-            .ok_or_else(|| self.handshake(format!("connection closed while waiting for {what}")))?;
+        let got = tokio::time::timeout(
+            HANDSHAKE_TIMEOUT,
+            read_message(&mut self.reader, &mut self.decoder),
+        )
+        .await
+        .map_err(|_| self.handshake(format!("no {what} within {HANDSHAKE_TIMEOUT:?}")))?
+        .map_err(|error| self.io_error(error))?
+        .ok_or_else(|| self.handshake(format!("connection closed while waiting for {what}")))?;
         match got {
             Ok(m) if m == wanted => Ok(()),
             Ok(Message::Error { text }) => Err(self.handshake(format!("server refused: {text}"))),
@@ -236,7 +239,9 @@ impl SocketcandRx {
 
     fn io_error(&self, error: io::Error) -> BusError {
         match error.kind() {
-            io::ErrorKind::ConnectionReset | io::ErrorKind::ConnectionAborted => self.disconnected(),
+            io::ErrorKind::ConnectionReset | io::ErrorKind::ConnectionAborted => {
+                self.disconnected()
+            }
             _ => BusError::SocketcandIo {
                 addr: self.addr.to_string(),
                 error,
@@ -265,7 +270,10 @@ pub(crate) async fn read_message<R: AsyncRead + Unpin>(
 
 fn skip(stats: &Counters, addr: &str, error: &DecodeError) {
     stats.skipped_messages.fetch_add(1, Ordering::Relaxed);
-    tracing::warn!(addr, "skipped unreadable data from socketcand server: {error}");
+    tracing::warn!(
+        addr,
+        "skipped unreadable data from socketcand server: {error}"
+    );
 }
 
 #[cfg(test)]
@@ -278,7 +286,9 @@ mod tests {
 
     /// A scripted server: writes each chunk of `script` (with a pause between,
     /// so that they arrive as separate reads) after reading something.
-    async fn scripted_server(script: Vec<&'static [u8]>) -> (u16, tokio::task::JoinHandle<Vec<u8>>) {
+    async fn scripted_server(
+        script: Vec<&'static [u8]>,
+    ) -> (u16, tokio::task::JoinHandle<Vec<u8>>) {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let port = listener.local_addr().unwrap().port();
         let task = tokio::spawn(async move {
@@ -288,7 +298,9 @@ mod tests {
                 s.write_all(chunk).await.unwrap();
                 tokio::time::sleep(Duration::from_millis(20)).await;
                 let mut buf = [0u8; 256];
-                if let Ok(Ok(n)) = tokio::time::timeout(Duration::from_millis(50), s.read(&mut buf)).await {
+                if let Ok(Ok(n)) =
+                    tokio::time::timeout(Duration::from_millis(50), s.read(&mut buf)).await
+                {
                     seen.extend_from_slice(&buf[..n]);
                 }
             }
@@ -320,7 +332,9 @@ mod tests {
         let x = bus.recv().await.unwrap();
         assert_eq!(x.frame.id(), CanId::Extended(0x1ABC_DEF0));
         assert_eq!(bus.stats().skipped_messages, 2, "junk and < bogus >");
-        bus.send(Frame::from_array(CanId::Standard(0x60A), [0x0A])).await.unwrap();
+        bus.send(Frame::from_array(CanId::Standard(0x60A), [0x0A]))
+            .await
+            .unwrap();
         let seen = String::from_utf8(server.await.unwrap()).unwrap();
         assert!(seen.contains("< open vcan0 >"), "{seen}");
         assert!(seen.contains("< rawmode >"), "{seen}");
@@ -333,7 +347,10 @@ mod tests {
         let err = Bus::open_str(&format!("socketcand://127.0.0.1:{port}/nope"))
             .await
             .unwrap_err();
-        assert!(matches!(&err, BusError::Handshake { reason, .. } if reason.contains("no such channel")), "{err:?}");
+        assert!(
+            matches!(&err, BusError::Handshake { reason, .. } if reason.contains("no such channel")),
+            "{err:?}"
+        );
 
         let (port, _server) = scripted_server(vec![b"HTTP/1.1 400 Bad Request\r\n"]).await;
         let err = Bus::open_str(&format!("socketcand://127.0.0.1:{port}/can0"))

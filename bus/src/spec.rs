@@ -166,7 +166,10 @@ fn parse_socketcand(rest: &str) -> Result<BusSpec, SpecErrorKind> {
             "" => (host, None),
             p => (
                 host,
-                Some(p.strip_prefix(':').ok_or_else(|| SpecErrorKind::BadPort(p.to_owned()))?),
+                Some(
+                    p.strip_prefix(':')
+                        .ok_or_else(|| SpecErrorKind::BadPort(p.to_owned()))?,
+                ),
             ),
         }
     } else {
@@ -261,16 +264,28 @@ mod tests {
         use SpecErrorKind::*;
         assert_eq!(parse(""), Err(Empty));
         assert_eq!(parse("tcp://x:1/can0"), Err(UnknownScheme("tcp".into())));
-        assert_eq!(parse("socketcand:/x"), Err(UnknownScheme("socketcand".into())));
-        assert!(matches!(parse("averyveryverylongname"), Err(BadInterface(_))));
+        assert_eq!(
+            parse("socketcand:/x"),
+            Err(UnknownScheme("socketcand".into()))
+        );
+        assert!(matches!(
+            parse("averyveryverylongname"),
+            Err(BadInterface(_))
+        ));
         assert!(matches!(parse("socketcan:"), Err(BadInterface(_))));
         assert_eq!(parse("socketcand://127.0.0.1:29536"), Err(MissingChannel));
         assert_eq!(parse("socketcand://127.0.0.1:29536/"), Err(MissingChannel));
         assert_eq!(parse("socketcand://:29536/can0"), Err(MissingHost));
-        assert_eq!(parse("socketcand://h:99999/can0"), Err(BadPort("99999".into())));
+        assert_eq!(
+            parse("socketcand://h:99999/can0"),
+            Err(BadPort("99999".into()))
+        );
         assert_eq!(parse("socketcand://h:0/can0"), Err(BadPort("0".into())));
         assert_eq!(parse("mem:"), Err(BadMemName(String::new())));
         let msg = "bogus:x".parse::<BusSpec>().unwrap_err().to_string();
-        assert!(msg.contains("bogus:x") && msg.contains("socketcand://HOST:PORT/CHANNEL"), "{msg}");
+        assert!(
+            msg.contains("bogus:x") && msg.contains("socketcand://HOST:PORT/CHANNEL"),
+            "{msg}"
+        );
     }
 }

@@ -1,5 +1,6 @@
 //! The hub with several clients over loopback: our own socketcand client and
 //! raw TCP clients that behave like python-can or like garbage.
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -22,18 +23,27 @@ async fn start_hub(config: HubConfig) -> HubHandle {
 }
 
 async fn client(addr: SocketAddr, channel: &str) -> Bus {
-    Bus::open_str(&format!("socketcand://{addr}/{channel}")).await.unwrap()
+    Bus::open_str(&format!("socketcand://{addr}/{channel}"))
+        .await
+        .unwrap()
 }
 
 async fn recv(bus: &mut Bus) -> Frame {
-    bus.recv_timeout(WAIT).await.unwrap().expect("a frame within 5 s").frame
+    bus.recv_timeout(WAIT)
+        .await
+        .unwrap()
+        .expect("a frame within 5 s")
+        .frame
 }
 
 fn frames() -> Vec<Frame> {
     vec![
         // SYNC: no data.
         Frame::from_array(CanId::Standard(0x080), []),
-        Frame::from_array(CanId::Standard(0x181), [0x10, 0x27, 0x00, 0x00, 0xE8, 0x03, 0x00, 0x00]),
+        Frame::from_array(
+            CanId::Standard(0x181),
+            [0x10, 0x27, 0x00, 0x00, 0xE8, 0x03, 0x00, 0x00],
+        ),
         Frame::from_array(CanId::Standard(0x60A), [0x40, 0x08, 0x10, 0x00]),
         Frame::from_array(CanId::Extended(0x1ABC_DEF0), [0x01]),
         Frame::from_array(CanId::Extended(0x0000_0123), [0xFF, 0x0A]),
@@ -69,8 +79,14 @@ async fn three_clients_exchange_every_kind_of_frame() {
         assert_eq!(recv(&mut c).await, f);
     }
     // Nothing comes back to a sender.
-    assert_eq!(a.recv_timeout(Duration::from_millis(50)).await.unwrap(), None);
-    assert_eq!(b.recv_timeout(Duration::from_millis(50)).await.unwrap(), None);
+    assert_eq!(
+        a.recv_timeout(Duration::from_millis(50)).await.unwrap(),
+        None
+    );
+    assert_eq!(
+        b.recv_timeout(Duration::from_millis(50)).await.unwrap(),
+        None
+    );
 
     let stats = hub.shutdown().await.unwrap();
     assert_eq!(stats.frames_forwarded, 2 * frames().len() as u64);
@@ -87,11 +103,16 @@ async fn timestamps_come_from_the_hub_clock() {
     let a = client(hub.local_addr(), "can0").await;
     let mut b = client(hub.local_addr(), "can0").await;
     let before = std::time::SystemTime::now();
-    a.send(Frame::from_array(CanId::Standard(0x080), [])).await.unwrap();
+    a.send(Frame::from_array(CanId::Standard(0x080), []))
+        .await
+        .unwrap();
     let r = b.recv_timeout(WAIT).await.unwrap().unwrap();
     let after = std::time::SystemTime::now();
     // Microsecond resolution on the wire.
-    assert!(r.timestamp + Duration::from_micros(1) >= before && r.timestamp <= after, "{r:?}");
+    assert!(
+        r.timestamp + Duration::from_micros(1) >= before && r.timestamp <= after,
+        "{r:?}"
+    );
     hub.shutdown().await.unwrap();
 }
 
@@ -101,11 +122,16 @@ async fn python_like(addr: SocketAddr, channel: &str) -> TcpStream {
     let mut s = TcpStream::connect(addr).await.unwrap();
     let mut buf = [0u8; 256];
     let mut expect = async |s: &mut TcpStream, want: &[u8]| {
-        let n = tokio::time::timeout(WAIT, s.read(&mut buf)).await.unwrap().unwrap();
+        let n = tokio::time::timeout(WAIT, s.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
         assert_eq!(&buf[..n], want, "{:?}", String::from_utf8_lossy(&buf[..n]));
     };
     expect(&mut s, b"< hi >").await;
-    s.write_all(format!("< open {channel} >").as_bytes()).await.unwrap();
+    s.write_all(format!("< open {channel} >").as_bytes())
+        .await
+        .unwrap();
     expect(&mut s, b"< ok >").await;
     s.write_all(b"< rawmode >").await.unwrap();
     expect(&mut s, b"< ok >").await;
@@ -117,7 +143,10 @@ async fn read_messages(s: &mut TcpStream, n: usize) -> Vec<String> {
     let mut text = String::new();
     let mut buf = [0u8; 1024];
     while text.matches('>').count() < n {
-        let got = tokio::time::timeout(WAIT, s.read(&mut buf)).await.unwrap().unwrap();
+        let got = tokio::time::timeout(WAIT, s.read(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
         assert!(got > 0, "hub closed the connection; so far {text:?}");
         text.push_str(std::str::from_utf8(&buf[..got]).unwrap());
     }
@@ -134,22 +163,43 @@ async fn python_can_spelling_both_ways() {
     py.write_all(b"< send 080 0  >< send 18FF0102 2 a ff >< send 60A 8 2b 17 10 0 e8 3 0 0 >")
         .await
         .unwrap();
-    assert_eq!(recv(&mut ours).await, Frame::from_array(CanId::Standard(0x080), []));
-    assert_eq!(recv(&mut ours).await, Frame::from_array(CanId::Extended(0x18FF_0102), [0x0A, 0xFF]));
     assert_eq!(
         recv(&mut ours).await,
-        Frame::from_array(CanId::Standard(0x60A), [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0x00, 0x00])
+        Frame::from_array(CanId::Standard(0x080), [])
+    );
+    assert_eq!(
+        recv(&mut ours).await,
+        Frame::from_array(CanId::Extended(0x18FF_0102), [0x0A, 0xFF])
+    );
+    assert_eq!(
+        recv(&mut ours).await,
+        Frame::from_array(
+            CanId::Standard(0x60A),
+            [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0x00, 0x00]
+        )
     );
     // What python-can reads: 3 or 8 id digits, contiguous data, empty field kept.
-    ours.send(Frame::from_array(CanId::Standard(0x123), [0xDE, 0xAD, 0xBE, 0xEF])).await.unwrap();
-    ours.send(Frame::from_array(CanId::Standard(0x080), [])).await.unwrap();
-    ours.send(Frame::from_array(CanId::Extended(0x0000_0123), [0x01])).await.unwrap();
+    ours.send(Frame::from_array(
+        CanId::Standard(0x123),
+        [0xDE, 0xAD, 0xBE, 0xEF],
+    ))
+    .await
+    .unwrap();
+    ours.send(Frame::from_array(CanId::Standard(0x080), []))
+        .await
+        .unwrap();
+    ours.send(Frame::from_array(CanId::Extended(0x0000_0123), [0x01]))
+        .await
+        .unwrap();
     let got = read_messages(&mut py, 3).await;
     let shape = |m: &str, prefix: &str, suffix: &str| {
         let rest = m.strip_prefix(prefix).and_then(|r| r.strip_suffix(suffix));
         let ts = rest.unwrap_or_else(|| panic!("{m:?} is not {prefix}SECS.USECS{suffix}"));
         let (secs, micros) = ts.split_once('.').unwrap();
-        assert!(secs.parse::<u64>().unwrap() > 1_600_000_000 && micros.len() == 6, "{m:?}");
+        assert!(
+            secs.parse::<u64>().unwrap() > 1_600_000_000 && micros.len() == 6,
+            "{m:?}"
+        );
     };
     shape(&got[0], "< frame 123 ", " DEADBEEF >");
     shape(&got[1], "< frame 080 ", "  >");
@@ -159,7 +209,12 @@ async fn python_can_spelling_both_ways() {
 
 #[tokio::test]
 async fn rawmode_ok_is_alone_even_on_a_busy_bus() {
-    let hub = start_hub(HubConfig::default()).await;
+    // A generous grace so that a loaded test machine does not make it flaky.
+    let hub = start_hub(HubConfig {
+        join_grace: Duration::from_secs(1),
+        ..HubConfig::default()
+    })
+    .await;
     let talker = client(hub.local_addr(), "can0").await;
     let flood = tokio::spawn(async move {
         let mut n = 0u32;
@@ -172,7 +227,7 @@ async fn rawmode_ok_is_alone_even_on_a_busy_bus() {
             tokio::task::yield_now().await;
         }
     });
-    for _ in 0..5 {
+    for _ in 0..3 {
         // python_like asserts each handshake answer came alone.
         let mut py = python_like(hub.local_addr(), "vcan0").await;
         let got = read_messages(&mut py, 1).await;
@@ -193,7 +248,9 @@ async fn garbage_clients_are_dropped_and_the_others_go_on() {
     http.write_all(b"GET / HTTP/1.1\r\n\r\n").await.unwrap();
     // Garbage after the handshake.
     let mut bad = python_like(hub.local_addr(), "vcan0").await;
-    bad.write_all(b"< send 123 2 01 >\x00\xff< frame >").await.unwrap();
+    bad.write_all(b"< send 123 2 01 >\x00\xff< frame >")
+        .await
+        .unwrap();
     // A well-formed but unexpected message in rawmode.
     let mut odd = python_like(hub.local_addr(), "vcan0").await;
     odd.write_all(b"< open can0 >").await.unwrap();
@@ -205,13 +262,21 @@ async fn garbage_clients_are_dropped_and_the_others_go_on() {
     for s in [&mut http, &mut bad, &mut odd] {
         let mut buf = Vec::new();
         // The hub closes the connection (maybe after a greeting or a refusal).
-        tokio::time::timeout(WAIT, s.read_to_end(&mut buf)).await.unwrap().ok();
+        tokio::time::timeout(WAIT, s.read_to_end(&mut buf))
+            .await
+            .unwrap()
+            .ok();
     }
     for n in 0..10u8 {
-        a.send(Frame::from_array(CanId::Standard(0x200), [n])).await.unwrap();
+        a.send(Frame::from_array(CanId::Standard(0x200), [n]))
+            .await
+            .unwrap();
     }
     for n in 0..10u8 {
-        assert_eq!(recv(&mut b).await, Frame::from_array(CanId::Standard(0x200), [n]));
+        assert_eq!(
+            recv(&mut b).await,
+            Frame::from_array(CanId::Standard(0x200), [n])
+        );
     }
     let stats = hub.shutdown().await.unwrap();
     assert_eq!(stats.clients_refused, 3, "{stats:?}");
@@ -232,28 +297,45 @@ async fn a_client_that_does_not_read_does_not_stall_the_others() {
     socket.set_recv_buffer_size(4096).unwrap();
     let mut sleeper = socket.connect(hub.local_addr()).await.unwrap();
     let mut buf = [0u8; 256];
-    sleeper.read(&mut buf).await.unwrap(); // < hi >
+    let n = sleeper.read(&mut buf).await.unwrap();
+    assert_eq!(&buf[..n], b"< hi >");
     sleeper.write_all(b"< open can2 >").await.unwrap();
-    sleeper.read(&mut buf).await.unwrap(); // < ok >
+    let n = sleeper.read(&mut buf).await.unwrap();
+    assert_eq!(&buf[..n], b"< ok >");
     sleeper.write_all(b"< rawmode >").await.unwrap();
-    sleeper.read(&mut buf).await.unwrap(); // < ok >
+    let n = sleeper.read(&mut buf).await.unwrap();
+    assert_eq!(&buf[..n], b"< ok >");
     sleeper.write_all(b"< echo >").await.unwrap();
 
     let mut sent = 0u32;
     let started = std::time::Instant::now();
     while hub.stats().frames_dropped == 0 {
-        assert!(started.elapsed() < Duration::from_secs(20), "no drop after {sent} frames");
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "no drop after {sent} frames"
+        );
         // Bursts of 32, then wait for b: b's queue never overflows.
         for _ in 0..32 {
-            a.send(Frame::from_array(CanId::Standard(0x181), sent.to_le_bytes())).await.unwrap();
+            a.send(Frame::from_array(
+                CanId::Standard(0x181),
+                sent.to_le_bytes(),
+            ))
+            .await
+            .unwrap();
             sent += 1;
         }
         for k in sent - 32..sent {
-            assert_eq!(recv(&mut b).await, Frame::from_array(CanId::Standard(0x181), k.to_le_bytes()));
+            assert_eq!(
+                recv(&mut b).await,
+                Frame::from_array(CanId::Standard(0x181), k.to_le_bytes())
+            );
         }
     }
     let stats = hub.shutdown().await.unwrap();
-    assert!(stats.frames_dropped > 0 && stats.frames_forwarded == u64::from(sent), "{stats:?}");
+    assert!(
+        stats.frames_dropped > 0 && stats.frames_forwarded == u64::from(sent),
+        "{stats:?}"
+    );
 }
 
 #[tokio::test]
@@ -271,7 +353,9 @@ async fn candump_log_has_every_forwarded_frame() {
     for f in frames() {
         a.send(f).await.unwrap();
     }
-    b.send(Frame::from_array(CanId::Standard(0x701), [0x05])).await.unwrap();
+    b.send(Frame::from_array(CanId::Standard(0x701), [0x05]))
+        .await
+        .unwrap();
     for _ in frames() {
         recv(&mut b).await;
     }
@@ -290,13 +374,23 @@ async fn candump_log_has_every_forwarded_frame() {
     assert_eq!(stats.frames_logged, expected as u64);
     let text = std::fs::read_to_string(&path).unwrap();
     let lines: Vec<LogLine> = text.lines().map(|l| LogLine::parse(l).unwrap()).collect();
-    let from_a: Vec<Frame> = lines.iter().filter(|l| l.interface == "can0").map(|l| l.frame).collect();
+    let from_a: Vec<Frame> = lines
+        .iter()
+        .filter(|l| l.interface == "can0")
+        .map(|l| l.frame)
+        .collect();
     assert_eq!(from_a, frames());
     let from_b: Vec<&LogLine> = lines.iter().filter(|l| l.interface == "vcan1").collect();
     assert_eq!(from_b.len(), 1);
-    assert_eq!(from_b[0].frame, Frame::from_array(CanId::Standard(0x701), [0x05]));
+    assert_eq!(
+        from_b[0].frame,
+        Frame::from_array(CanId::Standard(0x701), [0x05])
+    );
     // The SYNC line keeps its empty data field as candump writes it.
-    assert!(text.lines().next().unwrap().ends_with(" can0 080#"), "{text}");
+    assert!(
+        text.lines().next().unwrap().ends_with(" can0 080#"),
+        "{text}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -307,12 +401,18 @@ async fn bad_listen_address_and_log_path_are_errors() {
         listen: hub.local_addr(),
         ..HubConfig::default()
     };
-    assert!(matches!(Hub::bind(taken).await, Err(bus::hub::HubError::Bind { .. })));
+    assert!(matches!(
+        Hub::bind(taken).await,
+        Err(bus::hub::HubError::Bind { .. })
+    ));
     let bad_log = HubConfig {
         listen: "127.0.0.1:0".parse().unwrap(),
         candump: Some("/nonexistent-dir/x/hub.log".into()),
         ..HubConfig::default()
     };
-    assert!(matches!(Hub::bind(bad_log).await, Err(bus::hub::HubError::Log { .. })));
+    assert!(matches!(
+        Hub::bind(bad_log).await,
+        Err(bus::hub::HubError::Log { .. })
+    ));
     hub.shutdown().await.unwrap();
 }

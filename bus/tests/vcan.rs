@@ -12,6 +12,7 @@
 //! They fail, never skip, when `BUS_TEST_SOCKETCAN` is unset or names an
 //! interface that cannot be used.
 #![cfg(all(feature = "vcan-tests", target_os = "linux"))]
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
 
 use std::time::{Duration, SystemTime};
 
@@ -63,7 +64,11 @@ async fn frames_reach_the_other_endpoints_in_order_and_not_the_sender() {
     for rx in [&mut b, &mut c] {
         let mut got = Vec::new();
         while got.len() < frames().len() {
-            let r = rx.recv_timeout(WAIT).await.unwrap().expect("frame within 5 s");
+            let r = rx
+                .recv_timeout(WAIT)
+                .await
+                .unwrap()
+                .expect("frame within 5 s");
             if frames().contains(&r.frame) {
                 got.push(r.frame);
             }
@@ -85,10 +90,17 @@ async fn receive_timestamps_are_kernel_wall_clock() {
     let before = SystemTime::now();
     a.send(marker).await.unwrap();
     loop {
-        let r = b.recv_timeout(WAIT).await.unwrap().expect("frame within 5 s");
+        let r = b
+            .recv_timeout(WAIT)
+            .await
+            .unwrap()
+            .expect("frame within 5 s");
         if r.frame == marker {
             let after = SystemTime::now();
-            assert!(r.timestamp >= before && r.timestamp <= after, "{r:?} not in [{before:?}, {after:?}]");
+            assert!(
+                r.timestamp >= before && r.timestamp <= after,
+                "{r:?} not in [{before:?}, {after:?}]"
+            );
             break;
         }
     }
@@ -130,7 +142,11 @@ async fn error_frames_are_a_distinct_event_and_counted() {
     .unwrap();
     let mut seen_marker = 0;
     while seen_marker < 2 {
-        let r = b.recv_timeout(WAIT).await.unwrap().expect("frame within 5 s");
+        let r = b
+            .recv_timeout(WAIT)
+            .await
+            .unwrap()
+            .expect("frame within 5 s");
         if r.frame == marker {
             seen_marker += 1;
         }

@@ -28,7 +28,9 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
+        )
         .with_writer(std::io::stderr)
         .init();
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -57,7 +59,15 @@ mod tests {
         let Command::Hub(args) = cli.command;
         assert_eq!(args.listen, bus::hub::DEFAULT_LISTEN);
         assert_eq!(args.candump, None);
-        let cli = Cli::try_parse_from(["drive-sim", "hub", "--listen", "0.0.0.0:4000", "--candump", "x.log"]).unwrap();
+        let cli = Cli::try_parse_from([
+            "drive-sim",
+            "hub",
+            "--listen",
+            "0.0.0.0:4000",
+            "--candump",
+            "x.log",
+        ])
+        .unwrap();
         let Command::Hub(args) = cli.command;
         assert_eq!(args.listen.port(), 4000);
         assert_eq!(args.candump.as_deref(), Some(std::path::Path::new("x.log")));
