@@ -5,8 +5,8 @@
 //! ```
 //!
 //! Opens the bus, prints `READY` on standard output, waits for python's GO
-//! frame (0x7E0 "GO"), sends [`TO_PYTHON`], checks that python sends exactly
-//! [`FROM_PYTHON`], answers DONE (0x7E1, data 00 when all matched, 01 when
+//! frame (0x7E0 "GO"), sends `to_python()`, checks that python sends exactly
+//! `from_python()`, answers DONE (0x7E1, data 00 when all matched, 01 when
 //! not) and exits non-zero on any mismatch. The frame lists are mirrored in
 //! `scripts/interop/socketcand_interop.py`.
 
