@@ -17,3 +17,4 @@ pub mod sensor;
 pub mod world;
 pub mod calibration;
 pub mod plant;
+pub mod drive;

@@ -1,0 +1,880 @@
+//! One simulated CiA 402 servo drive as a sans-IO CANopen node (design §5):
+//! NMT slave, heartbeat producer, SDO server, EMCY producer, two RPDOs and two
+//! TPDOs (synchronous), the CiA 402 power state machine, the modes CST (10),
+//! CSV (9), CSP (8) with the drive's own velocity and position loops, homing
+//! (6, methods 19–22, 33, 34, 35, 37), the touch probe, limit switches,
+//! following error and the RPDO watchdog as faults with EMCY.
+//!
+//! The protocol logic is the `protocol` crate's state machines; this type
+//! glues them to the drive's application and the plant's sensors. The tokio
+//! driver ([`run`]) only moves frames, link messages and time.
+//!
+//! Time and lockstep: [`Drive::handle_frame`] returns a [`SyncReport`] on
+//! every SYNC: the torque this drive applies over [k, k+1], computed from the
+//! sensors at k ([`Drive::handle_sensors`]) and the set-points received before
+//! the SYNC. TPDOs of SYNC k carry the values at k.
+//!
+//! Units (CiA 402): positions in encoder increments, velocities in
+//! increments/s, torques in ‰ of the rated torque 0x6076.
+//!
+//! Documented behaviours:
+//! - Home switch = homing mark, active above its edge (a "positive home
+//!   switch"); 0x2004 = 1 inverts it. Methods 19/20 latch its edge with the
+//!   final approach negative/positive; 21/22 treat it as a negative home switch
+//!   (final approach positive/negative); 33/34 the next index pulse moving
+//!   negative/positive; 35/37 the current position. After homing, the position
+//!   actual value at the home point equals 0x607C home offset.
+//! - Limit switch: fault 0x8612 (manufacturer byte 0 = 1 negative, 2 positive),
+//!   latched on the switch's rising edge; while a limit switch is active the
+//!   drive refuses torque towards it.
+//! - Following error (CSP): |0x607A − 0x6064| > 0x6065 for longer than 0x6066 →
+//!   fault 0x8611. RPDO watchdog: Operation enabled in NMT operational and no
+//!   RPDO for three SYNCs → fault 0x8250. Fault reaction = quick stop ramp
+//!   (0x6085), then Fault.
+//! - NMT stop or reset while the drive function is enabled → quick stop.
+//! - Plant link lost → fault 0x5000; the node stays on the bus.
+
+pub mod od;
+pub mod run;
+
+use crate::config::Config;
+use crate::link::Sensors;
+use crate::sensor::{Edge, EdgeKind, Encoder, TouchProbe};
+use od::idx;
+use protocol::cia402::{
+    Controlword, DriveInputs, PowerState, QuickStopOption, StatusFlags, Statusword, TransitionId,
+    transition_with, Action,
+};
+use protocol::emcy::{Emcy, EmcyProducer, ErrorCode, ErrorRegister};
+use protocol::heartbeat::HeartbeatProducer;
+use protocol::nmt::{NmtEvent, NmtSlave, NodeState};
+use protocol::od::ObjectDictionary;
+use protocol::pdo::{CommParams, PdoCobId, PdoKind, PdoMapping, PdoValidator, SyncTpdoSchedule};
+use protocol::sdo::SdoServer;
+use protocol::sync::SyncMessage;
+use protocol::{CanId, CobId, Frame, Index, NodeId, SubIndex, Timestamp};
+use std::collections::VecDeque;
+use std::f64::consts::TAU;
+
+/// What the drive reports to the plant on a SYNC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SyncReport {
+    /// Torque over [k, k+1], N·m.
+    pub torque_nm: f64,
+    /// 0x1006, µs.
+    pub period_us: u32,
+}
+
+/// Latched fault causes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Faults {
+    limit: bool,
+    following: bool,
+    watchdog: bool,
+    plant: bool,
+}
+
+impl Faults {
+    fn any(self) -> bool {
+        self.limit || self.following || self.watchdog || self.plant
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Homing {
+    Idle,
+    /// Moving towards the reference; `slow` in the final approach.
+    Searching { dir: f64, slow: bool },
+    /// Home found; stopping.
+    Stopping,
+    Attained,
+    Error,
+}
+
+#[derive(Debug, Clone)]
+struct Tpdo {
+    cob: CanId,
+    mapping: PdoMapping,
+    schedule: SyncTpdoSchedule,
+}
+
+#[derive(Debug, Clone)]
+struct Rpdo {
+    cob: CanId,
+    mapping: PdoMapping,
+}
+
+/// Fixed physical parameters of the drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveParams {
+    /// Encoder counts per motor revolution.
+    pub counts_per_rev: u32,
+    /// Rated torque, N·m (the unit of ‰ torques).
+    pub rated_torque_nm: f64,
+    /// Peak torque the power stage can deliver, N·m.
+    pub peak_torque_nm: f64,
+}
+
+/// One CiA 402 servo drive.
+#[derive(Debug)]
+pub struct Drive {
+    node: NodeId,
+    params: DriveParams,
+    nmt: NmtSlave,
+    hb: HeartbeatProducer,
+    sdo: SdoServer<od::Validator>,
+    emcy: EmcyProducer,
+    tx: VecDeque<Frame>,
+    tpdo: [Option<Tpdo>; 2],
+    rpdo: [Option<Rpdo>; 2],
+    power: PowerState,
+    prev_cw: Controlword,
+    mode: i8,
+    faults: Faults,
+    error_code: u16,
+    forced_quick_stop: bool,
+    stop_ramp_v: f64,
+    stopped_for: u32,
+    encoder: Option<Encoder>,
+    raw_counts: i64,
+    offset: i64,
+    velocity_cps: f64,
+    mark: bool,
+    limits: (bool, bool),
+    edges: Vec<Edge>,
+    touch: TouchProbe,
+    vel_integral: f64,
+    torque_nm: f64,
+    limited: bool,
+    prev_target_position: i32,
+    following_cycles: u32,
+    syncs_since_rpdo: u32,
+    homing: Homing,
+    homing_cmd_v: f64,
+    hold_position: i64,
+}
+
+impl Drive {
+    /// A drive for `node`, still initialising (call [`Drive::boot`]).
+    pub fn new(node: NodeId, cfg: &Config, now: Timestamp) -> Drive {
+        let dict = od::build(node, cfg);
+        let hb_ms = dict.get_u16(Index(idx::HEARTBEAT), SubIndex(0)).unwrap_or(0);
+        let dy = &cfg.robot.dynamics;
+        let mut d = Drive {
+            node,
+            params: DriveParams {
+                counts_per_rev: dy.encoder_counts_per_rev.max(1),
+                rated_torque_nm: dy.rated_torque_nm,
+                peak_torque_nm: dy.peak_torque_nm,
+            },
+            nmt: NmtSlave::new(node),
+            hb: HeartbeatProducer::new(node, hb_ms, now),
+            sdo: SdoServer::with_validator(node, dict, (PdoValidator, od::DriveValidator)),
+            emcy: EmcyProducer::new(node, 0),
+            tx: VecDeque::new(),
+            tpdo: [None, None],
+            rpdo: [None, None],
+            power: PowerState::NotReadyToSwitchOn,
+            prev_cw: Controlword(0),
+            mode: 0,
+            faults: Faults::default(),
+            error_code: 0,
+            forced_quick_stop: false,
+            stop_ramp_v: 0.0,
+            stopped_for: 0,
+            encoder: None,
+            raw_counts: 0,
+            offset: 0,
+            velocity_cps: 0.0,
+            mark: false,
+            limits: (false, false),
+            edges: Vec::new(),
+            touch: TouchProbe::new(),
+            vel_integral: 0.0,
+            torque_nm: 0.0,
+            limited: false,
+            prev_target_position: 0,
+            following_cycles: 0,
+            syncs_since_rpdo: 0,
+            homing: Homing::Idle,
+            homing_cmd_v: 0.0,
+            hold_position: 0,
+        };
+        d.reload_pdos();
+        d
+    }
+
+    /// This drive's node-ID.
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// The object dictionary (for tests and the EDS).
+    pub fn od(&self) -> &ObjectDictionary {
+        self.sdo.od()
+    }
+
+    /// The CiA 402 power state.
+    pub fn power_state(&self) -> PowerState {
+        self.power
+    }
+
+    /// The NMT state.
+    pub fn nmt_state(&self) -> NodeState {
+        self.nmt.state()
+    }
+
+    /// End initialisation: boot-up message, enter pre-operational, leave
+    /// "Not ready to switch on".
+    pub fn boot(&mut self, now: Timestamp) {
+        self.nmt.boot_up();
+        self.drain_nmt(now);
+        self.evaluate(now);
+        self.publish();
+    }
+
+    /// The first sensors from the plant (power-on): the encoder's zero.
+    pub fn power_on(&mut self, sensors: &Sensors) {
+        self.encoder = Some(Encoder { counts_per_rev: self.params.counts_per_rev, power_on_angle_rad: sensors.motor_angle_rad });
+        self.apply_sensors(sensors);
+        self.edges.clear();
+        self.hold_position = self.raw_counts;
+        self.publish();
+    }
+
+    /// The plant's answer for the cycle that just ended.
+    pub fn handle_sensors(&mut self, now: Timestamp, sensors: &Sensors) {
+        if self.encoder.is_none() {
+            self.power_on(sensors);
+            return;
+        }
+        self.apply_sensors(sensors);
+        let (neg, pos) = (sensors.limit_negative, sensors.limit_positive);
+        if (neg && !self.limits.0) || (pos && !self.limits.1) {
+            self.raise(now, Fault::Limit { positive: pos && !self.limits.1 });
+        }
+        self.limits = (neg, pos);
+        self.publish();
+    }
+
+    /// The plant link is lost: fault, and go on without sensors.
+    pub fn plant_lost(&mut self, now: Timestamp) {
+        self.raise(now, Fault::Plant);
+        self.evaluate(now);
+        self.publish();
+    }
+
+    /// Feed one frame from the bus; on a SYNC returns the torque to report.
+    pub fn handle_frame(&mut self, now: Timestamp, frame: &Frame) -> Option<SyncReport> {
+        let Some(id) = frame.standard_id() else { return None };
+        let state = self.nmt.state();
+        if id == CobId::NMT.raw() {
+            let _ = self.nmt.handle_frame(now, frame);
+            self.drain_nmt(now);
+            return None;
+        }
+        if state == NodeState::Initialising {
+            return None;
+        }
+        let sync_cob = self.sdo.od().get_u32(Index(idx::COB_ID_SYNC), SubIndex(0)).unwrap_or(0x80) & 0x7FF;
+        if u32::from(id) == sync_cob && !frame.is_remote() {
+            let counter = match *frame.data() {
+                [] => None,
+                [c] => SyncMessage::with_counter(c).ok().and_then(|m| m.counter()),
+                _ => None,
+            };
+            return Some(self.on_sync(now, counter));
+        }
+        if id == CobId::sdo_rx(self.node).raw() {
+            if state != NodeState::Stopped {
+                self.sdo.handle_frame(now, frame);
+                self.drain_sdo(now);
+            }
+            return None;
+        }
+        if state == NodeState::Operational {
+            for k in 0..2 {
+                let hit = self.rpdo[k].as_ref().is_some_and(|r| r.cob == frame.id());
+                if hit {
+                    if let Some(r) = self.rpdo[k].clone() {
+                        if frame.data().len() >= r.mapping.byte_len() && r.mapping.unpack(self.sdo.od_mut(), frame.data()).is_ok() {
+                            self.syncs_since_rpdo = 0;
+                            self.after_od_change(now);
+                        }
+                    }
+                }
+            }
+        }
+        None
+    }
+
+    /// Let time pass.
+    pub fn handle_timeout(&mut self, now: Timestamp) {
+        self.hb.handle_timeout(now);
+        self.sdo.handle_timeout(now);
+        self.emcy.handle_timeout(now);
+    }
+
+    /// When [`Drive::handle_timeout`] is due.
+    pub fn poll_timeout(&self) -> Option<Timestamp> {
+        [self.hb.poll_timeout(), self.sdo.poll_timeout(), self.emcy.poll_timeout()].into_iter().flatten().min()
+    }
+
+    /// The next frame to send.
+    pub fn poll_transmit(&mut self) -> Option<Frame> {
+        self.nmt
+            .poll_transmit()
+            .or_else(|| self.sdo.poll_transmit())
+            .or_else(|| self.emcy.poll_transmit())
+            .or_else(|| self.tx.pop_front())
+            .or_else(|| self.hb.poll_transmit())
+    }
+
+    /// Position actual value 0x6064, counts.
+    pub fn position(&self) -> i32 {
+        wrap_i32(self.raw_counts + self.offset)
+    }
+
+    // ---- SYNC: the cycle of the drive ----
+
+    fn on_sync(&mut self, now: Timestamp, counter: Option<u8>) -> SyncReport {
+        let nmt_op = self.nmt.state() == NodeState::Operational;
+        if nmt_op && self.power == PowerState::OperationEnabled && self.rpdo.iter().any(Option::is_some) {
+            self.syncs_since_rpdo = self.syncs_since_rpdo.saturating_add(1);
+            if self.syncs_since_rpdo >= 3 && !self.faults.watchdog {
+                self.raise(now, Fault::Watchdog);
+            }
+        } else {
+            self.syncs_since_rpdo = 0;
+        }
+        self.evaluate(now);
+        let period = self.period();
+        self.torque_nm = self.control(now, period);
+        self.edges.clear();
+        self.publish();
+        if nmt_op {
+            for k in 0..2 {
+                if let Some(t) = self.tpdo[k].as_mut() {
+                    if t.schedule.on_sync(counter) {
+                        let mut buf = [0u8; 8];
+                        if let Ok(n) = t.mapping.pack(self.sdo.od(), &mut buf) {
+                            if let Ok(f) = Frame::new(t.cob, &buf[..n]) {
+                                self.tx.push_back(f);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        SyncReport { torque_nm: self.torque_nm, period_us: self.period_us() }
+    }
+
+    fn period_us(&self) -> u32 {
+        self.sdo.od().get_u32(Index(idx::CYCLE_PERIOD), SubIndex(0)).unwrap_or(0)
+    }
+
+    fn period(&self) -> f64 {
+        let us = self.period_us();
+        if us == 0 { 0.002 } else { f64::from(us) * 1e-6 }
+    }
+
+    /// The motion control of one cycle: the torque over [k, k+1], N·m.
+    fn control(&mut self, now: Timestamp, dt: f64) -> f64 {
+        self.limited = false;
+        let od = self.sdo.od();
+        let get_i32 = |i: u16| od.get_i32(Index(i), SubIndex(0)).unwrap_or(0);
+        let max_permille = f64::from(od.get_u16(Index(idx::MAX_TORQUE), SubIndex(0)).unwrap_or(0));
+        let limit_nm = (max_permille * 1e-3 * self.params.rated_torque_nm).min(self.params.peak_torque_nm);
+        let demand_nm = match self.power {
+            PowerState::OperationEnabled => match self.mode {
+                10 => f64::from(od.get_i16(Index(idx::TARGET_TORQUE), SubIndex(0)).unwrap_or(0)) * 1e-3 * self.params.rated_torque_nm,
+                9 => {
+                    let v = f64::from(get_i32(idx::TARGET_VELOCITY));
+                    self.velocity_loop(v, dt, limit_nm)
+                }
+                8 => {
+                    let target = get_i32(idx::TARGET_POSITION);
+                    let kp = f64::from(od.get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
+                    let window = od.get_u32(Index(idx::FOLLOWING_WINDOW), SubIndex(0)).unwrap_or(u32::MAX);
+                    let timeout_ms = od.get_u16(Index(idx::FOLLOWING_TIMEOUT), SubIndex(0)).unwrap_or(0);
+                    let err = i64::from(target) - (self.raw_counts + self.offset);
+                    let ff = f64::from(target.wrapping_sub(self.prev_target_position)) / dt;
+                    self.prev_target_position = target;
+                    if window != u32::MAX && err.unsigned_abs() > u64::from(window) {
+                        self.following_cycles += 1;
+                        if f64::from(self.following_cycles) * dt * 1000.0 > f64::from(timeout_ms) {
+                            self.raise(now, Fault::Following);
+                        }
+                    } else {
+                        self.following_cycles = 0;
+                    }
+                    self.velocity_loop(ff + kp * err as f64, dt, limit_nm)
+                }
+                6 => self.homing_control(now, dt, limit_nm),
+                _ => 0.0,
+            },
+            PowerState::QuickStopActive | PowerState::FaultReactionActive => {
+                let decel = f64::from(od.get_u32(Index(idx::QUICK_STOP_DECELERATION), SubIndex(0)).unwrap_or(0)).max(1.0);
+                self.stop_ramp_v = ramp(self.stop_ramp_v, 0.0, decel * dt);
+                let v = self.stop_ramp_v;
+                self.velocity_loop(v, dt, limit_nm)
+            }
+            _ => {
+                self.vel_integral = 0.0;
+                0.0
+            }
+        };
+        let mut tau = demand_nm;
+        if tau.abs() > limit_nm {
+            tau = tau.signum() * limit_nm;
+            self.limited = true;
+        }
+        if (self.limits.1 && tau > 0.0) || (self.limits.0 && tau < 0.0) {
+            tau = 0.0;
+            self.limited = true;
+        }
+        if !tau.is_finite() {
+            tau = 0.0;
+        }
+        tau
+    }
+
+    /// PI velocity loop at the motor; `v_cmd` in counts/s. Anti-windup: the
+    /// integral is clamped to the torque limit.
+    fn velocity_loop(&mut self, v_cmd_cps: f64, dt: f64, limit_nm: f64) -> f64 {
+        let od = self.sdo.od();
+        let kp = f64::from(od.get_f32(Index(idx::VELOCITY_KP), SubIndex(0)).unwrap_or(0.0));
+        let ki = f64::from(od.get_f32(Index(idx::VELOCITY_KI), SubIndex(0)).unwrap_or(0.0));
+        let to_rad = TAU / f64::from(self.params.counts_per_rev);
+        let e = (v_cmd_cps - self.velocity_cps) * to_rad;
+        self.vel_integral += e * dt;
+        if ki > 0.0 {
+            let cap = limit_nm / ki;
+            self.vel_integral = self.vel_integral.clamp(-cap, cap);
+        }
+        kp * e + ki * self.vel_integral
+    }
+
+    fn homing_control(&mut self, now: Timestamp, dt: f64, limit_nm: f64) -> f64 {
+        let od = self.sdo.od();
+        let method = od.get_i8(Index(idx::HOMING_METHOD), SubIndex(0)).unwrap_or(0);
+        let fast = f64::from(od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(1)).unwrap_or(0));
+        let slow = f64::from(od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(2)).unwrap_or(0));
+        let accel = f64::from(od.get_u32(Index(idx::HOMING_ACCELERATION), SubIndex(0)).unwrap_or(0)).max(1.0);
+        let home_offset = i64::from(od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0)).unwrap_or(0));
+        let inverted = od.get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        let enc = self.encoder;
+        let counts_at = |a: f64| enc.map_or(0, |e| e.counts(a));
+        let edges = std::mem::take(&mut self.edges);
+        // (switch active above the edge?, final approach direction)
+        let switch = |m: i8| match m {
+            19 => Some((true, -1.0)),
+            20 => Some((true, 1.0)),
+            21 => Some((false, 1.0)),
+            22 => Some((false, -1.0)),
+            _ => None,
+        };
+        let mut found: Option<i64> = None;
+        if let Homing::Searching { dir, slow: is_slow } = self.homing {
+            match method {
+                33 | 34 => {
+                    if let Some(e) = edges.iter().find(|e| matches!(e.kind, EdgeKind::IndexNegative | EdgeKind::IndexPositive)) {
+                        found = Some(counts_at(e.angle_rad));
+                    }
+                }
+                m => {
+                    if let Some((_, final_dir)) = switch(m) {
+                        if let Some(e) = edges.iter().find(|e| e.kind.is_mark()) {
+                            if is_slow {
+                                found = Some(counts_at(e.angle_rad));
+                            } else {
+                                self.homing = Homing::Searching { dir: final_dir, slow: true };
+                            }
+                        }
+                    }
+                    let _ = dir;
+                }
+            }
+        }
+        self.edges = edges;
+        if let Some(home_raw) = found {
+            self.offset = home_offset - home_raw;
+            self.homing = Homing::Stopping;
+        }
+        if self.limits.0 || self.limits.1 {
+            if matches!(self.homing, Homing::Searching { .. }) {
+                self.homing = Homing::Error;
+            }
+        }
+        let _ = (now, inverted);
+        let target_v = match self.homing {
+            Homing::Searching { dir, slow: s } => dir * if s { slow } else { fast },
+            Homing::Stopping | Homing::Idle | Homing::Error => 0.0,
+            Homing::Attained => {
+                let err = (self.hold_position - self.raw_counts) as f64;
+                let kp = f64::from(self.sdo.od().get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
+                return self.velocity_loop(kp * err, dt, limit_nm);
+            }
+        };
+        self.homing_cmd_v = ramp(self.homing_cmd_v, target_v, accel * dt);
+        if self.homing == Homing::Stopping && self.homing_cmd_v == 0.0 && self.velocity_cps.abs() < 50.0 {
+            self.homing = Homing::Attained;
+            self.hold_position = self.raw_counts;
+        }
+        if matches!(self.homing, Homing::Idle | Homing::Error) && self.homing_cmd_v == 0.0 {
+            let err = (self.hold_position - self.raw_counts) as f64;
+            let kp = f64::from(self.sdo.od().get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
+            return self.velocity_loop(kp * err, dt, limit_nm);
+        }
+        self.hold_position = self.raw_counts;
+        let v = self.homing_cmd_v;
+        self.velocity_loop(v, dt, limit_nm)
+    }
+
+    fn start_homing(&mut self) {
+        let od = self.sdo.od();
+        let method = od.get_i8(Index(idx::HOMING_METHOD), SubIndex(0)).unwrap_or(0);
+        let home_offset = i64::from(od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0)).unwrap_or(0));
+        let active = self.home_switch();
+        self.homing_cmd_v = self.velocity_cps;
+        self.homing = match method {
+            35 | 37 => {
+                self.offset = home_offset - self.raw_counts;
+                self.hold_position = self.raw_counts;
+                Homing::Attained
+            }
+            33 => Homing::Searching { dir: -1.0, slow: true },
+            34 => Homing::Searching { dir: 1.0, slow: true },
+            19..=22 => {
+                let (active_above, final_dir) = match method {
+                    19 => (true, -1.0),
+                    20 => (true, 1.0),
+                    21 => (false, 1.0),
+                    _ => (false, -1.0),
+                };
+                // which side of the edge the switch says we are on
+                let above = active == active_above;
+                // the final approach must start on the side opposite its direction
+                let correct_side = if final_dir < 0.0 { above } else { !above };
+                if correct_side {
+                    Homing::Searching { dir: final_dir, slow: true }
+                } else {
+                    Homing::Searching { dir: -final_dir, slow: false }
+                }
+            }
+            _ => Homing::Error,
+        };
+    }
+
+    /// The home switch as the drive reads it (0x60FD bit 2, with 0x2004).
+    fn home_switch(&self) -> bool {
+        let inverted = self.sdo.od().get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        self.mark != inverted
+    }
+
+    // ---- CiA 402 power state machine ----
+
+    fn evaluate(&mut self, now: Timestamp) {
+        let od = self.sdo.od();
+        let mut cw = Controlword(od.get_u16(Index(idx::CONTROLWORD), SubIndex(0)).unwrap_or(0));
+        let qs_code = od.get_i16(Index(idx::QUICK_STOP_OPTION), SubIndex(0)).unwrap_or(2);
+        let requested_mode = od.get_i8(Index(idx::MODES), SubIndex(0)).unwrap_or(0);
+        if self.forced_quick_stop {
+            if matches!(self.power, PowerState::OperationEnabled | PowerState::QuickStopActive) {
+                cw = Controlword(0x0002);
+            } else {
+                self.forced_quick_stop = false;
+            }
+        }
+        let motion_stopped = self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
+        let inputs = DriveInputs { controlword: cw, previous: self.prev_cw, fault: self.faults.any(), motion_stopped };
+        let step = transition_with(self.power, &inputs, QuickStopOption::from_code(qs_code));
+        if matches!(self.power, PowerState::QuickStopActive | PowerState::FaultReactionActive) && self.stop_ramp_v == 0.0 {
+            self.stopped_for = self.stopped_for.saturating_add(1);
+        }
+        for a in step.actions {
+            match a {
+                Action::EnableDriveFunction => {
+                    self.vel_integral = 0.0;
+                    self.prev_target_position = self.position();
+                    self.hold_position = self.raw_counts;
+                    self.homing = Homing::Idle;
+                    self.syncs_since_rpdo = 0;
+                }
+                Action::StartQuickStop | Action::StartFaultReaction => {
+                    self.stop_ramp_v = self.velocity_cps;
+                    self.stopped_for = 0;
+                }
+                Action::ResetFault => {
+                    self.faults = Faults::default();
+                    self.error_code = 0;
+                    self.emcy.report(now, Emcy::reset());
+                }
+                Action::DisableDriveFunction => {
+                    self.vel_integral = 0.0;
+                    self.homing = Homing::Idle;
+                }
+                Action::SwitchOnPower | Action::SwitchOffPower => {}
+            }
+        }
+        let _: Option<TransitionId> = step.transition;
+        self.power = step.state;
+        // mode changes take effect at the evaluation
+        if requested_mode != self.mode {
+            self.mode = requested_mode;
+            self.vel_integral = 0.0;
+            self.prev_target_position = self.position();
+            self.homing = Homing::Idle;
+            self.hold_position = self.raw_counts;
+        }
+        // homing start: rising edge of bit 4 in mode 6 while enabled
+        if self.mode == 6 && self.power == PowerState::OperationEnabled {
+            let now_on = cw.has(Controlword::HOMING_START);
+            let was_on = self.prev_cw.has(Controlword::HOMING_START);
+            if now_on && !was_on {
+                self.start_homing();
+            } else if !now_on && matches!(self.homing, Homing::Searching { .. }) {
+                self.homing = Homing::Idle;
+            }
+        }
+        self.prev_cw = cw;
+    }
+
+    // ---- faults ----
+
+    fn raise(&mut self, now: Timestamp, f: Fault) {
+        let (code, reg, manu) = match f {
+            Fault::Limit { positive } => {
+                self.faults.limit = true;
+                (ErrorCode::REFERENCE_LIMIT, ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE, if positive { 2 } else { 1 })
+            }
+            Fault::Following => {
+                self.faults.following = true;
+                (ErrorCode::FOLLOWING_ERROR, ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE, 0)
+            }
+            Fault::Watchdog => {
+                self.faults.watchdog = true;
+                (ErrorCode::RPDO_TIMEOUT, ErrorRegister::GENERIC | ErrorRegister::COMMUNICATION, 0)
+            }
+            Fault::Plant => {
+                self.faults.plant = true;
+                (ErrorCode::DEVICE_HARDWARE, ErrorRegister::GENERIC, 0)
+            }
+        };
+        self.error_code = code.0;
+        self.emcy.report(now, Emcy { code, register: ErrorRegister(reg), manufacturer: [manu, 0, 0, 0, 0] });
+    }
+
+    // ---- sensors and the dictionary ----
+
+    fn apply_sensors(&mut self, s: &Sensors) {
+        let Some(enc) = self.encoder else { return };
+        self.raw_counts = enc.counts(s.motor_angle_rad);
+        self.velocity_cps = enc.counts_per_s(s.motor_velocity_rad_s);
+        self.mark = s.mark;
+        let inverted = self.sdo.od().get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        for e in &s.edges {
+            let pos = wrap_i32(enc.counts(e.angle_rad) + self.offset);
+            let kind = match (e.kind, inverted) {
+                (EdgeKind::MarkRising, true) => EdgeKind::MarkFalling,
+                (EdgeKind::MarkFalling, true) => EdgeKind::MarkRising,
+                (k, _) => k,
+            };
+            self.touch.on_edge(kind, pos);
+        }
+        self.edges.extend(s.edges.iter().copied());
+    }
+
+    /// Write the drive's outputs into its dictionary.
+    fn publish(&mut self) {
+        let pos = self.position();
+        let mark = self.home_switch();
+        let (neg, posl) = self.limits;
+        let vel = self.velocity_cps.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
+        let torque_permille =
+            (self.torque_nm / self.params.rated_torque_nm * 1000.0).round().clamp(-32768.0, 32767.0) as i16;
+        let target = self.sdo.od().get_i32(Index(idx::TARGET_POSITION), SubIndex(0)).unwrap_or(0);
+        let sw = self.statusword();
+        let reg = if self.faults.any() {
+            ErrorRegister::GENERIC
+                | if self.faults.watchdog { ErrorRegister::COMMUNICATION } else { 0 }
+                | if self.faults.limit || self.faults.following { ErrorRegister::DEVICE_PROFILE } else { 0 }
+        } else {
+            0
+        };
+        let inputs = u32::from(neg) | (u32::from(posl) << 1) | (u32::from(mark) << 2);
+        let od = self.sdo.od_mut();
+        let set = |od: &mut ObjectDictionary, i: u16, v: protocol::od::Value| {
+            let _ = od.set(Index(i), SubIndex(0), v);
+        };
+        set(od, idx::POSITION_ACTUAL, pos.into());
+        set(od, idx::VELOCITY_ACTUAL, vel.into());
+        set(od, idx::TORQUE_ACTUAL, torque_permille.into());
+        set(od, idx::DIGITAL_INPUTS, inputs.into());
+        set(od, idx::STATUSWORD, sw.into());
+        set(od, idx::MODES_DISPLAY, self.mode.into());
+        set(od, idx::ERROR_REGISTER, reg.into());
+        set(od, idx::ERROR_CODE, self.error_code.into());
+        set(od, idx::FOLLOWING_ERROR_ACTUAL, target.wrapping_sub(pos).into());
+        set(od, idx::TOUCH_PROBE_STATUS, self.touch.status(mark).into());
+        for k in 0..4u16 {
+            set(od, idx::TOUCH_PROBE_1_POS + k, self.touch.value(usize::from(k)).into());
+        }
+    }
+
+    fn statusword(&self) -> u16 {
+        let mut f = StatusFlags {
+            voltage_enabled: matches!(
+                self.power,
+                PowerState::SwitchedOn | PowerState::OperationEnabled | PowerState::QuickStopActive | PowerState::FaultReactionActive | PowerState::ReadyToSwitchOn
+            ),
+            warning: false,
+            remote: true,
+            target_reached: false,
+            internal_limit_active: self.limited || self.limits.0 || self.limits.1,
+            mode_bit_12: false,
+            mode_bit_13: false,
+            manufacturer: 0,
+        };
+        let enabled = self.power == PowerState::OperationEnabled;
+        match self.mode {
+            6 => {
+                f.mode_bit_12 = self.homing == Homing::Attained;
+                f.mode_bit_13 = self.homing == Homing::Error;
+                f.target_reached = matches!(self.homing, Homing::Attained | Homing::Idle | Homing::Error);
+            }
+            8 => {
+                f.mode_bit_12 = enabled;
+                f.mode_bit_13 = self.faults.following;
+            }
+            9 | 10 => f.mode_bit_12 = enabled,
+            _ => {}
+        }
+        Statusword::encode(self.power, f).0
+    }
+
+    // ---- NMT, SDO and PDO bookkeeping ----
+
+    fn drain_nmt(&mut self, now: Timestamp) {
+        while let Some(ev) = self.nmt.poll_event() {
+            match ev {
+                NmtEvent::StateChanged { to, from } => {
+                    self.hb.set_state(to);
+                    if to == NodeState::Operational {
+                        self.reload_pdos();
+                    }
+                    if to == NodeState::Stopped && from != NodeState::Stopped && self.power.drive_function_enabled() {
+                        self.forced_quick_stop = true;
+                        self.evaluate(now);
+                    }
+                }
+                NmtEvent::ResetApplication | NmtEvent::ResetCommunication => {
+                    let app = ev == NmtEvent::ResetApplication;
+                    if self.power.drive_function_enabled() {
+                        self.forced_quick_stop = true;
+                    }
+                    self.reset_od(app);
+                    if app {
+                        self.offset = 0;
+                        self.touch = TouchProbe::new();
+                    }
+                    let hb_ms = self.sdo.od().get_u16(Index(idx::HEARTBEAT), SubIndex(0)).unwrap_or(0);
+                    self.hb.set_producer_time_ms(now, hb_ms);
+                    self.emcy.set_inhibit_100us(self.sdo.od().get_u16(Index(idx::EMCY_INHIBIT), SubIndex(0)).unwrap_or(0));
+                    self.reload_pdos();
+                    self.evaluate(now);
+                }
+            }
+        }
+    }
+
+    fn reset_od(&mut self, application: bool) {
+        let od = self.sdo.od_mut();
+        let defaults: Vec<(Index, SubIndex, protocol::od::Value)> = od
+            .objects()
+            .filter(|o| application || (0x1000..=0x1FFF).contains(&o.index().0))
+            .flat_map(|o| {
+                let index = o.index();
+                o.entries().map(move |(s, e)| (index, s, e.default_value().clone())).collect::<Vec<_>>()
+            })
+            .collect();
+        for (i, s, v) in defaults {
+            let _ = od.set(i, s, v);
+        }
+    }
+
+    fn drain_sdo(&mut self, now: Timestamp) {
+        let mut cw_written = false;
+        while let Some(w) = self.sdo.poll_event() {
+            match w.index.0 {
+                idx::HEARTBEAT => {
+                    let ms = self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0);
+                    self.hb.set_producer_time_ms(now, ms);
+                }
+                idx::EMCY_INHIBIT => {
+                    self.emcy.set_inhibit_100us(self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0));
+                }
+                idx::CONTROLWORD | idx::MODES => cw_written = true,
+                0x1400..=0x1BFF => self.reload_pdos(),
+                _ => {}
+            }
+        }
+        self.after_od_change(now);
+        if cw_written {
+            self.evaluate(now);
+            self.publish();
+        }
+    }
+
+    fn after_od_change(&mut self, _now: Timestamp) {
+        let f = self.sdo.od().get_u16(Index(idx::TOUCH_PROBE_FUNCTION), SubIndex(0)).unwrap_or(0);
+        if f != self.touch.function() {
+            self.touch.set_function(f);
+            self.publish();
+        }
+    }
+
+    fn reload_pdos(&mut self) {
+        let od = self.sdo.od();
+        for k in 0..2u16 {
+            let n = k + 1;
+            self.tpdo[usize::from(k)] = CommParams::read(od, PdoKind::Transmit, n).ok().and_then(|c| {
+                let cob = valid_cob(c.cob_id)?;
+                let mapping = PdoMapping::read(od, PdoKind::Transmit, n).ok()?;
+                (c.transmission.is_synchronous() && mapping.byte_len() > 0)
+                    .then(|| Tpdo { cob, mapping, schedule: SyncTpdoSchedule::from_params(&c) })
+            });
+            self.rpdo[usize::from(k)] = CommParams::read(od, PdoKind::Receive, n).ok().and_then(|c| {
+                let cob = valid_cob(c.cob_id)?;
+                let mapping = PdoMapping::read(od, PdoKind::Receive, n).ok()?;
+                (mapping.byte_len() > 0).then_some(Rpdo { cob, mapping })
+            });
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Fault {
+    Limit { positive: bool },
+    Following,
+    Watchdog,
+    Plant,
+}
+
+fn valid_cob(c: PdoCobId) -> Option<CanId> {
+    c.valid.then_some(c.can_id)
+}
+
+fn ramp(from: f64, to: f64, step: f64) -> f64 {
+    if (to - from).abs() <= step { to } else { from + step * (to - from).signum() }
+}
+
+fn wrap_i32(v: i64) -> i32 {
+    v as i32
+}
+
+/// Parameters of a drive from the configuration (for the EDS and tools).
+pub fn params(cfg: &Config) -> DriveParams {
+    let dy = &cfg.robot.dynamics;
+    DriveParams { counts_per_rev: dy.encoder_counts_per_rev, rated_torque_nm: dy.rated_torque_nm, peak_torque_nm: dy.peak_torque_nm }
+}

@@ -1,0 +1,185 @@
+//! The tokio driver of one drive process: moves frames between the bus and
+//! the sans-IO [`Drive`], link messages between the plant and the drive, and
+//! time. Lockstep (design §4): after a SYNC the drive reports its torque to
+//! the plant and processes no further frame until the plant's answer for the
+//! next cycle has arrived; frames arriving meanwhile wait in order.
+
+use super::Drive;
+use crate::config::Config;
+use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
+use anyhow::{Context as _, bail};
+use bus::Bus;
+use protocol::{Frame, NodeId, Timestamp};
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::net::UnixStream;
+use tokio::net::unix::OwnedWriteHalf;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+/// What a drive process is told on its command line.
+#[derive(Debug, Clone)]
+pub struct DriveOptions {
+    /// CANopen node-ID = leg number.
+    pub node: NodeId,
+    /// The `--bus` string (design §3).
+    pub bus: String,
+    /// The plant's Unix socket.
+    pub link: PathBuf,
+    /// The configuration.
+    pub config: Config,
+    /// How long to keep trying to reach the plant at start-up.
+    pub connect_timeout: Duration,
+}
+
+/// Run one drive until the future is dropped or the bus fails.
+pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
+    let epoch = Instant::now();
+    let now = move || Timestamp::from_duration(epoch.elapsed());
+    let node = opts.node;
+
+    // 1. The plant: connect, identify, receive the power-on sensors.
+    let stream = connect(&opts.link, opts.connect_timeout).await?;
+    let (mut rd, mut wr) = stream.into_split();
+    link::write_msg(&mut wr, &ToPlant::Hello { node: node.get(), version: LINK_VERSION }).await?;
+    let welcome = tokio::time::timeout(opts.connect_timeout, link::read_msg::<_, ToDrive>(&mut rd))
+        .await
+        .context("the plant did not answer the Hello")??;
+    let sensors = match welcome {
+        Some(ToDrive::Welcome { sensors, .. }) => sensors,
+        Some(ToDrive::Refused { reason }) => bail!("the plant refused node {node}: {reason}"),
+        Some(other) => bail!("unexpected first message from the plant: {other:?}"),
+        None => bail!("the plant closed the link"),
+    };
+    let (link_tx, mut link_rx) = mpsc::unbounded_channel::<Option<ToDrive>>();
+    let reader = tokio::spawn(async move {
+        loop {
+            match link::read_msg::<_, ToDrive>(&mut rd).await {
+                Ok(Some(m)) => {
+                    if link_tx.send(Some(m)).is_err() {
+                        break;
+                    }
+                }
+                Ok(None) | Err(_) => {
+                    let _ = link_tx.send(None);
+                    break;
+                }
+            }
+        }
+    });
+
+    // 2. The bus.
+    let bus = Bus::open_str(&opts.bus).await.with_context(|| format!("opening bus {}", opts.bus))?;
+    let (tx, mut rx) = bus.split();
+
+    // 3. The node.
+    let mut drive = Drive::new(node, &opts.config, now());
+    drive.power_on(&sensors);
+    drive.boot(now());
+    let mut cycle = sensors.cycle;
+    let mut plant: Option<OwnedWriteHalf> = Some(wr);
+    let plant_timeout = Duration::from_millis(opts.config.drive.plant_timeout_ms);
+    let mut awaiting: Option<Instant> = None;
+    let mut queue: VecDeque<Frame> = VecDeque::new();
+    tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
+
+    loop {
+        while let Some(f) = drive.poll_transmit() {
+            tx.send(f).await.context("sending on the bus")?;
+        }
+        let timer = drive.poll_timeout().map(|t| epoch + t.since_epoch());
+        tokio::select! {
+            r = rx.recv() => {
+                let r = r.context("receiving from the bus")?;
+                if awaiting.is_some() {
+                    queue.push_back(r.frame);
+                } else {
+                    process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, r.frame, plant_timeout, now()).await;
+                }
+            }
+            m = link_rx.recv() => {
+                match m.flatten() {
+                    Some(ToDrive::Sensors(s)) if s.cycle == cycle + 1 && awaiting.is_some() => {
+                        cycle = s.cycle;
+                        awaiting = None;
+                        drive.handle_sensors(now(), &s);
+                        while awaiting.is_none() {
+                            let Some(f) = queue.pop_front() else { break };
+                            process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
+                        }
+                    }
+                    Some(other) => {
+                        tracing::warn!(node = node.get(), "unexpected message from the plant: {other:?}");
+                    }
+                    None => {
+                        if plant.take().is_some() {
+                            tracing::error!(node = node.get(), "plant link lost");
+                            drive.plant_lost(now());
+                        }
+                        awaiting = None;
+                        while let Some(f) = queue.pop_front() {
+                            process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
+                        }
+                    }
+                }
+            }
+            _ = sleep_until(awaiting) => {
+                tracing::error!(node = node.get(), cycle, "no answer from the plant in time: plant lost");
+                plant = None;
+                reader.abort();
+                drive.plant_lost(now());
+                awaiting = None;
+                while let Some(f) = queue.pop_front() {
+                    process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
+                }
+            }
+            _ = sleep_until(timer) => {
+                drive.handle_timeout(now());
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn process(
+    drive: &mut Drive,
+    plant: &mut Option<OwnedWriteHalf>,
+    awaiting: &mut Option<Instant>,
+    _queue: &mut VecDeque<Frame>,
+    cycle: u64,
+    frame: Frame,
+    plant_timeout: Duration,
+    now: Timestamp,
+) {
+    let Some(report) = drive.handle_frame(now, &frame) else { return };
+    if let Some(w) = plant.as_mut() {
+        let msg = ToPlant::Report { cycle, torque_nm: report.torque_nm, period_us: report.period_us };
+        if link::write_msg(w, &msg).await.is_ok() {
+            *awaiting = Some(Instant::now() + plant_timeout);
+        } else {
+            *plant = None;
+            drive.plant_lost(now);
+        }
+    }
+}
+
+async fn sleep_until(t: Option<Instant>) {
+    match t {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
+    }
+}
+
+async fn connect(path: &std::path::Path, timeout: Duration) -> anyhow::Result<UnixStream> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match UnixStream::connect(path).await {
+            Ok(s) => return Ok(s),
+            Err(e) if Instant::now() >= deadline => {
+                return Err(e).with_context(|| format!("connecting to the plant at {}", path.display()));
+            }
+            Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+        }
+    }
+}
