@@ -18,3 +18,6 @@ pub mod world;
 pub mod calibration;
 pub mod plant;
 pub mod drive;
+pub mod cmd;
+pub mod eds;
+pub mod up;

@@ -1,5 +1,6 @@
 //! `drive-sim`: the simulated world of the Moving Slide gateway — the
-//! socketcand hub today; the plant, the CiA 402 drives and `up` come later.
+//! socketcand hub, the plant, the CiA 402 drives, `up` (all of them as
+//! processes), the mechanical calibration data and the drive's EDS.
 //!
 //! Each subcommand lives in a module of its own (`hub_cmd`, …) with an
 //! `Args` struct and an `async fn run(args)`; [`Command`] dispatches to them.
@@ -23,6 +24,16 @@ struct Cli {
 enum Command {
     /// A socketcand-compatible hub that forwards every frame to every other client.
     Hub(hub_cmd::Args),
+    /// The plant: the true mechanism, in lockstep with the drives over a Unix socket.
+    Plant(drive_sim::cmd::PlantArgs),
+    /// One simulated CiA 402 servo drive (one CAN node).
+    Drive(drive_sim::cmd::DriveArgs),
+    /// Start hub (if needed), plant and four drives; stop them all on SIGINT/SIGTERM.
+    Up(drive_sim::up::UpArgs),
+    /// Write the mechanical calibration data of a seed's world (TOML).
+    CalibrationData(drive_sim::cmd::CalibrationArgs),
+    /// Write the drive's EDS (CiA 306), generated from its object dictionary.
+    Eds(drive_sim::cmd::EdsArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -39,6 +50,11 @@ fn main() -> anyhow::Result<()> {
     runtime.block_on(async {
         match cli.command {
             Command::Hub(args) => hub_cmd::run(args).await,
+            Command::Plant(args) => drive_sim::cmd::plant(args).await,
+            Command::Drive(args) => drive_sim::cmd::drive(args).await,
+            Command::Up(args) => drive_sim::up::run(args).await,
+            Command::CalibrationData(args) => drive_sim::cmd::calibration(args),
+            Command::Eds(args) => drive_sim::cmd::eds(args),
         }
     })
 }
@@ -56,7 +72,7 @@ mod tests {
     #[test]
     fn hub_defaults_to_loopback() {
         let cli = Cli::try_parse_from(["drive-sim", "hub"]).unwrap();
-        let Command::Hub(args) = cli.command;
+        let Command::Hub(args) = cli.command else { panic!("not hub") };
         assert_eq!(args.listen, bus::hub::DEFAULT_LISTEN);
         assert_eq!(args.candump, None);
         let cli = Cli::try_parse_from([
@@ -68,7 +84,7 @@ mod tests {
             "x.log",
         ])
         .unwrap();
-        let Command::Hub(args) = cli.command;
+        let Command::Hub(args) = cli.command else { panic!("not hub") };
         assert_eq!(args.listen.port(), 4000);
         assert_eq!(args.candump.as_deref(), Some(std::path::Path::new("x.log")));
         assert!(Cli::try_parse_from(["drive-sim", "hub", "--listen", "nonsense"]).is_err());

@@ -1,0 +1,128 @@
+//! The command-line subcommands of `drive-sim` that live in this library:
+//! `plant`, `drive`, `up`, `calibration-data` and `eds` (the `hub` subcommand
+//! is the binary's own). Each has an `Args` struct and a `run`.
+
+use crate::config::Config;
+use crate::drive::run::{self as drive_run, DriveOptions};
+use crate::plant::{self, PlantOptions};
+use crate::world::InitialPose;
+use anyhow::Context as _;
+use protocol::NodeId;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// `drive-sim plant`: the true mechanism, lockstep with the drives.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlantArgs {
+    /// Unix socket the drives connect to.
+    #[arg(long, value_name = "PATH")]
+    pub link: PathBuf,
+    /// Configuration file (TOML); the built-in default when absent.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// World seed (true parameters, marks, index pulses, random pose).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// `random` or `x,y,phi` (m, m, rad).
+    #[arg(long, default_value = "random", allow_hyphen_values = true)]
+    pub initial_pose: InitialPose,
+    /// Truth log (CSV); its metadata goes next to it as FILE with `.meta.toml`.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
+    /// Write the mechanical calibration data (TOML) here.
+    #[arg(long, value_name = "FILE")]
+    pub calibration: Option<PathBuf>,
+    /// Nodes the plant has drives for (comma separated).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
+    pub drives: Vec<u8>,
+    /// Stop after this many cycles.
+    #[arg(long)]
+    pub max_cycles: Option<u64>,
+}
+
+/// `drive-sim drive`: one CiA 402 drive, one CAN node.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DriveArgs {
+    /// CANopen node-ID (= leg number, 1..=4).
+    #[arg(long)]
+    pub node: u8,
+    /// The bus (design §3): vcan0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
+    #[arg(long)]
+    pub bus: String,
+    /// The plant's Unix socket.
+    #[arg(long, value_name = "PATH")]
+    pub link: PathBuf,
+    /// Configuration file (TOML); the built-in default when absent.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+}
+
+/// `drive-sim calibration-data`: the mechanical calibration data of a seed.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CalibrationArgs {
+    /// World seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Configuration file (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Output file (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+/// `drive-sim eds`: write the drive's EDS.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EdsArgs {
+    /// Configuration file (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Output file; standard output when absent.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// Run `drive-sim plant`.
+pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
+    crate::up::die_with_parent();
+    let config = Config::load(args.config.as_deref())?;
+    plant::run(PlantOptions {
+        link: args.link,
+        config,
+        seed: args.seed,
+        initial_pose: args.initial_pose,
+        truth: args.truth,
+        calibration: args.calibration,
+        drives: args.drives,
+        max_cycles: args.max_cycles,
+    })
+    .await
+}
+
+/// Run `drive-sim drive`.
+pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
+    crate::up::die_with_parent();
+    let config = Config::load(args.config.as_deref())?;
+    let node = NodeId::new(args.node).map_err(|e| anyhow::anyhow!("--node: {e}"))?;
+    drive_run::run(DriveOptions { node, bus: args.bus, link: args.link, config, connect_timeout: Duration::from_secs(10) })
+        .await
+}
+
+/// Run `drive-sim calibration-data`.
+pub fn calibration(args: CalibrationArgs) -> anyhow::Result<()> {
+    let config = Config::load(args.config.as_deref())?;
+    plant::write_calibration_data(&config, args.seed, &args.out)
+}
+
+/// Run `drive-sim eds`.
+pub fn eds(args: EdsArgs) -> anyhow::Result<()> {
+    let config = Config::load(args.config.as_deref())?;
+    let text = crate::eds::generate(&config);
+    match args.out {
+        Some(p) => std::fs::write(&p, text).with_context(|| format!("writing {}", p.display())),
+        None => {
+            print!("{text}");
+            Ok(())
+        }
+    }
+}
