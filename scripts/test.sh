@@ -6,6 +6,7 @@
 #   1. lint:    cargo fmt --check, cargo clippy -D warnings
 #   2. tests:   every unit, property and system test of the workspace
 #   3. interop: python-can and python canopen against the project (venv made here)
+#   4. vcan:    real kernel SocketCAN (vcan0), natively or in a virtme-ng VM
 #
 # Set-up it does itself: Python packages into .venv (scripts/python-env.sh).
 # Nothing is skipped silently: a stage that cannot run fails.
@@ -36,5 +37,8 @@ for s in scripts/interop.sh; do
     stage "interop: $s"
     bash "$s"
 done
+
+stage "vcan: real SocketCAN (scripts/vcan-tests.sh)"
+bash scripts/vcan-tests.sh
 
 stage "all stages passed in $(( $(date +%s) - started )) s"

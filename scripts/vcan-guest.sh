@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Runs with vcan0 up (natively or inside the VM of scripts/vcan.sh); started
+# by scripts/vcan-tests.sh, which builds everything first and writes
+# $VCAN_OUT/env.sh. Exits non-zero on the first failing check.
+set -euo pipefail
+: "${VCAN_OUT:?run through scripts/vcan-tests.sh}"
+# shellcheck disable=SC1091
+. "$VCAN_OUT/env.sh"
+cd "$REPO"
+pass=0
+check() { echo "vcan: PASS $*"; pass=$((pass + 1)); }
+
+echo "vcan: kernel $(uname -r), $(ip -brief link show vcan0)"
+
+# 1. The bus crate's SocketCAN tests: send, receive, timestamps, error frame.
+BUS_TEST_SOCKETCAN=vcan0 "$BUS_TEST" --test-threads 1 2>&1 | tee "$VCAN_OUT/bus-tests.log"
+check "bus crate SocketCAN tests"
+
+# 2. python-can with interface="socketcan" and candump see the same frames as
+#    the project's SocketCAN transport.
+candump -L vcan0 > "$VCAN_OUT/python-can.candump" &
+dump=$!
+sleep 0.3
+"$PYTHON" - <<'PY'
+import can, time
+with can.Bus(interface="socketcan", channel="vcan0") as b:
+    b.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+    b.send(can.Message(arbitration_id=0x601, data=bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), is_extended_id=False))
+    time.sleep(0.2)
+PY
+sleep 0.3
+kill "$dump"; wait "$dump" 2>/dev/null || true
+grep -q 'vcan0 080#$' "$VCAN_OUT/python-can.candump"
+grep -q 'vcan0 601#4000100000000000' "$VCAN_OUT/python-can.candump"
+check "python-can socketcan frames captured by candump -L"
+
+echo "vcan: $pass passed, 0 failed"
