@@ -1,0 +1,573 @@
+//! Model-based predictive control in square-root form (paper §4.3, eq. 5, 6,
+//! 10, 11, 12) with the drive torque limits as box constraints inside the
+//! optimisation, the one-period transport delay of the synchronous bus in the
+//! prediction (design §4), and an input-disturbance estimate for offset-free
+//! tracking.
+
+use std::time::Duration;
+
+use nalgebra::{Matrix3, Matrix3x4, Matrix6, Matrix6x4, Vector3, Vector4, Vector6};
+use robot::{CoulombForm, Mechanism, StateSpace};
+
+use crate::lsq::{BoxLsq, ProfileQr, SolveStatus};
+use crate::path::PathSample;
+
+/// Inputs (drive torques) per step.
+pub const NU: usize = 4;
+/// Outputs (pose x, y, φ) per step.
+pub const NY: usize = 3;
+
+/// The ZOH discretisation of ẋ = F x + G u + d (paper eq. 5 → eq. 6) over Ts,
+/// exploiting the structure F = [[0, I], [0, F_vv]], G = [[0], [G_v]]:
+/// with E = exp(F_vv Ts), Γ₁ = ∫₀^Ts exp(F_vv s) ds and Γ₂ = ∫₀^Ts Γ₁(s) ds,
+///
+/// A = [[I, Γ₁], [0, E]], B = [[Γ₂ G_v], [Γ₁ G_v]], e = [[Γ₂ d_v], [Γ₁ d_v]],
+///
+/// which is exactly the matrix exponential of the augmented matrix
+/// [[F, G, d], [0, 0, 0]]·Ts (tested against it).
+#[allow(non_snake_case)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Discrete {
+    /// State transition A (6×6) of eq. (6).
+    pub A: Matrix6<f64>,
+    /// Input matrix B (6×4) of eq. (6).
+    pub B: Matrix6x4<f64>,
+    /// Affine term e (6) from d held over the period.
+    pub e: Vector6<f64>,
+    /// exp(F_vv Ts).
+    pub E: Matrix3<f64>,
+    /// Γ₁ = ∫₀^Ts exp(F_vv s) ds.
+    pub Gamma1: Matrix3<f64>,
+    /// Γ₂ = ∫₀^Ts Γ₁(s) ds.
+    pub Gamma2: Matrix3<f64>,
+}
+
+/// Discretises the state-space form over `ts_s` seconds with a zero-order
+/// hold, exactly (paper eq. 6): Taylor series of the velocity block after
+/// scaling ‖F_vv Ts‖ below ½, then squaring of the triple (E, Γ₁, Γ₂).
+/// With the default robot and [`CoulombForm::Affine`] ‖F_vv Ts‖ ≈ 0.05 at
+/// Ts = 20 ms, so no squaring and about 8 terms. `None` for a non-finite model
+/// or a non-positive period.
+#[allow(non_snake_case)]
+pub fn discretise(ss: &StateSpace, ts_s: f64) -> Option<Discrete> {
+    if !(ts_s > 0.0 && ts_s.is_finite()) {
+        return None;
+    }
+    let Fvv: Matrix3<f64> = ss.F.fixed_view::<3, 3>(3, 3).into_owned();
+    let Gv: Matrix3x4<f64> = ss.G.fixed_view::<3, 4>(3, 0).into_owned();
+    let dv: Vector3<f64> = ss.d.fixed_rows::<3>(3).into_owned();
+    if !Fvv.iter().chain(Gv.iter()).chain(dv.iter()).all(|v| v.is_finite()) {
+        return None;
+    }
+    let norm = Fvv.abs().row_sum().max() * ts_s;
+    let mut squarings = 0u32;
+    let mut h = ts_s;
+    while norm * h / ts_s > 0.5 && squarings < 60 {
+        h *= 0.5;
+        squarings += 1;
+    }
+    let X = Fvv * h;
+    let mut term = Matrix3::identity();
+    let mut E = Matrix3::identity();
+    let mut S1 = Matrix3::identity();
+    let mut S2 = Matrix3::identity() * 0.5;
+    for n in 1..30u32 {
+        term = term * X / f64::from(n);
+        let nf = f64::from(n);
+        E += term;
+        S1 += term / (nf + 1.0);
+        S2 += term / ((nf + 1.0) * (nf + 2.0));
+        if term.abs().max() < 1e-18 {
+            break;
+        }
+    }
+    let mut G1 = S1 * h;
+    let mut G2 = S2 * (h * h);
+    for _ in 0..squarings {
+        // Doubling: E(2h) = E², Γ₁(2h) = Γ₁ + E Γ₁, Γ₂(2h) = 2Γ₂... exactly
+        // Γ₂ + h Γ₁ + E Γ₂.
+        let G2n = G2 + G1 * h + E * G2;
+        let G1n = G1 + E * G1;
+        E = E * E;
+        G1 = G1n;
+        G2 = G2n;
+        h *= 2.0;
+    }
+    let mut A = Matrix6::identity();
+    A.fixed_view_mut::<3, 3>(0, 3).copy_from(&G1);
+    A.fixed_view_mut::<3, 3>(3, 3).copy_from(&E);
+    let mut B = Matrix6x4::zeros();
+    B.fixed_view_mut::<3, 4>(0, 0).copy_from(&(G2 * Gv));
+    B.fixed_view_mut::<3, 4>(3, 0).copy_from(&(G1 * Gv));
+    let mut e = Vector6::zeros();
+    e.fixed_rows_mut::<3>(0).copy_from(&(G2 * dv));
+    e.fixed_rows_mut::<3>(3).copy_from(&(G1 * dv));
+    let out = Discrete {
+        A,
+        B,
+        e,
+        E,
+        Gamma1: G1,
+        Gamma2: G2,
+    };
+    out.A.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// Configuration of the MPC. Weights are diagonal and equal over the horizon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MpcConfig {
+    /// Prediction (and control) horizon N, steps. Default 10 (paper §5.3).
+    pub horizon: usize,
+    /// Sample period Ts. Default 20 ms (paper §5.3).
+    pub ts: Duration,
+    /// Qy of eq. (11): weights of the pose error (x, y in 1/m², φ in 1/rad²).
+    /// Default (1e8, 1e8, 1e8·0.141²): 1 N·m of torque costs as much as 0.1 mm
+    /// of position error, φ weighted by the platform's circumradius.
+    pub qy: [f64; 3],
+    /// Qu of eq. (11): weights of the torques, 1/(N·m)². Default 1 each. Equal
+    /// weights make the optimum free of antagonism: the null space of the
+    /// redistribution matrix moves nothing and only costs.
+    pub qu: [f64; 4],
+    /// Weights of the torque increments Δu (u_k − u_{k−1}; u_{−1} the torque
+    /// already sent), 1/(N·m)². Default 1 each; all zero drops those rows.
+    pub qdu: [f64; 4],
+    /// Symmetric torque limits |u_i| ≤ limit, N·m, on every move of the
+    /// horizon. Default 3 N·m (the drives' peak torque).
+    pub torque_limit_nm: [f64; 4],
+    /// Iteration limit of the active-set solver. Default 50.
+    pub max_iterations: u32,
+    /// Gain of the disturbance estimate per period (0 disables it, 1 takes the
+    /// whole one-step velocity residual at once). Default 0.3.
+    pub disturbance_gain: f64,
+    /// Bound on each component of the disturbance estimate, m/s² and rad/s².
+    /// Default 5.
+    pub disturbance_limit: f64,
+    /// Coulomb friction along the horizon from the reference velocities (true)
+    /// or held at the current velocity (false). Default true.
+    pub friction_preview: bool,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        let char_len = 0.1_f64.hypot(0.1);
+        Self {
+            horizon: 10,
+            ts: Duration::from_millis(20),
+            qy: [1e8, 1e8, 1e8 * char_len * char_len],
+            qu: [1.0; 4],
+            qdu: [1.0; 4],
+            torque_limit_nm: [3.0; 4],
+            max_iterations: 50,
+            disturbance_gain: 0.3,
+            disturbance_limit: 5.0,
+            friction_preview: true,
+        }
+    }
+}
+
+/// A configuration the MPC cannot be built from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MpcConfigError {
+    /// Horizon zero or above 1000 steps.
+    #[error("horizon {0} out of range 1..=1000")]
+    Horizon(usize),
+    /// Sample period zero.
+    #[error("sample period must be positive")]
+    Period,
+    /// A weight is negative, non-finite, or a Qu weight is zero.
+    #[error("{0}: weights must be finite, non-negative, and Qu positive")]
+    Weight(&'static str),
+    /// A torque limit is not positive and finite.
+    #[error("torque limit {0} N·m must be positive and finite")]
+    TorqueLimit(f64),
+    /// Disturbance gain outside [0, 1] or its limit negative.
+    #[error("disturbance gain must lie in [0, 1] and its limit be non-negative")]
+    Disturbance,
+}
+
+/// The result of one MPC step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcOutput {
+    /// The first move u_k (receding horizon), N·m: to be sent now, acting from
+    /// the next SYNC. Inside the torque limits whenever `status.is_usable()`;
+    /// the previous move (held) when the status is `Failed`.
+    pub torque_nm: Vector4<f64>,
+    /// Solve status.
+    pub status: SolveStatus,
+    /// Active-set iterations (0 when the unconstrained solution was feasible).
+    pub iterations: u32,
+    /// Bounds active over the whole horizon at the solution.
+    pub active_bounds: usize,
+    /// The state predicted for the next SYNC (from the measured state and the
+    /// torque already sent): x̂(k+1).
+    pub predicted_next: Vector6<f64>,
+    /// The input-disturbance estimate used, in generalised accelerations
+    /// (m/s², m/s², rad/s²).
+    pub disturbance: Vector3<f64>,
+}
+
+/// The square-root MPC: built once for a model and a configuration, then
+/// stepped every period without heap allocation.
+#[derive(Debug, Clone)]
+pub struct Mpc {
+    model: Mechanism,
+    cfg: MpcConfig,
+    ts_s: f64,
+    n: usize,
+    group_rows: usize,
+    sqrt_qy: [f64; 3],
+    sqrt_qu: [f64; 4],
+    sqrt_qdu: [f64; 4],
+    /// Leg force per motor torque, 2πη/h.
+    force_per_torque: f64,
+    qr: ProfileQr,
+    boxlsq: BoxLsq,
+    u: Vec<f64>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    markov: Vec<Matrix3x4<f64>>,
+    free: Vec<Vector3<f64>>,
+    u_prev: Vector4<f64>,
+    disturbance: Vector3<f64>,
+    x_pred: Option<Vector6<f64>>,
+}
+
+impl Mpc {
+    /// Builds the controller for the model (nominal or calibrated parameters)
+    /// and allocates all storage: a stacked system of (3 + 4 + 4)·N rows (or
+    /// (3 + 4)·N without Δu weights) and 4N columns.
+    pub fn new(model: Mechanism, cfg: MpcConfig) -> Result<Self, MpcConfigError> {
+        let n = cfg.horizon;
+        if n == 0 || n > 1000 {
+            return Err(MpcConfigError::Horizon(n));
+        }
+        if cfg.ts.is_zero() {
+            return Err(MpcConfigError::Period);
+        }
+        let ok = |v: &f64| v.is_finite() && *v >= 0.0;
+        if !cfg.qy.iter().all(ok) {
+            return Err(MpcConfigError::Weight("qy"));
+        }
+        if !cfg.qu.iter().all(|v| ok(v) && *v > 0.0) {
+            return Err(MpcConfigError::Weight("qu"));
+        }
+        if !cfg.qdu.iter().all(ok) {
+            return Err(MpcConfigError::Weight("qdu"));
+        }
+        for &l in &cfg.torque_limit_nm {
+            if !(l > 0.0 && l.is_finite()) {
+                return Err(MpcConfigError::TorqueLimit(l));
+            }
+        }
+        if !(0.0..=1.0).contains(&cfg.disturbance_gain)
+            || !(cfg.disturbance_limit >= 0.0)
+        {
+            return Err(MpcConfigError::Disturbance);
+        }
+        let with_du = cfg.qdu.iter().any(|v| *v > 0.0);
+        let group_rows = NY + NU + if with_du { NU } else { 0 };
+        let rows = group_rows * n;
+        let cols = NU * n;
+        let mut qr = ProfileQr::new(rows, cols);
+        // Column block r (input u_{N−1−r}) is nonzero only in row groups 0..=r.
+        let profile: Vec<usize> = (0..cols)
+            .map(|j| group_rows * (j / NU + 1) - 1)
+            .collect();
+        qr.set_profile(&profile);
+        let mut lo = vec![0.0; cols];
+        let mut hi = vec![0.0; cols];
+        for j in 0..cols {
+            hi[j] = cfg.torque_limit_nm[j % NU];
+            lo[j] = -hi[j];
+        }
+        let d = &model.params().dynamics;
+        let force_per_torque =
+            std::f64::consts::TAU / model.params().geometry.screw_lead_m * d.screw_efficiency;
+        Ok(Self {
+            ts_s: cfg.ts.as_secs_f64(),
+            n,
+            group_rows,
+            sqrt_qy: cfg.qy.map(f64::sqrt),
+            sqrt_qu: cfg.qu.map(f64::sqrt),
+            sqrt_qdu: cfg.qdu.map(f64::sqrt),
+            force_per_torque,
+            qr,
+            boxlsq: BoxLsq::new(cols),
+            u: vec![0.0; cols],
+            lo,
+            hi,
+            markov: vec![Matrix3x4::zeros(); n],
+            free: vec![Vector3::zeros(); n],
+            u_prev: Vector4::zeros(),
+            disturbance: Vector3::zeros(),
+            x_pred: None,
+            model,
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MpcConfig {
+        &self.cfg
+    }
+
+    /// The controller's model.
+    pub fn model(&self) -> &Mechanism {
+        &self.model
+    }
+
+    /// The torque the MPC assumes was sent last (acting from now to the next
+    /// SYNC): its own last move, unless set otherwise.
+    pub fn previous_input(&self) -> Vector4<f64> {
+        self.u_prev
+    }
+
+    /// Tells the MPC which torque was actually sent last (e.g. by the PI
+    /// fallback), so that its delay prediction and Δu penalty start from it:
+    /// the bumpless hand-over PI → MPC.
+    pub fn set_previous_input(&mut self, u: Vector4<f64>) {
+        if u.iter().all(|v| v.is_finite()) {
+            self.u_prev = u;
+        }
+    }
+
+    /// The input-disturbance estimate (m/s², m/s², rad/s²).
+    pub fn disturbance(&self) -> Vector3<f64> {
+        self.disturbance
+    }
+
+    /// Sets the disturbance estimate (e.g. carried over a re-initialisation).
+    pub fn set_disturbance(&mut self, d: Vector3<f64>) {
+        if d.iter().all(|v| v.is_finite()) {
+            self.disturbance = d;
+        }
+    }
+
+    /// Forgets the previous input, the disturbance estimate and the last
+    /// prediction.
+    pub fn reset(&mut self) {
+        self.u_prev = Vector4::zeros();
+        self.disturbance = Vector3::zeros();
+        self.x_pred = None;
+    }
+
+    /// One control step at SYNC k (paper §4.3): `x` is the state estimate
+    /// [q; q̇] from the drives' values of SYNC k; `reference[i]` is the path
+    /// sample for time k + i (so `reference[0]` is now; the criterion uses
+    /// k+2 … k+N+1, the outputs the move can still influence; a short slice is
+    /// padded with its last sample).
+    ///
+    /// Rebuilds ẋ = F(x)x + G(x)u + d (eq. 5) at `x`, discretises it (eq. 6),
+    /// predicts x(k+1) with the torque already sent (the bus's one-period
+    /// delay), forms the predictions over N (eq. 10) with the free response
+    /// including friction and the disturbance estimate, and minimises eq. (11)
+    /// in the square-root form of eq. (12) by Householder QR of the stacked
+    /// [Qy^½G; Qu^½; Qdu^½D] system; if the unconstrained optimum violates a
+    /// torque limit, a bounded-variable least-squares active set on the
+    /// triangular factor finds the constrained optimum. No heap allocation.
+    #[allow(non_snake_case)]
+    pub fn step(&mut self, x: &Vector6<f64>, reference: &[PathSample]) -> MpcOutput {
+        let failed = MpcOutput {
+            torque_nm: self.u_prev,
+            status: SolveStatus::Failed,
+            iterations: 0,
+            active_bounds: 0,
+            predicted_next: *x,
+            disturbance: self.disturbance,
+        };
+        if !x.iter().all(|v| v.is_finite()) || reference.is_empty() {
+            return failed;
+        }
+        // Disturbance estimate from the one-step velocity residual.
+        if let Some(pred) = self.x_pred {
+            if self.cfg.disturbance_gain > 0.0 {
+                let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
+                let lim = self.cfg.disturbance_limit;
+                self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
+                self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
+            }
+        }
+        let Some(x1) = self.assemble(x, reference) else {
+            return failed;
+        };
+        if !self.qr.factor() || !self.qr.solve(&mut self.u) {
+            return failed;
+        }
+        let feasible = self
+            .u
+            .iter()
+            .zip(self.lo.iter().zip(&self.hi))
+            .all(|(u, (lo, hi))| *u >= *lo && *u <= *hi);
+        let (status, iterations, active_bounds) = if feasible {
+            (SolveStatus::Solved, 0, 0)
+        } else {
+            self.qr.triangle(&mut self.boxlsq.r, &mut self.boxlsq.c);
+            let rep = self
+                .boxlsq
+                .solve(&self.lo, &self.hi, &mut self.u, self.cfg.max_iterations);
+            (rep.status, rep.iterations, rep.active)
+        };
+        if !status.is_usable() {
+            return failed;
+        }
+        let first = NU * (self.n - 1);
+        let u0 = Vector4::from_fn(|i, _| self.u[first + i]);
+        self.u_prev = u0;
+        self.x_pred = Some(x1);
+        MpcOutput {
+            torque_nm: u0,
+            status,
+            iterations,
+            active_bounds,
+            predicted_next: x1,
+            disturbance: self.disturbance,
+        }
+    }
+
+    /// The whole optimal input sequence of the last step, u_k … u_{k+N−1}
+    /// (4 values per step, in time order), N·m, into `out` (length ≥ 4N).
+    pub fn input_sequence(&self, out: &mut [f64]) {
+        let n = self.n;
+        for t in 0..n.min(out.len() / NU) {
+            let src = NU * (n - 1 - t);
+            out[NU * t..NU * t + NU].copy_from_slice(&self.u[src..src + NU]);
+        }
+    }
+
+    /// The QP that [`Self::step`] would solve now for `x` and `reference`, as a
+    /// dense least-squares problem |M u − b|² with its bounds, u in time order
+    /// (columns 4t..4t+3 for u_{k+t}); for a reference solver in tests and
+    /// benchmarks. Uses the current disturbance estimate (without the update
+    /// `step` makes first). Allocates; leaves the controller unchanged.
+    pub fn dense_problem(&self, x: &Vector6<f64>, reference: &[PathSample]) -> Option<DenseProblem> {
+        let mut copy = self.clone();
+        copy.assemble(x, reference)?;
+        let (m, ncol, n) = (copy.qr.rows(), copy.qr.cols(), copy.n);
+        let mut mat = vec![0.0; m * ncol];
+        for t in 0..n {
+            for i in 0..NU {
+                let src = NU * (n - 1 - t) + i;
+                let dst = NU * t + i;
+                mat[dst * m..dst * m + m].copy_from_slice(&copy.qr.a[src * m..src * m + m]);
+            }
+        }
+        Some(DenseProblem {
+            rows: m,
+            cols: ncol,
+            m: mat,
+            b: copy.qr.b,
+            lo: copy.lo,
+            hi: copy.hi,
+        })
+    }
+
+    /// Builds the model at `x`, the delay prediction x̂(k+1) (returned), the
+    /// predictions (eq. 10) and the stacked square-root system (eq. 12) in
+    /// `self.qr`: columns in reversed time (block r is u_{k+N−1−r}), row group
+    /// r = [Qy^½(ŷ(k+1+N−r) rows); Qu^½ rows of that input; Qdu^½ rows of its
+    /// increment], so that the matrix has a staircase profile.
+    #[allow(non_snake_case)]
+    fn assemble(&mut self, x: &Vector6<f64>, reference: &[PathSample]) -> Option<Vector6<f64>> {
+        let ts = self.ts_s;
+        let ss = self.model.state_space(x, CoulombForm::Affine)?;
+        let disc = discretise(&ss, ts)?;
+        let (A, B) = (&disc.A, &disc.B);
+        let Gv: Matrix3x4<f64> = ss.G.fixed_view::<3, 4>(3, 0).into_owned();
+        let dv_now: Vector3<f64> = ss.d.fixed_rows::<3>(3).into_owned();
+        let affine = |w: &Vector3<f64>| -> Vector6<f64> {
+            let mut e = Vector6::zeros();
+            e.fixed_rows_mut::<3>(0).copy_from(&(disc.Gamma2 * w));
+            e.fixed_rows_mut::<3>(3).copy_from(&(disc.Gamma1 * w));
+            e
+        };
+        // Delay: x̂(k+1) from x(k) and the torque already on its way.
+        let x1 = A * x + B * self.u_prev + affine(&(dv_now + self.disturbance));
+        if !x1.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let n = self.n;
+        // Markov parameters C A^l B, l = 0..N−1.
+        let mut P = *B;
+        for l in 0..n {
+            self.markov[l] = P.fixed_view::<3, 4>(0, 0).into_owned();
+            P = A * P;
+        }
+        // Free response over the horizon; Coulomb friction at the reference
+        // velocities (J and M frozen at x, as the model is).
+        let q = x.fixed_rows::<3>(0).into_owned();
+        let J = self.model.jacobian(&q);
+        let dyn_p = &self.model.params().dynamics;
+        let vs = dyn_p.coulomb_smoothing_m_per_s;
+        let fc = Vector4::from(dyn_p.coulomb_friction_n);
+        let last = reference.len() - 1;
+        let sample = |i: usize| &reference[i.min(last)];
+        let mut s = x1;
+        for i in 0..n {
+            let dv = if self.cfg.friction_preview {
+                let v_mid = (sample(i + 1).qd + sample(i + 2).qd) * 0.5;
+                let ld = J * v_mid;
+                let f = Vector4::from_fn(|l, _| fc[l] * (ld[l] / vs).tanh());
+                -(Gv * f) / self.force_per_torque
+            } else {
+                dv_now
+            };
+            s = A * s + affine(&(dv + self.disturbance));
+            self.free[i] = s.fixed_rows::<3>(0).into_owned();
+        }
+        let g = self.group_rows;
+        let with_du = g > NY + NU;
+        self.qr.clear();
+        for r in 0..n {
+            let t = n - 1 - r;
+            let j = n - r; // output ŷ(k+1+j)
+            let row0 = g * r;
+            let w = &sample(1 + j).q;
+            let f = &self.free[j - 1];
+            for a in 0..NY {
+                let sq = self.sqrt_qy[a];
+                let row = row0 + a;
+                for tp in 0..j {
+                    let H = &self.markov[j - 1 - tp];
+                    let cb = NU * (n - 1 - tp);
+                    for i in 0..NU {
+                        self.qr.set(row, cb + i, sq * H[(a, i)]);
+                    }
+                }
+                self.qr.b[row] = sq * (w[a] - f[a]);
+            }
+            for i in 0..NU {
+                self.qr.set(row0 + NY + i, NU * r + i, self.sqrt_qu[i]);
+            }
+            if with_du {
+                for i in 0..NU {
+                    let row = row0 + NY + NU + i;
+                    let sq = self.sqrt_qdu[i];
+                    self.qr.set(row, NU * r + i, sq);
+                    if t >= 1 {
+                        self.qr.set(row, NU * (r + 1) + i, -sq);
+                    } else {
+                        self.qr.b[row] = sq * self.u_prev[i];
+                    }
+                }
+            }
+        }
+        Some(x1)
+    }
+}
+
+/// A dense least-squares problem |M u − b|² with box bounds, column-major M.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseProblem {
+    /// Rows of M.
+    pub rows: usize,
+    /// Columns of M (variables).
+    pub cols: usize,
+    /// M, column-major.
+    pub m: Vec<f64>,
+    /// b.
+    pub b: Vec<f64>,
+    /// Lower bounds.
+    pub lo: Vec<f64>,
+    /// Upper bounds.
+    pub hi: Vec<f64>,
+}
