@@ -15,12 +15,18 @@ use std::time::{Duration, Instant};
 
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> anyhow::Result<()> {
-    let cycles: u64 = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(5000);
+    let cycles: u64 = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(5000);
     let exe = match std::env::var_os("DRIVE_SIM_BIN") {
         Some(p) => std::path::PathBuf::from(p),
         None => {
             let me = std::env::current_exe()?;
-            let dir = me.parent().and_then(|p| p.parent()).ok_or_else(|| anyhow::anyhow!("no target dir"))?;
+            let dir = me
+                .parent()
+                .and_then(|p| p.parent())
+                .ok_or_else(|| anyhow::anyhow!("no target dir"))?;
             dir.join("drive-sim")
         }
     };
@@ -32,7 +38,15 @@ async fn main() -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("bench-world-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut up = tokio::process::Command::new(&exe)
-        .args(["up", "--bus", &bus_spec, "--seed", "1", "--initial-pose", "0,0,0"])
+        .args([
+            "up",
+            "--bus",
+            &bus_spec,
+            "--seed",
+            "1",
+            "--initial-pose",
+            "0,0,0",
+        ])
         .arg("--link")
         .arg(dir.join("plant.sock"))
         .arg("--truth")
@@ -49,7 +63,9 @@ async fn main() -> anyhow::Result<()> {
         }
         tokio::time::sleep(Duration::from_millis(25)).await;
     }
-    let (tx, mut rx) = bus.ok_or_else(|| anyhow::anyhow!("hub did not come up"))?.split();
+    let (tx, mut rx) = bus
+        .ok_or_else(|| anyhow::anyhow!("hub did not come up"))?
+        .split();
     tokio::time::sleep(Duration::from_millis(300)).await;
     // the drives may have booted before we joined: reset them and wait for four boot-ups
     let f = |id: u16, d: &[u8]| Frame::new(CanId::Standard(id), d);
@@ -57,7 +73,11 @@ async fn main() -> anyhow::Result<()> {
     let mut booted = 0;
     while booted < 4 {
         let r = tokio::time::timeout(Duration::from_secs(20), rx.recv()).await??;
-        if r.frame.standard_id().is_some_and(|id| (0x701..=0x704).contains(&id)) && r.frame.data() == [0] {
+        if r.frame
+            .standard_id()
+            .is_some_and(|id| (0x701..=0x704).contains(&id))
+            && r.frame.data() == [0]
+        {
             booted += 1;
         }
     }
@@ -68,7 +88,13 @@ async fn main() -> anyhow::Result<()> {
         if c == warmup {
             t0 = Instant::now();
         }
-        let cw: u16 = if c < 2 { 0x06 } else if c < 4 { 0x07 } else { 0x0F };
+        let cw: u16 = if c < 2 {
+            0x06
+        } else if c < 4 {
+            0x07
+        } else {
+            0x0F
+        };
         for n in 1..=4u16 {
             let mut d = [0u8; 4];
             d[..2].copy_from_slice(&cw.to_le_bytes());
@@ -79,7 +105,11 @@ async fn main() -> anyhow::Result<()> {
         let mut seen = 0u8;
         while seen != 0b1111 {
             let r = tokio::time::timeout(Duration::from_secs(10), rx.recv()).await??;
-            if let Some(id) = r.frame.standard_id().filter(|id| (0x181..=0x184).contains(id)) {
+            if let Some(id) = r
+                .frame
+                .standard_id()
+                .filter(|id| (0x181..=0x184).contains(id))
+            {
                 seen |= 1 << (id - 0x181);
             }
         }
@@ -93,7 +123,10 @@ async fn main() -> anyhow::Result<()> {
         wall / cycles as f64 * 1e6
     );
     if let Some(pid) = up.id() {
-        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGTERM);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
     }
     let _ = tokio::time::timeout(Duration::from_secs(5), up.wait()).await;
     let _ = std::fs::remove_dir_all(&dir);

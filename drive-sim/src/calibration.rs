@@ -63,7 +63,10 @@ impl CalibrationData {
              # (length * counts_per_rev / screw_lead_m).\n",
         );
         for d in &self.drives {
-            s.push_str(&format!("\n[[drives]]\nnode = {}\nreference_index_length_m = {:?}\n", d.node, d.reference_index_length_m));
+            s.push_str(&format!(
+                "\n[[drives]]\nnode = {}\nreference_index_length_m = {:?}\n",
+                d.node, d.reference_index_length_m
+            ));
         }
         s
     }
@@ -81,7 +84,7 @@ pub fn truth_meta_toml(world: &World, seed: u64, power_on_angles_rad: [f64; 4]) 
          seed = {seed}\n\n[initial_pose]\nx_m = {:?}\ny_m = {:?}\nphi_rad = {:?}\n",
         p.x_m, p.y_m, p.phi_rad
     );
-    for i in 0..4 {
+    for (i, angle) in power_on_angles_rad.iter().enumerate() {
         let l = world.leg(i);
         let err = l.reference_index_measured_m - l.reference_index_length_m;
         s.push_str(&format!(
@@ -96,11 +99,13 @@ pub fn truth_meta_toml(world: &World, seed: u64, power_on_angles_rad: [f64; 4]) 
             l.reference_index_measured_m,
             err,
             err * cpr / l.screw.lead_m,
-            power_on_angles_rad[i],
+            angle,
         ));
     }
     s.push_str("\n# True robot parameters (the nominal ones perturbed by the seed).\n");
-    match toml::to_string(&TrueParams { robot: params.clone() }) {
+    match toml::to_string(&TrueParams {
+        robot: params.clone(),
+    }) {
         Ok(t) => s.push_str(&t),
         Err(e) => s.push_str(&format!("# (could not serialise: {e})\n")),
     }

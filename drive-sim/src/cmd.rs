@@ -104,8 +104,14 @@ pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
     crate::up::die_with_parent();
     let config = Config::load(args.config.as_deref())?;
     let node = NodeId::new(args.node).map_err(|e| anyhow::anyhow!("--node: {e}"))?;
-    drive_run::run(DriveOptions { node, bus: args.bus, link: args.link, config, connect_timeout: Duration::from_secs(10) })
-        .await
+    drive_run::run(DriveOptions {
+        node,
+        bus: args.bus,
+        link: args.link,
+        config,
+        connect_timeout: Duration::from_secs(10),
+    })
+    .await
 }
 
 /// Run `drive-sim calibration-data`.

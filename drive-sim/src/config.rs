@@ -154,7 +154,8 @@ impl Config {
     pub fn default_config() -> Config {
         // The built-in file is checked by a unit test; falling back to the
         // robot crate's defaults keeps this infallible.
-        Config::parse(DEFAULT_TOML, Path::new("<built-in default.toml>")).unwrap_or_else(|_| Config::fallback())
+        Config::parse(DEFAULT_TOML, Path::new("<built-in default.toml>"))
+            .unwrap_or_else(|_| Config::fallback())
     }
 
     /// Load `path`, or the built-in default when `None`.
@@ -162,8 +163,10 @@ impl Config {
         match path {
             None => Ok(Config::default_config()),
             Some(p) => {
-                let text =
-                    std::fs::read_to_string(p).map_err(|source| ConfigError::Read { file: p.to_owned(), source })?;
+                let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                    file: p.to_owned(),
+                    source,
+                })?;
                 Config::parse(&text, p)
             }
         }
@@ -171,19 +174,31 @@ impl Config {
 
     /// Parse and validate TOML text; `file` is used in error messages.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let de = toml::Deserializer::parse(text)
-            .map_err(|e| ConfigError::Syntax { file: file.to_owned(), message: one_line(&e.to_string()) })?;
+        let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Syntax {
+            file: file.to_owned(),
+            message: one_line(&e.to_string()),
+        })?;
         let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
             let mut field = e.path().to_string();
             let message = one_line(&e.inner().to_string());
             // serde names an unknown field in the message, at its parent's path
-            let named = ["unknown field", "missing field"].iter().find_map(|k| message.find(k).map(|at| &message[at..]));
-            if let Some(name) = named.and_then(backticked) {
-                if !(field == name || field.ends_with(&format!(".{name}"))) {
-                    field = if field == "." || field.is_empty() { name.to_owned() } else { format!("{field}.{name}") };
-                }
+            let named = ["unknown field", "missing field"]
+                .iter()
+                .find_map(|k| message.find(k).map(|at| &message[at..]));
+            if let Some(name) = named.and_then(backticked)
+                && !(field == name || field.ends_with(&format!(".{name}")))
+            {
+                field = if field == "." || field.is_empty() {
+                    name.to_owned()
+                } else {
+                    format!("{field}.{name}")
+                };
             }
-            ConfigError::Field { file: file.to_owned(), field, message }
+            ConfigError::Field {
+                file: file.to_owned(),
+                field,
+                message,
+            }
         })?;
         cfg.validate(file)?;
         Ok(cfg)
@@ -201,13 +216,32 @@ impl Config {
             bad(&format!("robot.{field}"), msg)
         })?;
         let non_neg = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(bad(field, "expected a finite number ≥ 0")) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, "expected a finite number ≥ 0"))
+            }
         };
-        non_neg("perturbation.anchor_sigma_m", self.perturbation.anchor_sigma_m)?;
-        non_neg("perturbation.friction_rel_sigma", self.perturbation.friction_rel_sigma)?;
-        non_neg("perturbation.inertia_rel_sigma", self.perturbation.inertia_rel_sigma)?;
-        non_neg("sensors.mark_mounting_sigma_m", self.sensors.mark_mounting_sigma_m)?;
-        non_neg("sensors.calibration_sigma_m", self.sensors.calibration_sigma_m)?;
+        non_neg(
+            "perturbation.anchor_sigma_m",
+            self.perturbation.anchor_sigma_m,
+        )?;
+        non_neg(
+            "perturbation.friction_rel_sigma",
+            self.perturbation.friction_rel_sigma,
+        )?;
+        non_neg(
+            "perturbation.inertia_rel_sigma",
+            self.perturbation.inertia_rel_sigma,
+        )?;
+        non_neg(
+            "sensors.mark_mounting_sigma_m",
+            self.sensors.mark_mounting_sigma_m,
+        )?;
+        non_neg(
+            "sensors.calibration_sigma_m",
+            self.sensors.calibration_sigma_m,
+        )?;
         if self.plant.substep_us == 0 {
             return Err(bad("plant.substep_us", "expected at least 1 µs"));
         }
@@ -219,14 +253,23 @@ impl Config {
             return Err(bad("drive.cycle_period_us", "expected at least 1 µs"));
         }
         for (field, v) in [
-            ("drive.velocity_kp_nm_s_per_rad", self.drive.velocity_kp_nm_s_per_rad),
-            ("drive.velocity_ki_nm_per_rad", self.drive.velocity_ki_nm_per_rad),
+            (
+                "drive.velocity_kp_nm_s_per_rad",
+                self.drive.velocity_kp_nm_s_per_rad,
+            ),
+            (
+                "drive.velocity_ki_nm_per_rad",
+                self.drive.velocity_ki_nm_per_rad,
+            ),
             ("drive.position_kp_per_s", self.drive.position_kp_per_s),
         ] {
             non_neg(field, f64::from(v))?;
         }
         if self.drive.device_name.len() <= 4 {
-            return Err(bad("drive.device_name", "expected more than 4 bytes (read by segmented SDO)"));
+            return Err(bad(
+                "drive.device_name",
+                "expected more than 4 bytes (read by segmented SDO)",
+            ));
         }
         Ok(())
     }
@@ -237,7 +280,10 @@ impl Config {
         Config {
             robot: robot::RobotParams::default(),
             perturbation: robot::Perturbation::default(),
-            sensors: SensorConfig { mark_mounting_sigma_m: 0.0005, calibration_sigma_m: 2e-6 },
+            sensors: SensorConfig {
+                mark_mounting_sigma_m: 0.0005,
+                calibration_sigma_m: 2e-6,
+            },
             plant: PlantConfig {
                 substep_us: 250,
                 stall_timeout_ms: 2000,
@@ -268,7 +314,11 @@ impl Config {
 }
 
 fn one_line(s: &str) -> String {
-    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn backticked(s: &str) -> Option<&str> {
@@ -310,8 +360,11 @@ mod tests {
 
     #[test]
     fn missing_field_is_named() {
-        let text: String =
-            DEFAULT_TOML.lines().filter(|l| !l.starts_with("substep_us")).collect::<Vec<_>>().join("\n");
+        let text: String = DEFAULT_TOML
+            .lines()
+            .filter(|l| !l.starts_with("substep_us"))
+            .collect::<Vec<_>>()
+            .join("\n");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.field(), Some("plant.substep_us"), "{e}");
         assert!(e.to_string().contains("missing field"), "{e}");
@@ -327,7 +380,8 @@ mod tests {
 
     #[test]
     fn out_of_range_value_is_named() {
-        let text = DEFAULT_TOML.replace("initial_pose_fraction = 0.9", "initial_pose_fraction = 1.5");
+        let text =
+            DEFAULT_TOML.replace("initial_pose_fraction = 0.9", "initial_pose_fraction = 1.5");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.field(), Some("plant.initial_pose_fraction"), "{e}");
         let text = DEFAULT_TOML.replace("screw_lead_m = 0.01", "screw_lead_m = -0.01");
@@ -338,6 +392,10 @@ mod tests {
     #[test]
     fn unreadable_file_is_named() {
         let e = Config::load(Some(Path::new("/nonexistent/drive-sim.toml"))).unwrap_err();
-        assert!(e.to_string().starts_with("/nonexistent/drive-sim.toml: cannot read"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("/nonexistent/drive-sim.toml: cannot read"),
+            "{e}"
+        );
     }
 }

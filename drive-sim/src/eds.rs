@@ -41,12 +41,26 @@ pub fn generate(cfg: &Config) -> String {
         d.vendor_id, d.device_name, d.product_code, d.revision
     );
     let all: Vec<u16> = od1.objects().map(|o| o.index().0).collect();
-    let mandatory: Vec<u16> = all.iter().copied().filter(|i| [0x1000, 0x1001, 0x1018].contains(i)).collect();
-    let optional: Vec<u16> =
-        all.iter().copied().filter(|i| !mandatory.contains(i) && !(0x2000..0x6000).contains(i)).collect();
-    let manufacturer: Vec<u16> = all.iter().copied().filter(|i| (0x2000..0x6000).contains(i)).collect();
-    for (section, list) in [("MandatoryObjects", &mandatory), ("OptionalObjects", &optional), ("ManufacturerObjects", &manufacturer)]
-    {
+    let mandatory: Vec<u16> = all
+        .iter()
+        .copied()
+        .filter(|i| [0x1000, 0x1001, 0x1018].contains(i))
+        .collect();
+    let optional: Vec<u16> = all
+        .iter()
+        .copied()
+        .filter(|i| !mandatory.contains(i) && !(0x2000..0x6000).contains(i))
+        .collect();
+    let manufacturer: Vec<u16> = all
+        .iter()
+        .copied()
+        .filter(|i| (0x2000..0x6000).contains(i))
+        .collect();
+    for (section, list) in [
+        ("MandatoryObjects", &mandatory),
+        ("OptionalObjects", &optional),
+        ("ManufacturerObjects", &manufacturer),
+    ] {
         let _ = writeln!(s, "[{section}]\nSupportedObjects={}", list.len());
         for (k, i) in list.iter().enumerate() {
             let _ = writeln!(s, "{}=0x{i:04X}", k + 1);
@@ -61,7 +75,10 @@ pub fn generate(cfg: &Config) -> String {
                 entry(&mut s, &od1, &od2, i, 0, o.name(), ObjectKind::Var);
             }
             kind => {
-                let subs: Vec<(SubIndex, String)> = o.entries().map(|(sub, e)| (sub, e.name().to_owned())).collect();
+                let subs: Vec<(SubIndex, String)> = o
+                    .entries()
+                    .map(|(sub, e)| (sub, e.name().to_owned()))
+                    .collect();
                 let _ = writeln!(
                     s,
                     "[{i:04X}]\nParameterName={}\nObjectType=0x{:X}\nSubNumber={}\n",
@@ -79,10 +96,26 @@ pub fn generate(cfg: &Config) -> String {
     s
 }
 
-fn entry(s: &mut String, od1: &ObjectDictionary, od2: &ObjectDictionary, i: u16, sub: u8, name: &str, kind: ObjectKind) {
-    let Ok(e) = od1.entry(Index(i), SubIndex(sub)) else { return };
-    let default = match (e.default_value(), od2.entry(Index(i), SubIndex(sub)).map(|e| e.default_value())) {
-        (Value::U32(a), Ok(Value::U32(b))) if a != b => format!("$NODEID+0x{:X}", a.wrapping_sub(1)),
+fn entry(
+    s: &mut String,
+    od1: &ObjectDictionary,
+    od2: &ObjectDictionary,
+    i: u16,
+    sub: u8,
+    name: &str,
+    kind: ObjectKind,
+) {
+    let Ok(e) = od1.entry(Index(i), SubIndex(sub)) else {
+        return;
+    };
+    let default = match (
+        e.default_value(),
+        od2.entry(Index(i), SubIndex(sub))
+            .map(|e| e.default_value()),
+    ) {
+        (Value::U32(a), Ok(Value::U32(b))) if a != b => {
+            format!("$NODEID+0x{:X}", a.wrapping_sub(1))
+        }
         (v, _) => format_value(v),
     };
     let _ = writeln!(
@@ -147,7 +180,9 @@ mod tests {
                 cur = sec.to_ascii_uppercase();
                 out.entry(cur.clone()).or_default();
             } else if let Some((k, v)) = line.split_once('=') {
-                out.entry(cur.clone()).or_default().insert(k.trim().to_owned(), v.trim().to_owned());
+                out.entry(cur.clone())
+                    .or_default()
+                    .insert(k.trim().to_owned(), v.trim().to_owned());
             }
         }
         out
@@ -168,14 +203,22 @@ mod tests {
 
     #[test]
     fn committed_eds_is_the_generated_one() {
-        let committed = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds")).unwrap();
-        assert_eq!(committed, generate(&Config::default_config()), "run `drive-sim eds --out drive-sim/eds/drive-sim.eds`");
+        let committed =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds"))
+                .unwrap();
+        assert_eq!(
+            committed,
+            generate(&Config::default_config()),
+            "run `drive-sim eds --out drive-sim/eds/drive-sim.eds`"
+        );
     }
 
     #[test]
     fn eds_and_object_dictionary_agree() {
         let cfg = Config::default_config();
-        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds")).unwrap();
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds"))
+                .unwrap();
         let ini = parse_ini(&text);
         for node in [1u8, 3, 4] {
             let od = od::build(NodeId::new(node).unwrap(), &cfg);
@@ -186,24 +229,40 @@ mod tests {
                 listed += n;
                 for k in 1..=n {
                     let idx = parse_num(&s[&k.to_string()], node) as u16;
-                    assert!(od.object(Index(idx)).is_some(), "EDS lists 0x{idx:04X}, the OD lacks it");
+                    assert!(
+                        od.object(Index(idx)).is_some(),
+                        "EDS lists 0x{idx:04X}, the OD lacks it"
+                    );
                 }
             }
             assert_eq!(listed, od.objects().count(), "every OD object is listed");
             for o in od.objects() {
                 let i = o.index().0;
-                let head = ini.get(&format!("{i:04X}")).unwrap_or_else(|| panic!("EDS lacks [{i:04X}]"));
+                let head = ini
+                    .get(&format!("{i:04X}"))
+                    .unwrap_or_else(|| panic!("EDS lacks [{i:04X}]"));
                 assert_eq!(head["ParameterName"], o.name());
-                assert_eq!(parse_num(&head["ObjectType"], node) as u8, o.kind().object_code(), "0x{i:04X}");
+                assert_eq!(
+                    parse_num(&head["ObjectType"], node) as u8,
+                    o.kind().object_code(),
+                    "0x{i:04X}"
+                );
                 for (sub, e) in o.entries() {
                     let sec = if o.kind() == ObjectKind::Var {
                         head.clone()
                     } else {
-                        assert_eq!(head["SubNumber"].parse::<usize>().unwrap(), o.entries().count());
+                        assert_eq!(
+                            head["SubNumber"].parse::<usize>().unwrap(),
+                            o.entries().count()
+                        );
                         ini[&format!("{i:04X}SUB{:X}", sub.0)].clone()
                     };
                     let what = format!("0x{i:04X}sub{}", sub.0);
-                    assert_eq!(parse_num(&sec["DataType"], node) as u16, data_type_index(e.data_type()), "{what}");
+                    assert_eq!(
+                        parse_num(&sec["DataType"], node) as u16,
+                        data_type_index(e.data_type()),
+                        "{what}"
+                    );
                     assert_eq!(sec["AccessType"], e.access_rights().eds_name(), "{what}");
                     assert_eq!(sec["PDOMapping"] == "1", e.pdo_mappable(), "{what}");
                     let dv = &sec["DefaultValue"];

@@ -10,14 +10,14 @@
 //! protocol itself (the `protocol` crate's state machines) or moving frames
 //! (the `bus` crate); the drivers here are thin loops around them.
 
+pub mod calibration;
+pub mod cmd;
 pub mod config;
+pub mod drive;
+pub mod eds;
 pub mod link;
 pub mod lockstep;
-pub mod sensor;
-pub mod world;
-pub mod calibration;
 pub mod plant;
-pub mod drive;
-pub mod cmd;
-pub mod eds;
+pub mod sensor;
 pub mod up;
+pub mod world;

@@ -115,7 +115,10 @@ pub fn decode<'a, T: Deserialize<'a>>(body: &'a [u8]) -> Result<T, LinkError> {
 }
 
 /// Write one message.
-pub async fn write_msg<W: AsyncWrite + Unpin, T: Serialize>(w: &mut W, msg: &T) -> Result<(), LinkError> {
+pub async fn write_msg<W: AsyncWrite + Unpin, T: Serialize>(
+    w: &mut W,
+    msg: &T,
+) -> Result<(), LinkError> {
     let bytes = encode(msg)?;
     w.write_all(&bytes).await?;
     w.flush().await?;
@@ -148,7 +151,11 @@ mod tests {
 
     #[test]
     fn hello_fixture() {
-        let bytes = encode(&ToPlant::Hello { node: 3, version: 1 }).unwrap();
+        let bytes = encode(&ToPlant::Hello {
+            node: 3,
+            version: 1,
+        })
+        .unwrap();
         assert_eq!(
             bytes,
             [
@@ -169,7 +176,11 @@ mod tests {
             mark: true,
             limit_negative: false,
             limit_positive: true,
-            edges: vec![Edge { kind: EdgeKind::IndexNegative, offset_ns: 1234, angle_rad: 120.0 }],
+            edges: vec![Edge {
+                kind: EdgeKind::IndexNegative,
+                offset_ns: 1234,
+                angle_rad: 120.0,
+            }],
         });
         let bytes = encode(&s).unwrap();
         let back: ToDrive = decode(&bytes[4..]).unwrap();
@@ -185,12 +196,31 @@ mod tests {
     #[tokio::test]
     async fn stream_framing() {
         let (mut a, mut b) = tokio::io::duplex(1024);
-        write_msg(&mut a, &ToPlant::Report { cycle: 7, torque_nm: 0.25, period_us: 2000 }).await.unwrap();
+        write_msg(
+            &mut a,
+            &ToPlant::Report {
+                cycle: 7,
+                torque_nm: 0.25,
+                period_us: 2000,
+            },
+        )
+        .await
+        .unwrap();
         let m: Option<ToPlant> = read_msg(&mut b).await.unwrap();
-        assert_eq!(m, Some(ToPlant::Report { cycle: 7, torque_nm: 0.25, period_us: 2000 }));
+        assert_eq!(
+            m,
+            Some(ToPlant::Report {
+                cycle: 7,
+                torque_nm: 0.25,
+                period_us: 2000
+            })
+        );
         // an oversize prefix is refused before any allocation of that size
         a.write_all(&u32::MAX.to_le_bytes()).await.unwrap();
-        assert!(matches!(read_msg::<_, ToPlant>(&mut b).await, Err(LinkError::TooLong(_))));
+        assert!(matches!(
+            read_msg::<_, ToPlant>(&mut b).await,
+            Err(LinkError::TooLong(_))
+        ));
         drop(a);
         let mut c = b;
         assert!(read_msg::<_, ToPlant>(&mut c).await.unwrap().is_none());

@@ -81,7 +81,11 @@ pub enum Violation {
 
 impl Lockstep {
     /// A lockstep for the `expected` nodes, starting at cycle 0.
-    pub fn new(expected: impl IntoIterator<Item = u8>, stall_timeout: Duration, startup_timeout: Duration) -> Self {
+    pub fn new(
+        expected: impl IntoIterator<Item = u8>,
+        stall_timeout: Duration,
+        startup_timeout: Duration,
+    ) -> Self {
         Lockstep {
             expected: expected.into_iter().collect(),
             slots: BTreeMap::new(),
@@ -122,11 +126,24 @@ impl Lockstep {
     }
 
     /// A drive reported SYNC `cycle`.
-    pub fn report(&mut self, now: Timestamp, node: u8, cycle: u64, report: Report) -> Result<(), Violation> {
+    pub fn report(
+        &mut self,
+        now: Timestamp,
+        node: u8,
+        cycle: u64,
+        report: Report,
+    ) -> Result<(), Violation> {
         let at = self.cycle;
-        let slot = self.slots.get_mut(&node).ok_or(Violation::NotConnected(node))?;
+        let slot = self
+            .slots
+            .get_mut(&node)
+            .ok_or(Violation::NotConnected(node))?;
         if cycle != at {
-            return Err(Violation::WrongCycle { node, got: cycle, at });
+            return Err(Violation::WrongCycle {
+                node,
+                got: cycle,
+                at,
+            });
         }
         if slot.is_some() {
             return Err(Violation::Twice(node));
@@ -148,22 +165,38 @@ impl Lockstep {
         }
         let all_reported = self.slots.values().all(Option::is_some);
         if !all_reported {
-            let limit = if self.started { self.stall_timeout } else { self.startup_timeout.max(self.stall_timeout) };
+            let limit = if self.started {
+                self.stall_timeout
+            } else {
+                self.startup_timeout.max(self.stall_timeout)
+            };
             if waited < limit {
                 return None;
             }
-            let stalled: Vec<u8> = self.slots.iter().filter(|(_, r)| r.is_none()).map(|(n, _)| *n).collect();
+            let stalled: Vec<u8> = self
+                .slots
+                .iter()
+                .filter(|(_, r)| r.is_none())
+                .map(|(n, _)| *n)
+                .collect();
             for n in stalled {
                 self.slots.remove(&n);
                 self.dropped.push(n);
             }
         }
-        let reports: BTreeMap<u8, Report> = self.slots.iter_mut().filter_map(|(n, r)| r.take().map(|r| (*n, r))).collect();
+        let reports: BTreeMap<u8, Report> = self
+            .slots
+            .iter_mut()
+            .filter_map(|(n, r)| r.take().map(|r| (*n, r)))
+            .collect();
         if reports.is_empty() {
             self.first_report_at = None;
             return None;
         }
-        let step = Step { cycle: self.cycle, reports };
+        let step = Step {
+            cycle: self.cycle,
+            reports,
+        };
         self.cycle += 1;
         self.started = true;
         self.first_report_at = None;
@@ -172,13 +205,21 @@ impl Lockstep {
 
     /// A node dropped for stalling since the last call.
     pub fn poll_dropped(&mut self) -> Option<u8> {
-        if self.dropped.is_empty() { None } else { Some(self.dropped.remove(0)) }
+        if self.dropped.is_empty() {
+            None
+        } else {
+            Some(self.dropped.remove(0))
+        }
     }
 
     /// When [`Lockstep::poll_step`] should be called again at the latest.
     pub fn poll_timeout(&self) -> Option<Timestamp> {
         let first = self.first_report_at?;
-        let limit = if self.started { self.stall_timeout } else { self.startup_timeout.max(self.stall_timeout) };
+        let limit = if self.started {
+            self.stall_timeout
+        } else {
+            self.startup_timeout.max(self.stall_timeout)
+        };
         Some(first + limit)
     }
 }
@@ -187,10 +228,17 @@ impl Lockstep {
 mod tests {
     use super::*;
 
-    const R: Report = Report { torque_nm: 0.1, period_us: 1000 };
+    const R: Report = Report {
+        torque_nm: 0.1,
+        period_us: 1000,
+    };
 
     fn ls() -> Lockstep {
-        Lockstep::new([1, 2, 3, 4], Duration::from_millis(500), Duration::from_secs(5))
+        Lockstep::new(
+            [1, 2, 3, 4],
+            Duration::from_millis(500),
+            Duration::from_secs(5),
+        )
     }
 
     fn t(ms: u64) -> Timestamp {
@@ -283,7 +331,14 @@ mod tests {
         l.connect(1).unwrap();
         assert_eq!(l.connect(1), Err(Violation::Duplicate(1)));
         assert_eq!(l.report(t(0), 2, 0, R), Err(Violation::NotConnected(2)));
-        assert_eq!(l.report(t(0), 1, 5, R), Err(Violation::WrongCycle { node: 1, got: 5, at: 0 }));
+        assert_eq!(
+            l.report(t(0), 1, 5, R),
+            Err(Violation::WrongCycle {
+                node: 1,
+                got: 5,
+                at: 0
+            })
+        );
         l.report(t(0), 1, 0, R).unwrap();
         assert_eq!(l.report(t(0), 1, 0, R), Err(Violation::Twice(1)));
     }

@@ -72,7 +72,9 @@ mod tests {
     #[test]
     fn hub_defaults_to_loopback() {
         let cli = Cli::try_parse_from(["drive-sim", "hub"]).unwrap();
-        let Command::Hub(args) = cli.command else { panic!("not hub") };
+        let Command::Hub(args) = cli.command else {
+            panic!("not hub")
+        };
         assert_eq!(args.listen, bus::hub::DEFAULT_LISTEN);
         assert_eq!(args.candump, None);
         let cli = Cli::try_parse_from([
@@ -84,7 +86,9 @@ mod tests {
             "x.log",
         ])
         .unwrap();
-        let Command::Hub(args) = cli.command else { panic!("not hub") };
+        let Command::Hub(args) = cli.command else {
+            panic!("not hub")
+        };
         assert_eq!(args.listen.port(), 4000);
         assert_eq!(args.candump.as_deref(), Some(std::path::Path::new("x.log")));
         assert!(Cli::try_parse_from(["drive-sim", "hub", "--listen", "nonsense"]).is_err());

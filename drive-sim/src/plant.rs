@@ -50,16 +50,19 @@ enum Event {
 
 /// Run the plant until `max_cycles` or until the future is dropped.
 pub async fn run(opts: PlantOptions) -> anyhow::Result<()> {
-    let world = World::new(&opts.config, opts.seed, opts.initial_pose).context("building the world")?;
+    let world =
+        World::new(&opts.config, opts.seed, opts.initial_pose).context("building the world")?;
     let _ = std::fs::remove_file(&opts.link);
-    let listener = UnixListener::bind(&opts.link).with_context(|| format!("binding {}", opts.link.display()))?;
+    let listener = UnixListener::bind(&opts.link)
+        .with_context(|| format!("binding {}", opts.link.display()))?;
     serve(listener, world, opts).await
 }
 
 /// Write the mechanical calibration data of a seed's world.
 pub fn write_calibration_data(cfg: &Config, seed: u64, out: &Path) -> anyhow::Result<()> {
     let world = World::new(cfg, seed, InitialPose::Random).context("building the world")?;
-    std::fs::write(out, CalibrationData::of(&world).to_toml()).with_context(|| format!("writing {}", out.display()))
+    std::fs::write(out, CalibrationData::of(&world).to_toml())
+        .with_context(|| format!("writing {}", out.display()))
 }
 
 async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> anyhow::Result<()> {
@@ -72,20 +75,25 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
     );
     let mut truth = match &opts.truth {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            let f =
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
             let mut w = std::io::BufWriter::new(f);
             writeln!(w, "{}", World::truth_header())?;
             w.flush()?;
             let meta = p.with_extension("meta.toml");
             let angles: [f64; 4] = std::array::from_fn(|i| world.sensors(i).motor_angle_rad);
-            std::fs::write(&meta, calibration::truth_meta_toml(&world, opts.seed, angles))
-                .with_context(|| format!("writing {}", meta.display()))?;
+            std::fs::write(
+                &meta,
+                calibration::truth_meta_toml(&world, opts.seed, angles),
+            )
+            .with_context(|| format!("writing {}", meta.display()))?;
             Some(w)
         }
         None => None,
     };
     if let Some(p) = &opts.calibration {
-        std::fs::write(p, CalibrationData::of(&world).to_toml()).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, CalibrationData::of(&world).to_toml())
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     let default_period = Duration::from_micros(u64::from(opts.config.drive.cycle_period_us));
     let (ev_tx, mut ev_rx) = mpsc::unbounded_channel::<Event>();
@@ -152,7 +160,11 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
         }
         while let Some(step) = lockstep.poll_step(now()) {
             while let Some(node) = lockstep.poll_dropped() {
-                tracing::warn!(node, cycle = step.cycle, "drive stalled: unpowered from now on");
+                tracing::warn!(
+                    node,
+                    cycle = step.cycle,
+                    "drive stalled: unpowered from now on"
+                );
                 if let Some(id) = by_node.get(&node).copied() {
                     conns.remove(&id);
                     by_node.remove(&node);
@@ -169,7 +181,12 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
                     match period_us {
                         None => period_us = Some(r.period_us),
                         Some(p) if p != r.period_us => {
-                            tracing::warn!(node, p, other = r.period_us, "drives disagree on 0x1006; using the lowest node's");
+                            tracing::warn!(
+                                node,
+                                p,
+                                other = r.period_us,
+                                "drives disagree on 0x1006; using the lowest node's"
+                            );
                         }
                         _ => {}
                     }
@@ -177,7 +194,8 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
             }
             let period = period_us.map_or(default_period, |p| Duration::from_micros(u64::from(p)));
             if let Some(w) = truth.as_mut() {
-                writeln!(w, "{}", world.truth_row(torques, powered)).context("writing the truth log")?;
+                writeln!(w, "{}", world.truth_row(torques, powered))
+                    .context("writing the truth log")?;
                 w.flush().context("flushing the truth log")?;
             }
             let sensors = world.step(torques, period);

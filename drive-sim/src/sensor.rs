@@ -59,7 +59,11 @@ impl Encoder {
         // Snap values within a few ulps of an integer so that an angle computed
         // as "exactly k counts" does not fall to k−1 by rounding.
         let r = c.round();
-        if (c - r).abs() < 1e-9 { r as i64 } else { c.floor() as i64 }
+        if (c - r).abs() < 1e-9 {
+            r as i64
+        } else {
+            c.floor() as i64
+        }
     }
 
     /// Velocity in counts per second for a screw angular velocity.
@@ -288,7 +292,10 @@ mod tests {
 
     #[test]
     fn encoder_starts_at_zero_and_counts_whole_revolutions() {
-        let e = Encoder { counts_per_rev: 8192, power_on_angle_rad: 12.345 };
+        let e = Encoder {
+            counts_per_rev: 8192,
+            power_on_angle_rad: 12.345,
+        };
         assert_eq!(e.counts(12.345), 0);
         assert_eq!(e.counts(12.345 + TAU), 8192);
         assert_eq!(e.counts(12.345 - TAU), -8192);
@@ -325,7 +332,10 @@ mod tests {
     #[test]
     fn reference_index_is_the_first_below_the_edge() {
         let lead = 0.01;
-        let screw = Screw { offset_m: 0.7, lead_m: lead };
+        let screw = Screw {
+            offset_m: 0.7,
+            lead_m: lead,
+        };
         let phase = 2.0;
         let edge = 0.712_345;
         let l = reference_index_length_m(edge, screw, phase);

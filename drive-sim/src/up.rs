@@ -51,7 +51,9 @@ pub struct UpArgs {
 /// If started by `up`, ask the kernel for SIGTERM when `up` dies, and exit if
 /// it is already gone (Linux `PR_SET_PDEATHSIG`).
 pub fn die_with_parent() {
-    let Ok(pid) = std::env::var(PARENT_ENV) else { return };
+    let Ok(pid) = std::env::var(PARENT_ENV) else {
+        return;
+    };
     let Ok(pid) = pid.parse::<i32>() else { return };
     #[cfg(target_os = "linux")]
     {
@@ -136,26 +138,36 @@ where
 
 /// Run `drive-sim up`.
 pub async fn run(args: UpArgs) -> anyhow::Result<()> {
-    let spec: BusSpec = args.bus.parse().with_context(|| format!("--bus {}", args.bus))?;
-    let link = args.link.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("drive-sim-{}.sock", std::process::id())));
+    let spec: BusSpec = args
+        .bus
+        .parse()
+        .with_context(|| format!("--bus {}", args.bus))?;
+    let link = args.link.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("drive-sim-{}.sock", std::process::id()))
+    });
     let mut children = Children { list: Vec::new() };
     let mut sigint = signal(SignalKind::interrupt()).context("installing SIGINT handler")?;
     let mut sigterm = signal(SignalKind::terminate()).context("installing SIGTERM handler")?;
 
     // hub, if the bus is a loopback socketcand address nobody serves
     if let BusSpec::Socketcand { host, port, .. } = &spec {
-        let addr: Option<SocketAddr> = format!("{host}:{port}").parse().ok().or_else(|| {
-            (host == "localhost").then(|| SocketAddr::from(([127, 0, 0, 1], *port)))
-        });
-        if let Some(addr) = addr.filter(|a| a.ip().is_loopback()) {
-            if TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
-                let mut a = vec!["hub".to_owned(), "--listen".to_owned(), addr.to_string()];
-                if let Some(c) = &args.candump {
-                    a.extend(["--candump".to_owned(), c.display().to_string()]);
-                }
-                children.spawn("hub", &a)?;
-                wait_for(|| TcpStream::connect_timeout(&addr, Duration::from_millis(100)).is_ok(), "the hub").await?;
+        let addr: Option<SocketAddr> = format!("{host}:{port}")
+            .parse()
+            .ok()
+            .or_else(|| (host == "localhost").then(|| SocketAddr::from(([127, 0, 0, 1], *port))));
+        if let Some(addr) = addr.filter(|a| a.ip().is_loopback())
+            && TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err()
+        {
+            let mut a = vec!["hub".to_owned(), "--listen".to_owned(), addr.to_string()];
+            if let Some(c) = &args.candump {
+                a.extend(["--candump".to_owned(), c.display().to_string()]);
             }
+            children.spawn("hub", &a)?;
+            wait_for(
+                || TcpStream::connect_timeout(&addr, Duration::from_millis(100)).is_ok(),
+                "the hub",
+            )
+            .await?;
         }
     }
 
@@ -169,7 +181,11 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         "--initial-pose".to_owned(),
         args.initial_pose.clone(),
     ];
-    for (flag, v) in [("--config", &args.config), ("--truth", &args.truth), ("--calibration", &args.calibration)] {
+    for (flag, v) in [
+        ("--config", &args.config),
+        ("--truth", &args.truth),
+        ("--calibration", &args.calibration),
+    ] {
         if let Some(p) = v {
             plant.extend([flag.to_owned(), p.display().to_string()]);
         }
@@ -203,10 +219,13 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
     let _ = std::fs::remove_file(&link);
     match outcome {
         Ok(()) => Ok(()),
-        Err((name, status)) => bail!("{name} exited unexpectedly ({})", match status {
-            Ok(s) => s.to_string(),
-            Err(e) => e.to_string(),
-        }),
+        Err((name, status)) => bail!(
+            "{name} exited unexpectedly ({})",
+            match status {
+                Ok(s) => s.to_string(),
+                Err(e) => e.to_string(),
+            }
+        ),
     }
 }
 

@@ -41,12 +41,18 @@ impl std::str::FromStr for InitialPose {
         }
         let parts: Vec<&str> = s.split(',').map(str::trim).collect();
         let [x, y, phi] = parts.as_slice() else {
-            return Err(format!("expected `random` or `x,y,phi` (m, m, rad), got `{s}`"));
+            return Err(format!(
+                "expected `random` or `x,y,phi` (m, m, rad), got `{s}`"
+            ));
         };
         let num = |v: &str| v.parse::<f64>().ok().filter(|v| v.is_finite());
         match (num(x), num(y), num(phi)) {
-            (Some(x_m), Some(y_m), Some(phi_rad)) => Ok(InitialPose::At(Pose { x_m, y_m, phi_rad })),
-            _ => Err(format!("expected three finite numbers `x,y,phi` (m, m, rad), got `{s}`")),
+            (Some(x_m), Some(y_m), Some(phi_rad)) => {
+                Ok(InitialPose::At(Pose { x_m, y_m, phi_rad }))
+            }
+            _ => Err(format!(
+                "expected three finite numbers `x,y,phi` (m, m, rad), got `{s}`"
+            )),
         }
     }
 }
@@ -103,12 +109,19 @@ impl World {
 
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(1);
-        let mounting: [f64; 4] = std::array::from_fn(|_| cfg.sensors.mark_mounting_sigma_m * normal(&mut rng));
+        let mounting: [f64; 4] =
+            std::array::from_fn(|_| cfg.sensors.mark_mounting_sigma_m * normal(&mut rng));
         let phases: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * std::f64::consts::TAU);
-        let meas: [f64; 4] = std::array::from_fn(|_| cfg.sensors.calibration_sigma_m * normal(&mut rng));
+        let meas: [f64; 4] =
+            std::array::from_fn(|_| cfg.sensors.calibration_sigma_m * normal(&mut rng));
         let legs: [LegTruth; 4] = std::array::from_fn(|i| {
-            let screw = Screw { offset_m: g.leg_offset_m[i], lead_m: g.screw_lead_m };
-            let mark = HomingMark { edge_length_m: home_lengths[i] + mounting[i] };
+            let screw = Screw {
+                offset_m: g.leg_offset_m[i],
+                lead_m: g.screw_lead_m,
+            };
+            let mark = HomingMark {
+                edge_length_m: home_lengths[i] + mounting[i],
+            };
             let reference = sensor::reference_index_length_m(mark.edge_length_m, screw, phases[i]);
             LegTruth {
                 screw,
@@ -133,7 +146,11 @@ impl World {
                     let h = 0.5 * (r[1] - r[0]) * f;
                     c + h * (2.0 * rng.random::<f64>() - 1.0)
                 };
-                Pose { x_m: draw(w.x_range_m), y_m: draw(w.y_range_m), phi_rad: draw(w.phi_range_rad) }
+                Pose {
+                    x_m: draw(w.x_range_m),
+                    y_m: draw(w.y_range_m),
+                    phi_rad: draw(w.phi_range_rad),
+                }
             }
         };
         let l = mechanism.leg_lengths(&pose.to_vector());
@@ -213,7 +230,11 @@ impl World {
         let mut prev = self.plant.outputs();
         let mut t_prev = 0u64;
         for k in 0..n {
-            let h_k = if k + 1 == n { Duration::from_nanos(total_ns - t_prev) } else { h };
+            let h_k = if k + 1 == n {
+                Duration::from_nanos(total_ns - t_prev)
+            } else {
+                h
+            };
             self.plant.step(&u, h_k);
             let now = self.plant.outputs();
             let t_now = t_prev + h_k.as_nanos() as u64;
@@ -224,12 +245,24 @@ impl World {
                 if let Some(kind) = leg.mark.crossing(l0, l1) {
                     let at = leg.screw.angle_rad(leg.mark.edge_length_m);
                     let offset_ns = sensor::crossing_instant_ns(a0, a1, t_prev, t_now, at);
-                    found.push(Edge { kind, offset_ns, angle_rad: at });
+                    found.push(Edge {
+                        kind,
+                        offset_ns,
+                        angle_rad: at,
+                    });
                 }
-                let kind = if a1 > a0 { EdgeKind::IndexPositive } else { EdgeKind::IndexNegative };
+                let kind = if a1 > a0 {
+                    EdgeKind::IndexPositive
+                } else {
+                    EdgeKind::IndexNegative
+                };
                 for at in sensor::index_crossings(a0, a1, leg.index_phase_rad) {
                     let offset_ns = sensor::crossing_instant_ns(a0, a1, t_prev, t_now, at);
-                    found.push(Edge { kind, offset_ns, angle_rad: at });
+                    found.push(Edge {
+                        kind,
+                        offset_ns,
+                        angle_rad: at,
+                    });
                 }
                 // in the order they are passed
                 found.sort_by(|x, y| {
@@ -244,7 +277,10 @@ impl World {
         }
         self.cycle += 1;
         self.time_ns += total_ns;
-        std::array::from_fn(|i| Sensors { edges: std::mem::take(&mut edges[i]), ..self.sensors(i) })
+        std::array::from_fn(|i| Sensors {
+            edges: std::mem::take(&mut edges[i]),
+            ..self.sensors(i)
+        })
     }
 
     /// The truth log's header line (without newline); see [`World::truth_row`].
@@ -268,7 +304,15 @@ impl World {
         let s = self.plant.state();
         let out = self.plant.outputs();
         let mut r = String::with_capacity(400);
-        let _ = write!(r, "{},{},{},{},{}", self.cycle, self.time_ns as f64 * 1e-9, s.q.x, s.q.y, s.q.z);
+        let _ = write!(
+            r,
+            "{},{},{},{},{}",
+            self.cycle,
+            self.time_ns as f64 * 1e-9,
+            s.q.x,
+            s.q.y,
+            s.q.z
+        );
         for v in out.leg_lengths_m.iter() {
             let _ = write!(r, ",{v}");
         }
@@ -279,7 +323,11 @@ impl World {
             let _ = write!(r, ",{v}");
         }
         for i in 0..4 {
-            let _ = write!(r, ",{}", u8::from(self.legs[i].mark.state(out.leg_lengths_m[i])));
+            let _ = write!(
+                r,
+                ",{}",
+                u8::from(self.legs[i].mark.state(out.leg_lengths_m[i]))
+            );
         }
         let stroke = self.plant.stroke_status();
         for st in stroke {
@@ -322,7 +370,11 @@ mod tests {
         assert_eq!("random".parse::<InitialPose>(), Ok(InitialPose::Random));
         assert_eq!(
             "0.1,-0.05,0.02".parse::<InitialPose>(),
-            Ok(InitialPose::At(Pose { x_m: 0.1, y_m: -0.05, phi_rad: 0.02 }))
+            Ok(InitialPose::At(Pose {
+                x_m: 0.1,
+                y_m: -0.05,
+                phi_rad: 0.02
+            }))
         );
         assert!("1,2".parse::<InitialPose>().is_err());
         assert!("a,b,c".parse::<InitialPose>().is_err());
@@ -345,8 +397,16 @@ mod tests {
 
     #[test]
     fn pushing_a_leg_crosses_index_pulses_with_exact_angles() {
-        let mut w = World::new(&Config::default_config(), 3, InitialPose::At(Pose { x_m: 0.0, y_m: 0.0, phi_rad: 0.0 }))
-            .unwrap();
+        let mut w = World::new(
+            &Config::default_config(),
+            3,
+            InitialPose::At(Pose {
+                x_m: 0.0,
+                y_m: 0.0,
+                phi_rad: 0.0,
+            }),
+        )
+        .unwrap();
         let start = w.sensors(0).motor_angle_rad;
         let mut edges = Vec::new();
         for _ in 0..200 {
@@ -354,7 +414,11 @@ mod tests {
             edges.extend(s[0].edges.iter().copied());
         }
         let end = w.sensors(0).motor_angle_rad;
-        assert!((end - start).abs() > 2.0 * std::f64::consts::TAU, "leg 1 moved {} rad", end - start);
+        assert!(
+            (end - start).abs() > 2.0 * std::f64::consts::TAU,
+            "leg 1 moved {} rad",
+            end - start
+        );
         let phase = w.leg(0).index_phase_rad;
         let idx: Vec<_> = edges.iter().filter(|e| !e.kind.is_mark()).collect();
         assert!(idx.len() >= 2);
@@ -377,6 +441,9 @@ mod tests {
             }
         }
         assert!(hit);
-        assert!(w.truth_row([0.0; 4], [true; 4]).split(',').count() == World::truth_header().split(',').count());
+        assert!(
+            w.truth_row([0.0; 4], [true; 4]).split(',').count()
+                == World::truth_header().split(',').count()
+        );
     }
 }

@@ -42,8 +42,8 @@ use crate::link::Sensors;
 use crate::sensor::{Edge, EdgeKind, Encoder, TouchProbe};
 use od::idx;
 use protocol::cia402::{
-    Controlword, DriveInputs, PowerState, QuickStopOption, StatusFlags, Statusword, TransitionId,
-    transition_with, Action,
+    Action, Controlword, DriveInputs, PowerState, QuickStopOption, StatusFlags, Statusword,
+    TransitionId, transition_with,
 };
 use protocol::emcy::{Emcy, EmcyProducer, ErrorCode, ErrorRegister};
 use protocol::heartbeat::HeartbeatProducer;
@@ -84,7 +84,10 @@ impl Faults {
 enum Homing {
     Idle,
     /// Moving towards the reference; `slow` in the final approach.
-    Searching { dir: f64, slow: bool },
+    Searching {
+        dir: f64,
+        slow: bool,
+    },
     /// Home found; stopping.
     Stopping,
     Attained,
@@ -158,7 +161,9 @@ impl Drive {
     /// A drive for `node`, still initialising (call [`Drive::boot`]).
     pub fn new(node: NodeId, cfg: &Config, now: Timestamp) -> Drive {
         let dict = od::build(node, cfg);
-        let hb_ms = dict.get_u16(Index(idx::HEARTBEAT), SubIndex(0)).unwrap_or(0);
+        let hb_ms = dict
+            .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
+            .unwrap_or(0);
         let dy = &cfg.robot.dynamics;
         let mut d = Drive {
             node,
@@ -235,7 +240,10 @@ impl Drive {
 
     /// The first sensors from the plant (power-on): the encoder's zero.
     pub fn power_on(&mut self, sensors: &Sensors) {
-        self.encoder = Some(Encoder { counts_per_rev: self.params.counts_per_rev, power_on_angle_rad: sensors.motor_angle_rad });
+        self.encoder = Some(Encoder {
+            counts_per_rev: self.params.counts_per_rev,
+            power_on_angle_rad: sensors.motor_angle_rad,
+        });
         self.apply_sensors(sensors);
         self.edges.clear();
         self.hold_position = self.raw_counts;
@@ -251,7 +259,12 @@ impl Drive {
         self.apply_sensors(sensors);
         let (neg, pos) = (sensors.limit_negative, sensors.limit_positive);
         if (neg && !self.limits.0) || (pos && !self.limits.1) {
-            self.raise(now, Fault::Limit { positive: pos && !self.limits.1 });
+            self.raise(
+                now,
+                Fault::Limit {
+                    positive: pos && !self.limits.1,
+                },
+            );
         }
         self.limits = (neg, pos);
         self.publish();
@@ -266,7 +279,7 @@ impl Drive {
 
     /// Feed one frame from the bus; on a SYNC returns the torque to report.
     pub fn handle_frame(&mut self, now: Timestamp, frame: &Frame) -> Option<SyncReport> {
-        let Some(id) = frame.standard_id() else { return None };
+        let id = frame.standard_id()?;
         let state = self.nmt.state();
         if id == CobId::NMT.raw() {
             let _ = self.nmt.handle_frame(now, frame);
@@ -276,7 +289,12 @@ impl Drive {
         if state == NodeState::Initialising {
             return None;
         }
-        let sync_cob = self.sdo.od().get_u32(Index(idx::COB_ID_SYNC), SubIndex(0)).unwrap_or(0x80) & 0x7FF;
+        let sync_cob = self
+            .sdo
+            .od()
+            .get_u32(Index(idx::COB_ID_SYNC), SubIndex(0))
+            .unwrap_or(0x80)
+            & 0x7FF;
         if u32::from(id) == sync_cob && !frame.is_remote() {
             let counter = match *frame.data() {
                 [] => None,
@@ -295,13 +313,13 @@ impl Drive {
         if state == NodeState::Operational {
             for k in 0..2 {
                 let hit = self.rpdo[k].as_ref().is_some_and(|r| r.cob == frame.id());
-                if hit {
-                    if let Some(r) = self.rpdo[k].clone() {
-                        if frame.data().len() >= r.mapping.byte_len() && r.mapping.unpack(self.sdo.od_mut(), frame.data()).is_ok() {
-                            self.syncs_since_rpdo = 0;
-                            self.after_od_change(now);
-                        }
-                    }
+                if hit
+                    && let Some(r) = self.rpdo[k].clone()
+                    && frame.data().len() >= r.mapping.byte_len()
+                    && r.mapping.unpack(self.sdo.od_mut(), frame.data()).is_ok()
+                {
+                    self.syncs_since_rpdo = 0;
+                    self.after_od_change(now);
                 }
             }
         }
@@ -317,7 +335,14 @@ impl Drive {
 
     /// When [`Drive::handle_timeout`] is due.
     pub fn poll_timeout(&self) -> Option<Timestamp> {
-        [self.hb.poll_timeout(), self.sdo.poll_timeout(), self.emcy.poll_timeout()].into_iter().flatten().min()
+        [
+            self.hb.poll_timeout(),
+            self.sdo.poll_timeout(),
+            self.emcy.poll_timeout(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     /// The next frame to send.
@@ -339,7 +364,10 @@ impl Drive {
 
     fn on_sync(&mut self, now: Timestamp, counter: Option<u8>) -> SyncReport {
         let nmt_op = self.nmt.state() == NodeState::Operational;
-        if nmt_op && self.power == PowerState::OperationEnabled && self.rpdo.iter().any(Option::is_some) {
+        if nmt_op
+            && self.power == PowerState::OperationEnabled
+            && self.rpdo.iter().any(Option::is_some)
+        {
             self.syncs_since_rpdo = self.syncs_since_rpdo.saturating_add(1);
             if self.syncs_since_rpdo >= 3 && !self.faults.watchdog {
                 self.raise(now, Fault::Watchdog);
@@ -354,23 +382,29 @@ impl Drive {
         self.publish();
         if nmt_op {
             for k in 0..2 {
-                if let Some(t) = self.tpdo[k].as_mut() {
-                    if t.schedule.on_sync(counter) {
-                        let mut buf = [0u8; 8];
-                        if let Ok(n) = t.mapping.pack(self.sdo.od(), &mut buf) {
-                            if let Ok(f) = Frame::new(t.cob, &buf[..n]) {
-                                self.tx.push_back(f);
-                            }
-                        }
+                if let Some(t) = self.tpdo[k].as_mut()
+                    && t.schedule.on_sync(counter)
+                {
+                    let mut buf = [0u8; 8];
+                    if let Ok(n) = t.mapping.pack(self.sdo.od(), &mut buf)
+                        && let Ok(f) = Frame::new(t.cob, &buf[..n])
+                    {
+                        self.tx.push_back(f);
                     }
                 }
             }
         }
-        SyncReport { torque_nm: self.torque_nm, period_us: self.period_us() }
+        SyncReport {
+            torque_nm: self.torque_nm,
+            period_us: self.period_us(),
+        }
     }
 
     fn period_us(&self) -> u32 {
-        self.sdo.od().get_u32(Index(idx::CYCLE_PERIOD), SubIndex(0)).unwrap_or(0)
+        self.sdo
+            .od()
+            .get_u32(Index(idx::CYCLE_PERIOD), SubIndex(0))
+            .unwrap_or(0)
     }
 
     fn period(&self) -> f64 {
@@ -384,19 +418,33 @@ impl Drive {
         let od = self.sdo.od();
         let get_i32 = |i: u16| od.get_i32(Index(i), SubIndex(0)).unwrap_or(0);
         let max_permille = f64::from(od.get_u16(Index(idx::MAX_TORQUE), SubIndex(0)).unwrap_or(0));
-        let limit_nm = (max_permille * 1e-3 * self.params.rated_torque_nm).min(self.params.peak_torque_nm);
+        let limit_nm =
+            (max_permille * 1e-3 * self.params.rated_torque_nm).min(self.params.peak_torque_nm);
         let demand_nm = match self.power {
             PowerState::OperationEnabled => match self.mode {
-                10 => f64::from(od.get_i16(Index(idx::TARGET_TORQUE), SubIndex(0)).unwrap_or(0)) * 1e-3 * self.params.rated_torque_nm,
+                10 => {
+                    f64::from(
+                        od.get_i16(Index(idx::TARGET_TORQUE), SubIndex(0))
+                            .unwrap_or(0),
+                    ) * 1e-3
+                        * self.params.rated_torque_nm
+                }
                 9 => {
                     let v = f64::from(get_i32(idx::TARGET_VELOCITY));
                     self.velocity_loop(v, dt, limit_nm)
                 }
                 8 => {
                     let target = get_i32(idx::TARGET_POSITION);
-                    let kp = f64::from(od.get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
-                    let window = od.get_u32(Index(idx::FOLLOWING_WINDOW), SubIndex(0)).unwrap_or(u32::MAX);
-                    let timeout_ms = od.get_u16(Index(idx::FOLLOWING_TIMEOUT), SubIndex(0)).unwrap_or(0);
+                    let kp = f64::from(
+                        od.get_f32(Index(idx::POSITION_KP), SubIndex(0))
+                            .unwrap_or(0.0),
+                    );
+                    let window = od
+                        .get_u32(Index(idx::FOLLOWING_WINDOW), SubIndex(0))
+                        .unwrap_or(u32::MAX);
+                    let timeout_ms = od
+                        .get_u16(Index(idx::FOLLOWING_TIMEOUT), SubIndex(0))
+                        .unwrap_or(0);
                     let err = i64::from(target) - (self.raw_counts + self.offset);
                     let ff = f64::from(target.wrapping_sub(self.prev_target_position)) / dt;
                     self.prev_target_position = target;
@@ -414,7 +462,11 @@ impl Drive {
                 _ => 0.0,
             },
             PowerState::QuickStopActive | PowerState::FaultReactionActive => {
-                let decel = f64::from(od.get_u32(Index(idx::QUICK_STOP_DECELERATION), SubIndex(0)).unwrap_or(0)).max(1.0);
+                let decel = f64::from(
+                    od.get_u32(Index(idx::QUICK_STOP_DECELERATION), SubIndex(0))
+                        .unwrap_or(0),
+                )
+                .max(1.0);
                 self.stop_ramp_v = ramp(self.stop_ramp_v, 0.0, decel * dt);
                 let v = self.stop_ramp_v;
                 self.velocity_loop(v, dt, limit_nm)
@@ -443,8 +495,14 @@ impl Drive {
     /// integral is clamped to the torque limit.
     fn velocity_loop(&mut self, v_cmd_cps: f64, dt: f64, limit_nm: f64) -> f64 {
         let od = self.sdo.od();
-        let kp = f64::from(od.get_f32(Index(idx::VELOCITY_KP), SubIndex(0)).unwrap_or(0.0));
-        let ki = f64::from(od.get_f32(Index(idx::VELOCITY_KI), SubIndex(0)).unwrap_or(0.0));
+        let kp = f64::from(
+            od.get_f32(Index(idx::VELOCITY_KP), SubIndex(0))
+                .unwrap_or(0.0),
+        );
+        let ki = f64::from(
+            od.get_f32(Index(idx::VELOCITY_KI), SubIndex(0))
+                .unwrap_or(0.0),
+        );
         let to_rad = TAU / f64::from(self.params.counts_per_rev);
         let e = (v_cmd_cps - self.velocity_cps) * to_rad;
         self.vel_integral += e * dt;
@@ -457,12 +515,30 @@ impl Drive {
 
     fn homing_control(&mut self, now: Timestamp, dt: f64, limit_nm: f64) -> f64 {
         let od = self.sdo.od();
-        let method = od.get_i8(Index(idx::HOMING_METHOD), SubIndex(0)).unwrap_or(0);
-        let fast = f64::from(od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(1)).unwrap_or(0));
-        let slow = f64::from(od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(2)).unwrap_or(0));
-        let accel = f64::from(od.get_u32(Index(idx::HOMING_ACCELERATION), SubIndex(0)).unwrap_or(0)).max(1.0);
-        let home_offset = i64::from(od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0)).unwrap_or(0));
-        let inverted = od.get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        let method = od
+            .get_i8(Index(idx::HOMING_METHOD), SubIndex(0))
+            .unwrap_or(0);
+        let fast = f64::from(
+            od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(1))
+                .unwrap_or(0),
+        );
+        let slow = f64::from(
+            od.get_u32(Index(idx::HOMING_SPEEDS), SubIndex(2))
+                .unwrap_or(0),
+        );
+        let accel = f64::from(
+            od.get_u32(Index(idx::HOMING_ACCELERATION), SubIndex(0))
+                .unwrap_or(0),
+        )
+        .max(1.0);
+        let home_offset = i64::from(
+            od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0))
+                .unwrap_or(0),
+        );
+        let inverted = od
+            .get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0))
+            .unwrap_or(0)
+            == 1;
         let enc = self.encoder;
         let counts_at = |a: f64| enc.map_or(0, |e| e.counts(a));
         let edges = std::mem::take(&mut self.edges);
@@ -478,18 +554,23 @@ impl Drive {
         if let Homing::Searching { dir, slow: is_slow } = self.homing {
             match method {
                 33 | 34 => {
-                    if let Some(e) = edges.iter().find(|e| matches!(e.kind, EdgeKind::IndexNegative | EdgeKind::IndexPositive)) {
+                    if let Some(e) = edges.iter().find(|e| {
+                        matches!(e.kind, EdgeKind::IndexNegative | EdgeKind::IndexPositive)
+                    }) {
                         found = Some(counts_at(e.angle_rad));
                     }
                 }
                 m => {
-                    if let Some((_, final_dir)) = switch(m) {
-                        if let Some(e) = edges.iter().find(|e| e.kind.is_mark()) {
-                            if is_slow {
-                                found = Some(counts_at(e.angle_rad));
-                            } else {
-                                self.homing = Homing::Searching { dir: final_dir, slow: true };
-                            }
+                    if let Some((_, final_dir)) = switch(m)
+                        && let Some(e) = edges.iter().find(|e| e.kind.is_mark())
+                    {
+                        if is_slow {
+                            found = Some(counts_at(e.angle_rad));
+                        } else {
+                            self.homing = Homing::Searching {
+                                dir: final_dir,
+                                slow: true,
+                            };
                         }
                     }
                     let _ = dir;
@@ -501,10 +582,8 @@ impl Drive {
             self.offset = home_offset - home_raw;
             self.homing = Homing::Stopping;
         }
-        if self.limits.0 || self.limits.1 {
-            if matches!(self.homing, Homing::Searching { .. }) {
-                self.homing = Homing::Error;
-            }
+        if (self.limits.0 || self.limits.1) && matches!(self.homing, Homing::Searching { .. }) {
+            self.homing = Homing::Error;
         }
         let _ = (now, inverted);
         let target_v = match self.homing {
@@ -512,18 +591,31 @@ impl Drive {
             Homing::Stopping | Homing::Idle | Homing::Error => 0.0,
             Homing::Attained => {
                 let err = (self.hold_position - self.raw_counts) as f64;
-                let kp = f64::from(self.sdo.od().get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
+                let kp = f64::from(
+                    self.sdo
+                        .od()
+                        .get_f32(Index(idx::POSITION_KP), SubIndex(0))
+                        .unwrap_or(0.0),
+                );
                 return self.velocity_loop(kp * err, dt, limit_nm);
             }
         };
         self.homing_cmd_v = ramp(self.homing_cmd_v, target_v, accel * dt);
-        if self.homing == Homing::Stopping && self.homing_cmd_v == 0.0 && self.velocity_cps.abs() < 50.0 {
+        if self.homing == Homing::Stopping
+            && self.homing_cmd_v == 0.0
+            && self.velocity_cps.abs() < 50.0
+        {
             self.homing = Homing::Attained;
             self.hold_position = self.raw_counts;
         }
         if matches!(self.homing, Homing::Idle | Homing::Error) && self.homing_cmd_v == 0.0 {
             let err = (self.hold_position - self.raw_counts) as f64;
-            let kp = f64::from(self.sdo.od().get_f32(Index(idx::POSITION_KP), SubIndex(0)).unwrap_or(0.0));
+            let kp = f64::from(
+                self.sdo
+                    .od()
+                    .get_f32(Index(idx::POSITION_KP), SubIndex(0))
+                    .unwrap_or(0.0),
+            );
             return self.velocity_loop(kp * err, dt, limit_nm);
         }
         self.hold_position = self.raw_counts;
@@ -533,8 +625,13 @@ impl Drive {
 
     fn start_homing(&mut self) {
         let od = self.sdo.od();
-        let method = od.get_i8(Index(idx::HOMING_METHOD), SubIndex(0)).unwrap_or(0);
-        let home_offset = i64::from(od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0)).unwrap_or(0));
+        let method = od
+            .get_i8(Index(idx::HOMING_METHOD), SubIndex(0))
+            .unwrap_or(0);
+        let home_offset = i64::from(
+            od.get_i32(Index(idx::HOME_OFFSET), SubIndex(0))
+                .unwrap_or(0),
+        );
         let active = self.home_switch();
         self.homing_cmd_v = self.velocity_cps;
         self.homing = match method {
@@ -543,8 +640,14 @@ impl Drive {
                 self.hold_position = self.raw_counts;
                 Homing::Attained
             }
-            33 => Homing::Searching { dir: -1.0, slow: true },
-            34 => Homing::Searching { dir: 1.0, slow: true },
+            33 => Homing::Searching {
+                dir: -1.0,
+                slow: true,
+            },
+            34 => Homing::Searching {
+                dir: 1.0,
+                slow: true,
+            },
             19..=22 => {
                 let (active_above, final_dir) = match method {
                     19 => (true, -1.0),
@@ -557,9 +660,15 @@ impl Drive {
                 // the final approach must start on the side opposite its direction
                 let correct_side = if final_dir < 0.0 { above } else { !above };
                 if correct_side {
-                    Homing::Searching { dir: final_dir, slow: true }
+                    Homing::Searching {
+                        dir: final_dir,
+                        slow: true,
+                    }
                 } else {
-                    Homing::Searching { dir: -final_dir, slow: false }
+                    Homing::Searching {
+                        dir: -final_dir,
+                        slow: false,
+                    }
                 }
             }
             _ => Homing::Error,
@@ -568,7 +677,12 @@ impl Drive {
 
     /// The home switch as the drive reads it (0x60FD bit 2, with 0x2004).
     fn home_switch(&self) -> bool {
-        let inverted = self.sdo.od().get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        let inverted = self
+            .sdo
+            .od()
+            .get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0))
+            .unwrap_or(0)
+            == 1;
         self.mark != inverted
     }
 
@@ -576,20 +690,38 @@ impl Drive {
 
     fn evaluate(&mut self, now: Timestamp) {
         let od = self.sdo.od();
-        let mut cw = Controlword(od.get_u16(Index(idx::CONTROLWORD), SubIndex(0)).unwrap_or(0));
-        let qs_code = od.get_i16(Index(idx::QUICK_STOP_OPTION), SubIndex(0)).unwrap_or(2);
+        let mut cw = Controlword(
+            od.get_u16(Index(idx::CONTROLWORD), SubIndex(0))
+                .unwrap_or(0),
+        );
+        let qs_code = od
+            .get_i16(Index(idx::QUICK_STOP_OPTION), SubIndex(0))
+            .unwrap_or(2);
         let requested_mode = od.get_i8(Index(idx::MODES), SubIndex(0)).unwrap_or(0);
         if self.forced_quick_stop {
-            if matches!(self.power, PowerState::OperationEnabled | PowerState::QuickStopActive) {
+            if matches!(
+                self.power,
+                PowerState::OperationEnabled | PowerState::QuickStopActive
+            ) {
                 cw = Controlword(0x0002);
             } else {
                 self.forced_quick_stop = false;
             }
         }
-        let motion_stopped = self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
-        let inputs = DriveInputs { controlword: cw, previous: self.prev_cw, fault: self.faults.any(), motion_stopped };
+        let motion_stopped =
+            self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
+        let inputs = DriveInputs {
+            controlword: cw,
+            previous: self.prev_cw,
+            fault: self.faults.any(),
+            motion_stopped,
+        };
         let step = transition_with(self.power, &inputs, QuickStopOption::from_code(qs_code));
-        if matches!(self.power, PowerState::QuickStopActive | PowerState::FaultReactionActive) && self.stop_ramp_v == 0.0 {
+        if matches!(
+            self.power,
+            PowerState::QuickStopActive | PowerState::FaultReactionActive
+        ) && self.stop_ramp_v == 0.0
+        {
             self.stopped_for = self.stopped_for.saturating_add(1);
         }
         for a in step.actions {
@@ -646,15 +778,27 @@ impl Drive {
         let (code, reg, manu) = match f {
             Fault::Limit { positive } => {
                 self.faults.limit = true;
-                (ErrorCode::REFERENCE_LIMIT, ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE, if positive { 2 } else { 1 })
+                (
+                    ErrorCode::REFERENCE_LIMIT,
+                    ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE,
+                    if positive { 2 } else { 1 },
+                )
             }
             Fault::Following => {
                 self.faults.following = true;
-                (ErrorCode::FOLLOWING_ERROR, ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE, 0)
+                (
+                    ErrorCode::FOLLOWING_ERROR,
+                    ErrorRegister::GENERIC | ErrorRegister::DEVICE_PROFILE,
+                    0,
+                )
             }
             Fault::Watchdog => {
                 self.faults.watchdog = true;
-                (ErrorCode::RPDO_TIMEOUT, ErrorRegister::GENERIC | ErrorRegister::COMMUNICATION, 0)
+                (
+                    ErrorCode::RPDO_TIMEOUT,
+                    ErrorRegister::GENERIC | ErrorRegister::COMMUNICATION,
+                    0,
+                )
             }
             Fault::Plant => {
                 self.faults.plant = true;
@@ -662,7 +806,14 @@ impl Drive {
             }
         };
         self.error_code = code.0;
-        self.emcy.report(now, Emcy { code, register: ErrorRegister(reg), manufacturer: [manu, 0, 0, 0, 0] });
+        self.emcy.report(
+            now,
+            Emcy {
+                code,
+                register: ErrorRegister(reg),
+                manufacturer: [manu, 0, 0, 0, 0],
+            },
+        );
     }
 
     // ---- sensors and the dictionary ----
@@ -672,7 +823,12 @@ impl Drive {
         self.raw_counts = enc.counts(s.motor_angle_rad);
         self.velocity_cps = enc.counts_per_s(s.motor_velocity_rad_s);
         self.mark = s.mark;
-        let inverted = self.sdo.od().get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0)).unwrap_or(0) == 1;
+        let inverted = self
+            .sdo
+            .od()
+            .get_u8(Index(idx::HOME_SWITCH_POLARITY), SubIndex(0))
+            .unwrap_or(0)
+            == 1;
         for e in &s.edges {
             let pos = wrap_i32(enc.counts(e.angle_rad) + self.offset);
             let kind = match (e.kind, inverted) {
@@ -690,15 +846,31 @@ impl Drive {
         let pos = self.position();
         let mark = self.home_switch();
         let (neg, posl) = self.limits;
-        let vel = self.velocity_cps.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
-        let torque_permille =
-            (self.torque_nm / self.params.rated_torque_nm * 1000.0).round().clamp(-32768.0, 32767.0) as i16;
-        let target = self.sdo.od().get_i32(Index(idx::TARGET_POSITION), SubIndex(0)).unwrap_or(0);
+        let vel = self
+            .velocity_cps
+            .round()
+            .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
+        let torque_permille = (self.torque_nm / self.params.rated_torque_nm * 1000.0)
+            .round()
+            .clamp(-32768.0, 32767.0) as i16;
+        let target = self
+            .sdo
+            .od()
+            .get_i32(Index(idx::TARGET_POSITION), SubIndex(0))
+            .unwrap_or(0);
         let sw = self.statusword();
         let reg = if self.faults.any() {
             ErrorRegister::GENERIC
-                | if self.faults.watchdog { ErrorRegister::COMMUNICATION } else { 0 }
-                | if self.faults.limit || self.faults.following { ErrorRegister::DEVICE_PROFILE } else { 0 }
+                | if self.faults.watchdog {
+                    ErrorRegister::COMMUNICATION
+                } else {
+                    0
+                }
+                | if self.faults.limit || self.faults.following {
+                    ErrorRegister::DEVICE_PROFILE
+                } else {
+                    0
+                }
         } else {
             0
         };
@@ -715,10 +887,18 @@ impl Drive {
         set(od, idx::MODES_DISPLAY, self.mode.into());
         set(od, idx::ERROR_REGISTER, reg.into());
         set(od, idx::ERROR_CODE, self.error_code.into());
-        set(od, idx::FOLLOWING_ERROR_ACTUAL, target.wrapping_sub(pos).into());
+        set(
+            od,
+            idx::FOLLOWING_ERROR_ACTUAL,
+            target.wrapping_sub(pos).into(),
+        );
         set(od, idx::TOUCH_PROBE_STATUS, self.touch.status(mark).into());
         for k in 0..4u16 {
-            set(od, idx::TOUCH_PROBE_1_POS + k, self.touch.value(usize::from(k)).into());
+            set(
+                od,
+                idx::TOUCH_PROBE_1_POS + k,
+                self.touch.value(usize::from(k)).into(),
+            );
         }
     }
 
@@ -726,7 +906,11 @@ impl Drive {
         let mut f = StatusFlags {
             voltage_enabled: matches!(
                 self.power,
-                PowerState::SwitchedOn | PowerState::OperationEnabled | PowerState::QuickStopActive | PowerState::FaultReactionActive | PowerState::ReadyToSwitchOn
+                PowerState::SwitchedOn
+                    | PowerState::OperationEnabled
+                    | PowerState::QuickStopActive
+                    | PowerState::FaultReactionActive
+                    | PowerState::ReadyToSwitchOn
             ),
             warning: false,
             remote: true,
@@ -741,7 +925,8 @@ impl Drive {
             6 => {
                 f.mode_bit_12 = self.homing == Homing::Attained;
                 f.mode_bit_13 = self.homing == Homing::Error;
-                f.target_reached = matches!(self.homing, Homing::Attained | Homing::Idle | Homing::Error);
+                f.target_reached =
+                    matches!(self.homing, Homing::Attained | Homing::Idle | Homing::Error);
             }
             8 => {
                 f.mode_bit_12 = enabled;
@@ -763,7 +948,10 @@ impl Drive {
                     if to == NodeState::Operational {
                         self.reload_pdos();
                     }
-                    if to == NodeState::Stopped && from != NodeState::Stopped && self.power.drive_function_enabled() {
+                    if to == NodeState::Stopped
+                        && from != NodeState::Stopped
+                        && self.power.drive_function_enabled()
+                    {
                         self.forced_quick_stop = true;
                         self.evaluate(now);
                     }
@@ -778,9 +966,18 @@ impl Drive {
                         self.offset = 0;
                         self.touch = TouchProbe::new();
                     }
-                    let hb_ms = self.sdo.od().get_u16(Index(idx::HEARTBEAT), SubIndex(0)).unwrap_or(0);
+                    let hb_ms = self
+                        .sdo
+                        .od()
+                        .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
+                        .unwrap_or(0);
                     self.hb.set_producer_time_ms(now, hb_ms);
-                    self.emcy.set_inhibit_100us(self.sdo.od().get_u16(Index(idx::EMCY_INHIBIT), SubIndex(0)).unwrap_or(0));
+                    self.emcy.set_inhibit_100us(
+                        self.sdo
+                            .od()
+                            .get_u16(Index(idx::EMCY_INHIBIT), SubIndex(0))
+                            .unwrap_or(0),
+                    );
                     self.reload_pdos();
                     self.evaluate(now);
                 }
@@ -795,7 +992,9 @@ impl Drive {
             .filter(|o| application || (0x1000..=0x1FFF).contains(&o.index().0))
             .flat_map(|o| {
                 let index = o.index();
-                o.entries().map(move |(s, e)| (index, s, e.default_value().clone())).collect::<Vec<_>>()
+                o.entries()
+                    .map(move |(s, e)| (index, s, e.default_value().clone()))
+                    .collect::<Vec<_>>()
             })
             .collect();
         for (i, s, v) in defaults {
@@ -812,7 +1011,8 @@ impl Drive {
                     self.hb.set_producer_time_ms(now, ms);
                 }
                 idx::EMCY_INHIBIT => {
-                    self.emcy.set_inhibit_100us(self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0));
+                    self.emcy
+                        .set_inhibit_100us(self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0));
                 }
                 idx::CONTROLWORD | idx::MODES => cw_written = true,
                 0x1400..=0x1BFF => self.reload_pdos(),
@@ -827,7 +1027,11 @@ impl Drive {
     }
 
     fn after_od_change(&mut self, _now: Timestamp) {
-        let f = self.sdo.od().get_u16(Index(idx::TOUCH_PROBE_FUNCTION), SubIndex(0)).unwrap_or(0);
+        let f = self
+            .sdo
+            .od()
+            .get_u16(Index(idx::TOUCH_PROBE_FUNCTION), SubIndex(0))
+            .unwrap_or(0);
         if f != self.touch.function() {
             self.touch.set_function(f);
             self.publish();
@@ -838,17 +1042,26 @@ impl Drive {
         let od = self.sdo.od();
         for k in 0..2u16 {
             let n = k + 1;
-            self.tpdo[usize::from(k)] = CommParams::read(od, PdoKind::Transmit, n).ok().and_then(|c| {
-                let cob = valid_cob(c.cob_id)?;
-                let mapping = PdoMapping::read(od, PdoKind::Transmit, n).ok()?;
-                (c.transmission.is_synchronous() && mapping.byte_len() > 0)
-                    .then(|| Tpdo { cob, mapping, schedule: SyncTpdoSchedule::from_params(&c) })
-            });
-            self.rpdo[usize::from(k)] = CommParams::read(od, PdoKind::Receive, n).ok().and_then(|c| {
-                let cob = valid_cob(c.cob_id)?;
-                let mapping = PdoMapping::read(od, PdoKind::Receive, n).ok()?;
-                (mapping.byte_len() > 0).then_some(Rpdo { cob, mapping })
-            });
+            self.tpdo[usize::from(k)] =
+                CommParams::read(od, PdoKind::Transmit, n)
+                    .ok()
+                    .and_then(|c| {
+                        let cob = valid_cob(c.cob_id)?;
+                        let mapping = PdoMapping::read(od, PdoKind::Transmit, n).ok()?;
+                        (c.transmission.is_synchronous() && mapping.byte_len() > 0).then(|| Tpdo {
+                            cob,
+                            mapping,
+                            schedule: SyncTpdoSchedule::from_params(&c),
+                        })
+                    });
+            self.rpdo[usize::from(k)] =
+                CommParams::read(od, PdoKind::Receive, n)
+                    .ok()
+                    .and_then(|c| {
+                        let cob = valid_cob(c.cob_id)?;
+                        let mapping = PdoMapping::read(od, PdoKind::Receive, n).ok()?;
+                        (mapping.byte_len() > 0).then_some(Rpdo { cob, mapping })
+                    });
         }
     }
 }
@@ -866,7 +1079,11 @@ fn valid_cob(c: PdoCobId) -> Option<CanId> {
 }
 
 fn ramp(from: f64, to: f64, step: f64) -> f64 {
-    if (to - from).abs() <= step { to } else { from + step * (to - from).signum() }
+    if (to - from).abs() <= step {
+        to
+    } else {
+        from + step * (to - from).signum()
+    }
 }
 
 fn wrap_i32(v: i64) -> i32 {
@@ -876,5 +1093,9 @@ fn wrap_i32(v: i64) -> i32 {
 /// Parameters of a drive from the configuration (for the EDS and tools).
 pub fn params(cfg: &Config) -> DriveParams {
     let dy = &cfg.robot.dynamics;
-    DriveParams { counts_per_rev: dy.encoder_counts_per_rev, rated_torque_nm: dy.rated_torque_nm, peak_torque_nm: dy.peak_torque_nm }
+    DriveParams {
+        counts_per_rev: dy.encoder_counts_per_rev,
+        rated_torque_nm: dy.rated_torque_nm,
+        peak_torque_nm: dy.peak_torque_nm,
+    }
 }

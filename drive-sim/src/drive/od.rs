@@ -10,7 +10,9 @@
 
 use crate::config::Config;
 use protocol::od::{DataType, Entry, ObjectDictionary, Value, WriteValidator};
-use protocol::pdo::{CommParams, MappingEntry, PdoValidator, TransmissionType, declare_rpdo, declare_tpdo};
+use protocol::pdo::{
+    CommParams, MappingEntry, PdoValidator, TransmissionType, declare_rpdo, declare_tpdo,
+};
 use protocol::sdo::SdoAbort;
 use protocol::{Index, NodeId, SubIndex};
 
@@ -72,29 +74,73 @@ pub mod idx {
 pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
     let d = &cfg.drive;
     let dy = &cfg.robot.dynamics;
-    let rated_mnm = (dy.rated_torque_nm * 1000.0).round().clamp(1.0, f64::from(u32::MAX)) as u32;
-    let max_torque_permille = (dy.peak_torque_nm / dy.rated_torque_nm * 1000.0).round().clamp(0.0, 65535.0) as u16;
+    let rated_mnm = (dy.rated_torque_nm * 1000.0)
+        .round()
+        .clamp(1.0, f64::from(u32::MAX)) as u32;
+    let max_torque_permille = (dy.peak_torque_nm / dy.rated_torque_nm * 1000.0)
+        .round()
+        .clamp(0.0, 65535.0) as u16;
     let sync = TransmissionType::SyncCyclic(1);
-    let tpdo1 = [MappingEntry::new(0x6064, 0, 32), MappingEntry::new(0x606C, 0, 32)];
-    let tpdo2 = [MappingEntry::new(0x6041, 0, 16), MappingEntry::new(0x60FD, 0, 32), MappingEntry::new(0x60B9, 0, 16)];
-    let rpdo1 = [MappingEntry::new(0x6040, 0, 16), MappingEntry::new(0x6071, 0, 16)];
-    let rpdo2 = [MappingEntry::new(0x60FF, 0, 32), MappingEntry::new(0x60B8, 0, 16), MappingEntry::new(0x6060, 0, 8)];
+    let tpdo1 = [
+        MappingEntry::new(0x6064, 0, 32),
+        MappingEntry::new(0x606C, 0, 32),
+    ];
+    let tpdo2 = [
+        MappingEntry::new(0x6041, 0, 16),
+        MappingEntry::new(0x60FD, 0, 32),
+        MappingEntry::new(0x60B9, 0, 16),
+    ];
+    let rpdo1 = [
+        MappingEntry::new(0x6040, 0, 16),
+        MappingEntry::new(0x6071, 0, 16),
+    ];
+    let rpdo2 = [
+        MappingEntry::new(0x60FF, 0, 32),
+        MappingEntry::new(0x60B8, 0, 16),
+        MappingEntry::new(0x6060, 0, 8),
+    ];
     let serial = d.serial_base.wrapping_add(u32::from(node.get()) - 1);
     let homing: Vec<(u8, String, Entry)> = HOMING_METHODS
         .iter()
         .enumerate()
-        .map(|(i, m)| (i as u8 + 1, format!("Homing method {}", i + 1), Entry::i8(*m).constant()))
+        .map(|(i, m)| {
+            (
+                i as u8 + 1,
+                format!("Homing method {}", i + 1),
+                Entry::i8(*m).constant(),
+            )
+        })
         .collect();
     let b = ObjectDictionary::builder()
         .var(0x1000, "Device type", Entry::u32(DEVICE_TYPE).constant())
         .var(0x1001, "Error register", Entry::u8(0).ro().mappable())
         .var(0x1005, "COB-ID SYNC message", Entry::u32(0x80))
-        .var(0x1006, "Communication cycle period", Entry::u32(d.cycle_period_us))
+        .var(
+            0x1006,
+            "Communication cycle period",
+            Entry::u32(d.cycle_period_us),
+        )
         .var(0x1007, "Synchronous window length", Entry::u32(0))
-        .var(0x1008, "Manufacturer device name", Entry::string(&d.device_name).constant())
-        .var(0x1009, "Manufacturer hardware version", Entry::string(&d.hardware_version).constant())
-        .var(0x100A, "Manufacturer software version", Entry::string(&d.software_version).constant())
-        .var(0x1014, "COB-ID EMCY", Entry::u32(0x80 + u32::from(node.get())).ro())
+        .var(
+            0x1008,
+            "Manufacturer device name",
+            Entry::string(&d.device_name).constant(),
+        )
+        .var(
+            0x1009,
+            "Manufacturer hardware version",
+            Entry::string(&d.hardware_version).constant(),
+        )
+        .var(
+            0x100A,
+            "Manufacturer software version",
+            Entry::string(&d.software_version).constant(),
+        )
+        .var(
+            0x1014,
+            "COB-ID EMCY",
+            Entry::u32(0x80 + u32::from(node.get())).ro(),
+        )
         .var(0x1015, "Inhibit time EMCY", Entry::u16(0))
         .var(0x1017, "Producer heartbeat time", Entry::u16(0))
         .record(
@@ -111,34 +157,90 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
         .with(|b| declare_rpdo(b, 2, CommParams::default_rpdo(2, node, sync), &rpdo2))
         .with(|b| declare_tpdo(b, 1, CommParams::default_tpdo(1, node, sync), &tpdo1))
         .with(|b| declare_tpdo(b, 2, CommParams::default_tpdo(2, node, sync), &tpdo2))
-        .var(0x2001, "Velocity loop Kp (N.m per rad/s)", Entry::f32(d.velocity_kp_nm_s_per_rad))
-        .var(0x2002, "Velocity loop Ki (N.m per rad)", Entry::f32(d.velocity_ki_nm_per_rad))
-        .var(0x2003, "Position loop Kp (1/s)", Entry::f32(d.position_kp_per_s))
-        .var(0x2004, "Home switch polarity (0 normal, 1 inverted)", Entry::u8(0).range(0u8, 1u8))
+        .var(
+            0x2001,
+            "Velocity loop Kp (N.m per rad/s)",
+            Entry::f32(d.velocity_kp_nm_s_per_rad),
+        )
+        .var(
+            0x2002,
+            "Velocity loop Ki (N.m per rad)",
+            Entry::f32(d.velocity_ki_nm_per_rad),
+        )
+        .var(
+            0x2003,
+            "Position loop Kp (1/s)",
+            Entry::f32(d.position_kp_per_s),
+        )
+        .var(
+            0x2004,
+            "Home switch polarity (0 normal, 1 inverted)",
+            Entry::u8(0).range(0u8, 1u8),
+        )
         .var(0x603F, "Error code", Entry::u16(0).ro().mappable())
         .var(0x6040, "Controlword", Entry::u16(0).mappable())
         .var(0x6041, "Statusword", Entry::u16(0).ro().mappable())
-        .var(0x605A, "Quick stop option code", Entry::i16(2).range(0i16, 8i16))
+        .var(
+            0x605A,
+            "Quick stop option code",
+            Entry::i16(2).range(0i16, 8i16),
+        )
         .var(0x6060, "Modes of operation", Entry::i8(0).mappable())
-        .var(0x6061, "Modes of operation display", Entry::i8(0).ro().mappable())
-        .var(0x6064, "Position actual value", Entry::i32(0).ro().mappable())
-        .var(0x6065, "Following error window", Entry::u32(d.following_error_window_counts))
-        .var(0x6066, "Following error time out", Entry::u16(d.following_error_timeout_ms))
-        .var(0x606C, "Velocity actual value", Entry::i32(0).ro().mappable())
+        .var(
+            0x6061,
+            "Modes of operation display",
+            Entry::i8(0).ro().mappable(),
+        )
+        .var(
+            0x6064,
+            "Position actual value",
+            Entry::i32(0).ro().mappable(),
+        )
+        .var(
+            0x6065,
+            "Following error window",
+            Entry::u32(d.following_error_window_counts),
+        )
+        .var(
+            0x6066,
+            "Following error time out",
+            Entry::u16(d.following_error_timeout_ms),
+        )
+        .var(
+            0x606C,
+            "Velocity actual value",
+            Entry::i32(0).ro().mappable(),
+        )
         .var(0x6071, "Target torque", Entry::i16(0).mappable())
-        .var(0x6072, "Max torque", Entry::u16(max_torque_permille).mappable())
+        .var(
+            0x6072,
+            "Max torque",
+            Entry::u16(max_torque_permille).mappable(),
+        )
         .var(0x6076, "Motor rated torque", Entry::u32(rated_mnm))
         .var(0x6077, "Torque actual value", Entry::i16(0).ro().mappable())
         .var(0x607A, "Target position", Entry::i32(0).mappable())
         .var(0x607C, "Home offset", Entry::i32(0).mappable())
         .var(0x6080, "Max motor speed", Entry::u32(3000))
-        .var(0x6083, "Profile acceleration", Entry::u32(d.homing_acceleration_counts_per_s2))
-        .var(0x6085, "Quick stop deceleration", Entry::u32(d.homing_acceleration_counts_per_s2.saturating_mul(4)))
+        .var(
+            0x6083,
+            "Profile acceleration",
+            Entry::u32(d.homing_acceleration_counts_per_s2),
+        )
+        .var(
+            0x6085,
+            "Quick stop deceleration",
+            Entry::u32(d.homing_acceleration_counts_per_s2.saturating_mul(4)),
+        )
         .record(
             0x608F,
             "Position encoder resolution",
             [
-                (1, "Encoder increments", Entry::u32(dy.encoder_counts_per_rev).ro()),
+                (
+                    1,
+                    "Encoder increments",
+                    Entry::u32(dy.encoder_counts_per_rev).ro(),
+                ),
                 (2, "Motor revolutions", Entry::u32(1).ro()),
             ],
         )
@@ -147,26 +249,65 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
             0x6099,
             "Homing speeds",
             [
-                (1, "Speed during search for switch", Entry::u32(d.homing_switch_speed_counts_per_s).mappable()),
-                (2, "Speed during search for zero", Entry::u32(d.homing_zero_speed_counts_per_s).mappable()),
+                (
+                    1,
+                    "Speed during search for switch",
+                    Entry::u32(d.homing_switch_speed_counts_per_s).mappable(),
+                ),
+                (
+                    2,
+                    "Speed during search for zero",
+                    Entry::u32(d.homing_zero_speed_counts_per_s).mappable(),
+                ),
             ],
         )
-        .var(0x609A, "Homing acceleration", Entry::u32(d.homing_acceleration_counts_per_s2).mappable())
+        .var(
+            0x609A,
+            "Homing acceleration",
+            Entry::u32(d.homing_acceleration_counts_per_s2).mappable(),
+        )
         .var(0x60B8, "Touch probe function", Entry::u16(0).mappable())
         .var(0x60B9, "Touch probe status", Entry::u16(0).ro().mappable())
-        .var(0x60BA, "Touch probe 1 positive edge", Entry::i32(0).ro().mappable())
-        .var(0x60BB, "Touch probe 1 negative edge", Entry::i32(0).ro().mappable())
-        .var(0x60BC, "Touch probe 2 positive edge", Entry::i32(0).ro().mappable())
-        .var(0x60BD, "Touch probe 2 negative edge", Entry::i32(0).ro().mappable())
+        .var(
+            0x60BA,
+            "Touch probe 1 positive edge",
+            Entry::i32(0).ro().mappable(),
+        )
+        .var(
+            0x60BB,
+            "Touch probe 1 negative edge",
+            Entry::i32(0).ro().mappable(),
+        )
+        .var(
+            0x60BC,
+            "Touch probe 2 positive edge",
+            Entry::i32(0).ro().mappable(),
+        )
+        .var(
+            0x60BD,
+            "Touch probe 2 negative edge",
+            Entry::i32(0).ro().mappable(),
+        )
         .array(
             0x60E3,
             "Supported homing methods",
-            homing.iter().map(|(s, n, e)| (*s, n.as_str(), e.clone())).collect::<Vec<_>>(),
+            homing
+                .iter()
+                .map(|(s, n, e)| (*s, n.as_str(), e.clone()))
+                .collect::<Vec<_>>(),
         )
-        .var(0x60F4, "Following error actual value", Entry::i32(0).ro().mappable())
+        .var(
+            0x60F4,
+            "Following error actual value",
+            Entry::i32(0).ro().mappable(),
+        )
         .var(0x60FD, "Digital inputs", Entry::u32(0).ro().mappable())
         .var(0x60FF, "Target velocity", Entry::i32(0).mappable())
-        .var(0x6502, "Supported drive modes", Entry::u32(SUPPORTED_MODES).constant());
+        .var(
+            0x6502,
+            "Supported drive modes",
+            Entry::u32(SUPPORTED_MODES).constant(),
+        );
     match b.build() {
         Ok(od) => od,
         // The declaration above is fixed; a unit test builds it for every
@@ -187,11 +328,21 @@ fn unreachable_od(e: protocol::od::BuildError) -> ObjectDictionary {
 pub struct DriveValidator;
 
 impl WriteValidator for DriveValidator {
-    fn validate(&mut self, od: &ObjectDictionary, index: Index, sub: SubIndex, value: &Value) -> Result<(), SdoAbort> {
+    fn validate(
+        &mut self,
+        od: &ObjectDictionary,
+        index: Index,
+        sub: SubIndex,
+        value: &Value,
+    ) -> Result<(), SdoAbort> {
         let _ = (od, sub);
         match (index.0, value) {
-            (idx::MODES, Value::I8(m)) if ![0, 6, 8, 9, 10].contains(m) => Err(SdoAbort::InvalidValue),
-            (idx::HOMING_METHOD, Value::I8(m)) if !HOMING_METHODS.contains(m) => Err(SdoAbort::InvalidValue),
+            (idx::MODES, Value::I8(m)) if ![0, 6, 8, 9, 10].contains(m) => {
+                Err(SdoAbort::InvalidValue)
+            }
+            (idx::HOMING_METHOD, Value::I8(m)) if !HOMING_METHODS.contains(m) => {
+                Err(SdoAbort::InvalidValue)
+            }
             _ => Ok(()),
         }
     }
@@ -202,7 +353,9 @@ pub type Validator = (PdoValidator, DriveValidator);
 
 /// The type of `index`/`sub`, for tests and the EDS.
 pub fn data_type(od: &ObjectDictionary, index: u16, sub: u8) -> Option<DataType> {
-    od.entry(Index(index), SubIndex(sub)).ok().map(|e| e.data_type())
+    od.entry(Index(index), SubIndex(sub))
+        .ok()
+        .map(|e| e.data_type())
 }
 
 #[cfg(test)]
@@ -215,18 +368,25 @@ mod tests {
         for n in 1..=127 {
             let od = build(NodeId::new(n).unwrap(), &cfg);
             assert_eq!(od.get_u32(Index(0x1000), SubIndex(0)), Ok(DEVICE_TYPE));
-            assert_eq!(od.get_u32(Index(0x1014), SubIndex(0)), Ok(0x80 + u32::from(n)));
+            assert_eq!(
+                od.get_u32(Index(0x1014), SubIndex(0)),
+                Ok(0x80 + u32::from(n))
+            );
         }
         let od = build(NodeId::new(1).unwrap(), &cfg);
         for i in [
-            0x1000u16, 0x1001, 0x1005, 0x1006, 0x1007, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018, 0x1400, 0x1401,
-            0x1600, 0x1601, 0x1800, 0x1801, 0x1A00, 0x1A01, 0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C,
-            0x6071, 0x6072, 0x6076, 0x6077, 0x607A, 0x607C, 0x6098, 0x6099, 0x609A, 0x60B8, 0x60B9, 0x60BA,
-            0x60BB, 0x60BC, 0x60BD, 0x60E3, 0x60FD, 0x60FF, 0x6502,
+            0x1000u16, 0x1001, 0x1005, 0x1006, 0x1007, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018,
+            0x1400, 0x1401, 0x1600, 0x1601, 0x1800, 0x1801, 0x1A00, 0x1A01, 0x6040, 0x6041, 0x6060,
+            0x6061, 0x6064, 0x606C, 0x6071, 0x6072, 0x6076, 0x6077, 0x607A, 0x607C, 0x6098, 0x6099,
+            0x609A, 0x60B8, 0x60B9, 0x60BA, 0x60BB, 0x60BC, 0x60BD, 0x60E3, 0x60FD, 0x60FF, 0x6502,
         ] {
             assert!(od.object(Index(i)).is_some(), "0x{i:04X} missing");
         }
-        assert!(od.get::<String>(Index(0x1008), SubIndex(0)).map(|s| s.len() > 4).unwrap_or(false));
+        assert!(
+            od.get::<String>(Index(0x1008), SubIndex(0))
+                .map(|s| s.len() > 4)
+                .unwrap_or(false)
+        );
         assert_eq!(od.get_u32(Index(0x6502), SubIndex(0)), Ok(SUPPORTED_MODES));
         assert_eq!(od.get_u16(Index(0x6072), SubIndex(0)), Ok(3000));
     }
@@ -235,9 +395,21 @@ mod tests {
     fn validator_refuses_unsupported_modes_and_methods() {
         let od = build(NodeId::new(1).unwrap(), &Config::default_config());
         let mut v = DriveValidator;
-        assert_eq!(v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(1)), Err(SdoAbort::InvalidValue));
-        assert_eq!(v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(10)), Ok(()));
-        assert_eq!(v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(1)), Err(SdoAbort::InvalidValue));
-        assert_eq!(v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(34)), Ok(()));
+        assert_eq!(
+            v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(1)),
+            Err(SdoAbort::InvalidValue)
+        );
+        assert_eq!(
+            v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(10)),
+            Ok(())
+        );
+        assert_eq!(
+            v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(1)),
+            Err(SdoAbort::InvalidValue)
+        );
+        assert_eq!(
+            v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(34)),
+            Ok(())
+        );
     }
 }

@@ -42,7 +42,14 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     // 1. The plant: connect, identify, receive the power-on sensors.
     let stream = connect(&opts.link, opts.connect_timeout).await?;
     let (mut rd, mut wr) = stream.into_split();
-    link::write_msg(&mut wr, &ToPlant::Hello { node: node.get(), version: LINK_VERSION }).await?;
+    link::write_msg(
+        &mut wr,
+        &ToPlant::Hello {
+            node: node.get(),
+            version: LINK_VERSION,
+        },
+    )
+    .await?;
     let welcome = tokio::time::timeout(opts.connect_timeout, link::read_msg::<_, ToDrive>(&mut rd))
         .await
         .context("the plant did not answer the Hello")??;
@@ -70,7 +77,9 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     });
 
     // 2. The bus.
-    let bus = Bus::open_str(&opts.bus).await.with_context(|| format!("opening bus {}", opts.bus))?;
+    let bus = Bus::open_str(&opts.bus)
+        .await
+        .with_context(|| format!("opening bus {}", opts.bus))?;
     let (tx, mut rx) = bus.split();
 
     // 3. The node.
@@ -152,9 +161,15 @@ async fn process(
     plant_timeout: Duration,
     now: Timestamp,
 ) {
-    let Some(report) = drive.handle_frame(now, &frame) else { return };
+    let Some(report) = drive.handle_frame(now, &frame) else {
+        return;
+    };
     if let Some(w) = plant.as_mut() {
-        let msg = ToPlant::Report { cycle, torque_nm: report.torque_nm, period_us: report.period_us };
+        let msg = ToPlant::Report {
+            cycle,
+            torque_nm: report.torque_nm,
+            period_us: report.period_us,
+        };
         if link::write_msg(w, &msg).await.is_ok() {
             *awaiting = Some(Instant::now() + plant_timeout);
         } else {
@@ -177,7 +192,8 @@ async fn connect(path: &std::path::Path, timeout: Duration) -> anyhow::Result<Un
         match UnixStream::connect(path).await {
             Ok(s) => return Ok(s),
             Err(e) if Instant::now() >= deadline => {
-                return Err(e).with_context(|| format!("connecting to the plant at {}", path.display()));
+                return Err(e)
+                    .with_context(|| format!("connecting to the plant at {}", path.display()));
             }
             Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
         }
