@@ -6,7 +6,8 @@
 #   1. lint:    cargo fmt --check, cargo clippy -D warnings
 #   2. tests:   every unit, property and system test of the workspace
 #   3. interop: python-can and python canopen against the project (venv made here)
-#   4. vcan:    real kernel SocketCAN (vcan0), natively or in a virtme-ng VM
+#   4. fuzz:    a short run of every fuzz target (scripts/fuzz.sh)
+#   5. vcan:    real kernel SocketCAN (vcan0), natively or in a virtme-ng VM
 #
 # Set-up it does itself: Python packages into .venv (scripts/python-env.sh).
 # Nothing is skipped silently: a stage that cannot run fails.
@@ -37,6 +38,9 @@ for s in scripts/interop.sh; do
     stage "interop: $s"
     bash "$s"
 done
+
+stage "fuzz: every parser that reads the bus or a file (scripts/fuzz.sh)"
+bash scripts/fuzz.sh "${FUZZ_SECONDS:-10}"
 
 stage "vcan: real SocketCAN (scripts/vcan-tests.sh)"
 bash scripts/vcan-tests.sh
