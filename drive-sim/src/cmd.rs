@@ -84,7 +84,6 @@ pub struct EdsArgs {
 
 /// Run `drive-sim plant`.
 pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
-    crate::up::die_with_parent();
     let config = Config::load(args.config.as_deref())?;
     plant::run(PlantOptions {
         link: args.link,
@@ -101,7 +100,6 @@ pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
 
 /// Run `drive-sim drive`.
 pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
-    crate::up::die_with_parent();
     let config = Config::load(args.config.as_deref())?;
     let node = NodeId::new(args.node).map_err(|e| anyhow::anyhow!("--node: {e}"))?;
     drive_run::run(DriveOptions {

@@ -38,6 +38,8 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    // a child of `drive-sim up` (hub, plant, drive) dies with it
+    drive_sim::up::die_with_parent();
     tracing_subscriber::fmt()
         .with_env_filter(
             EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),

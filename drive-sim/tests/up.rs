@@ -1,0 +1,105 @@
+//! `drive-sim up` as processes: SIGTERM stops every child and exits 0; a child
+//! that dies makes `up` stop the others and exit non-zero; no orphan remains.
+
+#![allow(clippy::unwrap_used)] // a test file: a failed unwrap is a failed test
+
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+fn children(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+        for t in tasks.flatten() {
+            if let Ok(s) = std::fs::read_to_string(t.path().join("children")) {
+                out.extend(s.split_whitespace().filter_map(|p| p.parse::<u32>().ok()));
+            }
+        }
+    }
+    out
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
+}
+
+fn start_up(port: u16, dir: &std::path::Path) -> (Child, Vec<u32>) {
+    let up = Command::new(env!("CARGO_BIN_EXE_drive-sim"))
+        .args([
+            "up",
+            "--bus",
+            &format!("socketcand://127.0.0.1:{port}/can0"),
+            "--seed",
+            "5",
+        ])
+        .arg("--link")
+        .arg(dir.join("p.sock"))
+        .env("RUST_LOG", "warn")
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let kids = children(up.id());
+        if kids.len() == 6 {
+            return (up, kids);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "up started {} children",
+            kids.len()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_exit(up: &mut Child) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        if let Some(s) = up.try_wait().unwrap() {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "up did not exit");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn sigterm_stops_everything_and_exits_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut up, kids) = start_up(free_port(), dir.path());
+    std::thread::sleep(Duration::from_millis(500));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(up.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    assert!(wait_exit(&mut up).success());
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(kids.iter().all(|k| !alive(*k)), "orphans left");
+}
+
+#[test]
+fn a_dying_child_stops_the_rest_and_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut up, kids) = start_up(free_port(), dir.path());
+    std::thread::sleep(Duration::from_millis(500));
+    let victim = *kids.last().unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(victim as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    assert!(
+        !wait_exit(&mut up).success(),
+        "up exits non-zero when a child dies"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(kids.iter().all(|k| !alive(*k)), "orphans left");
+}
