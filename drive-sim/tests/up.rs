@@ -22,6 +22,7 @@ fn alive(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
 }
 
+#[allow(clippy::zombie_processes)] // the callers wait for it (wait_exit)
 fn start_up(port: u16, dir: &std::path::Path) -> (Child, Vec<u32>) {
     let up = Command::new(env!("CARGO_BIN_EXE_drive-sim"))
         .args([
