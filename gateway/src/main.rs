@@ -1,1 +1,101 @@
-fn main() {}
+//! `gateway`: the CANopen master of the Moving Slide robot.
+//!
+//! Subcommands (issue 4): `home`, `calibrate`, `run` (bring-up, homing,
+//! calibration, backward verification). Each talks to the four drives over
+//! `--bus`, paces SYNC by `--pace`, and writes `summary.json`, telemetry and
+//! figures to `--report-dir`. Logs go to stderr, filtered by `RUST_LOG`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use gateway::master::{Pace, RunOptions};
+use gateway::sequence::Plan;
+
+#[derive(Debug, Parser)]
+#[command(name = "gateway", version, about = "CANopen master for the Moving Slide 4×RPR parallel robot")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Bring-up, homing, calibration and backward verification (the whole sequence so far).
+    ///
+    /// Example: gateway run --bus socketcand://127.0.0.1:29536/can0 --pace fast
+    ///   --calibration-data out/cal.toml --truth out/truth.csv --report-dir out/run
+    Run(CommonArgs),
+    /// Bring-up and simultaneous homing, then a hold at home (integrator growth).
+    ///
+    /// Example: gateway home --bus vcan0 --report-dir out/home
+    Home(CommonArgs),
+    /// Bring-up, homing and encoder calibration.
+    ///
+    /// Example: gateway calibrate --bus vcan0 --calibration-data cal.toml --report-dir out/cal
+    Calibrate(CommonArgs),
+}
+
+#[derive(Debug, Args)]
+struct CommonArgs {
+    /// The bus: vcan0, can0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
+    #[arg(long)]
+    bus: String,
+    /// Configuration file (TOML); the built-in default when absent.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// SYNC pacing: `realtime` (a timer at the cycle period) or `fast` (next
+    /// SYNC as soon as the cycle's work is done).
+    #[arg(long, value_enum, default_value_t = Pace::Realtime)]
+    pace: Pace,
+    /// Where summary.json, telemetry.csv and the figures go.
+    #[arg(long, value_name = "DIR", default_value = "out/gateway")]
+    report_dir: PathBuf,
+    /// Mechanical calibration data (TOML, `[[drives]]` or `[[calibration_data]]`
+    /// entries with node and reference_index_length_m), e.g. drive-sim's.
+    #[arg(long, value_name = "FILE")]
+    calibration_data: Option<PathBuf>,
+    /// The simulator's truth log (CSV), read ONLY for evaluation in the
+    /// summary, never by the sequence. Its `.meta.toml` is read beside it.
+    #[arg(long, value_name = "FILE")]
+    truth: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let (plan, args) = match cli.command {
+        Command::Run(a) => (Plan::Run, a),
+        Command::Home(a) => (Plan::Home, a),
+        Command::Calibrate(a) => (Plan::Calibrate, a),
+    };
+    let opts = RunOptions {
+        plan,
+        bus: args.bus,
+        config: args.config,
+        pace: args.pace,
+        report_dir: args.report_dir,
+        calibration_data: args.calibration_data,
+        truth: args.truth,
+    };
+    let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("gateway: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match rt.block_on(gateway::master::run(opts)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("gateway: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,507 @@
+//! The gateway's configuration: one TOML file for the bus timing, the nominal
+//! robot (the controller's model, mirroring `robot::RobotParams::default()`),
+//! the limits, the homing / calibration / verification laws, and the
+//! mechanical calibration data table. The built-in default is
+//! `gateway/config/default.toml`; `--config FILE` replaces it as a whole.
+//!
+//! Guarantees: unknown fields, missing fields, wrong types and out-of-range
+//! values are refused with an error naming the file, the field (dotted path)
+//! and what was expected. Does not do: merge partial files.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::control::{PositionGains, VelocityGains};
+use crate::sequence::DRIVES;
+
+/// The built-in default configuration (the text of `config/default.toml`).
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// CANopen timing and the nodes.
+    pub bus: BusConfig,
+    /// The nominal robot: the gateway's model (never the truth).
+    pub robot: robot::RobotParams,
+    /// Limits enforced in every phase.
+    pub limits: Limits,
+    /// Homing (paper §2).
+    pub homing: HomingConfig,
+    /// Calibration (paper §3.2).
+    pub calibration: CalibrationConfig,
+    /// Backward verification (paper §3.2, §5.2).
+    pub verification: VerificationConfig,
+    /// The mechanical calibration data: per drive, the physical leg length at
+    /// the reference index pulse (see [`CalibrationDatum`]). Empty in the
+    /// built-in default: it belongs to one robot; `--calibration-data FILE`
+    /// supplies it.
+    #[serde(default)]
+    pub calibration_data: Vec<CalibrationDatum>,
+}
+
+/// CANopen nodes and timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// Node-IDs of the drives of legs 1..=4.
+    pub node_ids: [u8; DRIVES],
+    /// SYNC period = 0x1006 communication cycle period written to the drives, µs.
+    pub sync_period_us: u32,
+    /// 0x1017 producer heartbeat time written to the drives, ms.
+    pub heartbeat_producer_ms: u16,
+    /// A drive whose heartbeat is not seen for this long is lost, ms.
+    pub heartbeat_timeout_ms: u32,
+    /// Waiting for a boot-up message, per attempt, ms.
+    pub boot_timeout_ms: u64,
+    /// Attempts per node (NMT reset communication between attempts).
+    pub boot_attempts: u32,
+    /// One SDO exchange, ms.
+    pub sdo_timeout_ms: u64,
+    /// Attempts per SDO exchange.
+    pub sdo_attempts: u32,
+    /// Waiting for all TPDOs of one SYNC, ms.
+    pub tpdo_timeout_ms: u64,
+    /// Waiting for each drive to reach Operation enabled, ms.
+    pub enable_timeout_ms: u64,
+}
+
+/// Limits enforced in every phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Largest |torque| ever commanded, N·m; also written to 0x6072.
+    pub torque_limit_nm: f64,
+    /// Largest |leg speed| tolerated; above it the sequence stops, m/s.
+    pub speed_limit_m_per_s: f64,
+}
+
+/// Homing (paper §2.1–2.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HomingConfig {
+    /// Homing speed of each seeking leg, m/s.
+    pub speed_m_per_s: f64,
+    /// Acceleration of the speed reference, m/s².
+    pub acceleration_m_per_s2: f64,
+    /// The seekers' velocity PI; its cap is the "safe, limited effort".
+    pub velocity: VelocityGains,
+    /// The soft holding PI at a mark edge; keep its integrator clamp below
+    /// the seekers' cap so a hold never stops the others.
+    pub hold: PositionGains,
+    /// "Settled": every leg slower than this, m/s …
+    pub settle_speed_m_per_s: f64,
+    /// … for this long, s.
+    pub settle_time_s: f64,
+    /// Holding at home after homing, to measure the integrators' growth, s.
+    pub observe_s: f64,
+    /// Homing fails after this long, s.
+    pub timeout_s: f64,
+}
+
+/// Calibration (paper §3.2 steps 1–4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// Speed of the slow mark crossing (step 2), m/s.
+    pub approach_speed_m_per_s: f64,
+    /// Speed of drive i moving back to its index pulse (step 3), m/s.
+    pub index_speed_m_per_s: f64,
+    /// How far past the edge on the "1" side the drives stop, m.
+    pub margin_m: f64,
+    /// Travel allowed beyond margin + two screw leads before giving up, m.
+    pub extra_travel_m: f64,
+    /// Each step (re-home, approach, index search) fails after this long, s.
+    pub step_timeout_s: f64,
+    /// The moving drive's position PID in step 3.
+    pub tracking: PositionGains,
+}
+
+/// Backward verification.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerificationConfig {
+    /// Speed of the move back to home before the replay, m/s.
+    pub move_speed_m_per_s: f64,
+    /// Replay speed against the recording (1 = as recorded).
+    pub speed_factor: f64,
+    /// Settling holds before and after the replay, s.
+    pub settle_s: f64,
+    /// "Settled" speed, m/s.
+    pub settle_speed_m_per_s: f64,
+    /// Final |reference − position| per drive to finish, counts.
+    pub final_tolerance_counts: f64,
+    /// Fails after this long, s.
+    pub timeout_s: f64,
+    /// Position PID of every drive.
+    pub tracking: PositionGains,
+}
+
+/// One drive's mechanical calibration data (paper §3.1): the physical leg
+/// length at its reference index pulse, as the fitter measured it. The
+/// reference index pulse is the first index pulse met when shortening the leg
+/// across its homing mark's edge from the mark's "1" side (drive-sim
+/// `sensor::reference_index_length_m`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationDatum {
+    /// Node-ID of the drive.
+    pub node: u8,
+    /// Leg length at the reference index pulse, m.
+    pub reference_index_length_m: f64,
+}
+
+/// Unit conversions at the gateway's edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Units {
+    /// Leg travel per encoder count, m (lead / counts per revolution).
+    pub m_per_count: f64,
+    /// Encoder counts per motor revolution.
+    pub counts_per_rev: u32,
+    /// Screw lead, m.
+    pub lead_m: f64,
+    /// Rated torque: 1000 ‰ in 0x6071, N·m.
+    pub rated_torque_nm: f64,
+}
+
+impl Units {
+    /// N·m → 0x6071 target torque in ‰ of rated torque, saturated to i16.
+    pub fn torque_permille(&self, torque_nm: f64) -> i16 {
+        let v = (torque_nm / self.rated_torque_nm * 1000.0).round();
+        if v.is_finite() { v.clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16 } else { 0 }
+    }
+}
+
+/// A configuration that could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        /// The file.
+        file: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not TOML.
+    #[error("{file}: not valid TOML: {message}")]
+    Syntax {
+        /// The file.
+        file: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A field is unknown, missing, of the wrong type or out of range.
+    #[error("{file}: field `{field}`: {message}")]
+    Field {
+        /// The file.
+        file: PathBuf,
+        /// Dotted path of the field.
+        field: String,
+        /// What was wrong and what was expected.
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The dotted path of the offending field, if any.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            ConfigError::Field { field, .. } => Some(field),
+            _ => None,
+        }
+    }
+}
+
+impl Config {
+    /// Load `path`, or the built-in default when `None`.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            None => Config::parse(DEFAULT_TOML, Path::new("<built-in gateway default.toml>")),
+            Some(p) => {
+                let text =
+                    std::fs::read_to_string(p).map_err(|source| ConfigError::Read { file: p.to_owned(), source })?;
+                Config::parse(&text, p)
+            }
+        }
+    }
+
+    /// Parse and validate TOML text; `file` names it in errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
+        let cfg: Config = parse_toml(text, file)?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    /// Replace the mechanical calibration data by the table in `path`: a TOML
+    /// file with `[[calibration_data]]` entries (node, reference_index_length_m).
+    pub fn load_calibration_data(&mut self, path: &Path) -> Result<(), ConfigError> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Table {
+            calibration_data: Vec<CalibrationDatum>,
+        }
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
+        let t: Table = parse_toml(&text, path)?;
+        self.calibration_data = t.calibration_data;
+        self.check_calibration_data(path)
+    }
+
+    /// Unit conversions of the nominal robot.
+    pub fn units(&self) -> Units {
+        let d = &self.robot.dynamics;
+        let lead = self.robot.geometry.screw_lead_m;
+        Units {
+            m_per_count: lead / f64::from(d.encoder_counts_per_rev),
+            counts_per_rev: d.encoder_counts_per_rev,
+            lead_m: lead,
+            rated_torque_nm: d.rated_torque_nm,
+        }
+    }
+
+    /// The communication cycle period, s.
+    pub fn cycle_period_s(&self) -> f64 {
+        f64::from(self.bus.sync_period_us) * 1e-6
+    }
+
+    /// The reference leg lengths per leg from the calibration data, m (NaN
+    /// where a drive has no entry; [`Config::check_calibration_data`] refuses that).
+    pub fn reference_lengths_m(&self) -> [f64; DRIVES] {
+        std::array::from_fn(|i| {
+            let node = self.bus.node_ids[i];
+            self.calibration_data
+                .iter()
+                .find(|d| d.node == node)
+                .map(|d| d.reference_index_length_m)
+                .unwrap_or(f64::NAN)
+        })
+    }
+
+    /// Every drive has exactly one finite calibration datum inside its stroke.
+    pub fn check_calibration_data(&self, file: &Path) -> Result<(), ConfigError> {
+        let bad = |message: String| ConfigError::Field {
+            file: file.to_owned(),
+            field: "calibration_data".to_owned(),
+            message,
+        };
+        for (i, node) in self.bus.node_ids.iter().enumerate() {
+            let n = self.calibration_data.iter().filter(|d| d.node == *node).count();
+            if n != 1 {
+                return Err(bad(format!("expected exactly one entry for node {node}, found {n}")));
+            }
+            let l = self.reference_lengths_m()[i];
+            let g = &self.robot.geometry;
+            if !(l.is_finite() && l >= g.stroke_min_m[i] && l <= g.stroke_max_m[i]) {
+                return Err(bad(format!(
+                    "node {node}: reference_index_length_m {l} is not a leg length inside the stroke [{}, {}] m",
+                    g.stroke_min_m[i], g.stroke_max_m[i]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate(&self, file: &Path) -> Result<(), ConfigError> {
+        let bad = |field: &str, message: &str| ConfigError::Field {
+            file: file.to_owned(),
+            field: field.to_owned(),
+            message: message.to_owned(),
+        };
+        self.robot.validate().map_err(|e| {
+            let s = e.to_string();
+            let (field, msg) = s.split_once(": ").unwrap_or(("robot", &s));
+            bad(&format!("robot.{field}"), msg)
+        })?;
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, "expected a finite number > 0")) }
+        };
+        let non_neg = |field: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(bad(field, "expected a finite number ≥ 0")) }
+        };
+        let mut ids = self.bus.node_ids;
+        ids.sort_unstable();
+        if ids.windows(2).any(|w| w[0] == w[1]) || ids.iter().any(|n| !(1..=127).contains(n)) {
+            return Err(bad("bus.node_ids", "expected four distinct node-IDs in 1..=127"));
+        }
+        if self.bus.sync_period_us < 500 {
+            return Err(bad("bus.sync_period_us", "expected at least 500 µs"));
+        }
+        if self.bus.heartbeat_producer_ms == 0 {
+            return Err(bad("bus.heartbeat_producer_ms", "expected at least 1 ms"));
+        }
+        if u64::from(self.bus.heartbeat_timeout_ms) <= u64::from(self.bus.heartbeat_producer_ms) {
+            return Err(bad("bus.heartbeat_timeout_ms", "expected more than bus.heartbeat_producer_ms"));
+        }
+        for (f, v) in [
+            ("bus.boot_attempts", self.bus.boot_attempts),
+            ("bus.sdo_attempts", self.bus.sdo_attempts),
+        ] {
+            if v == 0 {
+                return Err(bad(f, "expected at least 1"));
+            }
+        }
+        positive("limits.torque_limit_nm", self.limits.torque_limit_nm)?;
+        if self.limits.torque_limit_nm > self.robot.dynamics.peak_torque_nm {
+            return Err(bad("limits.torque_limit_nm", "expected at most robot.dynamics.peak_torque_nm"));
+        }
+        positive("limits.speed_limit_m_per_s", self.limits.speed_limit_m_per_s)?;
+        let h = &self.homing;
+        positive("homing.speed_m_per_s", h.speed_m_per_s)?;
+        if h.speed_m_per_s >= self.limits.speed_limit_m_per_s {
+            return Err(bad("homing.speed_m_per_s", "expected below limits.speed_limit_m_per_s"));
+        }
+        positive("homing.acceleration_m_per_s2", h.acceleration_m_per_s2)?;
+        velocity_gains("homing.velocity", &h.velocity, &bad)?;
+        position_gains("homing.hold", &h.hold, &bad)?;
+        if h.hold.integrator_limit_nm >= h.velocity.torque_cap_nm {
+            return Err(bad(
+                "homing.hold.integrator_limit_nm",
+                "expected below homing.velocity.torque_cap_nm (a hold must not stop the seekers)",
+            ));
+        }
+        positive("homing.settle_speed_m_per_s", h.settle_speed_m_per_s)?;
+        positive("homing.settle_time_s", h.settle_time_s)?;
+        non_neg("homing.observe_s", h.observe_s)?;
+        positive("homing.timeout_s", h.timeout_s)?;
+        let c = &self.calibration;
+        positive("calibration.approach_speed_m_per_s", c.approach_speed_m_per_s)?;
+        positive("calibration.index_speed_m_per_s", c.index_speed_m_per_s)?;
+        positive("calibration.margin_m", c.margin_m)?;
+        non_neg("calibration.extra_travel_m", c.extra_travel_m)?;
+        positive("calibration.step_timeout_s", c.step_timeout_s)?;
+        position_gains("calibration.tracking", &c.tracking, &bad)?;
+        let v = &self.verification;
+        positive("verification.move_speed_m_per_s", v.move_speed_m_per_s)?;
+        positive("verification.speed_factor", v.speed_factor)?;
+        positive("verification.settle_s", v.settle_s)?;
+        positive("verification.settle_speed_m_per_s", v.settle_speed_m_per_s)?;
+        positive("verification.final_tolerance_counts", v.final_tolerance_counts)?;
+        positive("verification.timeout_s", v.timeout_s)?;
+        position_gains("verification.tracking", &v.tracking, &bad)?;
+        if !self.calibration_data.is_empty() {
+            self.check_calibration_data(file)?;
+        }
+        Ok(())
+    }
+}
+
+fn velocity_gains(
+    at: &str,
+    g: &VelocityGains,
+    bad: &dyn Fn(&str, &str) -> ConfigError,
+) -> Result<(), ConfigError> {
+    for (name, v) in [
+        ("kp_nm_per_m_per_s", g.kp_nm_per_m_per_s),
+        ("ki_nm_per_m", g.ki_nm_per_m),
+        ("torque_cap_nm", g.torque_cap_nm),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(bad(&format!("{at}.{name}"), "expected a finite number ≥ 0"));
+        }
+    }
+    Ok(())
+}
+
+fn position_gains(
+    at: &str,
+    g: &PositionGains,
+    bad: &dyn Fn(&str, &str) -> ConfigError,
+) -> Result<(), ConfigError> {
+    for (name, v) in [
+        ("kp_nm_per_m", g.kp_nm_per_m),
+        ("ki_nm_per_m_s", g.ki_nm_per_m_s),
+        ("kd_nm_per_m_per_s", g.kd_nm_per_m_per_s),
+        ("integrator_limit_nm", g.integrator_limit_nm),
+        ("torque_cap_nm", g.torque_cap_nm),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(bad(&format!("{at}.{name}"), "expected a finite number ≥ 0"));
+        }
+    }
+    Ok(())
+}
+
+fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, file: &Path) -> Result<T, ConfigError> {
+    let de = toml::Deserializer::parse(text)
+        .map_err(|e| ConfigError::Syntax { file: file.to_owned(), message: one_line(&e.to_string()) })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let mut field = e.path().to_string();
+        let message = one_line(&e.inner().to_string());
+        let named = message.starts_with("unknown field") || message.starts_with("missing field");
+        if let Some(name) = backticked(&message).filter(|_| named) {
+            field = if field == "." || field.is_empty() { name.to_owned() } else { format!("{field}.{name}") };
+        }
+        ConfigError::Field { file: file.to_owned(), field, message }
+    })
+}
+
+fn one_line(s: &str) -> String {
+    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+}
+
+fn backticked(s: &str) -> Option<&str> {
+    let start = s.find('`')? + 1;
+    let end = s[start..].find('`')? + start;
+    Some(&s[start..end])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("gw.toml"))
+    }
+
+    #[test]
+    fn default_loads_and_mirrors_the_robot_crate() {
+        let c = parse(DEFAULT_TOML).unwrap();
+        assert_eq!(c.robot, robot::RobotParams::default());
+        assert!(c.calibration_data.is_empty());
+        let u = c.units();
+        assert!((u.m_per_count - 0.01 / 8192.0).abs() < 1e-18);
+        assert_eq!(u.torque_permille(0.25), 250);
+        assert_eq!(u.torque_permille(f64::NAN), 0);
+        assert_eq!(u.torque_permille(1e9), i16::MAX);
+    }
+
+    #[test]
+    fn unknown_missing_wrong_and_out_of_range_fields_are_named() {
+        let e = parse(&DEFAULT_TOML.replace("[homing]", "[homing]\nwarp = 9")).unwrap_err();
+        assert_eq!(e.field(), Some("homing.warp"), "{e}");
+        assert!(e.to_string().starts_with("gw.toml: field `homing.warp`"), "{e}");
+        let text: String =
+            DEFAULT_TOML.lines().filter(|l| !l.starts_with("observe_s")).collect::<Vec<_>>().join("\n");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field(), Some("homing.observe_s"), "{e}");
+        let e = parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = \"fast\"")).unwrap_err();
+        assert_eq!(e.field(), Some("bus.sync_period_us"), "{e}");
+        assert!(e.to_string().contains("expected"), "{e}");
+        let e = parse(&DEFAULT_TOML.replace("speed_m_per_s = 0.02", "speed_m_per_s = -1.0")).unwrap_err();
+        assert_eq!(e.field(), Some("homing.speed_m_per_s"), "{e}");
+        let e = parse("bus = [").unwrap_err();
+        assert!(matches!(e, ConfigError::Syntax { .. }), "{e}");
+    }
+
+    #[test]
+    fn calibration_data_is_checked_per_node() {
+        let mut c = parse(DEFAULT_TOML).unwrap();
+        let dir = std::env::temp_dir().join(format!("gw-cal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("cal.toml");
+        let mut text = String::new();
+        for n in 1..=3 {
+            text += &format!("[[calibration_data]]\nnode = {n}\nreference_index_length_m = 0.72\n");
+        }
+        std::fs::write(&f, &text).unwrap();
+        let e = c.load_calibration_data(&f).unwrap_err();
+        assert!(e.to_string().contains("node 4"), "{e}");
+        text += "[[calibration_data]]\nnode = 4\nreference_index_length_m = 0.7205\n";
+        std::fs::write(&f, &text).unwrap();
+        c.load_calibration_data(&f).unwrap();
+        assert_eq!(c.reference_lengths_m()[3], 0.7205);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -1,0 +1,27 @@
+//! `gateway`: the CANopen master of the Moving Slide robot (design §7).
+//!
+//! What it is for: from an unknown pose to a calibrated robot standing at
+//! home, proven by driving back to the unknown start pose (paper §2–3) — and,
+//! next, the MPC / PI path tracking (paper §4–5) and the report.
+//!
+//! Layout: [`config`] (one TOML file), [`control`] (per-drive laws),
+//! [`sequence`] (homing, calibration, verification as pure state machines fed
+//! one cycle's measurements), [`reconstruct`] (direct kinematics of the
+//! recorded path), [`master`] (bring-up and the SYNC-paced cycle loop over a
+//! bus: the protocol crate's state machines in a thin tokio driver),
+//! [`report`] (summary.json, telemetry CSV, SVG figures, evaluation against
+//! the truth log).
+//!
+//! Guarantees: nothing of the simulated truth reaches the sequence; the truth
+//! log is read only by [`report`] for evaluation. Any lost heartbeat, EMCY,
+//! fault, limit switch or over-speed stops every drive.
+
+pub mod config;
+pub mod control;
+pub mod master;
+pub mod reconstruct;
+pub mod report;
+pub mod sequence;
+
+#[cfg(test)]
+mod testbed;

@@ -1,0 +1,246 @@
+//! The CANopen master: bring-up ([`bringup`]) and the SYNC-paced cycle loop
+//! ([`cycle`]) over any `--bus`, driving the pure [`crate::sequence`]. Thin
+//! tokio code around the protocol crate's state machines ([`link`]); every
+//! exchange has a timeout.
+//!
+//! At the end — done, failed, or an alarm (lost heartbeat, EMCY, fault,
+//! missing TPDO) — every drive gets zero torque and a quick stop, so that a
+//! parallel robot never keeps pushing with three legs; the report is written
+//! in every case; the exit is non-zero unless the plan succeeded.
+
+pub mod bringup;
+pub mod cycle;
+pub mod link;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use protocol::{CobId, Frame, NodeId};
+
+use crate::config::Config;
+use crate::sequence::{DRIVES, Plan, Sequencer};
+
+/// How SYNC is paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pace {
+    /// A timer at the cycle period (real drives, demos).
+    Realtime,
+    /// The next SYNC as soon as the cycle's work is done (tests, reports).
+    Fast,
+}
+
+/// What `gateway home|calibrate|run` was asked to do.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Which phases.
+    pub plan: Plan,
+    /// The `--bus` string.
+    pub bus: String,
+    /// Configuration file.
+    pub config: Option<PathBuf>,
+    /// SYNC pacing.
+    pub pace: Pace,
+    /// Report directory.
+    pub report_dir: PathBuf,
+    /// Mechanical calibration data file.
+    pub calibration_data: Option<PathBuf>,
+    /// Truth log, for evaluation only.
+    pub truth: Option<PathBuf>,
+}
+
+/// A failure of the master (transport, a peer, or a drive).
+#[derive(Debug, thiserror::Error)]
+pub enum MasterError {
+    /// The bus failed.
+    #[error("bus: {0}")]
+    Bus(bus::BusError),
+    /// No boot-up from a node.
+    #[error("node {node} never answered: no boot-up after {attempts} NMT reset-communication attempts")]
+    NoBootUp {
+        /// Node-ID.
+        node: u8,
+        /// Attempts made.
+        attempts: u32,
+    },
+    /// An SDO exchange timed out.
+    #[error("node {node}: SDO {index:#06x}:{sub} timed out")]
+    SdoTimeout {
+        /// Node-ID.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+    },
+    /// The SDO client was busy.
+    #[error("node {node}: SDO client busy")]
+    SdoBusy {
+        /// Node-ID.
+        node: u8,
+    },
+    /// The drive refused (abort code, as data).
+    #[error("node {node}: SDO {index:#06x}:{sub} aborted: {abort}")]
+    SdoAbort {
+        /// Node-ID.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// The abort's text.
+        abort: String,
+    },
+    /// The exchange broke down.
+    #[error("node {node}: SDO {index:#06x}:{sub} failed: {error}")]
+    SdoTransport {
+        /// Node-ID.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// What happened.
+        error: String,
+    },
+    /// Not a node of the configuration.
+    #[error("node {0} is not configured")]
+    UnknownNode(u8),
+    /// 0x1000 is not a CiA 402 device.
+    #[error("node {node}: device type {device_type:#010x} is not a CiA 402 drive (low word 0x0192)")]
+    NotCia402 {
+        /// Node-ID.
+        node: u8,
+        /// 0x1000.
+        device_type: u32,
+    },
+    /// 0x6502 lacks cyclic synchronous torque.
+    #[error("node {node}: 0x6502 = {modes:#x} does not support cyclic synchronous torque (bit 9)")]
+    NoCst {
+        /// Node-ID.
+        node: u8,
+        /// 0x6502.
+        modes: u32,
+    },
+    /// The CiA 402 walk did not reach Operation enabled.
+    #[error("node {node}: not Operation enabled in time (statusword {statusword:#06x})")]
+    NotEnabled {
+        /// Node-ID.
+        node: u8,
+        /// Last statusword.
+        statusword: u16,
+    },
+    /// A TPDO of a SYNC did not come.
+    #[error("node {node}: TPDOs of SYNC {cycle} missing")]
+    TpdoTimeout {
+        /// Node-ID.
+        node: u8,
+        /// SYNC number.
+        cycle: u64,
+    },
+    /// Heartbeat lost.
+    #[error("node {node}: heartbeat lost")]
+    HeartbeatLost {
+        /// Node-ID.
+        node: u8,
+    },
+    /// EMCY received.
+    #[error("node {node}: EMCY {code:#06x} ({})", protocol::emcy::ErrorCode(*code).description())]
+    Emcy {
+        /// Node-ID.
+        node: u8,
+        /// Error code.
+        code: u16,
+    },
+    /// A node rebooted while running.
+    #[error("node {node}: unexpected boot-up (reset) while running")]
+    UnexpectedBootUp {
+        /// Node-ID.
+        node: u8,
+    },
+}
+
+/// `gateway home|calibrate|run`.
+pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
+    let mut cfg = Config::load(opts.config.as_deref())?;
+    if let Some(p) = &opts.calibration_data {
+        cfg.load_calibration_data(p)?;
+    }
+    if opts.plan != Plan::Home {
+        cfg.check_calibration_data(opts.calibration_data.as_deref().unwrap_or(std::path::Path::new("<config>")))
+            .context("calibration needs the mechanical calibration data (--calibration-data FILE)")?;
+    }
+    std::fs::create_dir_all(&opts.report_dir)
+        .with_context(|| format!("{}: cannot create the report directory", opts.report_dir.display()))?;
+    let mut nodes = [NodeId::MIN; DRIVES];
+    for (i, n) in cfg.bus.node_ids.iter().enumerate() {
+        nodes[i] = NodeId::new(*n).map_err(|e| anyhow::anyhow!("bus.node_ids: {e}"))?;
+    }
+    tracing::info!(bus = %opts.bus, plan = ?opts.plan, pace = ?opts.pace, "opening the bus");
+    let bus = bus::Bus::open_str(&opts.bus).await.with_context(|| format!("opening bus {}", opts.bus))?;
+    let mut link = link::Link::new(bus, &nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms));
+    let started = std::time::Instant::now();
+    let identities = match bringup::bring_up(&mut link, &cfg, &nodes).await {
+        Ok(ids) => ids,
+        Err(e) => {
+            stop_all(&mut link, &nodes, &cfg).await;
+            link.close().await;
+            return Err(anyhow::Error::new(e).context("bring-up failed"));
+        }
+    };
+    let mut seq = Sequencer::new(opts.plan, cfg.clone())?;
+    let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s) / cfg.cycle_period_s())
+        .min(4.0e6) as usize;
+    let mut rows = Vec::with_capacity(capacity.min(1_000_000));
+    let end = cycle::run(&mut link, &cfg, &nodes, &mut seq, opts.pace, &mut rows).await;
+    stop_all(&mut link, &nodes, &cfg).await;
+    let wall_s = started.elapsed().as_secs_f64();
+    let stats = (link.frames_sent, link.frames_received);
+    link.close().await;
+    let outcome = match &end {
+        cycle::LoopEnd::Done => None,
+        cycle::LoopEnd::Failed(f) => Some(f.to_string()),
+        cycle::LoopEnd::Alarm(e) => Some(e.to_string()),
+    };
+    let ctx = crate::report::Context {
+        cfg: &cfg,
+        plan: opts.plan,
+        results: seq.results(),
+        rows: &rows,
+        identities: &identities,
+        failure: outcome.clone(),
+        truth: opts.truth.as_deref(),
+        wall_s,
+        frames: stats,
+    };
+    let summary = crate::report::write(&opts.report_dir, &ctx)?;
+    tracing::info!(dir = %opts.report_dir.display(), "report written");
+    println!("{}", serde_json::to_string_pretty(&summary).unwrap_or_default());
+    match outcome {
+        None => Ok(()),
+        Some(why) => Err(anyhow::anyhow!("{why}: all drives stopped")),
+    }
+}
+
+/// Zero torque and quick stop on every drive (RPDO, two SYNCs, then 0x6040 by SDO).
+async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES], cfg: &Config) {
+    for _ in 0..2 {
+        for n in nodes {
+            let mut b = [0u8; 6];
+            b[0..2].copy_from_slice(&0x0002u16.to_le_bytes());
+            if let Ok(f) = Frame::new(CobId::rpdo(1, *n), &b) {
+                let _ = link.send(f).await;
+            }
+        }
+        let _ = link.send(protocol::sync::SyncMessage::without_counter().emit()).await;
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(20);
+        while let Ok(Some(_)) = link.recv_until(deadline).await {}
+    }
+    for n in nodes {
+        if let Err(e) = link.sdo_write(*n, 0x6040, 0, &0x0002u16.to_le_bytes(), 1).await {
+            tracing::warn!(node = n.get(), "quick stop by SDO: {e}");
+        }
+    }
+    let _ = cfg;
+    tracing::info!("all drives: zero torque, quick stop");
+}

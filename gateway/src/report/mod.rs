@@ -1,0 +1,267 @@
+//! The run's report: `summary.json`, `telemetry.csv` (every cycle: counts,
+//! velocities, marks, torques, integrators, references), `homing_path.csv`
+//! (the reconstructed homing path), `fig6_homing_xy.svg` and
+//! `fig7_homing_calibration.svg`. Evaluation against the simulator's truth log
+//! happens here and only here: the sequence never sees it.
+
+pub mod svg;
+pub mod truth;
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Context as _;
+use serde_json::json;
+
+use crate::config::Config;
+use crate::master::bringup::Identity;
+use crate::master::cycle::Row;
+use crate::reconstruct::{Reconstruction, reconstruct};
+use crate::sequence::{DRIVES, Plan, Results};
+use svg::{COLOURS, Panel, Series};
+
+/// Everything the report needs.
+#[derive(Debug)]
+pub struct Context<'a> {
+    /// Configuration used.
+    pub cfg: &'a Config,
+    /// Plan run.
+    pub plan: Plan,
+    /// The sequence's results.
+    pub results: &'a Results,
+    /// Every cycle.
+    pub rows: &'a [Row],
+    /// Drive identities.
+    pub identities: &'a [Identity],
+    /// Why the run stopped early, if it did.
+    pub failure: Option<String>,
+    /// Truth log for evaluation.
+    pub truth: Option<&'a Path>,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Frames sent, received.
+    pub frames: (u64, u64),
+}
+
+/// Write every file of the report into `dir`; returns the summary.
+pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value> {
+    let cfg = ctx.cfg;
+    let units = cfg.units();
+    let mpc = units.m_per_count;
+    let dt = cfg.cycle_period_s();
+    let r = ctx.results;
+    let truth = match ctx.truth {
+        Some(p) => Some(truth::read(p)?),
+        None => None,
+    };
+    let mech = robot::Mechanism::new(cfg.robot.clone())?;
+    let recon: Option<Reconstruction> = match (&r.calibration, &r.homing) {
+        (Some(c), Some(h)) => Some(reconstruct(&mech, c, &r.homing_path_counts, &h.home_counts)),
+        _ => None,
+    };
+    // Homing.
+    let homing = r.homing.as_ref().map(|h| {
+        json!({
+            "success": h.success,
+            "time_s": h.time_s,
+            "integrator_growth": h.integrator_growth_nm(),
+            "integrator_growth_unit": "N·m (largest |ΔI| of the four holding PIs over observe_s)",
+            "integrator_at_home_nm": h.integrator_at_home_nm,
+            "integrator_after_observe_nm": h.integrator_after_observe_nm,
+            "observe_s": h.observe_s,
+            "initial_marks": h.initial_marks,
+            "latched_counts": h.latched_counts,
+            "latched_by_probe": h.latched_by_probe,
+            "home_counts": h.home_counts,
+        })
+    });
+    // Calibration, against the truth's last row (the robot is at rest there).
+    let last_counts = ctx.rows.last().map(|row| row.inputs.drives.map(|d| f64::from(d.position_counts)));
+    let calibration = r.calibration.as_ref().map(|c| {
+        let origin_error: Option<Vec<f64>> = match (&truth, last_counts) {
+            (Some(t), Some(counts)) => t.legs.last().map(|l| {
+                (0..DRIVES).map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc).collect()
+            }),
+            _ => None,
+        };
+        json!({
+            "success": true,
+            "origin_error_counts": origin_error,
+            "reference_error_counts": truth.as_ref().and_then(|t| t.reference_error_counts),
+            "offset_counts": c.drives.map(|d| d.offset_counts),
+            "reference_index_counts": c.drives.map(|d| d.reference_index_counts),
+            "mark_falling_counts": c.drives.map(|d| d.mark_falling_counts),
+            "reference_length_m": c.drives.map(|d| d.reference_length_m),
+        })
+    });
+    // Verification.
+    let verification = r.verification.as_ref().map(|v| {
+        let start_true = truth.as_ref().and_then(|t| t.pose.first().copied());
+        let end_true = truth.as_ref().and_then(|t| t.pose.last().copied());
+        let return_error_mm = match (start_true, end_true) {
+            (Some(a), Some(b)) => Some((a[0] - b[0]).hypot(a[1] - b[1]) * 1e3),
+            _ => None,
+        };
+        let err = |q: Option<nalgebra::Vector3<f64>>| match (q, start_true) {
+            (Some(q), Some(s)) => Some((q.x - s[0]).hypot(q.y - s[1]) * 1e3),
+            _ => None,
+        };
+        let rs = recon.as_ref().and_then(|x| x.start());
+        json!({
+            "success": true,
+            "return_error_mm": return_error_mm,
+            "return_error_phi_mrad": match (start_true, end_true) { (Some(a), Some(b)) => Some((a[2] - b[2]).abs() * 1e3), _ => None },
+            "start_pose_error_mm": err(rs),
+            "start_pose_error_absolute_dk_mm": err(recon.as_ref().and_then(|x| x.absolute_start())),
+            "reconstructed_start": rs.map(|q| [q.x, q.y, q.z]),
+            "true_start": start_true,
+            "max_tracking_error_counts": v.max_tracking_error_counts,
+            "dk_max_residual_rms_m": recon.as_ref().map(|x| x.max_residual_rms_m),
+            "replay_start_cycle": v.replay_start_cycle,
+            "done_cycle": v.done_cycle,
+        })
+    });
+    let success = ctx.failure.is_none();
+    let summary = json!({
+        "plan": format!("{:?}", ctx.plan).to_lowercase(),
+        "success": success,
+        "failure": ctx.failure,
+        "failed_phase": r.failed_phase,
+        "homing": homing.unwrap_or_else(|| json!({"success": false})),
+        "calibration": calibration.unwrap_or_else(|| json!({"success": false})),
+        "verification": verification.unwrap_or_else(|| json!({"success": false})),
+        "safety": {
+            "limit_hit": truth.as_ref().map(|t| t.limit_hit),
+            "fault": ctx.failure,
+        },
+        "run": {
+            "cycles": ctx.rows.len(),
+            "cycle_period_s": dt,
+            "simulated_time_s": ctx.rows.len() as f64 * dt,
+            "wall_time_s": ctx.wall_s,
+            "frames_sent": ctx.frames.0,
+            "frames_received": ctx.frames.1,
+            "drives": ctx.identities,
+        },
+    });
+    let write_file = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("{}: cannot write", p.display()))
+    };
+    write_file("summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    write_file("telemetry.csv", &telemetry_csv(ctx.rows))?;
+    if let Some(rec) = &recon {
+        let mut s = String::from("cycle,x_m,y_m,phi_rad,abs_x_m,abs_y_m,abs_phi_rad\n");
+        for (k, (q, a)) in rec.path.iter().zip(&rec.absolute_path).enumerate() {
+            let _ = writeln!(s, "{k},{},{},{},{},{},{}", q.x, q.y, q.z, a.x, a.y, a.z);
+        }
+        write_file("homing_path.csv", &s)?;
+        let mut series = vec![Series {
+            label: "reconstructed".into(),
+            points: rec.path.iter().map(|q| (q.x * 1e3, q.y * 1e3)).collect(),
+            colour: COLOURS[0],
+        }];
+        if let Some(t) = &truth {
+            let n = r.homing_path_counts.len().min(t.pose.len());
+            series.push(Series {
+                label: "true (truth log)".into(),
+                points: t.pose[..n].iter().map(|p| (p[0] * 1e3, p[1] * 1e3)).collect(),
+                colour: COLOURS[1],
+            });
+        }
+        write_file("fig6_homing_xy.svg", &homing_xy_svg(&[series]))?;
+    }
+    write_file("fig7_homing_calibration.svg", &fig7(ctx.rows, dt, mpc))?;
+    Ok(summary)
+}
+
+/// Fig. 6: XY homing paths (one group of series per run), mm.
+pub fn homing_xy_svg(runs: &[Vec<Series>]) -> String {
+    let series: Vec<Series> = runs.iter().flatten().cloned().collect();
+    let p = Panel {
+        title: "Homing paths in XY, reconstructed by direct kinematics over the calibrated legs".into(),
+        x_label: "x [mm]".into(),
+        y_label: "y [mm]".into(),
+        series,
+        equal_axes: true,
+    };
+    svg::figure("Fig. 6 — XY homing paths from unknown start poses", &[p], 820.0, 700.0)
+}
+
+fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
+    let t = |row: &Row| row.cycle as f64 * dt;
+    let per_drive = |f: &dyn Fn(&Row, usize) -> f64| -> Vec<Series> {
+        (0..DRIVES)
+            .map(|i| Series {
+                label: format!("drive {}", i + 1),
+                points: rows.iter().map(|r| (t(r), f(r, i))).collect(),
+                colour: COLOURS[i],
+            })
+            .collect()
+    };
+    let origin: [f64; DRIVES] = rows.first().map(|r| r.inputs.drives.map(|d| f64::from(d.position_counts))).unwrap_or_default();
+    let panels = [
+        Panel {
+            title: "Drive positions (raw counts since power-on, as leg travel)".into(),
+            x_label: "t [s]".into(),
+            y_label: "travel [mm]".into(),
+            series: per_drive(&|r, i| (f64::from(r.inputs.drives[i].position_counts) - origin[i]) * mpc * 1e3),
+            equal_axes: false,
+        },
+        Panel {
+            title: "Homing marks (0/1, offset per drive)".into(),
+            x_label: "t [s]".into(),
+            y_label: "mark".into(),
+            series: per_drive(&|r, i| f64::from(u8::from(r.inputs.drives[i].mark())) + 1.5 * i as f64),
+            equal_axes: false,
+        },
+        Panel {
+            title: "Efforts (motor torques)".into(),
+            x_label: "t [s]".into(),
+            y_label: "torque [N·m]".into(),
+            series: per_drive(&|r, i| r.outputs.torque_nm[i]),
+            equal_axes: false,
+        },
+        Panel {
+            title: "Integrators (I/S channels) of the active laws".into(),
+            x_label: "t [s]".into(),
+            y_label: "integrator [N·m]".into(),
+            series: per_drive(&|r, i| r.outputs.integrator_nm[i]),
+            equal_axes: false,
+        },
+    ];
+    svg::figure("Fig. 7 — Time history of homing and calibration", &panels, 1000.0, 260.0)
+}
+
+fn telemetry_csv(rows: &[Row]) -> String {
+    let mut s = String::with_capacity(rows.len() * 200 + 256);
+    s.push_str("cycle,phase");
+    for i in 1..=DRIVES {
+        let _ = write!(
+            s,
+            ",pos{i}_counts,vel{i}_counts_per_s,mark{i},statusword{i},probe_status{i},torque{i}_nm,integrator{i}_nm,ref{i}_counts,probe_fn{i}"
+        );
+    }
+    s.push('\n');
+    for r in rows {
+        let _ = write!(s, "{},{}", r.cycle, r.phase);
+        for i in 0..DRIVES {
+            let d = &r.inputs.drives[i];
+            let _ = write!(
+                s,
+                ",{},{},{},{:#06x},{:#06x},{:.5},{:.5},{:.1},{:#06x}",
+                d.position_counts,
+                d.velocity_counts_per_s,
+                u8::from(d.mark()),
+                d.statusword,
+                d.probe_status,
+                r.outputs.torque_nm[i],
+                r.outputs.integrator_nm[i],
+                r.outputs.reference_counts[i],
+                r.outputs.probe_function[i]
+            );
+        }
+        s.push('\n');
+    }
+    s
+}

@@ -1,0 +1,253 @@
+//! Simultaneous homing of the four drives (paper §2.1 steps ①–⑤, §2.2).
+//!
+//! ① The first cycle reads the four marks. ② Each drive gets a direction from
+//! its mark (mark "1" = leg longer than its edge → shorten; "0" → lengthen)
+//! and a safe, limited effort: a velocity PI at the homing speed whose torque
+//! is capped (no drive can push harder than the cap, however the others fight
+//! it). ③ Counts are recorded every cycle ([`super::Results::homing_path_counts`]).
+//! ④ At its mark change a drive latches its position (touch probe 1, both
+//! edges) and is held there by a soft PI whose integrator clamp is below the
+//! seekers' cap, so that it cannot stop the others. ⑤ When all four marks have
+//! changed and the robot has settled, homing is done; the holds then go on for
+//! `observe_s` so the integrators' growth against the inconsistent marks
+//! (the paper's Fig. 7 effect) is measured.
+
+use super::probe::{Latch, P1_NEG, P1_ON, P1_POS, ProbeCtl};
+use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
+use crate::config::{HomingConfig, Units};
+use crate::control::{PositionPid, Ramp, VelocityPi};
+
+/// A drive's hold at the end of homing, handed to the next phase for a
+/// bumpless continuation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Hold {
+    /// Position held, counts.
+    pub target_counts: f64,
+    /// Integrator of the holding PI, N·m.
+    pub integrator_nm: f64,
+}
+
+/// What homing found.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HomingResult {
+    /// All four marks changed and the robot settled within the timeout.
+    pub success: bool,
+    /// Cycle of the first homing sample.
+    pub start_cycle: u64,
+    /// Cycle homing finished (all marks changed, settled).
+    pub done_cycle: u64,
+    /// Homing time, s (start to done).
+    pub time_s: f64,
+    /// Initial marks.
+    pub initial_marks: [bool; DRIVES],
+    /// Cycle of each drive's mark change.
+    pub edge_cycle: [u64; DRIVES],
+    /// Hold position of each drive (its latched mark edge), counts.
+    pub latched_counts: [f64; DRIVES],
+    /// Whether the hold position came from the touch probe (else from the
+    /// first cycle's count after the change).
+    pub latched_by_probe: [bool; DRIVES],
+    /// Positions at `done_cycle`: the home the verification starts from, counts.
+    pub home_counts: [f64; DRIVES],
+    /// Holding integrators at `done_cycle`, N·m.
+    pub integrator_at_home_nm: [f64; DRIVES],
+    /// Holding integrators after the observation hold, N·m.
+    pub integrator_after_observe_nm: [f64; DRIVES],
+    /// Length of the observation hold, s.
+    pub observe_s: f64,
+}
+
+impl HomingResult {
+    /// Growth of the holding integrators over the observation hold: the
+    /// largest |ΔIᵢ|, N·m (`homing.integrator_growth`).
+    pub fn integrator_growth_nm(&self) -> f64 {
+        (0..DRIVES)
+            .map(|i| (self.integrator_after_observe_nm[i] - self.integrator_at_home_nm[i]).abs())
+            .fold(0.0, f64::max)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Leg {
+    Seeking { dir: f64, ramp: Ramp, pi: VelocityPi },
+    Holding { pid: PositionPid, target_counts: f64, from_probe: bool },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Step {
+    Start,
+    Seek,
+    Observe { until_cycle: u64 },
+    Done,
+}
+
+/// The homing state machine.
+#[derive(Debug, Clone)]
+pub struct Homing {
+    cfg: HomingConfig,
+    units: Units,
+    dt_s: f64,
+    observe: bool,
+    step: Step,
+    legs: [Leg; DRIVES],
+    probes: [ProbeCtl; DRIVES],
+    settle: Settle,
+    result: HomingResult,
+}
+
+impl Homing {
+    /// A homing run; `observe` adds the integrator-observation hold after it.
+    pub fn new(cfg: &HomingConfig, units: Units, dt_s: f64, observe: bool) -> Self {
+        let seek = Leg::Seeking {
+            dir: 0.0,
+            ramp: Ramp::new(0.0),
+            pi: VelocityPi::new(cfg.velocity),
+        };
+        Self {
+            cfg: cfg.clone(),
+            units,
+            dt_s,
+            observe,
+            step: Step::Start,
+            legs: [seek; DRIVES],
+            probes: [ProbeCtl::default(); DRIVES],
+            settle: Settle::default(),
+            result: HomingResult::default(),
+        }
+    }
+
+    /// Phase name for telemetry.
+    pub fn phase_name(&self) -> &'static str {
+        match self.step {
+            Step::Start | Step::Seek => "homing",
+            Step::Observe { .. } => "homing-hold",
+            Step::Done => "homed",
+        }
+    }
+
+    /// True while the homing motion is being recorded (start to done).
+    pub fn is_recording(&self) -> bool {
+        matches!(self.step, Step::Start | Step::Seek)
+    }
+
+    /// The result (complete once [`Homing::step`] returned Done).
+    pub fn result(&self) -> HomingResult {
+        self.result
+    }
+
+    /// The holds, for a bumpless handover.
+    pub fn holds(&self) -> [Hold; DRIVES] {
+        self.legs.map(|l| match l {
+            Leg::Holding { pid, target_counts, .. } => Hold { target_counts, integrator_nm: pid.integrator_nm() },
+            Leg::Seeking { .. } => Hold::default(),
+        })
+    }
+
+    /// One cycle.
+    pub fn step(&mut self, inp: &Inputs, out: &mut Outputs) -> PhaseStatus {
+        if self.step == Step::Start {
+            self.result.start_cycle = inp.cycle;
+            for (i, d) in inp.drives.iter().enumerate() {
+                let mark = d.mark();
+                self.result.initial_marks[i] = mark;
+                let dir = if mark { -1.0 } else { 1.0 };
+                self.legs[i] = Leg::Seeking { dir, ramp: Ramp::new(0.0), pi: VelocityPi::new(self.cfg.velocity) };
+                self.probes[i].arm(P1_ON | P1_POS | P1_NEG);
+            }
+            self.step = Step::Seek;
+        }
+        let elapsed_s = (inp.cycle - self.result.start_cycle) as f64 * self.dt_s;
+        let mpc = self.units.m_per_count;
+        for i in 0..DRIVES {
+            let d = &inp.drives[i];
+            let pos = f64::from(d.position_counts);
+            let v = f64::from(d.velocity_counts_per_s) * mpc;
+            // ④ the mark change: latch and hold.
+            if let Leg::Seeking { .. } = self.legs[i]
+                && d.mark() != self.result.initial_marks[i]
+            {
+                self.result.edge_cycle[i] = inp.cycle;
+                self.legs[i] =
+                    Leg::Holding { pid: PositionPid::new(self.cfg.hold, 0.0), target_counts: pos, from_probe: false };
+            }
+            let probe_value = match self.legs[i] {
+                Leg::Holding { from_probe: false, .. } => {
+                    let which = if self.result.initial_marks[i] { Latch::P1Neg } else { Latch::P1Pos };
+                    self.probes[i].value(d, which)
+                }
+                _ => None,
+            };
+            match &mut self.legs[i] {
+                Leg::Seeking { dir, ramp, pi } => {
+                    let v_ref = ramp.step(*dir * self.cfg.speed_m_per_s, self.cfg.acceleration_m_per_s2, self.dt_s);
+                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s);
+                    out.integrator_nm[i] = pi.integrator_nm();
+                }
+                Leg::Holding { pid, target_counts, from_probe } => {
+                    if let Some(latched) = probe_value {
+                        // Plausible: within a homing-speed cycle budget of where we are.
+                        if (f64::from(latched) - pos).abs() * mpc < 0.05 {
+                            *target_counts = f64::from(latched);
+                            *from_probe = true;
+                        }
+                    }
+                    out.torque_nm[i] = pid.update(*target_counts * mpc, 0.0, pos * mpc, v, self.dt_s);
+                    out.integrator_nm[i] = pid.integrator_nm();
+                    out.reference_counts[i] = *target_counts;
+                }
+            }
+            out.probe_function[i] = self.probes[i].output();
+        }
+        let all_holding = self.legs.iter().all(|l| matches!(l, Leg::Holding { .. }));
+        match self.step {
+            Step::Seek => {
+                let settle_speed = self.cfg.settle_speed_m_per_s / mpc;
+                let settle_cycles = (self.cfg.settle_time_s / self.dt_s).ceil() as u64;
+                let settled = self.settle.update(inp, settle_speed, settle_cycles);
+                if !all_holding {
+                    self.settle.reset();
+                }
+                if all_holding && settled {
+                    self.finish_homing(inp);
+                    if self.observe && self.cfg.observe_s > 0.0 {
+                        let n = (self.cfg.observe_s / self.dt_s).round() as u64;
+                        self.step = Step::Observe { until_cycle: inp.cycle + n };
+                        return PhaseStatus::Running;
+                    }
+                    self.step = Step::Done;
+                    return PhaseStatus::Done;
+                }
+                if elapsed_s > self.cfg.timeout_s {
+                    return PhaseStatus::Failed(Failure::Timeout { phase: "homing" });
+                }
+                PhaseStatus::Running
+            }
+            Step::Observe { until_cycle } => {
+                if inp.cycle >= until_cycle {
+                    self.result.integrator_after_observe_nm = self.holds().map(|h| h.integrator_nm);
+                    self.step = Step::Done;
+                    return PhaseStatus::Done;
+                }
+                PhaseStatus::Running
+            }
+            Step::Start | Step::Done => PhaseStatus::Done,
+        }
+    }
+
+    fn finish_homing(&mut self, inp: &Inputs) {
+        let r = &mut self.result;
+        r.success = true;
+        r.done_cycle = inp.cycle;
+        r.time_s = (inp.cycle - r.start_cycle) as f64 * self.dt_s;
+        r.home_counts = inp.drives.map(|d| f64::from(d.position_counts));
+        for (i, l) in self.legs.iter().enumerate() {
+            if let Leg::Holding { target_counts, from_probe, pid } = l {
+                r.latched_counts[i] = *target_counts;
+                r.latched_by_probe[i] = *from_probe;
+                r.integrator_at_home_nm[i] = pid.integrator_nm();
+            }
+        }
+        r.integrator_after_observe_nm = r.integrator_at_home_nm;
+        r.observe_s = if self.observe { self.cfg.observe_s } else { 0.0 };
+    }
+}

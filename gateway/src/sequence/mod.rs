@@ -1,0 +1,497 @@
+//! The gateway's sequence as pure code (design §7 steps 1–4, paper §2–3):
+//! simultaneous homing, encoder calibration and the backward verification, as
+//! state machines fed one communication cycle's measurements and answering one
+//! cycle's torques and touch-probe commands.
+//!
+//! What it is for: the decisions. The CANopen side ([`crate::master`]) turns
+//! TPDOs into [`Inputs`] and [`Outputs`] into RPDOs; the unit tests close the
+//! loop against the robot crate's plant directly, without CAN.
+//!
+//! Guarantees: no I/O, no clock (the cycle period is configuration, the cycle
+//! number an input); every phase has a timeout; torque caps are enforced by
+//! every law and once more, globally, by [`Sequencer::step`]; a fault
+//! statusword, a limit switch or an over-speed ends the sequence with
+//! [`Status::Failed`] and zero torque. Nothing of the simulated truth is
+//! used: only counts, velocities, marks, touch-probe latches, statuswords.
+//!
+//! What it does not do: MPC or PI path tracking (the tracking issue adds
+//! phases after [`Stage::Verification`]), talk CAN, or evaluate against the
+//! truth (that is [`crate::report`]).
+
+pub mod calibration;
+pub mod homing;
+pub mod probe;
+pub mod verification;
+
+use crate::config::{Config, Units};
+use calibration::{Calibration, CalibrationResult};
+use homing::{Homing, HomingResult};
+use verification::{Verification, VerificationResult};
+
+/// Number of drives (legs) of the 4×RPR robot.
+pub const DRIVES: usize = 4;
+
+/// One drive's measurements of one SYNC, as the TPDOs carry them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriveSample {
+    /// 0x6064 Position actual value, counts.
+    pub position_counts: i32,
+    /// 0x606C Velocity actual value, counts/s.
+    pub velocity_counts_per_s: i32,
+    /// 0x6041 Statusword, CiA 402.
+    pub statusword: u16,
+    /// 0x60FD Digital inputs: bit 0 negative limit, bit 1 positive limit, bit 2
+    /// home switch (the homing mark).
+    pub digital_inputs: u32,
+    /// 0x60B9 Touch probe status, CiA 402.
+    pub probe_status: u16,
+    /// 0x60BA–0x60BD as read back (by SDO) after their stored bit was seen;
+    /// `None` while unread or while the stored bit is clear.
+    pub probe_values: [Option<i32>; 4],
+}
+
+impl DriveSample {
+    /// The homing mark (0x60FD bit 2): `true` = "1".
+    pub fn mark(&self) -> bool {
+        self.digital_inputs & 0b100 != 0
+    }
+
+    /// Either limit switch (0x60FD bits 0, 1).
+    pub fn limit_switch(&self) -> bool {
+        self.digital_inputs & 0b11 != 0
+    }
+
+    /// Statusword bit 3, Fault (CiA 402).
+    pub fn fault(&self) -> bool {
+        self.statusword & 0x0008 != 0
+    }
+}
+
+/// One cycle's measurements of all drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Inputs {
+    /// The SYNC number these measurements belong to (0 = first SYNC).
+    pub cycle: u64,
+    /// Drives 1..=4 in leg order.
+    pub drives: [DriveSample; DRIVES],
+}
+
+/// One cycle's answer: what to send in the RPDOs, plus telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Outputs {
+    /// Motor torque per drive, N·m (converted to ‰ of rated torque for 0x6071).
+    pub torque_nm: [f64; DRIVES],
+    /// 0x60B8 Touch probe function per drive.
+    pub probe_function: [u16; DRIVES],
+    /// Integrator state of each drive's active law, N·m (telemetry, Fig. 7).
+    pub integrator_nm: [f64; DRIVES],
+    /// Position reference per drive, counts (telemetry; NaN when a drive is
+    /// velocity-controlled).
+    pub reference_counts: [f64; DRIVES],
+}
+
+/// What the sequence is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// Still working.
+    Running,
+    /// Every phase of the plan finished.
+    Done,
+    /// Stopped: the outputs are zero torque; the master must quick-stop.
+    Failed(Failure),
+}
+
+/// Why the sequence stopped. A status, not a transport error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Failure {
+    /// A drive reports Fault in its statusword.
+    #[error("drive {drive}: statusword reports a fault")]
+    DriveFault {
+        /// Drive number 1..=4.
+        drive: usize,
+    },
+    /// A limit switch is active.
+    #[error("drive {drive}: limit switch hit")]
+    LimitSwitch {
+        /// Drive number 1..=4.
+        drive: usize,
+    },
+    /// A leg moves faster than the speed limit.
+    #[error("drive {drive}: speed {speed_counts_per_s} counts/s above the limit")]
+    OverSpeed {
+        /// Drive number 1..=4.
+        drive: usize,
+        /// The measured speed.
+        speed_counts_per_s: i32,
+    },
+    /// A phase did not finish within its timeout.
+    #[error("{phase}: timeout")]
+    Timeout {
+        /// Phase name.
+        phase: &'static str,
+    },
+    /// A touch-probe latch made no sense (e.g. the index pulse above the mark edge).
+    #[error("drive {drive}: implausible touch-probe value in {phase}")]
+    ImplausibleLatch {
+        /// Drive number 1..=4.
+        drive: usize,
+        /// Phase name.
+        phase: &'static str,
+    },
+}
+
+/// Which phases to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Plan {
+    /// Homing, then hold at home for the integrator observation (`gateway home`).
+    Home,
+    /// Homing and calibration (`gateway calibrate`).
+    Calibrate,
+    /// Homing, calibration, backward verification (`gateway run`, so far).
+    Run,
+}
+
+/// The phase being executed.
+#[derive(Debug)]
+pub enum Stage {
+    /// Paper §2: simultaneous homing, then holding at home.
+    Homing(Homing),
+    /// Paper §3.2 steps 1–4.
+    Calibration(Box<Calibration>),
+    /// Paper §3.2: backward controlled motion to the unknown start pose.
+    Verification(Box<Verification>),
+    /// Finished; holds zero torque.
+    Done,
+    /// Stopped.
+    Failed(Failure),
+}
+
+/// Results of the phases run so far.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Results {
+    /// Homing, once finished.
+    pub homing: Option<HomingResult>,
+    /// Calibration, once finished.
+    pub calibration: Option<CalibrationResult>,
+    /// Verification, once finished.
+    pub verification: Option<VerificationResult>,
+    /// The recorded homing motion: counts per cycle from the first cycle to
+    /// the cycle homing finished (the backward verification replays it).
+    pub homing_path_counts: Vec<[i32; DRIVES]>,
+    /// Velocities of the same cycles, counts/s.
+    pub homing_path_velocity: Vec<[i32; DRIVES]>,
+    /// The failure, if any.
+    pub failure: Option<Failure>,
+    /// The phase the failure happened in.
+    pub failed_phase: Option<&'static str>,
+}
+
+/// The whole sequence: homing → calibration → verification, per [`Plan`].
+#[derive(Debug)]
+pub struct Sequencer {
+    plan: Plan,
+    cfg: Config,
+    units: Units,
+    stage: Stage,
+    results: Results,
+    started: bool,
+}
+
+impl Sequencer {
+    /// A sequencer for `plan` with configuration `cfg`.
+    pub fn new(plan: Plan, cfg: Config) -> Result<Self, robot::ParamError> {
+        let units = cfg.units();
+        let homing = Homing::new(&cfg.homing, units, cfg.cycle_period_s(), true);
+        // Pre-allocate the homing record for the whole homing timeout.
+        let capacity = (cfg.homing.timeout_s / cfg.cycle_period_s()).ceil().min(2.0e6) as usize;
+        let results = Results {
+            homing_path_counts: Vec::with_capacity(capacity),
+            homing_path_velocity: Vec::with_capacity(capacity),
+            ..Results::default()
+        };
+        // Validate the nominal model once here, so later phases can build it.
+        robot::Mechanism::new(cfg.robot.clone())?;
+        Ok(Self { plan, cfg, units, stage: Stage::Homing(homing), results, started: false })
+    }
+
+    /// The name of the current phase (telemetry column `phase`).
+    pub fn phase_name(&self) -> &'static str {
+        match &self.stage {
+            Stage::Homing(h) => h.phase_name(),
+            Stage::Calibration(c) => c.phase_name(),
+            Stage::Verification(v) => v.phase_name(),
+            Stage::Done => "done",
+            Stage::Failed(_) => "failed",
+        }
+    }
+
+    /// The results so far.
+    pub fn results(&self) -> &Results {
+        &self.results
+    }
+
+    /// The plan.
+    pub fn plan(&self) -> Plan {
+        self.plan
+    }
+
+    /// One cycle: measurements in, commands out.
+    pub fn step(&mut self, inp: &Inputs, out: &mut Outputs) -> Status {
+        *out = Outputs { reference_counts: [f64::NAN; DRIVES], ..Outputs::default() };
+        if let Stage::Failed(f) = self.stage {
+            return Status::Failed(f);
+        }
+        if let Some(f) = self.safety(inp) {
+            return self.fail(f, out);
+        }
+        self.started = true;
+        let status = match &mut self.stage {
+            Stage::Homing(h) => {
+                if h.is_recording() {
+                    self.results.homing_path_counts.push(inp.drives.map(|d| d.position_counts));
+                    self.results.homing_path_velocity.push(inp.drives.map(|d| d.velocity_counts_per_s));
+                }
+                match h.step(inp, out) {
+                    PhaseStatus::Running => Status::Running,
+                    PhaseStatus::Failed(f) => return self.fail(f, out),
+                    PhaseStatus::Done => {
+                        self.results.homing = Some(h.result());
+                        let holds = h.holds();
+                        self.next_after_homing(holds)
+                    }
+                }
+            }
+            Stage::Calibration(c) => match c.step(inp, out) {
+                PhaseStatus::Running => Status::Running,
+                PhaseStatus::Failed(f) => return self.fail(f, out),
+                PhaseStatus::Done => {
+                    let r = c.result();
+                    self.results.calibration = Some(r.clone());
+                    if self.plan == Plan::Run {
+                        let home = self.results.homing.as_ref().map(|h| h.home_counts).unwrap_or_default();
+                        let v = Verification::new(
+                            &self.cfg.verification,
+                            self.units,
+                            self.cfg.cycle_period_s(),
+                            inp.drives.map(|d| f64::from(d.position_counts)),
+                            home,
+                            &self.results.homing_path_counts,
+                            &self.results.homing_path_velocity,
+                            c.integrators(),
+                        );
+                        self.stage = Stage::Verification(Box::new(v));
+                        Status::Running
+                    } else {
+                        self.stage = Stage::Done;
+                        Status::Done
+                    }
+                }
+            },
+            Stage::Verification(v) => match v.step(inp, out) {
+                PhaseStatus::Running => Status::Running,
+                PhaseStatus::Failed(f) => return self.fail(f, out),
+                PhaseStatus::Done => {
+                    self.results.verification = Some(v.result());
+                    self.stage = Stage::Done;
+                    Status::Done
+                }
+            },
+            Stage::Done => Status::Done,
+            Stage::Failed(f) => Status::Failed(*f),
+        };
+        // The global torque limit, whatever the phase computed.
+        let cap = self.cfg.limits.torque_limit_nm;
+        for t in out.torque_nm.iter_mut() {
+            *t = if t.is_finite() { t.clamp(-cap, cap) } else { 0.0 };
+        }
+        status
+    }
+
+    fn next_after_homing(&mut self, holds: [homing::Hold; DRIVES]) -> Status {
+        match self.plan {
+            Plan::Home => {
+                self.stage = Stage::Done;
+                Status::Done
+            }
+            Plan::Calibrate | Plan::Run => {
+                match Calibration::new(&self.cfg, self.units, holds) {
+                    Ok(c) => self.stage = Stage::Calibration(Box::new(c)),
+                    Err(_) => {
+                        // The model was validated in `new`; unreachable in practice.
+                        self.stage = Stage::Failed(Failure::Timeout { phase: "calibration" });
+                        return Status::Failed(Failure::Timeout { phase: "calibration" });
+                    }
+                }
+                Status::Running
+            }
+        }
+    }
+
+    fn safety(&self, inp: &Inputs) -> Option<Failure> {
+        let limit = self.cfg.limits.speed_limit_m_per_s / self.units.m_per_count;
+        for (i, d) in inp.drives.iter().enumerate() {
+            if d.fault() {
+                return Some(Failure::DriveFault { drive: i + 1 });
+            }
+            if d.limit_switch() {
+                return Some(Failure::LimitSwitch { drive: i + 1 });
+            }
+            if f64::from(d.velocity_counts_per_s).abs() > limit {
+                return Some(Failure::OverSpeed { drive: i + 1, speed_counts_per_s: d.velocity_counts_per_s });
+            }
+        }
+        None
+    }
+
+    fn fail(&mut self, f: Failure, out: &mut Outputs) -> Status {
+        out.torque_nm = [0.0; DRIVES];
+        self.results.failed_phase = Some(self.phase_name());
+        self.stage = Stage::Failed(f);
+        self.results.failure = Some(f);
+        Status::Failed(f)
+    }
+}
+
+/// How one phase's step ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PhaseStatus {
+    /// Still working.
+    Running,
+    /// Finished.
+    Done,
+    /// Stopped.
+    Failed(Failure),
+}
+
+/// Tracks "all legs slow for a while".
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct Settle {
+    still_cycles: u64,
+}
+
+impl Settle {
+    /// Feed one cycle; true once all |v| ≤ `speed` for `cycles` cycles in a row.
+    pub(crate) fn update(&mut self, inp: &Inputs, speed_counts_per_s: f64, cycles: u64) -> bool {
+        if inp.drives.iter().all(|d| f64::from(d.velocity_counts_per_s).abs() <= speed_counts_per_s) {
+            self.still_cycles += 1;
+        } else {
+            self.still_cycles = 0;
+        }
+        self.still_cycles >= cycles
+    }
+
+    /// Start over.
+    pub(crate) fn reset(&mut self) {
+        self.still_cycles = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::reconstruct::reconstruct;
+    use crate::testbed::{random_pose, run};
+
+    fn cfg() -> Config {
+        Config::load(None).expect("built-in default")
+    }
+
+    /// The whole sequence against the plant, from seeded random start poses:
+    /// homing succeeds, each origin is within the calibration data's error + 1
+    /// count, and the backward motion returns to the start pose.
+    #[test]
+    fn run_closes_the_loop_against_the_plant() {
+        let cfg = cfg();
+        let mpc = cfg.units().m_per_count;
+        let mut sq = 0.0;
+        let n = 4;
+        for seed in 0..n {
+            let start = random_pose(&cfg, seed);
+            let (seq, world, status) = run(&cfg, Plan::Run, seed, start, 400_000);
+            let r = seq.results();
+            assert_eq!(status, Status::Done, "seed {seed}: {:?} in {:?}", r.failure, r.failed_phase);
+            assert!(!world.limit_hit, "seed {seed}");
+            let h = r.homing.expect("homing result");
+            let cal = r.calibration.clone().expect("calibration result");
+            let true_l = world.true_lengths();
+            let inp = world.sample(0);
+            for i in 0..DRIVES {
+                let est = cal.length_m(i, f64::from(inp.drives[i].position_counts));
+                let err_counts = (est - true_l[i]) / mpc;
+                let ref_err = world.reference_error_m[i] / mpc;
+                println!("seed {seed} drive {i}: origin error {err_counts:.2} counts, reference error {ref_err:.2}");
+                assert!(err_counts.abs() <= ref_err.abs() + 1.0, "seed {seed} drive {i}");
+            }
+            let end_q = world.plant.state().q;
+            let ret = (end_q - start).xy().norm() * 1e3;
+            sq += ret * ret;
+            let rec = reconstruct(
+                &robot::Mechanism::new(cfg.robot.clone()).expect("nominal"),
+                &cal,
+                &r.homing_path_counts,
+                &h.home_counts,
+            );
+            let st = rec.start().expect("path");
+            let ab = rec.absolute_start().expect("path");
+            println!(
+                "seed {seed}: start {:.4} {:.4} {:.4}, homing {:.2} s growth {:.4} N·m, return {ret:.4} mm, \
+                 start pose err anchored {:.3} mm absolute {:.3} mm, cycles {}",
+                start.x,
+                start.y,
+                start.z,
+                h.time_s,
+                h.integrator_growth_nm(),
+                (st - start).xy().norm() * 1e3,
+                (ab - start).xy().norm() * 1e3,
+                r.verification.map(|v| v.done_cycle).unwrap_or(0),
+            );
+        }
+        let rms = (sq / n as f64).sqrt();
+        println!("return error rms {rms:.4} mm");
+        assert!(rms <= 0.2, "{rms}");
+    }
+}
+
+#[cfg(test)]
+mod debug_tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::testbed::{World, random_pose};
+    use std::time::Duration;
+
+    #[test]
+    #[ignore = "diagnostic: prints a trace"]
+    fn trace_one_run() {
+        let cfg = Config::load(None).expect("default");
+        let seed: u64 = std::env::var("SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+        let start = random_pose(&cfg, seed);
+        let mut world = World::new(&cfg, seed, start);
+        let mut cfg = cfg.clone();
+        cfg.calibration_data = world.calibration_data(&cfg);
+        let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+        let mut seq = Sequencer::new(Plan::Run, cfg).expect("valid");
+        let mut out = Outputs::default();
+        let mut last_phase = "";
+        for k in 0..400_000u64 {
+            let inp = world.sample(k);
+            let st = seq.step(&inp, &mut out);
+            if seq.phase_name() != last_phase || k % 2500 == 0 || st != Status::Running {
+                last_phase = seq.phase_name();
+                println!(
+                    "{k} {last_phase} pos {:?} vel {:?} marks {:?} tq {:.3?} int {:.3?}",
+                    inp.drives.map(|d| d.position_counts),
+                    inp.drives.map(|d| d.velocity_counts_per_s),
+                    inp.drives.map(|d| d.mark() as u8),
+                    out.torque_nm,
+                    out.integrator_nm
+                );
+            }
+            if st != Status::Running {
+                println!("{st:?}");
+                break;
+            }
+            world.advance(&out, period);
+        }
+    }
+}
