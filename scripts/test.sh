@@ -34,7 +34,7 @@ else
     cargo test --workspace --locked --no-fail-fast
 fi
 
-for s in scripts/interop.sh; do
+for s in scripts/interop.sh scripts/interop-canopen.sh; do
     stage "interop: $s"
     bash "$s"
 done
