@@ -124,12 +124,23 @@ pub struct MpcConfig {
     /// Default (1e8, 1e8, 1e8·0.141²): 1 N·m of torque costs as much as 0.1 mm
     /// of position error, φ weighted by the platform's circumradius.
     pub qy: [f64; 3],
+    /// Weights of the velocity error against the reference velocity (ẋ, ẏ in
+    /// s²/m², φ̇ in s²/rad²): the output of eq. (5) taken as the whole state,
+    /// H = I. Default (1e5, 1e5, 1e5·0.141²). Without them the criterion sees
+    /// the pose only at the samples, and a nearly input-free criterion cancels
+    /// the zero at z = −1 of the sampled double integrator: an intersample
+    /// Nyquist oscillation (measured: ±1.4 N·m alternating, invisible in the
+    /// sampled pose). All zero drops those rows.
+    pub qv: [f64; 3],
     /// Qu of eq. (11): weights of the torques, 1/(N·m)². Default 1 each. Equal
     /// weights make the optimum free of antagonism: the null space of the
     /// redistribution matrix moves nothing and only costs.
     pub qu: [f64; 4],
     /// Weights of the torque increments Δu (u_k − u_{k−1}; u_{−1} the torque
-    /// already sent), 1/(N·m)². Default 1 each; all zero drops those rows.
+    /// already sent), 1/(N·m)². Default 0 (rows dropped): measured on the
+    /// nine-segment path, 1 changes the tracking by < 1 µm but couples each
+    /// move to the previous one, which was free of antagonism for the previous
+    /// pose's A, and so raises the antagonism share (6·10⁻⁴ → 9·10⁻⁴).
     pub qdu: [f64; 4],
     /// Symmetric torque limits |u_i| ≤ limit, N·m, on every move of the
     /// horizon. Default 3 N·m (the drives' peak torque).
@@ -137,7 +148,7 @@ pub struct MpcConfig {
     /// Iteration limit of the active-set solver. Default 50.
     pub max_iterations: u32,
     /// Gain of the disturbance estimate per period (0 disables it, 1 takes the
-    /// whole one-step velocity residual at once). Default 0.3.
+    /// whole one-step velocity residual at once). Default 0.1.
     pub disturbance_gain: f64,
     /// Bound on each component of the disturbance estimate, m/s² and rad/s².
     /// Default 5.
@@ -154,11 +165,12 @@ impl Default for MpcConfig {
             horizon: 10,
             ts: Duration::from_millis(20),
             qy: [1e8, 1e8, 1e8 * char_len * char_len],
+            qv: [1e5, 1e5, 1e5 * char_len * char_len],
             qu: [1.0; 4],
-            qdu: [1.0; 4],
+            qdu: [0.0; 4],
             torque_limit_nm: [3.0; 4],
             max_iterations: 50,
-            disturbance_gain: 0.3,
+            disturbance_gain: 0.1,
             disturbance_limit: 5.0,
             friction_preview: true,
         }
@@ -215,7 +227,8 @@ pub struct Mpc {
     ts_s: f64,
     n: usize,
     group_rows: usize,
-    sqrt_qy: [f64; 3],
+    out_rows: usize,
+    sqrt_qy: [f64; 6],
     sqrt_qu: [f64; 4],
     sqrt_qdu: [f64; 4],
     /// Leg force per motor torque, 2πη/h.
@@ -225,8 +238,8 @@ pub struct Mpc {
     u: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
-    markov: Vec<Matrix3x4<f64>>,
-    free: Vec<Vector3<f64>>,
+    markov: Vec<Matrix6x4<f64>>,
+    free: Vec<Vector6<f64>>,
     u_prev: Vector4<f64>,
     disturbance: Vector3<f64>,
     x_pred: Option<Vector6<f64>>,
@@ -248,6 +261,9 @@ impl Mpc {
         if !cfg.qy.iter().all(ok) {
             return Err(MpcConfigError::Weight("qy"));
         }
+        if !cfg.qv.iter().all(ok) {
+            return Err(MpcConfigError::Weight("qv"));
+        }
         if !cfg.qu.iter().all(|v| ok(v) && *v > 0.0) {
             return Err(MpcConfigError::Weight("qu"));
         }
@@ -265,7 +281,8 @@ impl Mpc {
             return Err(MpcConfigError::Disturbance);
         }
         let with_du = cfg.qdu.iter().any(|v| *v > 0.0);
-        let group_rows = NY + NU + if with_du { NU } else { 0 };
+        let out_rows = if cfg.qv.iter().any(|v| *v > 0.0) { 2 * NY } else { NY };
+        let group_rows = out_rows + NU + if with_du { NU } else { 0 };
         let rows = group_rows * n;
         let cols = NU * n;
         let mut qr = ProfileQr::new(rows, cols);
@@ -287,7 +304,15 @@ impl Mpc {
             ts_s: cfg.ts.as_secs_f64(),
             n,
             group_rows,
-            sqrt_qy: cfg.qy.map(f64::sqrt),
+            out_rows,
+            sqrt_qy: {
+                let mut w = [0.0; 6];
+                for a in 0..NY {
+                    w[a] = cfg.qy[a].sqrt();
+                    w[NY + a] = cfg.qv[a].sqrt();
+                }
+                w
+            },
             sqrt_qu: cfg.qu.map(f64::sqrt),
             sqrt_qdu: cfg.qdu.map(f64::sqrt),
             force_per_torque,
@@ -296,8 +321,8 @@ impl Mpc {
             u: vec![0.0; cols],
             lo,
             hi,
-            markov: vec![Matrix3x4::zeros(); n],
-            free: vec![Vector3::zeros(); n],
+            markov: vec![Matrix6x4::zeros(); n],
+            free: vec![Vector6::zeros(); n],
             u_prev: Vector4::zeros(),
             disturbance: Vector3::zeros(),
             x_pred: None,
@@ -480,20 +505,10 @@ impl Mpc {
             e.fixed_rows_mut::<3>(3).copy_from(&(disc.Gamma1 * w));
             e
         };
-        // Delay: x̂(k+1) from x(k) and the torque already on its way.
-        let x1 = A * x + B * self.u_prev + affine(&(dv_now + self.disturbance));
-        if !x1.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        let n = self.n;
-        // Markov parameters C A^l B, l = 0..N−1.
-        let mut P = *B;
-        for l in 0..n {
-            self.markov[l] = P.fixed_view::<3, 4>(0, 0).into_owned();
-            P = A * P;
-        }
-        // Free response over the horizon; Coulomb friction at the reference
-        // velocities (J and M frozen at x, as the model is).
+        // Coulomb friction: from the reference velocity (mean of the period's
+        // end points) with J and M frozen at x, or at the measured velocity.
+        // The reference avoids the chatter the measured velocity causes at
+        // rest, where tanh(l̇/v_s) flips with every small velocity.
         let q = x.fixed_rows::<3>(0).into_owned();
         let J = self.model.jacobian(&q);
         let dyn_p = &self.model.params().dynamics;
@@ -501,29 +516,48 @@ impl Mpc {
         let fc = Vector4::from(dyn_p.coulomb_friction_n);
         let last = reference.len() - 1;
         let sample = |i: usize| &reference[i.min(last)];
-        let mut s = x1;
-        for i in 0..n {
-            let dv = if self.cfg.friction_preview {
-                let v_mid = (sample(i + 1).qd + sample(i + 2).qd) * 0.5;
+        let k = self.force_per_torque;
+        let preview = self.cfg.friction_preview;
+        let coulomb = |i: usize| -> Vector3<f64> {
+            if preview {
+                let v_mid = (sample(i).qd + sample(i + 1).qd) * 0.5;
                 let ld = J * v_mid;
                 let f = Vector4::from_fn(|l, _| fc[l] * (ld[l] / vs).tanh());
-                -(Gv * f) / self.force_per_torque
+                -(Gv * f) / k
             } else {
                 dv_now
-            };
+            }
+        };
+        // Delay: x̂(k+1) from x(k) and the torque already on its way.
+        let x1 = A * x + B * self.u_prev + affine(&(coulomb(0) + self.disturbance));
+        if !x1.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let n = self.n;
+        // Markov parameters A^l B, l = 0..N−1 (C = I: pose and velocity).
+        let mut P = *B;
+        for l in 0..n {
+            self.markov[l] = P;
+            P = A * P;
+        }
+        let mut s = x1;
+        for i in 0..n {
+            let dv = coulomb(i + 1);
             s = A * s + affine(&(dv + self.disturbance));
-            self.free[i] = s.fixed_rows::<3>(0).into_owned();
+            self.free[i] = s;
         }
         let g = self.group_rows;
-        let with_du = g > NY + NU;
+        let ny = self.out_rows;
+        let with_du = g > ny + NU;
         self.qr.clear();
         for r in 0..n {
             let t = n - 1 - r;
             let j = n - r; // output ŷ(k+1+j)
             let row0 = g * r;
-            let w = &sample(1 + j).q;
+            let wq = &sample(1 + j).q;
+            let wv = &sample(1 + j).qd;
             let f = &self.free[j - 1];
-            for a in 0..NY {
+            for a in 0..ny {
                 let sq = self.sqrt_qy[a];
                 let row = row0 + a;
                 for tp in 0..j {
@@ -533,14 +567,15 @@ impl Mpc {
                         self.qr.set(row, cb + i, sq * H[(a, i)]);
                     }
                 }
-                self.qr.b[row] = sq * (w[a] - f[a]);
+                let w = if a < NY { wq[a] } else { wv[a - NY] };
+                self.qr.b[row] = sq * (w - f[a]);
             }
             for i in 0..NU {
-                self.qr.set(row0 + NY + i, NU * r + i, self.sqrt_qu[i]);
+                self.qr.set(row0 + ny + i, NU * r + i, self.sqrt_qu[i]);
             }
             if with_du {
                 for i in 0..NU {
-                    let row = row0 + NY + NU + i;
+                    let row = row0 + ny + NU + i;
                     let sq = self.sqrt_qdu[i];
                     self.qr.set(row, NU * r + i, sq);
                     if t >= 1 {
@@ -570,4 +605,245 @@ pub struct DenseProblem {
     pub lo: Vec<f64>,
     /// Upper bounds.
     pub hi: Vec<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector, SMatrix};
+    use robot::RobotParams;
+
+    fn model() -> Mechanism {
+        Mechanism::new(RobotParams::default()).expect("default parameters are valid")
+    }
+
+    fn state(q: [f64; 3], qd: [f64; 3]) -> Vector6<f64> {
+        Vector6::new(q[0], q[1], q[2], qd[0], qd[1], qd[2])
+    }
+
+    /// The discretisation against expm of the augmented matrix
+    /// [[F, G, d], [0, 0, 0]]·Ts (11×11).
+    #[allow(non_snake_case)]
+    fn check_against_expm(ss: &StateSpace, ts: f64) {
+        let d = discretise(ss, ts).expect("finite model");
+        let mut M = SMatrix::<f64, 11, 11>::zeros();
+        M.fixed_view_mut::<6, 6>(0, 0).copy_from(&ss.F);
+        M.fixed_view_mut::<6, 4>(0, 6).copy_from(&ss.G);
+        M.fixed_view_mut::<6, 1>(0, 10).copy_from(&ss.d);
+        let E = (M * ts).exp();
+        let A = E.fixed_view::<6, 6>(0, 0).into_owned();
+        let B = E.fixed_view::<6, 4>(0, 6).into_owned();
+        let e = E.fixed_view::<6, 1>(0, 10).into_owned();
+        assert!((A - d.A).norm() < 1e-12 * (1.0 + A.norm()), "A {}", A - d.A);
+        assert!((B - d.B).norm() < 1e-12 * (1.0 + B.norm()), "B {}", B - d.B);
+        assert!((e - d.e).norm() < 1e-12 * (1.0 + e.norm()), "e {}", e - d.e);
+    }
+
+    #[test]
+    fn discretisation_is_the_exact_zero_order_hold() {
+        let m = model();
+        for x in [
+            state([0.0; 3], [0.0; 3]),
+            state([0.05, -0.03, 0.1], [0.1, -0.2, 0.5]),
+            state([-0.1, 0.1, -0.15], [0.001, 0.0, -0.002]),
+        ] {
+            for form in [CoulombForm::Affine, CoulombForm::Secant] {
+                let ss = m.state_space(&x, form).expect("in the workspace");
+                // Secant at rest is stiff (‖F Ts‖ ≈ 7): exercises the squaring.
+                for ts in [0.002, 0.02, 0.1] {
+                    check_against_expm(&ss, ts);
+                }
+            }
+        }
+        assert!(discretise(&m.state_space(&state([0.0; 3], [0.0; 3]), CoulombForm::Affine).expect("home"), 0.0).is_none());
+    }
+
+    fn reference_line(n: usize, v: f64) -> Vec<PathSample> {
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * 0.02;
+                PathSample {
+                    t_s: t,
+                    q: Vector3::new(v * t, 0.5 * v * t, 0.0),
+                    qd: Vector3::new(v, 0.5 * v, 0.0),
+                    qdd: Vector3::zeros(),
+                    speed_m_per_s: v * 1.25_f64.sqrt(),
+                    path_accel_m_per_s2: 0.0,
+                    segment: 1,
+                }
+            })
+            .collect()
+    }
+
+    fn dense(p: &DenseProblem) -> (DMatrix<f64>, DVector<f64>) {
+        (
+            DMatrix::from_column_slice(p.rows, p.cols, &p.m),
+            DVector::from_column_slice(&p.b),
+        )
+    }
+
+    #[test]
+    fn unconstrained_step_equals_the_normal_equations() {
+        for cfg in [
+            MpcConfig::default(),
+            MpcConfig {
+                qdu: [0.5; 4],
+                qv: [0.0; 3],
+                horizon: 7,
+                ..MpcConfig::default()
+            },
+        ] {
+            let mut mpc = Mpc::new(model(), cfg).expect("valid configuration");
+            mpc.set_previous_input(Vector4::new(0.01, -0.02, 0.03, 0.0));
+            let x = state([0.01, 0.0, 0.002], [0.05, 0.01, 0.0]);
+            let reference = reference_line(30, 0.1);
+            let problem = mpc.dense_problem(&x, &reference).expect("finite");
+            let out = mpc.step(&x, &reference);
+            assert_eq!(out.status, SolveStatus::Solved);
+            let (m, b) = dense(&problem);
+            let u_ne = (m.transpose() * &m)
+                .cholesky()
+                .expect("positive definite: Qu > 0")
+                .solve(&(m.transpose() * &b));
+            let mut u = vec![0.0; problem.cols];
+            mpc.input_sequence(&mut u);
+            let diff = (DVector::from_vec(u) - &u_ne).norm();
+            assert!(diff < 1e-9 * (1.0 + u_ne.norm()), "{diff}");
+            let first = DVector::from_column_slice(out.torque_nm.as_slice());
+            assert!((first - u_ne.rows(0, 4)).norm() < 1e-9 * (1.0 + u_ne.norm()));
+        }
+    }
+
+    /// A demanding reference (a step of 5 mm) with tight limits makes the
+    /// torque limits active over several moves.
+    fn constrained() -> (Mpc, Vector6<f64>, Vec<PathSample>) {
+        let cfg = MpcConfig {
+            torque_limit_nm: [0.2, 0.25, 0.2, 0.3],
+            ..MpcConfig::default()
+        };
+        let mpc = Mpc::new(model(), cfg).expect("valid configuration");
+        let x = state([0.0; 3], [0.0; 3]);
+        let mut reference = reference_line(30, 0.0);
+        for s in reference.iter_mut().skip(1) {
+            s.q = Vector3::new(0.005, -0.003, 0.01);
+        }
+        (mpc, x, reference)
+    }
+
+    #[test]
+    fn constrained_step_satisfies_limits_and_kkt() {
+        let (mut mpc, x, reference) = constrained();
+        let problem = mpc.dense_problem(&x, &reference).expect("finite");
+        let out = mpc.step(&x, &reference);
+        assert_eq!(out.status, SolveStatus::Limited);
+        assert!(out.active_bounds > 0);
+        let mut u = vec![0.0; problem.cols];
+        mpc.input_sequence(&mut u);
+        let (m, b) = dense(&problem);
+        let uv = DVector::from_vec(u.clone());
+        let g = m.transpose() * (&m * &uv - &b);
+        let scale = 1e-8 * (1.0 + m.norm() * b.norm());
+        let mut active = 0;
+        for i in 0..u.len() {
+            assert!(u[i] >= problem.lo[i] - 1e-12 && u[i] <= problem.hi[i] + 1e-12);
+            if (u[i] - problem.hi[i]).abs() < 1e-12 {
+                active += 1;
+                assert!(g[i] <= scale, "upper {i}: {}", g[i]);
+            } else if (u[i] - problem.lo[i]).abs() < 1e-12 {
+                active += 1;
+                assert!(g[i] >= -scale, "lower {i}: {}", g[i]);
+            } else {
+                assert!(g[i].abs() <= scale, "free {i}: {}", g[i]);
+            }
+        }
+        assert_eq!(active, out.active_bounds);
+        // The unconstrained optimum clipped is not the constrained optimum.
+        let u_unc = (m.transpose() * &m)
+            .cholesky()
+            .expect("positive definite")
+            .solve(&(m.transpose() * &b));
+        let clipped = DVector::from_fn(u.len(), |i, _| u_unc[i].clamp(problem.lo[i], problem.hi[i]));
+        let cost = |v: &DVector<f64>| (&m * v - &b).norm_squared();
+        assert!(cost(&uv) < cost(&clipped));
+    }
+
+    #[test]
+    fn constrained_step_agrees_with_clarabel() {
+        use clarabel::algebra::CscMatrix;
+        use clarabel::solver::{
+            DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+        };
+        let (mut mpc, x, reference) = constrained();
+        let p = mpc.dense_problem(&x, &reference).expect("finite");
+        let _ = mpc.step(&x, &reference);
+        let mut u = vec![0.0; p.cols];
+        mpc.input_sequence(&mut u);
+        let (m, b) = dense(&p);
+        let h = m.transpose() * &m;
+        let q = -(m.transpose() * &b);
+        let n = p.cols;
+        // P: upper triangle of MᵀM, column by column.
+        let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
+        for j in 0..n {
+            for i in 0..=j {
+                rowval.push(i);
+                nzval.push(h[(i, j)]);
+            }
+            colptr.push(rowval.len());
+        }
+        let P = CscMatrix::new(n, n, colptr, rowval, nzval);
+        // [I; −I] u ≤ [hi; −lo].
+        let (mut colptr, mut rowval, mut nzval) = (vec![0], Vec::new(), Vec::new());
+        for j in 0..n {
+            rowval.extend([j, n + j]);
+            nzval.extend([1.0, -1.0]);
+            colptr.push(rowval.len());
+        }
+        let A = CscMatrix::new(2 * n, n, colptr, rowval, nzval);
+        let bc: Vec<f64> = p.hi.iter().copied().chain(p.lo.iter().map(|v| -v)).collect();
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .build()
+            .expect("valid settings");
+        let mut solver =
+            DefaultSolver::new(&P, q.as_slice(), &A, &bc, &[NonnegativeConeT(2 * n)], settings)
+                .expect("valid problem");
+        solver.solve();
+        assert_eq!(solver.solution.status, SolverStatus::Solved);
+        let ref_u = DVector::from_vec(solver.solution.x.clone());
+        let ours = DVector::from_vec(u);
+        let diff = (&ours - &ref_u).amax();
+        assert!(diff < 1e-5 * (1.0 + ref_u.amax()), "max difference {diff}");
+        let cost = |v: &DVector<f64>| (&m * v - &b).norm_squared();
+        assert!(cost(&ours) <= cost(&ref_u) * (1.0 + 1e-9) + 1e-12);
+    }
+
+    #[test]
+    fn failures_are_statuses() {
+        let mut mpc = Mpc::new(model(), MpcConfig::default()).expect("valid configuration");
+        let reference = reference_line(3, 0.0);
+        let x = state([f64::NAN, 0.0, 0.0], [0.0; 3]);
+        assert_eq!(mpc.step(&x, &reference).status, SolveStatus::Failed);
+        assert_eq!(mpc.step(&state([0.0; 3], [0.0; 3]), &[]).status, SolveStatus::Failed);
+        // A short reference is padded: still solves.
+        let out = mpc.step(&state([0.0; 3], [0.0; 3]), &reference);
+        assert_eq!(out.status, SolveStatus::Solved);
+        assert!(out.torque_nm.norm() < 1e-9);
+    }
+
+    #[test]
+    fn bad_configurations_are_errors() {
+        let m = model();
+        let bad = [
+            MpcConfig { horizon: 0, ..MpcConfig::default() },
+            MpcConfig { ts: Duration::ZERO, ..MpcConfig::default() },
+            MpcConfig { qu: [0.0; 4], ..MpcConfig::default() },
+            MpcConfig { qy: [f64::NAN, 1.0, 1.0], ..MpcConfig::default() },
+            MpcConfig { torque_limit_nm: [1.0, 1.0, -1.0, 1.0], ..MpcConfig::default() },
+            MpcConfig { disturbance_gain: 2.0, ..MpcConfig::default() },
+        ];
+        for cfg in bad {
+            assert!(Mpc::new(m.clone(), cfg).is_err());
+        }
+    }
 }

@@ -26,7 +26,7 @@ pub enum Projection {
 pub struct PiConfig {
     /// Proportional gain, N·m per m of leg error. Default 30.
     pub kp_nm_per_m: f64,
-    /// Integral gain, N·m per m·s. Default 150.
+    /// Integral gain, N·m per m·s. Default 20.
     pub ki_nm_per_m_s: f64,
     /// Velocity-error gain, N·m per m/s. Default 1.0. A pure PI (0) on a leg
     /// with little viscous friction is unstable: the closed loop
@@ -48,7 +48,7 @@ impl Default for PiConfig {
     fn default() -> Self {
         Self {
             kp_nm_per_m: 30.0,
-            ki_nm_per_m_s: 150.0,
+            ki_nm_per_m_s: 20.0,
             kd_nm_s_per_m: 1.0,
             ts: Duration::from_millis(20),
             torque_limit_nm: 3.0,
@@ -305,7 +305,7 @@ mod tests {
             last_raw = b.integrator_nm.norm();
         }
         // The raw integrators grew by Ki·Ts·|e|·100 steps.
-        let expect = 150.0 * 0.02 * (n * 1e-3).norm() * 100.0;
+        let expect = 20.0 * 0.02 * (n * 1e-3).norm() * 100.0;
         assert!((last_raw - expect).abs() < 1e-9 * expect, "{last_raw} vs {expect}");
     }
 
