@@ -240,6 +240,8 @@ impl Config {
         #[derive(Deserialize)]
         #[serde(deny_unknown_fields)]
         struct Table {
+            /// `[[calibration_data]]`, or `[[drives]]` as drive-sim writes it.
+            #[serde(alias = "drives")]
             calibration_data: Vec<CalibrationDatum>,
         }
         let text =
@@ -429,7 +431,7 @@ fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, file: &Path) -> Result<T
     serde_path_to_error::deserialize(de).map_err(|e| {
         let mut field = e.path().to_string();
         let message = one_line(&e.inner().to_string());
-        let named = message.starts_with("unknown field") || message.starts_with("missing field");
+        let named = message.contains("unknown field") || message.contains("missing field");
         if let Some(name) = backticked(&message).filter(|_| named) {
             field = if field == "." || field.is_empty() { name.to_owned() } else { format!("{field}.{name}") };
         }
@@ -442,6 +444,8 @@ fn one_line(s: &str) -> String {
 }
 
 fn backticked(s: &str) -> Option<&str> {
+    let at = s.find("unknown field").or_else(|| s.find("missing field")).unwrap_or(0);
+    let s = &s[at..];
     let start = s.find('`')? + 1;
     let end = s[start..].find('`')? + start;
     Some(&s[start..end])
@@ -499,6 +503,8 @@ mod tests {
         let e = c.load_calibration_data(&f).unwrap_err();
         assert!(e.to_string().contains("node 4"), "{e}");
         text += "[[calibration_data]]\nnode = 4\nreference_index_length_m = 0.7205\n";
+        std::fs::write(&f, text.replace("calibration_data", "drives")).unwrap();
+        c.load_calibration_data(&f).unwrap();
         std::fs::write(&f, &text).unwrap();
         c.load_calibration_data(&f).unwrap();
         assert_eq!(c.reference_lengths_m()[3], 0.7205);

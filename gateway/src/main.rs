@@ -34,6 +34,20 @@ enum Command {
     ///
     /// Example: gateway calibrate --bus vcan0 --calibration-data cal.toml --report-dir out/cal
     Calibrate(CommonArgs),
+    /// Aggregate the report directories of many runs (scripts/homing-campaign.sh):
+    /// campaign.json and Fig. 6 with several start poses.
+    ///
+    /// Example: gateway campaign-report --out out/campaign out/campaign/seed-*
+    CampaignReport {
+        /// Output directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// How many runs' paths to draw in Fig. 6.
+        #[arg(long, default_value_t = 8)]
+        paths: usize,
+        /// Report directories of the runs.
+        runs: Vec<PathBuf>,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -74,6 +88,18 @@ fn main() -> ExitCode {
         Command::Run(a) => (Plan::Run, a),
         Command::Home(a) => (Plan::Home, a),
         Command::Calibrate(a) => (Plan::Calibrate, a),
+        Command::CampaignReport { out, paths, runs } => {
+            return match gateway::report::campaign::aggregate(&runs, &out, paths) {
+                Ok(s) => {
+                    println!("{}", serde_json::to_string_pretty(&s).unwrap_or_default());
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("gateway: {e:#}");
+                    ExitCode::FAILURE
+                }
+            };
+        }
     };
     let opts = RunOptions {
         plan,

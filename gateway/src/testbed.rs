@@ -60,7 +60,7 @@ impl World {
             plant: robot::Plant::new(
                 truth.clone(),
                 robot::State::at_rest(start),
-                NonZeroU32::new(8).expect("8 > 0"),
+                NonZeroU32::new(2).expect("2 > 0"),
             ),
             truth,
             lead_m,
@@ -190,7 +190,7 @@ impl World {
             self.set_probe(i, *f);
         }
         // Fine sub-steps so that edges are latched at their exact count.
-        let n = 8;
+        let n = 4;
         let mut prev = before;
         for _ in 0..n {
             let r = self.plant.step(&torque, period / n);

@@ -4,6 +4,7 @@
 //! `fig7_homing_calibration.svg`. Evaluation against the simulator's truth log
 //! happens here and only here: the sequence never sees it.
 
+pub mod campaign;
 pub mod svg;
 pub mod truth;
 

@@ -1,0 +1,132 @@
+//! System test of issue 4: the real `drive-sim up` (plant + four CiA 402
+//! drive processes + the socketcand hub on a free loopback port) and the real
+//! `gateway run --pace fast` over that hub, from a seeded random start pose.
+//! Checks the bounds from `summary.json`; the children are always killed.
+//!
+//! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
+//! executable, built first with `cargo build --bins` of the same profile.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A child process killed (and reaped) when dropped.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bin_dir() -> PathBuf {
+    // target/<profile>/deps/<this test> → target/<profile>
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf()
+}
+
+fn build_binaries(dir: &Path) {
+    let release = dir.file_name().is_some_and(|n| n == "release");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let st = cmd.status().expect("cargo build runs");
+    assert!(st.success(), "building drive-sim and gateway failed");
+}
+
+fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    l.local_addr().expect("local address").port()
+}
+
+fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64().unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
+}
+
+#[test]
+fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let seed: u64 = std::env::var("SYSTEM_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
+    let dir = std::env::temp_dir().join(format!("moving-slide-systest-{}-{seed}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let truth = dir.join("truth.csv");
+    let cal = dir.join("calibration.toml");
+    let sim = Command::new(bins.join("drive-sim"))
+        .args(["up", "--bus", &bus, "--seed", &seed.to_string(), "--initial-pose", "random"])
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--calibration")
+        .arg(&cal)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let _sim = Guard(sim);
+    let t0 = Instant::now();
+    while !cal.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "drive-sim wrote no calibration data");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let report = dir.join("report");
+    let gw = Command::new(bins.join("gateway"))
+        .args(["run", "--bus", &bus, "--pace", "fast"])
+        .arg("--calibration-data")
+        .arg(&cal)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--report-dir")
+        .arg(&report)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("gateway.log")).expect("log file"))
+        .spawn()
+        .expect("gateway starts");
+    let mut gw = Guard(gw);
+    let deadline = Instant::now() + Duration::from_secs(900);
+    let status = loop {
+        if let Some(st) = gw.0.try_wait().expect("wait for gateway") {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "gateway did not finish in 900 s (logs in {})", dir.display());
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
+    let s: serde_json::Value = serde_json::from_str(&text).expect("summary.json is JSON");
+    assert!(status.success(), "gateway failed: {} ({})", s["failure"], dir.display());
+    assert_eq!(s["homing"]["success"], true);
+    assert_eq!(s["safety"]["limit_hit"], false);
+    assert!(num(&s, &["homing", "time_s"]) > 0.0);
+    assert!(num(&s, &["homing", "integrator_growth"]).is_finite());
+    for i in 0..4 {
+        let origin = s["calibration"]["origin_error_counts"][i].as_f64().expect("origin error");
+        let reference = s["calibration"]["reference_error_counts"][i].as_f64().expect("reference error");
+        assert!(
+            origin.abs() <= reference.abs() + 1.0,
+            "drive {}: origin error {origin} counts > reference error {reference} + 1",
+            i + 1
+        );
+    }
+    let ret = num(&s, &["verification", "return_error_mm"]);
+    assert!(ret <= 0.2, "return error {ret} mm");
+    // The reconstructed start pose: bound of what the simulated errors allow
+    // (anchors σ = 1 mm, marks σ = 0.5 mm, see the issue note); the 0.5 mm of
+    // the issue is reported by the campaign, not asserted here.
+    let start = num(&s, &["verification", "start_pose_error_mm"]);
+    assert!(start <= 2.5, "reconstructed start pose error {start} mm");
+    assert!(report.join("fig6_homing_xy.svg").exists() && report.join("fig7_homing_calibration.svg").exists());
+    assert!(report.join("telemetry.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
