@@ -24,7 +24,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let qv = arg(7, cfg.mpc.qv[0]);
     cfg.mpc.qv = [qv, qv, qv * 0.02];
     cfg.substeps = ((ts.as_secs_f64() / 0.002).round() as u32).max(1);
-    let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(d)
+    };
     cfg.pi.kp_nm_per_m = env("KP", cfg.pi.kp_nm_per_m);
     cfg.pi.ki_nm_per_m_s = env("KI", cfg.pi.ki_nm_per_m_s);
     cfg.pi.kd_nm_s_per_m = env("KD", cfg.pi.kd_nm_s_per_m);
@@ -51,9 +56,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!(
         "{:<13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>9} {:>9} {:>9}  statuses",
-        "controller", "rms mm", "max mm", "est rms", "est max", "phi mrad", "energy", "antag", "est antag", "peak Nm", "integ"
+        "controller",
+        "rms mm",
+        "max mm",
+        "est rms",
+        "est max",
+        "phi mrad",
+        "energy",
+        "antag",
+        "est antag",
+        "peak Nm",
+        "integ"
     );
-    for kind in [ControllerKind::Mpc, ControllerKind::PiProjected, ControllerKind::PiRaw] {
+    for kind in [
+        ControllerKind::Mpc,
+        ControllerKind::PiProjected,
+        ControllerKind::PiRaw,
+    ] {
         let t0 = std::time::Instant::now();
         let r = simulate(kind, &path, &cfg)?;
         let m: &TrackingMetrics = &r.truth_metrics;
@@ -80,7 +99,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .believed
                 .iter()
                 .zip(path.samples())
-                .map(|(b, p)| ((b.actual.xy() - b.reference.xy()).norm() * 1e3, b.t_s, p.segment))
+                .map(|(b, p)| {
+                    (
+                        (b.actual.xy() - b.reference.xy()).norm() * 1e3,
+                        b.t_s,
+                        p.segment,
+                    )
+                })
                 .collect();
             e.sort_by(|a, b| b.0.total_cmp(&a.0));
             let mut by_seg = [0.0; 10];

@@ -53,7 +53,12 @@ mod tests {
         let m = Mechanism::new(RobotParams::default()).expect("default parameters are valid");
         let q = Vector3::new(0.03, -0.02, 0.05);
         let qd = Vector3::new(0.1, -0.05, 0.2);
-        let est = estimate_state(&m, &m.leg_lengths(&q), &m.leg_velocities(&q, &qd), &m.home());
+        let est = estimate_state(
+            &m,
+            &m.leg_lengths(&q),
+            &m.leg_velocities(&q, &qd),
+            &m.home(),
+        );
         assert_eq!(est.dk_status, DkStatus::Converged);
         assert!((est.x.fixed_rows::<3>(0) - q).norm() < 1e-10);
         assert!((est.x.fixed_rows::<3>(3) - qd).norm() < 1e-10);

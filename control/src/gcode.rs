@@ -179,7 +179,7 @@ pub fn parse(text: &str) -> Result<Vec<Move>, GcodeError> {
                     }
                 },
                 'F' => {
-                    if !(w.value > 0.0) {
+                    if w.value.is_nan() || w.value <= 0.0 {
                         return Err(err(w.column, GcodeErrorKind::BadFeed(w.value)));
                     }
                     feed_mm_per_min = Some(w.value);
@@ -375,7 +375,9 @@ mod tests {
             }
         );
         match s[1] {
-            Segment::Arc { center, ccw, to, .. } => {
+            Segment::Arc {
+                center, ccw, to, ..
+            } => {
                 assert!(ccw);
                 assert!((center[0] - 0.01).abs() < 1e-15 && (center[1] - 0.01).abs() < 1e-15);
                 assert!((to[0] - 0.02).abs() < 1e-15);
@@ -386,7 +388,11 @@ mod tests {
         assert_eq!(s[2].end(), [0.015, 0.01]);
         assert!(matches!(moves[3], Move::Dwell { seconds } if seconds == 0.5));
         match moves[4] {
-            Move::Segment { rapid, feed_m_per_s, .. } => {
+            Move::Segment {
+                rapid,
+                feed_m_per_s,
+                ..
+            } => {
                 assert!(rapid);
                 assert_eq!(feed_m_per_s, RAPID_FEED_M_PER_S);
             }
@@ -401,23 +407,26 @@ mod tests {
     #[test]
     fn errors_carry_line_and_column() {
         let cases: &[(&str, usize, usize)] = &[
-            ("G1 X10", 1, 4),                 // no feed
-            ("F100\nG1 X10 $", 2, 8),         // unexpected char
+            ("G1 X10", 1, 4),                  // no feed
+            ("F100\nG1 X10 $", 2, 8),          // unexpected char
             ("F100\n\nG2 X10 Y0 I3 J0", 3, 4), // radius mismatch
-            ("X5", 1, 1),                     // no motion mode
-            ("G20", 1, 1),                    // inches
-            ("G1 X1 X2 F10", 1, 7),           // duplicate
-            ("G1 (open X1", 1, 4),            // unclosed comment
-            ("G1 X F10", 1, 4),               // missing number
-            ("G1 X1.2.3 F10", 1, 5),          // bad number
-            ("M3", 1, 1),                     // unsupported M
-            ("G1 X1 Z2 F10", 1, 7),           // unsupported word
-            ("F-1", 1, 1),                    // bad feed
+            ("X5", 1, 1),                      // no motion mode
+            ("G20", 1, 1),                     // inches
+            ("G1 X1 X2 F10", 1, 7),            // duplicate
+            ("G1 (open X1", 1, 4),             // unclosed comment
+            ("G1 X F10", 1, 4),                // missing number
+            ("G1 X1.2.3 F10", 1, 5),           // bad number
+            ("M3", 1, 1),                      // unsupported M
+            ("G1 X1 Z2 F10", 1, 7),            // unsupported word
+            ("F-1", 1, 1),                     // bad feed
         ];
         for (text, line, column) in cases {
             let e = parse(text).expect_err(text);
             assert_eq!((e.line, e.column), (*line, *column), "{text}: {e}");
-            assert!(e.to_string().starts_with(&format!("line {line}, column {column}: ")));
+            assert!(
+                e.to_string()
+                    .starts_with(&format!("line {line}, column {column}: "))
+            );
         }
     }
 

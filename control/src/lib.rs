@@ -10,12 +10,15 @@
 //!   hold (eq. 6, [`discretise`]), the one-period transport delay of the
 //!   synchronous bus is predicted with the torque already sent, the outputs
 //!   over the horizon N are predicted (eq. 10) with the path's future as the
-//!   reference, and the criterion (eq. 11, with an optional Δu term) is
+//!   reference, and the criterion (eq. 11, with velocity-error rows against
+//!   the intersample ripple and an optional Δu term) is
 //!   minimised in the square-root form of eq. (12) by Householder QR, not by
 //!   normal equations. Torque limits are box constraints on all N moves,
 //!   enforced inside the optimisation by a bounded-variable least-squares
-//!   active set on the triangular factor ([`lsq`]). An input-disturbance
-//!   estimate removes offsets from friction and model error.
+//!   active set on the triangular factor ([`lsq`]). Coulomb friction enters
+//!   the prediction as a known term evaluated at the reference velocities; an
+//!   input-disturbance estimate (from the one-step velocity residual) removes
+//!   the rest of the offsets from friction and model error.
 //! - [`PiController`]: one PI per drive on the leg-length error (paper §4.2),
 //!   projected by u_red = Aᵀ(AAᵀ)⁻¹A u (eq. 9) or raw; bumpless hand-over in
 //!   both directions ([`PiController::align_to`], [`Mpc::set_previous_input`]).
@@ -43,7 +46,10 @@
 //! # What it does not do
 //!
 //! - No timing: the time budget and the fallback decision belong to the
-//!   caller (the gateway), which can measure [`Mpc::step`].
+//!   caller (the gateway), which can measure [`Mpc::step`]. Measured on the
+//!   shared 2-core machine (`cargo bench -p control --bench mpc`): about
+//!   28 µs unconstrained and 64 µs with active limits for N = 10, above
+//!   issue 9's 20/60 µs goals; Clarabel is 25× slower or more.
 //! - No constraints other than torque boxes (no stroke or velocity limits in
 //!   the optimisation); the model is frozen over the horizon (F, G at the
 //!   current state, as the paper does).

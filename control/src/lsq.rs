@@ -261,7 +261,7 @@ impl BoxLsq {
             return fail;
         }
         for i in 0..n {
-            if !(lo[i] <= hi[i]) || !u[i].is_finite() {
+            if lo[i].is_nan() || hi[i].is_nan() || lo[i] > hi[i] || !u[i].is_finite() {
                 return fail;
             }
         }
@@ -282,10 +282,7 @@ impl BoxLsq {
         while iterations < max_iterations {
             iterations += 1;
             if !self.solve_subproblem(u) {
-                return BoxLsqReport {
-                    iterations,
-                    ..fail
-                };
+                return BoxLsqReport { iterations, ..fail };
             }
             // Step from u towards the sub-problem optimum, as far as feasible.
             let mut alpha = 1.0;
@@ -363,8 +360,7 @@ impl BoxLsq {
         for i in 0..n {
             self.resid[i] = -self.c[i];
         }
-        for j in 0..n {
-            let uj = u[j];
+        for (j, &uj) in u.iter().enumerate().take(n) {
             if uj != 0.0 {
                 axpy(uj, &self.r[j * n..j * n + j + 1], &mut self.resid[..j + 1]);
             }
@@ -402,9 +398,9 @@ impl BoxLsq {
         }
         // Right-hand side c − Σ_B R[:, i] u_i.
         self.sub.b.copy_from_slice(&self.c);
-        for i in 0..n {
+        for (i, &ui) in u.iter().enumerate().take(n) {
             if self.state[i] != Bound::Free {
-                axpy(-u[i], &self.r[i * n..i * n + i + 1], &mut self.sub.b[..i + 1]);
+                axpy(-ui, &self.r[i * n..i * n + i + 1], &mut self.sub.b[..i + 1]);
             }
         }
         // Free columns of R, packed; column k (original i) is nonzero in 0..=i.
@@ -519,7 +515,9 @@ mod tests {
     fn normal_equations(m: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
         let h = m.transpose() * m;
         let g = m.transpose() * b;
-        h.cholesky().expect("well conditioned by construction").solve(&g)
+        h.cholesky()
+            .expect("well conditioned by construction")
+            .solve(&g)
     }
 
     proptest! {

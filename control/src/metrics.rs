@@ -75,13 +75,18 @@ impl TrackingMetrics {
                 zpeak = zpeak.max(z.amax());
             }
         }
-        let znorm = |s: Option<&TrackingSample>| s.and_then(|s| s.integrator_nm).map_or(0.0, |z| z.norm());
+        let znorm =
+            |s: Option<&TrackingSample>| s.and_then(|s| s.integrator_nm).map_or(0.0, |z| z.norm());
         Self {
             rms_error_mm: (sum_e2 / n).sqrt() * 1e3,
             max_error_mm: max_e * 1e3,
             rms_phi_error_mrad: (sum_phi2 / n).sqrt() * 1e3,
             energy_nm2s: energy,
-            antagonism_share: if sum_u2 > 0.0 { (sum_n2 / sum_u2).sqrt() } else { 0.0 },
+            antagonism_share: if sum_u2 > 0.0 {
+                (sum_n2 / sum_u2).sqrt()
+            } else {
+                0.0
+            },
             peak_torque_nm: peak,
             integrator_peak_nm: zpeak,
             integrator_growth_nm: znorm(samples.last()) - znorm(samples.first()),

@@ -56,7 +56,12 @@ pub fn discretise(ss: &StateSpace, ts_s: f64) -> Option<Discrete> {
     let Fvv: Matrix3<f64> = ss.F.fixed_view::<3, 3>(3, 3).into_owned();
     let Gv: Matrix3x4<f64> = ss.G.fixed_view::<3, 4>(3, 0).into_owned();
     let dv: Vector3<f64> = ss.d.fixed_rows::<3>(3).into_owned();
-    if !Fvv.iter().chain(Gv.iter()).chain(dv.iter()).all(|v| v.is_finite()) {
+    if !Fvv
+        .iter()
+        .chain(Gv.iter())
+        .chain(dv.iter())
+        .all(|v| v.is_finite())
+    {
         return None;
     }
     let norm = Fvv.abs().row_sum().max() * ts_s;
@@ -247,8 +252,8 @@ pub struct Mpc {
 
 impl Mpc {
     /// Builds the controller for the model (nominal or calibrated parameters)
-    /// and allocates all storage: a stacked system of (3 + 4 + 4)·N rows (or
-    /// (3 + 4)·N without Δu weights) and 4N columns.
+    /// and allocates all storage: a stacked system of (3 + 3 + 4 + 4)·N rows
+    /// (the velocity and Δu rows only with nonzero weights) and 4N columns.
     pub fn new(model: Mechanism, cfg: MpcConfig) -> Result<Self, MpcConfigError> {
         let n = cfg.horizon;
         if n == 0 || n > 1000 {
@@ -276,20 +281,23 @@ impl Mpc {
             }
         }
         if !(0.0..=1.0).contains(&cfg.disturbance_gain)
-            || !(cfg.disturbance_limit >= 0.0)
+            || cfg.disturbance_limit.is_nan()
+            || cfg.disturbance_limit < 0.0
         {
             return Err(MpcConfigError::Disturbance);
         }
         let with_du = cfg.qdu.iter().any(|v| *v > 0.0);
-        let out_rows = if cfg.qv.iter().any(|v| *v > 0.0) { 2 * NY } else { NY };
+        let out_rows = if cfg.qv.iter().any(|v| *v > 0.0) {
+            2 * NY
+        } else {
+            NY
+        };
         let group_rows = out_rows + NU + if with_du { NU } else { 0 };
         let rows = group_rows * n;
         let cols = NU * n;
         let mut qr = ProfileQr::new(rows, cols);
         // Column block r (input u_{N−1−r}) is nonzero only in row groups 0..=r.
-        let profile: Vec<usize> = (0..cols)
-            .map(|j| group_rows * (j / NU + 1) - 1)
-            .collect();
+        let profile: Vec<usize> = (0..cols).map(|j| group_rows * (j / NU + 1) - 1).collect();
         qr.set_profile(&profile);
         let mut lo = vec![0.0; cols];
         let mut hi = vec![0.0; cols];
@@ -387,7 +395,8 @@ impl Mpc {
     /// delay), forms the predictions over N (eq. 10) with the free response
     /// including friction and the disturbance estimate, and minimises eq. (11)
     /// in the square-root form of eq. (12) by Householder QR of the stacked
-    /// [Qy^½G; Qu^½; Qdu^½D] system; if the unconstrained optimum violates a
+    /// [Qy^½G; Qv^½G_v; Qu^½; Qdu^½D] system (pose rows, velocity rows, torque
+    /// rows, optional increment rows); if the unconstrained optimum violates a
     /// torque limit, a bounded-variable least-squares active set on the
     /// triangular factor finds the constrained optimum. No heap allocation.
     #[allow(non_snake_case)]
@@ -404,13 +413,13 @@ impl Mpc {
             return failed;
         }
         // Disturbance estimate from the one-step velocity residual.
-        if let Some(pred) = self.x_pred {
-            if self.cfg.disturbance_gain > 0.0 {
-                let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
-                let lim = self.cfg.disturbance_limit;
-                self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
-                self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
-            }
+        if let Some(pred) = self.x_pred
+            && self.cfg.disturbance_gain > 0.0
+        {
+            let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
+            let lim = self.cfg.disturbance_limit;
+            self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
+            self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
         }
         let Some(x1) = self.assemble(x, reference) else {
             return failed;
@@ -464,7 +473,11 @@ impl Mpc {
     /// (columns 4t..4t+3 for u_{k+t}); for a reference solver in tests and
     /// benchmarks. Uses the current disturbance estimate (without the update
     /// `step` makes first). Allocates; leaves the controller unchanged.
-    pub fn dense_problem(&self, x: &Vector6<f64>, reference: &[PathSample]) -> Option<DenseProblem> {
+    pub fn dense_problem(
+        &self,
+        x: &Vector6<f64>,
+        reference: &[PathSample],
+    ) -> Option<DenseProblem> {
         let mut copy = self.clone();
         copy.assemble(x, reference)?;
         let (m, ncol, n) = (copy.qr.rows(), copy.qr.cols(), copy.n);
@@ -489,8 +502,10 @@ impl Mpc {
     /// Builds the model at `x`, the delay prediction x̂(k+1) (returned), the
     /// predictions (eq. 10) and the stacked square-root system (eq. 12) in
     /// `self.qr`: columns in reversed time (block r is u_{k+N−1−r}), row group
-    /// r = [Qy^½(ŷ(k+1+N−r) rows); Qu^½ rows of that input; Qdu^½ rows of its
-    /// increment], so that the matrix has a staircase profile.
+    /// r = [Qy^½ rows of the pose ŷ(k+1+N−r); Qv^½ rows of its velocity; Qu^½
+    /// rows of input u_{k+N−1−r}; Qdu^½ rows of its increment], so that the
+    /// matrix has a staircase profile: column block r is zero below group r,
+    /// and the QR skips those rows (about half the flops of the dense QR).
     #[allow(non_snake_case)]
     fn assemble(&mut self, x: &Vector6<f64>, reference: &[PathSample]) -> Option<Vector6<f64>> {
         let ts = self.ts_s;
@@ -655,7 +670,14 @@ mod tests {
                 }
             }
         }
-        assert!(discretise(&m.state_space(&state([0.0; 3], [0.0; 3]), CoulombForm::Affine).expect("home"), 0.0).is_none());
+        assert!(
+            discretise(
+                &m.state_space(&state([0.0; 3], [0.0; 3]), CoulombForm::Affine)
+                    .expect("home"),
+                0.0
+            )
+            .is_none()
+        );
     }
 
     fn reference_line(n: usize, v: f64) -> Vec<PathSample> {
@@ -762,12 +784,14 @@ mod tests {
             .cholesky()
             .expect("positive definite")
             .solve(&(m.transpose() * &b));
-        let clipped = DVector::from_fn(u.len(), |i, _| u_unc[i].clamp(problem.lo[i], problem.hi[i]));
+        let clipped =
+            DVector::from_fn(u.len(), |i, _| u_unc[i].clamp(problem.lo[i], problem.hi[i]));
         let cost = |v: &DVector<f64>| (&m * v - &b).norm_squared();
         assert!(cost(&uv) < cost(&clipped));
     }
 
     #[test]
+    #[allow(non_snake_case)]
     fn constrained_step_agrees_with_clarabel() {
         use clarabel::algebra::CscMatrix;
         use clarabel::solver::{
@@ -800,14 +824,24 @@ mod tests {
             colptr.push(rowval.len());
         }
         let A = CscMatrix::new(2 * n, n, colptr, rowval, nzval);
-        let bc: Vec<f64> = p.hi.iter().copied().chain(p.lo.iter().map(|v| -v)).collect();
+        let bc: Vec<f64> =
+            p.hi.iter()
+                .copied()
+                .chain(p.lo.iter().map(|v| -v))
+                .collect();
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .build()
             .expect("valid settings");
-        let mut solver =
-            DefaultSolver::new(&P, q.as_slice(), &A, &bc, &[NonnegativeConeT(2 * n)], settings)
-                .expect("valid problem");
+        let mut solver = DefaultSolver::new(
+            &P,
+            q.as_slice(),
+            &A,
+            &bc,
+            &[NonnegativeConeT(2 * n)],
+            settings,
+        )
+        .expect("valid problem");
         solver.solve();
         assert_eq!(solver.solution.status, SolverStatus::Solved);
         let ref_u = DVector::from_vec(solver.solution.x.clone());
@@ -824,7 +858,10 @@ mod tests {
         let reference = reference_line(3, 0.0);
         let x = state([f64::NAN, 0.0, 0.0], [0.0; 3]);
         assert_eq!(mpc.step(&x, &reference).status, SolveStatus::Failed);
-        assert_eq!(mpc.step(&state([0.0; 3], [0.0; 3]), &[]).status, SolveStatus::Failed);
+        assert_eq!(
+            mpc.step(&state([0.0; 3], [0.0; 3]), &[]).status,
+            SolveStatus::Failed
+        );
         // A short reference is padded: still solves.
         let out = mpc.step(&state([0.0; 3], [0.0; 3]), &reference);
         assert_eq!(out.status, SolveStatus::Solved);
@@ -835,12 +872,30 @@ mod tests {
     fn bad_configurations_are_errors() {
         let m = model();
         let bad = [
-            MpcConfig { horizon: 0, ..MpcConfig::default() },
-            MpcConfig { ts: Duration::ZERO, ..MpcConfig::default() },
-            MpcConfig { qu: [0.0; 4], ..MpcConfig::default() },
-            MpcConfig { qy: [f64::NAN, 1.0, 1.0], ..MpcConfig::default() },
-            MpcConfig { torque_limit_nm: [1.0, 1.0, -1.0, 1.0], ..MpcConfig::default() },
-            MpcConfig { disturbance_gain: 2.0, ..MpcConfig::default() },
+            MpcConfig {
+                horizon: 0,
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                ts: Duration::ZERO,
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                qu: [0.0; 4],
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                qy: [f64::NAN, 1.0, 1.0],
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                torque_limit_nm: [1.0, 1.0, -1.0, 1.0],
+                ..MpcConfig::default()
+            },
+            MpcConfig {
+                disturbance_gain: 2.0,
+                ..MpcConfig::default()
+            },
         ];
         for cfg in bad {
             assert!(Mpc::new(m.clone(), cfg).is_err());

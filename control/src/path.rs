@@ -228,7 +228,11 @@ impl Path {
     /// A path from parsed moves. Junctions with a tangent change beyond the
     /// corner tolerance, rapid moves (G0) and dwells (G4) end a run; each run
     /// gets a jerk-limited S-curve from rest to rest.
-    pub fn from_moves(moves: &[Move], limits: &ProfileLimits, ts: Duration) -> Result<Self, PathError> {
+    pub fn from_moves(
+        moves: &[Move],
+        limits: &ProfileLimits,
+        ts: Duration,
+    ) -> Result<Self, PathError> {
         let pos = |v: f64| v > 0.0 && v.is_finite();
         if !pos(limits.accel_m_per_s2) {
             return Err(PathError::Limit("acceleration"));
@@ -334,7 +338,9 @@ impl Path {
         for k in 0..count {
             let tk = k as f64 * ts_s;
             while run_idx < runs.len() && tk >= runs[run_idx].start_s + runs[run_idx].duration_s {
-                rest = runs[run_idx].segments[runs[run_idx].segments.len() - 1].1.end();
+                rest = runs[run_idx].segments[runs[run_idx].segments.len() - 1]
+                    .1
+                    .end();
                 run_idx += 1;
             }
             let at_rest = |p: [f64; 2]| PathSample {
@@ -401,7 +407,11 @@ impl Run {
             t_s: t,
             q: Vector3::new(p[0], p[1], 0.0),
             qd: Vector3::new(v * tan[0], v * tan[1], 0.0),
-            qdd: Vector3::new(a * tan[0] + an * normal[0], a * tan[1] + an * normal[1], 0.0),
+            qdd: Vector3::new(
+                a * tan[0] + an * normal[0],
+                a * tan[1] + an * normal[1],
+                0.0,
+            ),
             speed_m_per_s: v,
             path_accel_m_per_s2: a,
             segment: chosen.0,
@@ -484,10 +494,18 @@ impl SCurve {
         } else if t < ta - tj {
             let v1 = j * tj * tj / 2.0;
             let dt = t - tj;
-            (j * tj * tj * tj / 6.0 + v1 * dt + ap * dt * dt / 2.0, v1 + ap * dt, ap)
+            (
+                j * tj * tj * tj / 6.0 + v1 * dt + ap * dt * dt / 2.0,
+                v1 + ap * dt,
+                ap,
+            )
         } else {
             let tau = ta - t;
-            (v * ta / 2.0 - v * tau + j * tau * tau * tau / 6.0, v - j * tau * tau / 2.0, j * tau)
+            (
+                v * ta / 2.0 - v * tau + j * tau * tau * tau / 6.0,
+                v - j * tau * tau / 2.0,
+                j * tau,
+            )
         }
     }
 
@@ -543,7 +561,10 @@ mod tests {
         assert_eq!(stops.len(), 3, "{stops:?}");
         let expect = [[-0.1, 0.0], [0.1, 0.0], [0.0, 0.0]];
         for (got, want) in stops.iter().zip(expect) {
-            assert!((got[0] - want[0]).abs() < 1e-9 && (got[1] - want[1]).abs() < 1e-9, "{got:?}");
+            assert!(
+                (got[0] - want[0]).abs() < 1e-9 && (got[1] - want[1]).abs() < 1e-9,
+                "{got:?}"
+            );
         }
         // Exactly three acceleration and three braking stages.
         let stages = |sign: f64| {
@@ -591,7 +612,10 @@ mod tests {
             }
         }
         // Stays in the workspace.
-        assert!(s.iter().all(|x| x.q.x.abs() <= 0.1 + 1e-12 && x.q.y.abs() <= 0.1 + 1e-12));
+        assert!(
+            s.iter()
+                .all(|x| x.q.x.abs() <= 0.1 + 1e-12 && x.q.y.abs() <= 0.1 + 1e-12)
+        );
     }
 
     #[test]

@@ -207,11 +207,12 @@ impl PiController {
     ) {
         let (e, ed) = self.errors(leg_lengths_m, leg_velocities_m_per_s, reference);
         let c = &self.cfg;
-        let mut z = u_last - e * c.kp_nm_per_m - ed * c.kd_nm_s_per_m - e * (c.ki_nm_per_m_s * self.ts_s);
-        if c.projection == Projection::Reduced {
-            if let Some(P) = self.projector(q_now) {
-                z = P * z;
-            }
+        let mut z =
+            u_last - e * c.kp_nm_per_m - ed * c.kd_nm_s_per_m - e * (c.ki_nm_per_m_s * self.ts_s);
+        if c.projection == Projection::Reduced
+            && let Some(P) = self.projector(q_now)
+        {
+            z = P * z;
         }
         self.set_integrator(z);
     }
@@ -277,6 +278,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(non_snake_case)]
     fn projected_output_has_no_null_space_part_and_raw_does() {
         let m = model();
         let q = Vector3::new(0.02, -0.01, 0.01);
@@ -299,17 +301,24 @@ mod tests {
         for _ in 0..100 {
             let a = reduced.step(&q, &l, &Vector4::zeros(), &reference);
             let b = raw.step(&q, &l, &Vector4::zeros(), &reference);
-            assert!((A * a.torque_nm).norm() < 1e-9, "pure null-space error moves nothing");
+            assert!(
+                (A * a.torque_nm).norm() < 1e-9,
+                "pure null-space error moves nothing"
+            );
             assert!(a.torque_nm.norm() < 1e-12);
             assert!(a.integrator_nm.norm() < 1e-12);
             last_raw = b.integrator_nm.norm();
         }
         // The raw integrators grew by Ki·Ts·|e|·100 steps.
         let expect = 20.0 * 0.02 * (n * 1e-3).norm() * 100.0;
-        assert!((last_raw - expect).abs() < 1e-9 * expect, "{last_raw} vs {expect}");
+        assert!(
+            (last_raw - expect).abs() < 1e-9 * expect,
+            "{last_raw} vs {expect}"
+        );
     }
 
     #[test]
+    #[allow(non_snake_case)]
     fn align_to_is_bumpless() {
         let m = model();
         let q = Vector3::new(0.01, 0.02, 0.0);
@@ -330,7 +339,11 @@ mod tests {
             let u_last = A.transpose() * Vector3::new(1e-3, -2e-3, 1e-4);
             pi.align_to(&u_last, &q, &l, &ld, &reference);
             let out = pi.step(&q, &l, &ld, &reference);
-            assert!((out.torque_nm - u_last).norm() < 1e-12, "{projection:?}: {}", out.torque_nm - u_last);
+            assert!(
+                (out.torque_nm - u_last).norm() < 1e-12,
+                "{projection:?}: {}",
+                out.torque_nm - u_last
+            );
         }
     }
 

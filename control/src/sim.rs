@@ -154,7 +154,11 @@ pub fn simulate(kind: ControllerKind, path: &Path, cfg: &SimConfig) -> Result<Si
         )?),
     };
     let start = truth_m
-        .direct_kinematics(&model.leg_lengths(&first.q), &first.q, &DkOptions::default())
+        .direct_kinematics(
+            &model.leg_lengths(&first.q),
+            &first.q,
+            &DkOptions::default(),
+        )
         .q;
     let mut plant = Plant::new(truth_m.clone(), State::at_rest(start), substeps);
     let cpr = cfg.true_params.dynamics.encoder_counts_per_rev;

@@ -9,9 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::time::Duration;
 
-use control::{
-    MpcConfig, Path, PiConfig, PiController, SolveStatus, estimate_state, mpc::Mpc,
-};
+use control::{MpcConfig, Path, PiConfig, PiController, SolveStatus, estimate_state, mpc::Mpc};
 use nalgebra::{Vector3, Vector4, Vector6};
 use robot::{Mechanism, RobotParams};
 
@@ -86,7 +84,10 @@ fn control_loop_does_not_allocate() {
     }
     let after = allocations();
     assert_eq!(after - before, 0, "allocations in the control loop");
-    assert!(limited > 10, "the tight MPC ran with active limits ({limited} steps)");
+    assert!(
+        limited > 10,
+        "the tight MPC ran with active limits ({limited} steps)"
+    );
     // Keep the types used.
     let _ = (Vector4::<f64>::zeros(), Vector6::<f64>::zeros());
 }
