@@ -47,9 +47,10 @@
 //!
 //! - No timing: the time budget and the fallback decision belong to the
 //!   caller (the gateway), which can measure [`Mpc::step`]. Measured on the
-//!   shared 2-core machine (`cargo bench -p control --bench mpc`): about
-//!   28 µs unconstrained and 64 µs with active limits for N = 10, above
-//!   issue 9's 20/60 µs goals; Clarabel is 25× slower or more.
+//!   shared 2-core machine (`cargo bench -p control --bench mpc`, median):
+//!   29 µs unconstrained (issue 9's goal is 20 µs: not met yet) and 34 µs
+//!   with three active limits (goal 60 µs) for N = 10; Clarabel on the same
+//!   QP 1.8 ms (51×). Under load from other builds the numbers double.
 //! - No constraints other than torque boxes (no stroke or velocity limits in
 //!   the optimisation); the model is frozen over the horizon (F, G at the
 //!   current state, as the paper does).
