@@ -38,7 +38,7 @@ impl SolveStatus {
 /// before the factorisation, non-decreasing in j) lets the reflections skip the
 /// rows known to be zero; with `last_row[j] = m − 1` it is the dense QR. The
 /// profile is preserved by the factorisation (a reflection of column j only
-/// mixes rows j..=last_row[j]).
+/// mixes rows `j..=last_row[j]`).
 #[derive(Debug, Clone)]
 pub struct ProfileQr {
     m: usize,

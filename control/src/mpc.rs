@@ -18,7 +18,7 @@ pub const NU: usize = 4;
 pub const NY: usize = 3;
 
 /// The ZOH discretisation of ẋ = F x + G u + d (paper eq. 5 → eq. 6) over Ts,
-/// exploiting the structure F = [[0, I], [0, F_vv]], G = [[0], [G_v]]:
+/// exploiting the structure `F = [[0, I], [0, F_vv]]`, `G = [[0], [G_v]]`:
 /// with E = exp(F_vv Ts), Γ₁ = ∫₀^Ts exp(F_vv s) ds and Γ₂ = ∫₀^Ts Γ₁(s) ds,
 ///
 /// A = [[I, Γ₁], [0, E]], B = [[Γ₂ G_v], [Γ₁ G_v]], e = [[Γ₂ d_v], [Γ₁ d_v]],
