@@ -151,7 +151,10 @@ pub struct Drive {
     limited: bool,
     prev_target_position: i32,
     following_cycles: u32,
-    syncs_since_rpdo: u32,
+    /// An RPDO arrived since the last SYNC.
+    rpdo_seen: bool,
+    /// Consecutive SYNCs in Operation enabled without an RPDO before them.
+    missed_rpdo: u32,
     homing: Homing,
     homing_cmd_v: f64,
     hold_position: i64,
@@ -200,7 +203,8 @@ impl Drive {
             limited: false,
             prev_target_position: 0,
             following_cycles: 0,
-            syncs_since_rpdo: 0,
+            rpdo_seen: false,
+            missed_rpdo: 0,
             homing: Homing::Idle,
             homing_cmd_v: 0.0,
             hold_position: 0,
@@ -318,7 +322,7 @@ impl Drive {
                     && frame.data().len() >= r.mapping.byte_len()
                     && r.mapping.unpack(self.sdo.od_mut(), frame.data()).is_ok()
                 {
-                    self.syncs_since_rpdo = 0;
+                    self.rpdo_seen = true;
                     self.after_od_change(now);
                 }
             }
@@ -364,20 +368,33 @@ impl Drive {
 
     fn on_sync(&mut self, now: Timestamp, counter: Option<u8>) -> SyncReport {
         let nmt_op = self.nmt.state() == NodeState::Operational;
+        // RPDO watchdog: the third SYNC in a row without an RPDO before it
         if nmt_op
             && self.power == PowerState::OperationEnabled
             && self.rpdo.iter().any(Option::is_some)
         {
-            self.syncs_since_rpdo = self.syncs_since_rpdo.saturating_add(1);
-            if self.syncs_since_rpdo >= 3 && !self.faults.watchdog {
-                self.raise(now, Fault::Watchdog);
+            if self.rpdo_seen {
+                self.missed_rpdo = 0;
+            } else {
+                self.missed_rpdo = self.missed_rpdo.saturating_add(1);
+                if self.missed_rpdo >= 3 && !self.faults.watchdog {
+                    self.raise(now, Fault::Watchdog);
+                }
             }
         } else {
-            self.syncs_since_rpdo = 0;
+            self.missed_rpdo = 0;
         }
+        self.rpdo_seen = false;
         self.evaluate(now);
         let period = self.period();
+        let before = self.faults;
         self.torque_nm = self.control(now, period);
+        if self.faults != before {
+            // a fault found by the control loop (following error) reacts in
+            // this cycle, not one cycle later
+            self.evaluate(now);
+            self.torque_nm = self.control(now, period);
+        }
         self.edges.clear();
         self.publish();
         if nmt_op {
@@ -554,9 +571,13 @@ impl Drive {
         if let Homing::Searching { dir, slow: is_slow } = self.homing {
             match method {
                 33 | 34 => {
-                    if let Some(e) = edges.iter().find(|e| {
-                        matches!(e.kind, EdgeKind::IndexNegative | EdgeKind::IndexPositive)
-                    }) {
+                    // the index pulse met moving in the method's direction
+                    let kind = if method == 33 {
+                        EdgeKind::IndexNegative
+                    } else {
+                        EdgeKind::IndexPositive
+                    };
+                    if let Some(e) = edges.iter().find(|e| e.kind == kind) {
                         found = Some(counts_at(e.angle_rad));
                     }
                 }
@@ -710,10 +731,18 @@ impl Drive {
         }
         let motion_stopped =
             self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
+        // Limit, following error and watchdog are events, latched until a
+        // fault reset; a lost plant is a condition that stays: only it keeps
+        // the drive in Fault against a reset.
+        let fault = if self.power == PowerState::Fault {
+            self.faults.plant
+        } else {
+            self.faults.any()
+        };
         let inputs = DriveInputs {
             controlword: cw,
             previous: self.prev_cw,
-            fault: self.faults.any(),
+            fault,
             motion_stopped,
         };
         let step = transition_with(self.power, &inputs, QuickStopOption::from_code(qs_code));
@@ -731,14 +760,17 @@ impl Drive {
                     self.prev_target_position = self.position();
                     self.hold_position = self.raw_counts;
                     self.homing = Homing::Idle;
-                    self.syncs_since_rpdo = 0;
+                    self.missed_rpdo = 0;
                 }
                 Action::StartQuickStop | Action::StartFaultReaction => {
                     self.stop_ramp_v = self.velocity_cps;
                     self.stopped_for = 0;
                 }
                 Action::ResetFault => {
-                    self.faults = Faults::default();
+                    self.faults = Faults {
+                        plant: self.faults.plant,
+                        ..Faults::default()
+                    };
                     self.error_code = 0;
                     self.emcy.report(now, Emcy::reset());
                 }
@@ -925,8 +957,14 @@ impl Drive {
             6 => {
                 f.mode_bit_12 = self.homing == Homing::Attained;
                 f.mode_bit_13 = self.homing == Homing::Error;
-                f.target_reached =
-                    matches!(self.homing, Homing::Attained | Homing::Idle | Homing::Error);
+                // CiA 402 homing: 13/12/10 = 000 in progress, 001 not
+                // started or interrupted, 011 attained, 10x error (bit 10
+                // = at rest)
+                f.target_reached = match self.homing {
+                    Homing::Attained | Homing::Idle => true,
+                    Homing::Error => self.velocity_cps.abs() < 50.0,
+                    Homing::Searching { .. } | Homing::Stopping => false,
+                };
             }
             8 => {
                 f.mode_bit_12 = enabled;

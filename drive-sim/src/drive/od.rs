@@ -227,10 +227,13 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
             "Profile acceleration",
             Entry::u32(d.homing_acceleration_counts_per_s2),
         )
+        // 32 × the homing acceleration: 2.1e6 counts/s² = 2.6 m/s² at the
+        // leg with the default numbers, well inside the peak torque, so a
+        // quick stop from 0.5 m/s takes about 0.2 s
         .var(
             0x6085,
             "Quick stop deceleration",
-            Entry::u32(d.homing_acceleration_counts_per_s2.saturating_mul(4)),
+            Entry::u32(d.homing_acceleration_counts_per_s2.saturating_mul(32)),
         )
         .record(
             0x608F,
