@@ -49,7 +49,7 @@ use protocol::emcy::{Emcy, EmcyProducer, ErrorCode, ErrorRegister};
 use protocol::heartbeat::HeartbeatProducer;
 use protocol::nmt::{NmtEvent, NmtSlave, NodeState};
 use protocol::od::ObjectDictionary;
-use protocol::pdo::{CommParams, PdoCobId, PdoKind, PdoMapping, PdoValidator, SyncTpdoSchedule};
+use protocol::pdo::{CommParams, PdoCobId, PdoKind, PdoMapping, SyncTpdoSchedule};
 use protocol::sdo::SdoServer;
 use protocol::sync::SyncMessage;
 use protocol::{CanId, CobId, Frame, Index, NodeId, SubIndex, Timestamp};
@@ -163,8 +163,9 @@ pub struct Drive {
 impl Drive {
     /// A drive for `node`, still initialising (call [`Drive::boot`]).
     pub fn new(node: NodeId, cfg: &Config, now: Timestamp) -> Drive {
-        let dict = od::build(node, cfg);
-        let hb_ms = dict
+        let sdo = od::sdo_server(node, cfg);
+        let hb_ms = sdo
+            .od()
             .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
             .unwrap_or(0);
         let dy = &cfg.robot.dynamics;
@@ -177,7 +178,7 @@ impl Drive {
             },
             nmt: NmtSlave::new(node),
             hb: HeartbeatProducer::new(node, hb_ms, now),
-            sdo: SdoServer::with_validator(node, dict, (PdoValidator, od::DriveValidator)),
+            sdo,
             emcy: EmcyProducer::new(node, 0),
             tx: VecDeque::new(),
             tpdo: [None, None],

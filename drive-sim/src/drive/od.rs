@@ -13,7 +13,7 @@ use protocol::od::{DataType, Entry, ObjectDictionary, Value, WriteValidator};
 use protocol::pdo::{
     CommParams, MappingEntry, PdoValidator, TransmissionType, declare_rpdo, declare_tpdo,
 };
-use protocol::sdo::SdoAbort;
+use protocol::sdo::{SdoAbort, SdoServer};
 use protocol::{Index, NodeId, SubIndex};
 
 /// 0x1000 device type: CiA 402 (0x0192) servo drive (0x0002).
@@ -353,6 +353,13 @@ impl WriteValidator for DriveValidator {
 
 /// The validator the drive's SDO server uses.
 pub type Validator = (PdoValidator, DriveValidator);
+
+/// The drive's SDO server for `node`: its dictionary ([`build`]) behind the
+/// PDO rules and the drive's own checks — exactly what a drive process
+/// serves (also the fuzz target's subject).
+pub fn sdo_server(node: NodeId, cfg: &Config) -> SdoServer<Validator> {
+    SdoServer::with_validator(node, build(node, cfg), (PdoValidator, DriveValidator))
+}
 
 /// The type of `index`/`sub`, for tests and the EDS.
 pub fn data_type(od: &ObjectDictionary, index: u16, sub: u8) -> Option<DataType> {
