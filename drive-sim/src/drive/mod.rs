@@ -1138,3 +1138,122 @@ pub fn params(cfg: &Config) -> DriveParams {
         peak_torque_nm: dy.peak_torque_nm,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+
+    use super::*;
+    use std::time::Duration;
+
+    fn at_ms(ms: u64) -> Timestamp {
+        Timestamp::from_duration(Duration::from_millis(ms))
+    }
+
+    fn frame(id: u16, data: &[u8]) -> Frame {
+        Frame::new(CanId::Standard(id), data).unwrap()
+    }
+
+    fn drain(d: &mut Drive) -> Vec<Frame> {
+        std::iter::from_fn(|| d.poll_transmit()).collect()
+    }
+
+    fn heartbeats(frames: &[Frame]) -> Vec<u8> {
+        frames
+            .iter()
+            .filter(|f| f.standard_id() == Some(0x701))
+            .map(|f| f.data()[0])
+            .collect()
+    }
+
+    /// Let time pass the way the driver does: wake at `poll_timeout`.
+    fn run_until(d: &mut Drive, end: Timestamp) -> Vec<(Timestamp, Frame)> {
+        let mut out = Vec::new();
+        while let Some(t) = d.poll_timeout().filter(|t| *t <= end) {
+            d.handle_timeout(t);
+            out.extend(drain(d).into_iter().map(|f| (t, f)));
+        }
+        out
+    }
+
+    #[test]
+    fn heartbeat_exactly_every_0x1017_ms_with_the_nmt_state() {
+        let node = NodeId::new(1).unwrap();
+        let mut d = Drive::new(node, &Config::default_config(), at_ms(0));
+        d.boot(at_ms(0));
+        assert_eq!(drain(&mut d), [frame(0x701, &[0x00])], "boot-up only");
+        assert_eq!(d.poll_timeout(), None, "0x1017 = 0: no heartbeat");
+        // 0x1017 = 40 ms by expedited SDO download at t = 1000 ms
+        d.handle_frame(
+            at_ms(1000),
+            &frame(0x601, &[0x2B, 0x17, 0x10, 0, 40, 0, 0, 0]),
+        );
+        assert_eq!(
+            drain(&mut d),
+            [frame(0x581, &[0x60, 0x17, 0x10, 0, 0, 0, 0, 0])]
+        );
+        let got = run_until(&mut d, at_ms(1119));
+        let times: Vec<u64> = got
+            .iter()
+            .map(|(t, _)| t.since_epoch().as_millis() as u64)
+            .collect();
+        assert_eq!(times, [1040, 1080]);
+        assert_eq!(
+            heartbeats(&got.iter().map(|(_, f)| *f).collect::<Vec<_>>()),
+            [0x7F, 0x7F]
+        );
+        // NMT start: the next heartbeat, on schedule, says operational
+        d.handle_frame(at_ms(1100), &frame(0x000, &[0x01, 0x01]));
+        let got = run_until(&mut d, at_ms(1200));
+        let got: Vec<(u64, u8)> = got
+            .iter()
+            .map(|(t, f)| (t.since_epoch().as_millis() as u64, f.data()[0]))
+            .collect();
+        assert_eq!(got, [(1120, 0x05), (1160, 0x05), (1200, 0x05)]);
+        // NMT stop: 0x04; 0x1017 = 0 stops them (SDO is not served when
+        // stopped, so go to pre-operational first)
+        d.handle_frame(at_ms(1210), &frame(0x000, &[0x02, 0x01]));
+        let got = run_until(&mut d, at_ms(1240));
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].1.data(), [0x04]);
+        d.handle_frame(at_ms(1250), &frame(0x000, &[0x80, 0x01]));
+        d.handle_frame(
+            at_ms(1250),
+            &frame(0x601, &[0x2B, 0x17, 0x10, 0, 0, 0, 0, 0]),
+        );
+        drain(&mut d);
+        assert!(run_until(&mut d, at_ms(5000)).is_empty());
+    }
+
+    #[test]
+    fn a_lost_plant_keeps_the_drive_in_fault_against_a_reset() {
+        let node = NodeId::new(1).unwrap();
+        let mut d = Drive::new(node, &Config::default_config(), at_ms(0));
+        d.boot(at_ms(0));
+        d.plant_lost(at_ms(1));
+        let emcy: Vec<Frame> = drain(&mut d)
+            .into_iter()
+            .filter(|f| f.standard_id() == Some(0x81))
+            .collect();
+        assert_eq!(emcy.len(), 1);
+        assert_eq!(&emcy[0].data()[..2], [0x00, 0x50], "0x5000 device hardware");
+        // fault reaction → Fault at the next evaluations (no motion)
+        for k in 0..3 {
+            d.handle_frame(at_ms(2 + k), &frame(0x080, &[]));
+        }
+        assert_eq!(d.power_state(), PowerState::Fault);
+        // fault reset by SDO (rising edge of bit 7): refused, still Fault
+        d.handle_frame(
+            at_ms(10),
+            &frame(0x601, &[0x2B, 0x40, 0x60, 0, 0x80, 0, 0, 0]),
+        );
+        d.handle_frame(at_ms(11), &frame(0x080, &[]));
+        assert_eq!(d.power_state(), PowerState::Fault);
+        assert!(
+            !drain(&mut d)
+                .iter()
+                .any(|f| f.standard_id() == Some(0x81) && f.data()[..2] == [0, 0]),
+            "no error-reset EMCY"
+        );
+    }
+}
