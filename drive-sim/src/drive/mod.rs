@@ -29,8 +29,11 @@
 //!   drive refuses torque towards it.
 //! - Following error (CSP): |0x607A − 0x6064| > 0x6065 for longer than 0x6066 →
 //!   fault 0x8611. RPDO watchdog: Operation enabled in NMT operational and no
-//!   RPDO for three SYNCs → fault 0x8250. Fault reaction = quick stop ramp
-//!   (0x6085), then Fault.
+//!   RPDO before each of three SYNCs in a row → fault 0x8250 at the third.
+//!   A fault found by the control loop reacts in the SYNC it is found in.
+//!   Fault reaction = quick stop ramp (0x6085), then Fault. A fault reset
+//!   (bit 7 rising) clears limit, following-error and watchdog faults (events,
+//!   latched); a lost plant stays and keeps the drive in Fault.
 //! - NMT stop or reset while the drive function is enabled → quick stop.
 //! - Plant link lost → fault 0x5000; the node stays on the bus.
 
