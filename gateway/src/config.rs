@@ -85,8 +85,13 @@ pub struct HomingConfig {
     pub speed_m_per_s: f64,
     /// Acceleration of the speed reference, m/s².
     pub acceleration_m_per_s2: f64,
-    /// The seekers' velocity PI; its cap is the "safe, limited effort".
+    /// The seekers' velocity loop; its cap is the "safe, limited effort".
+    /// Proportional only by default: four velocity references for three
+    /// degrees of freedom are never quite consistent, and integrators would
+    /// wind up against each other while seeking.
     pub velocity: VelocityGains,
+    /// Coulomb friction feed-forward of a seeker, N·m (nominal friction).
+    pub friction_feedforward_nm: f64,
     /// The soft holding PI at a mark edge; keep its integrator clamp below
     /// the seekers' cap so a hold never stops the others.
     pub hold: PositionGains,
@@ -106,6 +111,10 @@ pub struct HomingConfig {
 pub struct CalibrationConfig {
     /// Speed of the slow mark crossing (step 2), m/s.
     pub approach_speed_m_per_s: f64,
+    /// The seekers' velocity PI of step 2. With an integrator (unlike
+    /// homing's): the last drive must overcome the others' holds to reach
+    /// its edge; its cap stays above the holds' integrator clamp.
+    pub approach_velocity: VelocityGains,
     /// Speed of drive i moving back to its index pulse (step 3), m/s.
     pub index_speed_m_per_s: f64,
     /// How far past the edge on the "1" side the drives stop, m.
@@ -169,7 +178,11 @@ impl Units {
     /// N·m → 0x6071 target torque in ‰ of rated torque, saturated to i16.
     pub fn torque_permille(&self, torque_nm: f64) -> i16 {
         let v = (torque_nm / self.rated_torque_nm * 1000.0).round();
-        if v.is_finite() { v.clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16 } else { 0 }
+        if v.is_finite() {
+            v.clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+        } else {
+            0
+        }
     }
 }
 
@@ -220,8 +233,10 @@ impl Config {
         match path {
             None => Config::parse(DEFAULT_TOML, Path::new("<built-in gateway default.toml>")),
             Some(p) => {
-                let text =
-                    std::fs::read_to_string(p).map_err(|source| ConfigError::Read { file: p.to_owned(), source })?;
+                let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                    file: p.to_owned(),
+                    source,
+                })?;
                 Config::parse(&text, p)
             }
         }
@@ -244,8 +259,10 @@ impl Config {
             #[serde(alias = "drives")]
             calibration_data: Vec<CalibrationDatum>,
         }
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { file: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_owned(),
+            source,
+        })?;
         let t: Table = parse_toml(&text, path)?;
         self.calibration_data = t.calibration_data;
         self.check_calibration_data(path)
@@ -289,9 +306,15 @@ impl Config {
             message,
         };
         for (i, node) in self.bus.node_ids.iter().enumerate() {
-            let n = self.calibration_data.iter().filter(|d| d.node == *node).count();
+            let n = self
+                .calibration_data
+                .iter()
+                .filter(|d| d.node == *node)
+                .count();
             if n != 1 {
-                return Err(bad(format!("expected exactly one entry for node {node}, found {n}")));
+                return Err(bad(format!(
+                    "expected exactly one entry for node {node}, found {n}"
+                )));
             }
             let l = self.reference_lengths_m()[i];
             let g = &self.robot.geometry;
@@ -317,15 +340,26 @@ impl Config {
             bad(&format!("robot.{field}"), msg)
         })?;
         let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(field, "expected a finite number > 0")) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, "expected a finite number > 0"))
+            }
         };
         let non_neg = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(bad(field, "expected a finite number ≥ 0")) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad(field, "expected a finite number ≥ 0"))
+            }
         };
         let mut ids = self.bus.node_ids;
         ids.sort_unstable();
         if ids.windows(2).any(|w| w[0] == w[1]) || ids.iter().any(|n| !(1..=127).contains(n)) {
-            return Err(bad("bus.node_ids", "expected four distinct node-IDs in 1..=127"));
+            return Err(bad(
+                "bus.node_ids",
+                "expected four distinct node-IDs in 1..=127",
+            ));
         }
         if self.bus.sync_period_us < 500 {
             return Err(bad("bus.sync_period_us", "expected at least 500 µs"));
@@ -334,7 +368,10 @@ impl Config {
             return Err(bad("bus.heartbeat_producer_ms", "expected at least 1 ms"));
         }
         if u64::from(self.bus.heartbeat_timeout_ms) <= u64::from(self.bus.heartbeat_producer_ms) {
-            return Err(bad("bus.heartbeat_timeout_ms", "expected more than bus.heartbeat_producer_ms"));
+            return Err(bad(
+                "bus.heartbeat_timeout_ms",
+                "expected more than bus.heartbeat_producer_ms",
+            ));
         }
         for (f, v) in [
             ("bus.boot_attempts", self.bus.boot_attempts),
@@ -346,16 +383,26 @@ impl Config {
         }
         positive("limits.torque_limit_nm", self.limits.torque_limit_nm)?;
         if self.limits.torque_limit_nm > self.robot.dynamics.peak_torque_nm {
-            return Err(bad("limits.torque_limit_nm", "expected at most robot.dynamics.peak_torque_nm"));
+            return Err(bad(
+                "limits.torque_limit_nm",
+                "expected at most robot.dynamics.peak_torque_nm",
+            ));
         }
-        positive("limits.speed_limit_m_per_s", self.limits.speed_limit_m_per_s)?;
+        positive(
+            "limits.speed_limit_m_per_s",
+            self.limits.speed_limit_m_per_s,
+        )?;
         let h = &self.homing;
         positive("homing.speed_m_per_s", h.speed_m_per_s)?;
         if h.speed_m_per_s >= self.limits.speed_limit_m_per_s {
-            return Err(bad("homing.speed_m_per_s", "expected below limits.speed_limit_m_per_s"));
+            return Err(bad(
+                "homing.speed_m_per_s",
+                "expected below limits.speed_limit_m_per_s",
+            ));
         }
         positive("homing.acceleration_m_per_s2", h.acceleration_m_per_s2)?;
         velocity_gains("homing.velocity", &h.velocity, &bad)?;
+        non_neg("homing.friction_feedforward_nm", h.friction_feedforward_nm)?;
         position_gains("homing.hold", &h.hold, &bad)?;
         if h.hold.integrator_limit_nm >= h.velocity.torque_cap_nm {
             return Err(bad(
@@ -368,8 +415,12 @@ impl Config {
         non_neg("homing.observe_s", h.observe_s)?;
         positive("homing.timeout_s", h.timeout_s)?;
         let c = &self.calibration;
-        positive("calibration.approach_speed_m_per_s", c.approach_speed_m_per_s)?;
+        positive(
+            "calibration.approach_speed_m_per_s",
+            c.approach_speed_m_per_s,
+        )?;
         positive("calibration.index_speed_m_per_s", c.index_speed_m_per_s)?;
+        velocity_gains("calibration.approach_velocity", &c.approach_velocity, &bad)?;
         positive("calibration.margin_m", c.margin_m)?;
         non_neg("calibration.extra_travel_m", c.extra_travel_m)?;
         positive("calibration.step_timeout_s", c.step_timeout_s)?;
@@ -379,7 +430,10 @@ impl Config {
         positive("verification.speed_factor", v.speed_factor)?;
         positive("verification.settle_s", v.settle_s)?;
         positive("verification.settle_speed_m_per_s", v.settle_speed_m_per_s)?;
-        positive("verification.final_tolerance_counts", v.final_tolerance_counts)?;
+        positive(
+            "verification.final_tolerance_counts",
+            v.final_tolerance_counts,
+        )?;
         positive("verification.timeout_s", v.timeout_s)?;
         position_gains("verification.tracking", &v.tracking, &bad)?;
         if !self.calibration_data.is_empty() {
@@ -426,25 +480,44 @@ fn position_gains(
 }
 
 fn parse_toml<T: for<'de> Deserialize<'de>>(text: &str, file: &Path) -> Result<T, ConfigError> {
-    let de = toml::Deserializer::parse(text)
-        .map_err(|e| ConfigError::Syntax { file: file.to_owned(), message: one_line(&e.to_string()) })?;
+    let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Syntax {
+        file: file.to_owned(),
+        message: one_line(&e.to_string()),
+    })?;
     serde_path_to_error::deserialize(de).map_err(|e| {
         let mut field = e.path().to_string();
         let message = one_line(&e.inner().to_string());
         let named = message.contains("unknown field") || message.contains("missing field");
         if let Some(name) = backticked(&message).filter(|_| named) {
-            field = if field == "." || field.is_empty() { name.to_owned() } else { format!("{field}.{name}") };
+            field = if field == "." || field.is_empty() {
+                name.to_owned()
+            } else if field == name || field.ends_with(&format!(".{name}")) {
+                field
+            } else {
+                format!("{field}.{name}")
+            };
         }
-        ConfigError::Field { file: file.to_owned(), field, message }
+        ConfigError::Field {
+            file: file.to_owned(),
+            field,
+            message,
+        }
     })
 }
 
 fn one_line(s: &str) -> String {
-    s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn backticked(s: &str) -> Option<&str> {
-    let at = s.find("unknown field").or_else(|| s.find("missing field")).unwrap_or(0);
+    let at = s
+        .find("unknown field")
+        .or_else(|| s.find("missing field"))
+        .unwrap_or(0);
     let s = &s[at..];
     let start = s.find('`')? + 1;
     let end = s[start..].find('`')? + start;
@@ -475,15 +548,23 @@ mod tests {
     fn unknown_missing_wrong_and_out_of_range_fields_are_named() {
         let e = parse(&DEFAULT_TOML.replace("[homing]", "[homing]\nwarp = 9")).unwrap_err();
         assert_eq!(e.field(), Some("homing.warp"), "{e}");
-        assert!(e.to_string().starts_with("gw.toml: field `homing.warp`"), "{e}");
-        let text: String =
-            DEFAULT_TOML.lines().filter(|l| !l.starts_with("observe_s")).collect::<Vec<_>>().join("\n");
+        assert!(
+            e.to_string().starts_with("gw.toml: field `homing.warp`"),
+            "{e}"
+        );
+        let text: String = DEFAULT_TOML
+            .lines()
+            .filter(|l| !l.starts_with("observe_s"))
+            .collect::<Vec<_>>()
+            .join("\n");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.field(), Some("homing.observe_s"), "{e}");
-        let e = parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = \"fast\"")).unwrap_err();
+        let e = parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = \"fast\""))
+            .unwrap_err();
         assert_eq!(e.field(), Some("bus.sync_period_us"), "{e}");
         assert!(e.to_string().contains("expected"), "{e}");
-        let e = parse(&DEFAULT_TOML.replace("speed_m_per_s = 0.02", "speed_m_per_s = -1.0")).unwrap_err();
+        let e = parse(&DEFAULT_TOML.replace("speed_m_per_s = 0.02", "speed_m_per_s = -1.0"))
+            .unwrap_err();
         assert_eq!(e.field(), Some("homing.speed_m_per_s"), "{e}");
         let e = parse("bus = [").unwrap_err();
         assert!(matches!(e, ConfigError::Syntax { .. }), "{e}");

@@ -36,7 +36,10 @@ pub struct VelocityGains {
 impl VelocityPi {
     /// A loop at rest (integrator 0).
     pub fn new(gains: VelocityGains) -> Self {
-        Self { gains, integrator_nm: 0.0 }
+        Self {
+            gains,
+            integrator_nm: 0.0,
+        }
     }
 
     /// One sample: the torque for reference `v_ref_m_per_s` at measured
@@ -46,10 +49,11 @@ impl VelocityPi {
         let e = v_ref_m_per_s - v_m_per_s;
         let unclamped = g.kp_nm_per_m_per_s * e + self.integrator_nm;
         // Conditional integration: do not integrate further into saturation.
-        let saturated_same_way = unclamped.abs() >= g.torque_cap_nm && unclamped.signum() == e.signum();
+        let saturated_same_way =
+            unclamped.abs() >= g.torque_cap_nm && unclamped.signum() == e.signum();
         if !saturated_same_way {
-            self.integrator_nm =
-                (self.integrator_nm + g.ki_nm_per_m * e * dt_s).clamp(-g.torque_cap_nm, g.torque_cap_nm);
+            self.integrator_nm = (self.integrator_nm + g.ki_nm_per_m * e * dt_s)
+                .clamp(-g.torque_cap_nm, g.torque_cap_nm);
         }
         (g.kp_nm_per_m_per_s * e + self.integrator_nm).clamp(-g.torque_cap_nm, g.torque_cap_nm)
     }
@@ -89,17 +93,28 @@ impl PositionPid {
     /// hold, the previous loop's state for a bumpless switch.
     pub fn new(gains: PositionGains, integrator_nm: f64) -> Self {
         let i = integrator_nm.clamp(-gains.integrator_limit_nm, gains.integrator_limit_nm);
-        Self { gains, integrator_nm: i }
+        Self {
+            gains,
+            integrator_nm: i,
+        }
     }
 
     /// One sample: the torque towards `l_ref_m` moving at `v_ref_m_per_s`, at
     /// measured `l_m`, `v_m_per_s`, integrating over `dt_s`.
-    pub fn update(&mut self, l_ref_m: f64, v_ref_m_per_s: f64, l_m: f64, v_m_per_s: f64, dt_s: f64) -> f64 {
+    pub fn update(
+        &mut self,
+        l_ref_m: f64,
+        v_ref_m_per_s: f64,
+        l_m: f64,
+        v_m_per_s: f64,
+        dt_s: f64,
+    ) -> f64 {
         let g = &self.gains;
         let e = l_ref_m - l_m;
         let pd = g.kp_nm_per_m * e + g.kd_nm_per_m_per_s * (v_ref_m_per_s - v_m_per_s);
         let unclamped = pd + self.integrator_nm;
-        let saturated_same_way = unclamped.abs() >= g.torque_cap_nm && unclamped.signum() == e.signum();
+        let saturated_same_way =
+            unclamped.abs() >= g.torque_cap_nm && unclamped.signum() == e.signum();
         if !saturated_same_way {
             self.integrator_nm = (self.integrator_nm + g.ki_nm_per_m_s * e * dt_s)
                 .clamp(-g.integrator_limit_nm, g.integrator_limit_nm);
@@ -145,7 +160,11 @@ mod tests {
 
     #[test]
     fn velocity_pi_respects_cap_and_clamps_integrator() {
-        let g = VelocityGains { kp_nm_per_m_per_s: 2.0, ki_nm_per_m: 20.0, torque_cap_nm: 0.3 };
+        let g = VelocityGains {
+            kp_nm_per_m_per_s: 2.0,
+            ki_nm_per_m: 20.0,
+            torque_cap_nm: 0.3,
+        };
         let mut pi = VelocityPi::new(g);
         for _ in 0..10_000 {
             let t = pi.update(1.0, 0.0, 0.002);

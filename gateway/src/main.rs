@@ -13,7 +13,11 @@ use gateway::master::{Pace, RunOptions};
 use gateway::sequence::Plan;
 
 #[derive(Debug, Parser)]
-#[command(name = "gateway", version, about = "CANopen master for the Moving Slide 4×RPR parallel robot")]
+#[command(
+    name = "gateway",
+    version,
+    about = "CANopen master for the Moving Slide 4×RPR parallel robot"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -110,7 +114,10 @@ fn main() -> ExitCode {
         calibration_data: args.calibration_data,
         truth: args.truth,
     };
-    let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
         Ok(rt) => rt,
         Err(e) => {
             eprintln!("gateway: cannot start the runtime: {e}");

@@ -73,5 +73,10 @@ pub fn reconstruct(
         absolute[k] = s.q;
         path[k] = q_home + (s.q - home_dk.q);
     }
-    Reconstruction { path, absolute_path: absolute, max_residual_rms_m: max_res, not_converged }
+    Reconstruction {
+        path,
+        absolute_path: absolute,
+        max_residual_rms_m: max_res,
+        not_converged,
+    }
 }

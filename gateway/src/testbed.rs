@@ -97,7 +97,10 @@ impl World {
 
     pub fn calibration_data(&self, cfg: &Config) -> Vec<CalibrationDatum> {
         (0..DRIVES)
-            .map(|i| CalibrationDatum { node: cfg.bus.node_ids[i], reference_index_length_m: self.reference_m[i] })
+            .map(|i| CalibrationDatum {
+                node: cfg.bus.node_ids[i],
+                reference_index_length_m: self.reference_m[i],
+            })
             .collect()
     }
 
@@ -108,7 +111,11 @@ impl World {
     pub fn counts_at(&self, i: usize, l: f64) -> i64 {
         let c = (self.angle(l) - self.theta0[i]) * f64::from(self.cpr) / TAU;
         let r = c.round();
-        if (c - r).abs() < 1e-9 { r as i64 } else { c.floor() as i64 }
+        if (c - r).abs() < 1e-9 {
+            r as i64
+        } else {
+            c.floor() as i64
+        }
     }
 
     /// The sample at the current state.
@@ -225,7 +232,13 @@ impl World {
 }
 
 /// Run a plan to its end; returns the sequencer, the world and the status.
-pub fn run(cfg: &Config, plan: Plan, seed: u64, start: Vector3<f64>, max_cycles: u64) -> (Sequencer, World, Status) {
+pub fn run(
+    cfg: &Config,
+    plan: Plan,
+    seed: u64,
+    start: Vector3<f64>,
+    max_cycles: u64,
+) -> (Sequencer, World, Status) {
     let mut world = World::new(cfg, seed, start);
     let mut cfg = cfg.clone();
     cfg.calibration_data = world.calibration_data(&cfg);
@@ -252,5 +265,9 @@ pub fn random_pose(cfg: &Config, seed: u64) -> Vector3<f64> {
         let c = 0.5 * (r[0] + r[1]);
         c + 0.9 * (rng.random::<f64>() - 0.5) * (r[1] - r[0])
     };
-    Vector3::new(pick(w.x_range_m, &mut rng), pick(w.y_range_m, &mut rng), pick(w.phi_range_rad, &mut rng))
+    Vector3::new(
+        pick(w.x_range_m, &mut rng),
+        pick(w.y_range_m, &mut rng),
+        pick(w.phi_range_rad, &mut rng),
+    )
 }

@@ -24,7 +24,10 @@ impl Drop for Guard {
 fn bin_dir() -> PathBuf {
     // target/<profile>/deps/<this test> → target/<profile>
     let exe = std::env::current_exe().expect("test executable path");
-    exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf()
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf()
 }
 
 fn build_binaries(dir: &Path) {
@@ -49,15 +52,22 @@ fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
     for p in path {
         x = &x[*p];
     }
-    x.as_f64().unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
+    x.as_f64()
+        .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
 }
 
 #[test]
 fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     let bins = bin_dir();
     build_binaries(&bins);
-    let seed: u64 = std::env::var("SYSTEM_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
-    let dir = std::env::temp_dir().join(format!("moving-slide-systest-{}-{seed}", std::process::id()));
+    let seed: u64 = std::env::var("SYSTEM_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(7);
+    let dir = std::env::temp_dir().join(format!(
+        "moving-slide-systest-{}-{seed}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     let port = free_port();
@@ -65,7 +75,15 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     let truth = dir.join("truth.csv");
     let cal = dir.join("calibration.toml");
     let sim = Command::new(bins.join("drive-sim"))
-        .args(["up", "--bus", &bus, "--seed", &seed.to_string(), "--initial-pose", "random"])
+        .args([
+            "up",
+            "--bus",
+            &bus,
+            "--seed",
+            &seed.to_string(),
+            "--initial-pose",
+            "random",
+        ])
         .arg("--truth")
         .arg(&truth)
         .arg("--calibration")
@@ -77,7 +95,10 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     let _sim = Guard(sim);
     let t0 = Instant::now();
     while !cal.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(30), "drive-sim wrote no calibration data");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "drive-sim wrote no calibration data"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     std::thread::sleep(Duration::from_millis(300));
@@ -100,19 +121,32 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         if let Some(st) = gw.0.try_wait().expect("wait for gateway") {
             break st;
         }
-        assert!(Instant::now() < deadline, "gateway did not finish in 900 s (logs in {})", dir.display());
+        assert!(
+            Instant::now() < deadline,
+            "gateway did not finish in 900 s (logs in {})",
+            dir.display()
+        );
         std::thread::sleep(Duration::from_millis(200));
     };
     let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
     let s: serde_json::Value = serde_json::from_str(&text).expect("summary.json is JSON");
-    assert!(status.success(), "gateway failed: {} ({})", s["failure"], dir.display());
+    assert!(
+        status.success(),
+        "gateway failed: {} ({})",
+        s["failure"],
+        dir.display()
+    );
     assert_eq!(s["homing"]["success"], true);
     assert_eq!(s["safety"]["limit_hit"], false);
     assert!(num(&s, &["homing", "time_s"]) > 0.0);
     assert!(num(&s, &["homing", "integrator_growth"]).is_finite());
     for i in 0..4 {
-        let origin = s["calibration"]["origin_error_counts"][i].as_f64().expect("origin error");
-        let reference = s["calibration"]["reference_error_counts"][i].as_f64().expect("reference error");
+        let origin = s["calibration"]["origin_error_counts"][i]
+            .as_f64()
+            .expect("origin error");
+        let reference = s["calibration"]["reference_error_counts"][i]
+            .as_f64()
+            .expect("reference error");
         assert!(
             origin.abs() <= reference.abs() + 1.0,
             "drive {}: origin error {origin} counts > reference error {reference} + 1",
@@ -126,7 +160,10 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     // the issue is reported by the campaign, not asserted here.
     let start = num(&s, &["verification", "start_pose_error_mm"]);
     assert!(start <= 2.5, "reconstructed start pose error {start} mm");
-    assert!(report.join("fig6_homing_xy.svg").exists() && report.join("fig7_homing_calibration.svg").exists());
+    assert!(
+        report.join("fig6_homing_xy.svg").exists()
+            && report.join("fig7_homing_calibration.svg").exists()
+    );
     assert!(report.join("telemetry.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -36,16 +36,29 @@ pub struct Identity {
 }
 
 /// TPDO1: position and velocity actual value.
-pub const TPDO1: [MappingEntry; 2] = [MappingEntry::new(0x6064, 0, 32), MappingEntry::new(0x606C, 0, 32)];
+pub const TPDO1: [MappingEntry; 2] = [
+    MappingEntry::new(0x6064, 0, 32),
+    MappingEntry::new(0x606C, 0, 32),
+];
 /// TPDO2: statusword, digital inputs (homing mark), touch-probe status.
-pub const TPDO2: [MappingEntry; 3] =
-    [MappingEntry::new(0x6041, 0, 16), MappingEntry::new(0x60FD, 0, 32), MappingEntry::new(0x60B9, 0, 16)];
+pub const TPDO2: [MappingEntry; 3] = [
+    MappingEntry::new(0x6041, 0, 16),
+    MappingEntry::new(0x60FD, 0, 32),
+    MappingEntry::new(0x60B9, 0, 16),
+];
 /// RPDO1: controlword, target torque, touch-probe function.
-pub const RPDO1: [MappingEntry; 3] =
-    [MappingEntry::new(0x6040, 0, 16), MappingEntry::new(0x6071, 0, 16), MappingEntry::new(0x60B8, 0, 16)];
+pub const RPDO1: [MappingEntry; 3] = [
+    MappingEntry::new(0x6040, 0, 16),
+    MappingEntry::new(0x6071, 0, 16),
+    MappingEntry::new(0x60B8, 0, 16),
+];
 
 /// Bring every node up; returns the identities in leg order.
-pub async fn bring_up(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<Vec<Identity>, MasterError> {
+pub async fn bring_up(
+    link: &mut Link,
+    cfg: &Config,
+    nodes: &[NodeId],
+) -> Result<Vec<Identity>, MasterError> {
     boot(link, cfg, nodes).await?;
     let mut ids = Vec::new();
     for n in nodes {
@@ -55,7 +68,8 @@ pub async fn bring_up(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result
         configure(link, cfg, *n).await?;
     }
     link.monitor_heartbeats(u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX));
-    link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit()).await?;
+    link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit())
+        .await?;
     tracing::info!("NMT start sent to all nodes");
     for n in nodes {
         enable(link, cfg, *n).await?;
@@ -71,7 +85,8 @@ async fn boot(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), Mas
     for attempt in 1..=cfg.bus.boot_attempts {
         link.booted.clear();
         for n in &missing {
-            link.send(NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit()).await?;
+            link.send(NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit())
+                .await?;
         }
         let deadline = Instant::now() + Duration::from_millis(cfg.bus.boot_timeout_ms);
         while !missing.is_empty() && Instant::now() < deadline {
@@ -82,9 +97,16 @@ async fn boot(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), Mas
             tracing::info!(attempt, "all nodes booted");
             return Ok(());
         }
-        tracing::warn!(attempt, ?missing, "no boot-up yet; resetting communication again");
+        tracing::warn!(
+            attempt,
+            ?missing,
+            "no boot-up yet; resetting communication again"
+        );
     }
-    Err(MasterError::NoBootUp { node: missing[0].get(), attempts: cfg.bus.boot_attempts })
+    Err(MasterError::NoBootUp {
+        node: missing[0].get(),
+        attempts: cfg.bus.boot_attempts,
+    })
 }
 
 fn u32_of(d: &[u8]) -> u32 {
@@ -99,7 +121,10 @@ async fn identify(link: &mut Link, cfg: &Config, n: NodeId) -> Result<Identity, 
     let a = cfg.bus.sdo_attempts;
     let device_type = u32_of(&link.sdo_read(n, 0x1000, 0, a).await?);
     if device_type & 0xFFFF != 0x0192 {
-        return Err(MasterError::NotCia402 { node: n.get(), device_type });
+        return Err(MasterError::NotCia402 {
+            node: n.get(),
+            device_type,
+        });
     }
     let mut identity = [0u32; 4];
     for (s, v) in identity.iter_mut().enumerate() {
@@ -114,9 +139,17 @@ async fn identify(link: &mut Link, cfg: &Config, n: NodeId) -> Result<Identity, 
     };
     let supported_modes = u32_of(&link.sdo_read(n, 0x6502, 0, a).await?);
     if supported_modes & (1 << 9) == 0 {
-        return Err(MasterError::NoCst { node: n.get(), modes: supported_modes });
+        return Err(MasterError::NoCst {
+            node: n.get(),
+            modes: supported_modes,
+        });
     }
-    let count = link.sdo_read(n, 0x60E3, 0, a).await?.first().copied().unwrap_or(0);
+    let count = link
+        .sdo_read(n, 0x60E3, 0, a)
+        .await?
+        .first()
+        .copied()
+        .unwrap_or(0);
     let mut homing_methods = Vec::new();
     for s in 1..=count {
         if let Some(m) = link.sdo_read(n, 0x60E3, s, a).await?.first() {
@@ -138,7 +171,14 @@ async fn identify(link: &mut Link, cfg: &Config, n: NodeId) -> Result<Identity, 
         ?homing_methods,
         "identified"
     );
-    Ok(Identity { node: n.get(), device_type, identity, name, supported_modes, homing_methods })
+    Ok(Identity {
+        node: n.get(),
+        device_type,
+        identity,
+        name,
+        supported_modes,
+        homing_methods,
+    })
 }
 
 /// The CiA 301 remapping procedure for one PDO: disable (COB-ID bit 31),
@@ -153,14 +193,18 @@ async fn map_pdo(
     attempts: u32,
 ) -> Result<(), MasterError> {
     let cob_raw = u32::from(cob.raw());
-    link.sdo_write(n, comm, 1, &(cob_raw | 0x8000_0000).to_le_bytes(), attempts).await?;
+    link.sdo_write(n, comm, 1, &(cob_raw | 0x8000_0000).to_le_bytes(), attempts)
+        .await?;
     link.sdo_write(n, comm, 2, &[1u8], attempts).await?;
     link.sdo_write(n, mapping, 0, &[0u8], attempts).await?;
     for (i, e) in entries.iter().enumerate() {
-        link.sdo_write(n, mapping, i as u8 + 1, &e.to_u32().to_le_bytes(), attempts).await?;
+        link.sdo_write(n, mapping, i as u8 + 1, &e.to_u32().to_le_bytes(), attempts)
+            .await?;
     }
-    link.sdo_write(n, mapping, 0, &[entries.len() as u8], attempts).await?;
-    link.sdo_write(n, comm, 1, &cob_raw.to_le_bytes(), attempts).await?;
+    link.sdo_write(n, mapping, 0, &[entries.len() as u8], attempts)
+        .await?;
+    link.sdo_write(n, comm, 1, &cob_raw.to_le_bytes(), attempts)
+        .await?;
     Ok(())
 }
 
@@ -171,16 +215,30 @@ async fn configure(link: &mut Link, cfg: &Config, n: NodeId) -> Result<(), Maste
     map_pdo(link, n, 0x1400, 0x1600, CobId::rpdo(1, n), &RPDO1, a).await?;
     // RPDO2 unused: disabled.
     let rpdo2 = u32::from(CobId::rpdo(2, n).raw()) | 0x8000_0000;
-    link.sdo_write(n, 0x1401, 1, &rpdo2.to_le_bytes(), a).await?;
-    link.sdo_write(n, 0x1017, 0, &cfg.bus.heartbeat_producer_ms.to_le_bytes(), a).await?;
-    link.sdo_write(n, 0x1006, 0, &cfg.bus.sync_period_us.to_le_bytes(), a).await?;
+    link.sdo_write(n, 0x1401, 1, &rpdo2.to_le_bytes(), a)
+        .await?;
+    link.sdo_write(
+        n,
+        0x1017,
+        0,
+        &cfg.bus.heartbeat_producer_ms.to_le_bytes(),
+        a,
+    )
+    .await?;
+    link.sdo_write(n, 0x1006, 0, &cfg.bus.sync_period_us.to_le_bytes(), a)
+        .await?;
     let units = cfg.units();
-    let max_torque = u16::try_from(units.torque_permille(cfg.limits.torque_limit_nm).max(0)).unwrap_or(0);
-    link.sdo_write(n, 0x6072, 0, &max_torque.to_le_bytes(), a).await?;
+    let max_torque =
+        u16::try_from(units.torque_permille(cfg.limits.torque_limit_nm).max(0)).unwrap_or(0);
+    link.sdo_write(n, 0x6072, 0, &max_torque.to_le_bytes(), a)
+        .await?;
     link.sdo_write(n, 0x6071, 0, &0i16.to_le_bytes(), a).await?;
     link.sdo_write(n, 0x60B8, 0, &0u16.to_le_bytes(), a).await?;
     link.sdo_write(n, 0x6060, 0, &[10u8], a).await?;
-    tracing::info!(node = n.get(), "configured: PDOs, heartbeat, SYNC period, max torque, CST");
+    tracing::info!(
+        node = n.get(),
+        "configured: PDOs, heartbeat, SYNC period, max torque, CST"
+    );
     Ok(())
 }
 
@@ -189,14 +247,19 @@ async fn enable(link: &mut Link, cfg: &Config, n: NodeId) -> Result<(), MasterEr
     let deadline = Instant::now() + Duration::from_millis(cfg.bus.enable_timeout_ms);
     let mut cw = Controlword(0);
     loop {
-        let sw = Statusword(u16::try_from(u32_of(&link.sdo_read(n, 0x6041, 0, a).await?) & 0xFFFF).unwrap_or(0));
+        let sw = Statusword(
+            u16::try_from(u32_of(&link.sdo_read(n, 0x6041, 0, a).await?) & 0xFFFF).unwrap_or(0),
+        );
         let state = sw.power_state();
         if state == Some(PowerState::OperationEnabled) {
             tracing::info!(node = n.get(), "operation enabled (CST)");
             return Ok(());
         }
         if Instant::now() > deadline {
-            return Err(MasterError::NotEnabled { node: n.get(), statusword: sw.0 });
+            return Err(MasterError::NotEnabled {
+                node: n.get(),
+                statusword: sw.0,
+            });
         }
         let Some(state) = state else {
             tokio::time::sleep(Duration::from_millis(5)).await;

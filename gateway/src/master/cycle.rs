@@ -80,7 +80,10 @@ pub async fn run(
         while got.iter().any(|g| !g[0] || !g[1]) {
             if Instant::now() >= deadline {
                 let missing = got.iter().position(|g| !g[0] || !g[1]).unwrap_or(0);
-                return LoopEnd::Alarm(MasterError::TpdoTimeout { node: nodes[missing].get(), cycle });
+                return LoopEnd::Alarm(MasterError::TpdoTimeout {
+                    node: nodes[missing].get(),
+                    cycle,
+                });
             }
             let msg = match link.recv_until(deadline).await {
                 Ok(m) => m,
@@ -89,8 +92,12 @@ pub async fn run(
             if let Some(a) = link.alarms.first().copied() {
                 return LoopEnd::Alarm(alarm_error(a));
             }
-            let Some(Message::Tpdo { n, node, data }) = msg else { continue };
-            let Some(k) = nodes.iter().position(|x| *x == node) else { continue };
+            let Some(Message::Tpdo { n, node, data }) = msg else {
+                continue;
+            };
+            let Some(k) = nodes.iter().position(|x| *x == node) else {
+                continue;
+            };
             let d = data.as_slice();
             match (n, d.len()) {
                 (1, 8) => {
@@ -122,10 +129,13 @@ pub async fn run(
                 && data.len() >= 4
                 && st & l.status_bit() != 0
             {
-                values[k][l as usize] = Some(i32::from_le_bytes([data[0], data[1], data[2], data[3]]));
+                values[k][l as usize] =
+                    Some(i32::from_le_bytes([data[0], data[1], data[2], data[3]]));
             }
             if pending_read[k].is_none() && !link.sdo_busy(nodes[k]) {
-                let want = ALL_LATCHES.into_iter().find(|l| st & l.status_bit() != 0 && values[k][*l as usize].is_none());
+                let want = ALL_LATCHES
+                    .into_iter()
+                    .find(|l| st & l.status_bit() != 0 && values[k][*l as usize].is_none());
                 if let Some(l) = want
                     && link.start_upload(nodes[k], l.index(), 0).is_ok()
                 {
@@ -135,7 +145,10 @@ pub async fn run(
             prev_status[k] = st;
             samples[k].probe_values = values[k];
         }
-        let inputs = Inputs { cycle, drives: samples };
+        let inputs = Inputs {
+            cycle,
+            drives: samples,
+        };
         let status = seq.step(&inputs, &mut out);
         // RPDO1: controlword Enable operation (0x000F), torque, probe function.
         for k in 0..DRIVES {
@@ -147,13 +160,20 @@ pub async fn run(
             b[0..2].copy_from_slice(&0x000Fu16.to_le_bytes());
             b[2..4].copy_from_slice(&torque.to_le_bytes());
             b[4..6].copy_from_slice(&out.probe_function[k].to_le_bytes());
-            let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) else { continue };
+            let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) else {
+                continue;
+            };
             if let Err(e) = link.send(f).await {
                 return LoopEnd::Alarm(e);
             }
         }
         if rows.len() < rows.capacity() || rows.len() < 4_000_000 {
-            rows.push(Row { cycle, phase: seq.phase_name(), inputs, outputs: out });
+            rows.push(Row {
+                cycle,
+                phase: seq.phase_name(),
+                inputs,
+                outputs: out,
+            });
         }
         match status {
             Status::Running => {}
@@ -167,7 +187,10 @@ pub async fn run(
 fn alarm_error(a: Alarm) -> MasterError {
     match a {
         Alarm::HeartbeatLost(n) => MasterError::HeartbeatLost { node: n.get() },
-        Alarm::Emcy(n, code) => MasterError::Emcy { node: n.get(), code },
+        Alarm::Emcy(n, code) => MasterError::Emcy {
+            node: n.get(),
+            code,
+        },
         Alarm::BootUp(n) => MasterError::UnexpectedBootUp { node: n.get() },
     }
 }

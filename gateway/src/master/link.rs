@@ -78,7 +78,10 @@ impl Link {
     /// Start monitoring each node's heartbeat with `timeout_ms`.
     pub fn monitor_heartbeats(&mut self, timeout_ms: u16) {
         for n in &self.nodes {
-            let _ = self.heartbeat.add(ConsumerEntry { node: *n, time_ms: timeout_ms });
+            let _ = self.heartbeat.add(ConsumerEntry {
+                node: *n,
+                time_ms: timeout_ms,
+            });
         }
     }
 
@@ -95,7 +98,11 @@ impl Link {
         self.flush_sdo().await?;
         let now = Instant::now();
         let limit = deadline.saturating_duration_since(now);
-        let got = self.bus.recv_timeout(limit).await.map_err(MasterError::Bus)?;
+        let got = self
+            .bus
+            .recv_timeout(limit)
+            .await
+            .map_err(MasterError::Bus)?;
         let now = self.now();
         self.tick(now);
         let Some(rx) = got else {
@@ -103,7 +110,9 @@ impl Link {
             return Ok(None);
         };
         self.frames_received += 1;
-        let Ok(msg) = Message::parse(&rx.frame) else { return Ok(None) };
+        let Ok(msg) = Message::parse(&rx.frame) else {
+            return Ok(None);
+        };
         match msg {
             Message::SdoResponse { node, .. } => {
                 if let Some(k) = self.index_of(node) {
@@ -155,22 +164,41 @@ impl Link {
         sub: u8,
         attempts: u32,
     ) -> Result<SdoData, MasterError> {
-        let mut last = MasterError::SdoTimeout { node: node.get(), index, sub };
+        let mut last = MasterError::SdoTimeout {
+            node: node.get(),
+            index,
+            sub,
+        };
         for _ in 0..attempts.max(1) {
-            let k = self.index_of(node).ok_or(MasterError::UnknownNode(node.get()))?;
+            let k = self
+                .index_of(node)
+                .ok_or(MasterError::UnknownNode(node.get()))?;
             let now = self.now();
             self.sdo_done[k] = None;
-            if self.sdo[k].start_upload(now, Index(index), SubIndex(sub)).is_err() {
+            if self.sdo[k]
+                .start_upload(now, Index(index), SubIndex(sub))
+                .is_err()
+            {
                 return Err(MasterError::SdoBusy { node: node.get() });
             }
             match self.wait_sdo(k).await? {
                 Ok(Transfer::Uploaded { data, .. }) => return Ok(data),
                 Ok(Transfer::Downloaded { .. }) => {}
                 Err(SdoError::Aborted(a)) => {
-                    return Err(MasterError::SdoAbort { node: node.get(), index, sub, abort: a.to_string() });
+                    return Err(MasterError::SdoAbort {
+                        node: node.get(),
+                        index,
+                        sub,
+                        abort: a.to_string(),
+                    });
                 }
                 Err(SdoError::Transport(t)) => {
-                    last = MasterError::SdoTransport { node: node.get(), index, sub, error: format!("{t:?}") }
+                    last = MasterError::SdoTransport {
+                        node: node.get(),
+                        index,
+                        sub,
+                        error: format!("{t:?}"),
+                    }
                 }
             }
         }
@@ -186,21 +214,40 @@ impl Link {
         bytes: &[u8],
         attempts: u32,
     ) -> Result<(), MasterError> {
-        let mut last = MasterError::SdoTimeout { node: node.get(), index, sub };
+        let mut last = MasterError::SdoTimeout {
+            node: node.get(),
+            index,
+            sub,
+        };
         for _ in 0..attempts.max(1) {
-            let k = self.index_of(node).ok_or(MasterError::UnknownNode(node.get()))?;
+            let k = self
+                .index_of(node)
+                .ok_or(MasterError::UnknownNode(node.get()))?;
             let now = self.now();
             self.sdo_done[k] = None;
-            if self.sdo[k].start_download(now, Index(index), SubIndex(sub), bytes).is_err() {
+            if self.sdo[k]
+                .start_download(now, Index(index), SubIndex(sub), bytes)
+                .is_err()
+            {
                 return Err(MasterError::SdoBusy { node: node.get() });
             }
             match self.wait_sdo(k).await? {
                 Ok(_) => return Ok(()),
                 Err(SdoError::Aborted(a)) => {
-                    return Err(MasterError::SdoAbort { node: node.get(), index, sub, abort: a.to_string() });
+                    return Err(MasterError::SdoAbort {
+                        node: node.get(),
+                        index,
+                        sub,
+                        abort: a.to_string(),
+                    });
                 }
                 Err(SdoError::Transport(t)) => {
-                    last = MasterError::SdoTransport { node: node.get(), index, sub, error: format!("{t:?}") }
+                    last = MasterError::SdoTransport {
+                        node: node.get(),
+                        index,
+                        sub,
+                        error: format!("{t:?}"),
+                    }
                 }
             }
         }
@@ -219,14 +266,17 @@ impl Link {
             if let Some(r) = self.sdo_done[k].take() {
                 return Ok(r);
             }
-            let next = self
-                .sdo[k]
+            let next = self.sdo[k]
                 .poll_timeout()
                 .map(|t| self.epoch + t.since_epoch())
                 .unwrap_or(guard)
                 .min(guard);
             if Instant::now() >= guard {
-                return Err(MasterError::SdoTimeout { node: self.nodes[k].get(), index: 0, sub: 0 });
+                return Err(MasterError::SdoTimeout {
+                    node: self.nodes[k].get(),
+                    index: 0,
+                    sub: 0,
+                });
             }
             self.recv_until(next + Duration::from_micros(100)).await?;
         }

@@ -56,7 +56,9 @@ pub enum MasterError {
     #[error("bus: {0}")]
     Bus(bus::BusError),
     /// No boot-up from a node.
-    #[error("node {node} never answered: no boot-up after {attempts} NMT reset-communication attempts")]
+    #[error(
+        "node {node} never answered: no boot-up after {attempts} NMT reset-communication attempts"
+    )]
     NoBootUp {
         /// Node-ID.
         node: u8,
@@ -107,7 +109,9 @@ pub enum MasterError {
     #[error("node {0} is not configured")]
     UnknownNode(u8),
     /// 0x1000 is not a CiA 402 device.
-    #[error("node {node}: device type {device_type:#010x} is not a CiA 402 drive (low word 0x0192)")]
+    #[error(
+        "node {node}: device type {device_type:#010x} is not a CiA 402 drive (low word 0x0192)"
+    )]
     NotCia402 {
         /// Node-ID.
         node: u8,
@@ -167,17 +171,27 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         cfg.load_calibration_data(p)?;
     }
     if opts.plan != Plan::Home {
-        cfg.check_calibration_data(opts.calibration_data.as_deref().unwrap_or(std::path::Path::new("<config>")))
-            .context("calibration needs the mechanical calibration data (--calibration-data FILE)")?;
+        cfg.check_calibration_data(
+            opts.calibration_data
+                .as_deref()
+                .unwrap_or(std::path::Path::new("<config>")),
+        )
+        .context("calibration needs the mechanical calibration data (--calibration-data FILE)")?;
     }
-    std::fs::create_dir_all(&opts.report_dir)
-        .with_context(|| format!("{}: cannot create the report directory", opts.report_dir.display()))?;
+    std::fs::create_dir_all(&opts.report_dir).with_context(|| {
+        format!(
+            "{}: cannot create the report directory",
+            opts.report_dir.display()
+        )
+    })?;
     let mut nodes = [NodeId::MIN; DRIVES];
     for (i, n) in cfg.bus.node_ids.iter().enumerate() {
         nodes[i] = NodeId::new(*n).map_err(|e| anyhow::anyhow!("bus.node_ids: {e}"))?;
     }
     tracing::info!(bus = %opts.bus, plan = ?opts.plan, pace = ?opts.pace, "opening the bus");
-    let bus = bus::Bus::open_str(&opts.bus).await.with_context(|| format!("opening bus {}", opts.bus))?;
+    let bus = bus::Bus::open_str(&opts.bus)
+        .await
+        .with_context(|| format!("opening bus {}", opts.bus))?;
     let mut link = link::Link::new(bus, &nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms));
     let started = std::time::Instant::now();
     let identities = match bringup::bring_up(&mut link, &cfg, &nodes).await {
@@ -189,8 +203,9 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         }
     };
     let mut seq = Sequencer::new(opts.plan, cfg.clone())?;
-    let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s) / cfg.cycle_period_s())
-        .min(4.0e6) as usize;
+    let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s)
+        / cfg.cycle_period_s())
+    .min(4.0e6) as usize;
     let mut rows = Vec::with_capacity(capacity.min(1_000_000));
     let end = cycle::run(&mut link, &cfg, &nodes, &mut seq, opts.pace, &mut rows).await;
     stop_all(&mut link, &nodes, &cfg).await;
@@ -215,7 +230,10 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     };
     let summary = crate::report::write(&opts.report_dir, &ctx)?;
     tracing::info!(dir = %opts.report_dir.display(), "report written");
-    println!("{}", serde_json::to_string_pretty(&summary).unwrap_or_default());
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&summary).unwrap_or_default()
+    );
     match outcome {
         None => Ok(()),
         Some(why) => Err(anyhow::anyhow!("{why}: all drives stopped")),
@@ -232,12 +250,17 @@ async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES], cfg: &Config)
                 let _ = link.send(f).await;
             }
         }
-        let _ = link.send(protocol::sync::SyncMessage::without_counter().emit()).await;
+        let _ = link
+            .send(protocol::sync::SyncMessage::without_counter().emit())
+            .await;
         let deadline = tokio::time::Instant::now() + Duration::from_millis(20);
         while let Ok(Some(_)) = link.recv_until(deadline).await {}
     }
     for n in nodes {
-        if let Err(e) = link.sdo_write(*n, 0x6040, 0, &0x0002u16.to_le_bytes(), 1).await {
+        if let Err(e) = link
+            .sdo_write(*n, 0x6040, 0, &0x0002u16.to_le_bytes(), 1)
+            .await
+        {
             tracing::warn!(node = n.get(), "quick stop by SDO: {e}");
         }
     }

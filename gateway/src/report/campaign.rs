@@ -15,7 +15,8 @@ use super::svg::{COLOURS, Series};
 /// `campaign.json` and `fig6_homing_xy.svg` (up to `paths` runs) into `out`.
 pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<serde_json::Value> {
     let mut n = 0usize;
-    let (mut ok, mut homed, mut limit_hits, mut faults, mut origin_ok) = (0usize, 0usize, 0usize, 0usize, 0usize);
+    let (mut ok, mut homed, mut limit_hits, mut faults, mut origin_ok) =
+        (0usize, 0usize, 0usize, 0usize, 0usize);
     let (mut ret_sq, mut ret_n, mut ret_max) = (0.0, 0usize, 0.0f64);
     let (mut start_max, mut start_sq, mut start_within) = (0.0f64, 0.0, 0usize);
     let (mut abs_max, mut origin_excess_max) = (0.0f64, f64::NEG_INFINITY);
@@ -32,7 +33,8 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
             continue;
         };
         n += 1;
-        let s: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", f.display()))?;
+        let s: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", f.display()))?;
         if s["success"] == true {
             ok += 1;
         } else {
@@ -96,11 +98,24 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
                     Some((x * 1e3, y * 1e3))
                 })
                 .collect();
-            let label = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            series.push(Series { label, points: pts, colour: COLOURS[series.len() % COLOURS.len()] });
+            let label = dir
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            series.push(Series {
+                label,
+                points: pts,
+                colour: COLOURS[series.len() % COLOURS.len()],
+            });
         }
     }
-    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let mean = |v: &[f64]| {
+        if v.is_empty() {
+            f64::NAN
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
     let summary = json!({
         "runs": n,
         "success": ok,
@@ -120,10 +135,16 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
         "failures": failures,
     });
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    std::fs::write(out.join("campaign.json"), serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("{}: cannot write campaign.json", out.display()))?;
-    std::fs::write(out.join("fig6_homing_xy.svg"), super::homing_xy_svg(&[series]))
-        .with_context(|| format!("{}: cannot write fig6_homing_xy.svg", out.display()))?;
+    std::fs::write(
+        out.join("campaign.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )
+    .with_context(|| format!("{}: cannot write campaign.json", out.display()))?;
+    std::fs::write(
+        out.join("fig6_homing_xy.svg"),
+        super::homing_xy_svg(&[series]),
+    )
+    .with_context(|| format!("{}: cannot write fig6_homing_xy.svg", out.display()))?;
     let mut table = String::new();
     let _ = writeln!(table, "{}", serde_json::to_string_pretty(&summary)?);
     Ok(summary)

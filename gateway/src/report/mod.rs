@@ -77,11 +77,16 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         })
     });
     // Calibration, against the truth's last row (the robot is at rest there).
-    let last_counts = ctx.rows.last().map(|row| row.inputs.drives.map(|d| f64::from(d.position_counts)));
+    let last_counts = ctx
+        .rows
+        .last()
+        .map(|row| row.inputs.drives.map(|d| f64::from(d.position_counts)));
     let calibration = r.calibration.as_ref().map(|c| {
         let origin_error: Option<Vec<f64>> = match (&truth, last_counts) {
             (Some(t), Some(counts)) => t.legs.last().map(|l| {
-                (0..DRIVES).map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc).collect()
+                (0..DRIVES)
+                    .map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc)
+                    .collect()
             }),
             _ => None,
         };
@@ -166,7 +171,10 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             let n = r.homing_path_counts.len().min(t.pose.len());
             series.push(Series {
                 label: "true (truth log)".into(),
-                points: t.pose[..n].iter().map(|p| (p[0] * 1e3, p[1] * 1e3)).collect(),
+                points: t.pose[..n]
+                    .iter()
+                    .map(|p| (p[0] * 1e3, p[1] * 1e3))
+                    .collect(),
                 colour: COLOURS[1],
             });
         }
@@ -180,13 +188,19 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
 pub fn homing_xy_svg(runs: &[Vec<Series>]) -> String {
     let series: Vec<Series> = runs.iter().flatten().cloned().collect();
     let p = Panel {
-        title: "Homing paths in XY, reconstructed by direct kinematics over the calibrated legs".into(),
+        title: "Homing paths in XY, reconstructed by direct kinematics over the calibrated legs"
+            .into(),
         x_label: "x [mm]".into(),
         y_label: "y [mm]".into(),
         series,
         equal_axes: true,
     };
-    svg::figure("Fig. 6 — XY homing paths from unknown start poses", &[p], 820.0, 700.0)
+    svg::figure(
+        "Fig. 6 — XY homing paths from unknown start poses",
+        &[p],
+        820.0,
+        700.0,
+    )
 }
 
 fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
@@ -200,20 +214,27 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             })
             .collect()
     };
-    let origin: [f64; DRIVES] = rows.first().map(|r| r.inputs.drives.map(|d| f64::from(d.position_counts))).unwrap_or_default();
+    let origin: [f64; DRIVES] = rows
+        .first()
+        .map(|r| r.inputs.drives.map(|d| f64::from(d.position_counts)))
+        .unwrap_or_default();
     let panels = [
         Panel {
             title: "Drive positions (raw counts since power-on, as leg travel)".into(),
             x_label: "t [s]".into(),
             y_label: "travel [mm]".into(),
-            series: per_drive(&|r, i| (f64::from(r.inputs.drives[i].position_counts) - origin[i]) * mpc * 1e3),
+            series: per_drive(&|r, i| {
+                (f64::from(r.inputs.drives[i].position_counts) - origin[i]) * mpc * 1e3
+            }),
             equal_axes: false,
         },
         Panel {
             title: "Homing marks (0/1, offset per drive)".into(),
             x_label: "t [s]".into(),
             y_label: "mark".into(),
-            series: per_drive(&|r, i| f64::from(u8::from(r.inputs.drives[i].mark())) + 1.5 * i as f64),
+            series: per_drive(&|r, i| {
+                f64::from(u8::from(r.inputs.drives[i].mark())) + 1.5 * i as f64
+            }),
             equal_axes: false,
         },
         Panel {
@@ -231,7 +252,12 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             equal_axes: false,
         },
     ];
-    svg::figure("Fig. 7 — Time history of homing and calibration", &panels, 1000.0, 260.0)
+    svg::figure(
+        "Fig. 7 — Time history of homing and calibration",
+        &panels,
+        1000.0,
+        260.0,
+    )
 }
 
 fn telemetry_csv(rows: &[Row]) -> String {

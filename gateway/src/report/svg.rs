@@ -30,7 +30,9 @@ pub struct Panel {
 }
 
 /// Colours for series 1..
-pub const COLOURS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2"];
+pub const COLOURS: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
+];
 
 /// Panels stacked vertically, `width` × `panel_height` each.
 pub fn figure(title: &str, panels: &[Panel], width: f64, panel_height: f64) -> String {
@@ -43,7 +45,14 @@ pub fn figure(title: &str, panels: &[Panel], width: f64, panel_height: f64) -> S
         esc(title)
     );
     for (i, p) in panels.iter().enumerate() {
-        panel(&mut s, p, 0.0, 40.0 + i as f64 * panel_height, width, panel_height);
+        panel(
+            &mut s,
+            p,
+            0.0,
+            40.0 + i as f64 * panel_height,
+            width,
+            panel_height,
+        );
     }
     s.push_str("</svg>\n");
     s
@@ -52,8 +61,17 @@ pub fn figure(title: &str, panels: &[Panel], width: f64, panel_height: f64) -> S
 fn panel(s: &mut String, p: &Panel, x0: f64, y0: f64, w: f64, h: f64) {
     let (ml, mr, mt, mb) = (70.0, 150.0, 22.0, 38.0);
     let (pw, ph) = (w - ml - mr, h - mt - mb);
-    let pts = p.series.iter().flat_map(|s| s.points.iter()).filter(|(x, y)| x.is_finite() && y.is_finite());
-    let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let pts = p
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|(x, y)| x.is_finite() && y.is_finite());
+    let (mut xmin, mut xmax, mut ymin, mut ymax) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for (x, y) in pts {
         xmin = xmin.min(*x);
         xmax = xmax.max(*x);
@@ -130,7 +148,12 @@ fn panel(s: &mut String, p: &Panel, x0: f64, y0: f64, w: f64, h: f64) {
         let mut d = String::new();
         // Decimate to at most ~2000 points per series.
         let step = (ser.points.len() / 2000).max(1);
-        for (x, y) in ser.points.iter().step_by(step).filter(|(x, y)| x.is_finite() && y.is_finite()) {
+        for (x, y) in ser
+            .points
+            .iter()
+            .step_by(step)
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+        {
             let _ = write!(d, "{:.2},{:.2} ", px(*x), py(*y));
         }
         let _ = writeln!(
@@ -155,7 +178,11 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
     let span = hi - lo;
     let raw = span / 6.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
     let mut t = (lo / step).ceil() * step;
     let mut out = Vec::new();
     while t <= hi && out.len() < 20 {
@@ -166,11 +193,20 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
 }
 
 fn fmt_tick(v: f64) -> String {
-    if v.abs() >= 1000.0 || (v != 0.0 && v.abs() < 0.01) { format!("{v:.2e}") } else { format!("{v:.3}").trim_end_matches('0').trim_end_matches('.').to_owned() }
+    if v.abs() >= 1000.0 || (v != 0.0 && v.abs() < 0.01) {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.3}")
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_owned()
+    }
 }
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 #[cfg(test)]
@@ -183,7 +219,11 @@ mod tests {
             title: "t <1>".into(),
             x_label: "x".into(),
             y_label: "y".into(),
-            series: vec![Series { label: "a".into(), points: vec![(0.0, 0.0), (1.0, 2.0), (f64::NAN, 1.0)], colour: COLOURS[0] }],
+            series: vec![Series {
+                label: "a".into(),
+                points: vec![(0.0, 0.0), (1.0, 2.0), (f64::NAN, 1.0)],
+                colour: COLOURS[0],
+            }],
             equal_axes: true,
         };
         let s = figure("f", &[p.clone(), p], 600.0, 250.0);

@@ -22,32 +22,54 @@ pub struct Truth {
 
 /// Read `csv` (and `csv` with extension `.meta.toml` if present).
 pub fn read(csv: &Path) -> anyhow::Result<Truth> {
-    let text = std::fs::read_to_string(csv).with_context(|| format!("{}: cannot read the truth log", csv.display()))?;
+    let text = std::fs::read_to_string(csv)
+        .with_context(|| format!("{}: cannot read the truth log", csv.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
     let col = |name: &str| {
-        header.iter().position(|h| *h == name).with_context(|| format!("{}: no column `{name}`", csv.display()))
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{}: no column `{name}`", csv.display()))
     };
     let pose_cols = [col("x_m")?, col("y_m")?, col("phi_rad")?];
     let leg_cols = [col("l1_m")?, col("l2_m")?, col("l3_m")?, col("l4_m")?];
-    let stroke_cols: Vec<usize> = (1..=4).filter_map(|i| col(&format!("stroke{i}")).ok()).collect();
+    let stroke_cols: Vec<usize> = (1..=4)
+        .filter_map(|i| col(&format!("stroke{i}")).ok())
+        .collect();
     let mut t = Truth::default();
     for (n, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let num = |c: usize| -> anyhow::Result<f64> {
             f.get(c)
                 .and_then(|s| s.trim().parse::<f64>().ok())
-                .with_context(|| format!("{}: row {}: column {c} is not a number", csv.display(), n + 2))
+                .with_context(|| {
+                    format!(
+                        "{}: row {}: column {c} is not a number",
+                        csv.display(),
+                        n + 2
+                    )
+                })
         };
-        t.pose.push([num(pose_cols[0])?, num(pose_cols[1])?, num(pose_cols[2])?]);
-        t.legs.push([num(leg_cols[0])?, num(leg_cols[1])?, num(leg_cols[2])?, num(leg_cols[3])?]);
-        if stroke_cols.iter().any(|c| num(*c).map(|v| v != 0.0).unwrap_or(false)) {
+        t.pose
+            .push([num(pose_cols[0])?, num(pose_cols[1])?, num(pose_cols[2])?]);
+        t.legs.push([
+            num(leg_cols[0])?,
+            num(leg_cols[1])?,
+            num(leg_cols[2])?,
+            num(leg_cols[3])?,
+        ]);
+        if stroke_cols
+            .iter()
+            .any(|c| num(*c).map(|v| v != 0.0).unwrap_or(false))
+        {
             t.limit_hit = true;
         }
     }
     let meta = csv.with_extension("meta.toml");
     if let Ok(m) = std::fs::read_to_string(&meta) {
-        let v: toml::Value = toml::from_str(&m).with_context(|| format!("{}: not TOML", meta.display()))?;
+        let v: toml::Value =
+            toml::from_str(&m).with_context(|| format!("{}: not TOML", meta.display()))?;
         if let Some(legs) = v.get("legs").and_then(|l| l.as_array()) {
             let mut e = [f64::NAN; 4];
             for l in legs {

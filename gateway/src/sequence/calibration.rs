@@ -29,11 +29,17 @@
 
 use nalgebra::{Vector3, Vector4};
 
-use super::homing::{Hold, Homing};
+use super::homing::{Hold, Homing, friction_feedforward_nm};
 use super::probe::{Latch, P1_NEG, P1_ON, P1_POS, P2_INDEX, P2_ON, P2_POS, ProbeCtl};
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
 use crate::config::{CalibrationConfig, Config, HomingConfig, Units};
 use crate::control::{PositionGains, PositionPid, Ramp, VelocityGains, VelocityPi};
+
+/// Fastest leg speed tolerated in step 2, in approach speeds.
+const APPROACH_GOVERNOR: f64 = 4.0;
+
+/// Time constant of the handover of a seeker's push to its hold, s.
+const CARRY_DECAY_S: f64 = 0.3;
 
 /// One drive's calibration.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -78,9 +84,22 @@ impl CalibrationResult {
 
 #[derive(Debug, Clone, Copy)]
 enum ApproachLeg {
-    Down { ramp: Ramp, pi: VelocityPi },
-    Up { ramp: Ramp, pi: VelocityPi },
-    Hold { pid: PositionPid, target_counts: f64, from_probe: bool },
+    Down {
+        ramp: Ramp,
+        pi: VelocityPi,
+    },
+    Up {
+        ramp: Ramp,
+        pi: VelocityPi,
+    },
+    Hold {
+        pid: PositionPid,
+        target_counts: f64,
+        from_probe: bool,
+        /// The seeker's last integrator, handed over as a decaying torque
+        /// (bumpless: a hold never drops a seeker's push at once).
+        carry_nm: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,11 +158,15 @@ pub struct Calibration {
 
 impl Calibration {
     /// Calibration starting from the holds at the end of homing.
-    pub fn new(cfg: &Config, units: Units, holds: [Hold; DRIVES]) -> Result<Self, robot::ParamError> {
+    pub fn new(
+        cfg: &Config,
+        units: Units,
+        holds: [Hold; DRIVES],
+    ) -> Result<Self, robot::ParamError> {
         let mech = robot::Mechanism::new(cfg.robot.clone())?;
         let home_q = mech.home();
         let direction = leg_directions(&mech, &home_q);
-        let approach = approach_start(cfg.homing.velocity);
+        let approach = approach_start(cfg.calibration.approach_velocity);
         Ok(Self {
             cfg: cfg.calibration.clone(),
             homing_cfg: cfg.homing.clone(),
@@ -158,7 +181,10 @@ impl Calibration {
             step: Step::Approach(approach),
             probes: [ProbeCtl::default(); DRIVES],
             settle: Settle::default(),
-            result: CalibrationResult { m_per_count: units.m_per_count, ..CalibrationResult::default() },
+            result: CalibrationResult {
+                m_per_count: units.m_per_count,
+                ..CalibrationResult::default()
+            },
             started_cycle: None,
             step_started_cycle: 0,
             last_integrators: holds.map(|h| h.integrator_nm),
@@ -203,7 +229,7 @@ impl Calibration {
                 PhaseStatus::Running => PhaseStatus::Running,
                 PhaseStatus::Failed(f) => PhaseStatus::Failed(f),
                 PhaseStatus::Done => {
-                    self.step = Step::Approach(approach_start(self.homing_cfg.velocity));
+                    self.step = Step::Approach(approach_start(self.cfg.approach_velocity));
                     self.begin_step(inp.cycle);
                     PhaseStatus::Running
                 }
@@ -215,7 +241,9 @@ impl Calibration {
         if let PhaseStatus::Running = status {
             let limit = self.cfg.step_timeout_s / self.dt_s;
             if (inp.cycle - self.step_started_cycle) as f64 > limit {
-                return PhaseStatus::Failed(Failure::Timeout { phase: self.phase_name() });
+                return PhaseStatus::Failed(Failure::Timeout {
+                    phase: self.phase_name(),
+                });
             }
         }
         status
@@ -227,13 +255,32 @@ impl Calibration {
     }
 
     fn approach(&mut self, inp: &Inputs, out: &mut Outputs) -> PhaseStatus {
-        let Step::Approach(legs) = &mut self.step else { return PhaseStatus::Running };
+        let Step::Approach(legs) = &mut self.step else {
+            return PhaseStatus::Running;
+        };
         let mpc = self.units.m_per_count;
         let margin_counts = self.cfg.margin_m / mpc;
         let speed = self.cfg.approach_speed_m_per_s;
         let accel = self.homing_cfg.acceleration_m_per_s2;
-        let vel_gains = self.homing_cfg.velocity;
+        let vel_gains = self.cfg.approach_velocity;
         let hold = self.homing_cfg.hold;
+        // Speed governor: a leg faster than GOVERNOR × the approach speed
+        // means stored pushes are being released; drop them all at once.
+        let v_max = inp
+            .drives
+            .iter()
+            .map(|d| f64::from(d.velocity_counts_per_s).abs() * mpc)
+            .fold(0.0, f64::max);
+        if v_max > APPROACH_GOVERNOR * speed {
+            for l in legs.iter_mut() {
+                match l {
+                    ApproachLeg::Down { pi, .. } | ApproachLeg::Up { pi, .. } => {
+                        *pi = VelocityPi::new(vel_gains)
+                    }
+                    ApproachLeg::Hold { carry_nm, .. } => *carry_nm = 0.0,
+                }
+            }
+        }
         for i in 0..DRIVES {
             let d = &inp.drives[i];
             let pos = f64::from(d.position_counts);
@@ -242,10 +289,16 @@ impl Calibration {
             match legs[i] {
                 ApproachLeg::Down { .. } if !d.mark() => {
                     self.probes[i].arm(P1_ON | P1_POS);
-                    legs[i] = ApproachLeg::Up { ramp: Ramp::new(0.0), pi: VelocityPi::new(vel_gains) };
+                    legs[i] = ApproachLeg::Up {
+                        ramp: Ramp::new(0.0),
+                        pi: VelocityPi::new(vel_gains),
+                    };
                 }
-                ApproachLeg::Up { .. } if d.mark() => {
+                ApproachLeg::Up { pi, .. } if d.mark() => {
+                    // Bumpless: the hold takes over the seeker's integrator
+                    // (clamped to the hold's limit).
                     legs[i] = ApproachLeg::Hold {
+                        carry_nm: pi.integrator_nm(),
                         pid: PositionPid::new(hold, 0.0),
                         target_counts: pos + margin_counts,
                         from_probe: false,
@@ -257,15 +310,22 @@ impl Calibration {
             match &mut legs[i] {
                 ApproachLeg::Down { ramp, pi } => {
                     let v_ref = ramp.step(-speed, accel, self.dt_s);
-                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s);
+                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s)
+                        + friction_feedforward_nm(self.homing_cfg.friction_feedforward_nm, v_ref);
                     out.integrator_nm[i] = pi.integrator_nm();
                 }
                 ApproachLeg::Up { ramp, pi } => {
                     let v_ref = ramp.step(speed, accel, self.dt_s);
-                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s);
+                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s)
+                        + friction_feedforward_nm(self.homing_cfg.friction_feedforward_nm, v_ref);
                     out.integrator_nm[i] = pi.integrator_nm();
                 }
-                ApproachLeg::Hold { pid, target_counts, from_probe } => {
+                ApproachLeg::Hold {
+                    pid,
+                    target_counts,
+                    from_probe,
+                    carry_nm,
+                } => {
                     if !*from_probe
                         && let Some(c) = latched
                         && (f64::from(c) - pos).abs() * mpc < 0.01
@@ -273,8 +333,10 @@ impl Calibration {
                         *target_counts = f64::from(c) + margin_counts;
                         *from_probe = true;
                     }
-                    out.torque_nm[i] = pid.update(*target_counts * mpc, 0.0, pos * mpc, v, self.dt_s);
-                    out.integrator_nm[i] = pid.integrator_nm();
+                    *carry_nm *= (-self.dt_s / CARRY_DECAY_S).exp();
+                    out.torque_nm[i] =
+                        pid.update(*target_counts * mpc, 0.0, pos * mpc, v, self.dt_s) + *carry_nm;
+                    out.integrator_nm[i] = pid.integrator_nm() + *carry_nm;
                     out.reference_counts[i] = *target_counts;
                 }
             }
@@ -294,14 +356,23 @@ impl Calibration {
             let mut c0 = [0.0; DRIVES];
             let mut pids = [PositionPid::new(hold, 0.0); DRIVES];
             for (j, l) in legs.iter().enumerate() {
-                if let ApproachLeg::Hold { pid, target_counts, .. } = l {
+                if let ApproachLeg::Hold {
+                    pid, target_counts, ..
+                } = l
+                {
                     c0[j] = *target_counts;
                     let gains = if j == self.drive { self.tracking } else { hold };
                     pids[j] = PositionPid::new(gains, pid.integrator_nm());
                 }
             }
             let pre = !inp.drives[self.drive].mark();
-            let step = if pre { BackStep::Pre { mark_seen_at_s: None } } else { BackStep::Down };
+            let step = if pre {
+                BackStep::Pre {
+                    mark_seen_at_s: None,
+                }
+            } else {
+                BackStep::Down
+            };
             if !pre {
                 self.probes[self.drive].arm(P1_ON | P1_NEG);
             }
@@ -321,7 +392,9 @@ impl Calibration {
     }
 
     fn back(&mut self, inp: &Inputs, out: &mut Outputs) -> PhaseStatus {
-        let Step::Back(b) = &mut self.step else { return PhaseStatus::Running };
+        let Step::Back(b) = &mut self.step else {
+            return PhaseStatus::Running;
+        };
         let mpc = self.units.m_per_count;
         let i = b.drive;
         let di = &inp.drives[i];
@@ -332,10 +405,14 @@ impl Calibration {
         let s_dot_target = match b.step {
             BackStep::Pre { mark_seen_at_s } => {
                 if di.mark() && mark_seen_at_s.is_none() {
-                    b.step = BackStep::Pre { mark_seen_at_s: Some(b.s_m) };
+                    b.step = BackStep::Pre {
+                        mark_seen_at_s: Some(b.s_m),
+                    };
                 }
                 match b.step {
-                    BackStep::Pre { mark_seen_at_s: Some(at) } if b.s_m <= at - self.cfg.margin_m => {
+                    BackStep::Pre {
+                        mark_seen_at_s: Some(at),
+                    } if b.s_m <= at - self.cfg.margin_m => {
                         self.probes[i].arm(P1_ON | P1_NEG);
                         b.step = BackStep::Down;
                         0.0
@@ -350,10 +427,15 @@ impl Calibration {
                     b.mark_counts = Some(c);
                     self.probes[i].arm(P2_ON | P2_INDEX | P2_POS);
                 }
-                if let (Some(c_mark), Some(c_idx)) = (b.mark_counts, self.probes[i].value(di, Latch::P2Pos)) {
+                if let (Some(c_mark), Some(c_idx)) =
+                    (b.mark_counts, self.probes[i].value(di, Latch::P2Pos))
+                {
                     let (m, x) = (i64::from(c_mark), i64::from(c_idx));
                     if x > m || m - x > 3 * cpr {
-                        return PhaseStatus::Failed(Failure::ImplausibleLatch { drive: i + 1, phase: "calibration" });
+                        return PhaseStatus::Failed(Failure::ImplausibleLatch {
+                            drive: i + 1,
+                            phase: "calibration",
+                        });
                     }
                     let c_ref = m - (m - x).rem_euclid(cpr);
                     let l_ref = self.reference_length_m[i];
@@ -368,7 +450,9 @@ impl Calibration {
                     b.step = BackStep::Return;
                 }
                 if b.s_m > self.cfg.margin_m + 2.0 * self.units.lead_m + self.cfg.extra_travel_m {
-                    return PhaseStatus::Failed(Failure::Timeout { phase: "calibration-index" });
+                    return PhaseStatus::Failed(Failure::Timeout {
+                        phase: "calibration-index",
+                    });
                 }
                 speed
             }
@@ -388,7 +472,11 @@ impl Calibration {
             0.0
         } else {
             let sd = b.ramp.step(s_dot_target, accel, self.dt_s);
-            if matches!(b.step, BackStep::Return) { sd.max(-(b.s_m / self.dt_s).max(0.0)) } else { sd }
+            if matches!(b.step, BackStep::Return) {
+                sd.max(-(b.s_m / self.dt_s).max(0.0))
+            } else {
+                sd
+            }
         };
         b.s_m += s_dot * self.dt_s;
         // References of all legs along q(s).
@@ -420,7 +508,12 @@ impl Calibration {
                     self.result.done_cycle = inp.cycle;
                     return PhaseStatus::Done;
                 }
-                self.step = Step::Rehome(Box::new(Homing::new(&self.homing_cfg, self.units, self.dt_s, false)));
+                self.step = Step::Rehome(Box::new(Homing::new(
+                    &self.homing_cfg,
+                    self.units,
+                    self.dt_s,
+                    false,
+                )));
                 self.begin_step(inp.cycle);
             }
         }
@@ -434,7 +527,10 @@ fn approach_start(gains: VelocityGains) -> [ApproachLeg; DRIVES] {
     // The direction is decided on the first approach cycle from the mark: a
     // drive on the "1" side goes Down first; `Down` switches to `Up` at once
     // when the mark already reads "0".
-    [ApproachLeg::Down { ramp: Ramp::new(0.0), pi: VelocityPi::new(gains) }; DRIVES]
+    [ApproachLeg::Down {
+        ramp: Ramp::new(0.0),
+        pi: VelocityPi::new(gains),
+    }; DRIVES]
 }
 
 /// For each leg i, the pose change per unit s that shortens leg i by 1 m with
@@ -443,7 +539,9 @@ fn approach_start(gains: VelocityGains) -> [ApproachLeg; DRIVES] {
 pub fn leg_directions(mech: &robot::Mechanism, q: &Vector3<f64>) -> [Vector3<f64>; DRIVES] {
     let J = mech.jacobian(q);
     let JtJ = J.transpose() * J;
-    let inv = JtJ.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
+    let inv = JtJ
+        .try_inverse()
+        .unwrap_or_else(nalgebra::Matrix3::identity);
     let pinv = inv * J.transpose();
     std::array::from_fn(|i| {
         let w = pinv.column(i).into_owned();

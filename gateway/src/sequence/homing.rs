@@ -17,6 +17,9 @@ use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
 use crate::config::{HomingConfig, Units};
 use crate::control::{PositionPid, Ramp, VelocityPi};
 
+/// Fastest leg speed tolerated, in homing speeds, before the governor slows the seekers.
+const GOVERNOR: f64 = 1.3;
+
 /// A drive's hold at the end of homing, handed to the next phase for a
 /// bumpless continuation.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -69,8 +72,16 @@ impl HomingResult {
 
 #[derive(Debug, Clone, Copy)]
 enum Leg {
-    Seeking { dir: f64, ramp: Ramp, pi: VelocityPi },
-    Holding { pid: PositionPid, target_counts: f64, from_probe: bool },
+    Seeking {
+        dir: f64,
+        ramp: Ramp,
+        pi: VelocityPi,
+    },
+    Holding {
+        pid: PositionPid,
+        target_counts: f64,
+        from_probe: bool,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -138,7 +149,12 @@ impl Homing {
     /// The holds, for a bumpless handover.
     pub fn holds(&self) -> [Hold; DRIVES] {
         self.legs.map(|l| match l {
-            Leg::Holding { pid, target_counts, .. } => Hold { target_counts, integrator_nm: pid.integrator_nm() },
+            Leg::Holding {
+                pid, target_counts, ..
+            } => Hold {
+                target_counts,
+                integrator_nm: pid.integrator_nm(),
+            },
             Leg::Seeking { .. } => Hold::default(),
         })
     }
@@ -151,13 +167,33 @@ impl Homing {
                 let mark = d.mark();
                 self.result.initial_marks[i] = mark;
                 let dir = if mark { -1.0 } else { 1.0 };
-                self.legs[i] = Leg::Seeking { dir, ramp: Ramp::new(0.0), pi: VelocityPi::new(self.cfg.velocity) };
+                self.legs[i] = Leg::Seeking {
+                    dir,
+                    ramp: Ramp::new(0.0),
+                    pi: VelocityPi::new(self.cfg.velocity),
+                };
                 self.probes[i].arm(P1_ON | P1_POS | P1_NEG);
             }
             self.step = Step::Seek;
         }
         let elapsed_s = (inp.cycle - self.result.start_cycle) as f64 * self.dt_s;
         let mpc = self.units.m_per_count;
+        // Speed governor: the seekers share one mechanism, so some leg (held,
+        // or seeking the other way) can be dragged faster than the homing
+        // speed. Whenever the fastest leg exceeds GOVERNOR × the homing
+        // speed, every seeker's reference is scaled down, so the effort that
+        // drags it shrinks: the limited effort stays limited in speed too.
+        let v_max = inp
+            .drives
+            .iter()
+            .map(|d| f64::from(d.velocity_counts_per_s).abs() * mpc)
+            .fold(0.0, f64::max);
+        let v_gov = GOVERNOR * self.cfg.speed_m_per_s;
+        let scale = if v_max > v_gov {
+            (v_gov / v_max).powi(2)
+        } else {
+            1.0
+        };
         for i in 0..DRIVES {
             let d = &inp.drives[i];
             let pos = f64::from(d.position_counts);
@@ -167,23 +203,41 @@ impl Homing {
                 && d.mark() != self.result.initial_marks[i]
             {
                 self.result.edge_cycle[i] = inp.cycle;
-                self.legs[i] =
-                    Leg::Holding { pid: PositionPid::new(self.cfg.hold, 0.0), target_counts: pos, from_probe: false };
+                self.legs[i] = Leg::Holding {
+                    pid: PositionPid::new(self.cfg.hold, 0.0),
+                    target_counts: pos,
+                    from_probe: false,
+                };
             }
             let probe_value = match self.legs[i] {
-                Leg::Holding { from_probe: false, .. } => {
-                    let which = if self.result.initial_marks[i] { Latch::P1Neg } else { Latch::P1Pos };
+                Leg::Holding {
+                    from_probe: false, ..
+                } => {
+                    let which = if self.result.initial_marks[i] {
+                        Latch::P1Neg
+                    } else {
+                        Latch::P1Pos
+                    };
                     self.probes[i].value(d, which)
                 }
                 _ => None,
             };
             match &mut self.legs[i] {
                 Leg::Seeking { dir, ramp, pi } => {
-                    let v_ref = ramp.step(*dir * self.cfg.speed_m_per_s, self.cfg.acceleration_m_per_s2, self.dt_s);
-                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s);
+                    let v_ref = ramp.step(
+                        *dir * self.cfg.speed_m_per_s * scale,
+                        self.cfg.acceleration_m_per_s2,
+                        self.dt_s,
+                    );
+                    out.torque_nm[i] = pi.update(v_ref, v, self.dt_s)
+                        + friction_feedforward_nm(self.cfg.friction_feedforward_nm, v_ref);
                     out.integrator_nm[i] = pi.integrator_nm();
                 }
-                Leg::Holding { pid, target_counts, from_probe } => {
+                Leg::Holding {
+                    pid,
+                    target_counts,
+                    from_probe,
+                } => {
                     if let Some(latched) = probe_value {
                         // Plausible: within a homing-speed cycle budget of where we are.
                         if (f64::from(latched) - pos).abs() * mpc < 0.05 {
@@ -191,7 +245,8 @@ impl Homing {
                             *from_probe = true;
                         }
                     }
-                    out.torque_nm[i] = pid.update(*target_counts * mpc, 0.0, pos * mpc, v, self.dt_s);
+                    out.torque_nm[i] =
+                        pid.update(*target_counts * mpc, 0.0, pos * mpc, v, self.dt_s);
                     out.integrator_nm[i] = pid.integrator_nm();
                     out.reference_counts[i] = *target_counts;
                 }
@@ -211,7 +266,9 @@ impl Homing {
                     self.finish_homing(inp);
                     if self.observe && self.cfg.observe_s > 0.0 {
                         let n = (self.cfg.observe_s / self.dt_s).round() as u64;
-                        self.step = Step::Observe { until_cycle: inp.cycle + n };
+                        self.step = Step::Observe {
+                            until_cycle: inp.cycle + n,
+                        };
                         return PhaseStatus::Running;
                     }
                     self.step = Step::Done;
@@ -241,13 +298,28 @@ impl Homing {
         r.time_s = (inp.cycle - r.start_cycle) as f64 * self.dt_s;
         r.home_counts = inp.drives.map(|d| f64::from(d.position_counts));
         for (i, l) in self.legs.iter().enumerate() {
-            if let Leg::Holding { target_counts, from_probe, pid } = l {
+            if let Leg::Holding {
+                target_counts,
+                from_probe,
+                pid,
+            } = l
+            {
                 r.latched_counts[i] = *target_counts;
                 r.latched_by_probe[i] = *from_probe;
                 r.integrator_at_home_nm[i] = pid.integrator_nm();
             }
         }
         r.integrator_after_observe_nm = r.integrator_at_home_nm;
-        r.observe_s = if self.observe { self.cfg.observe_s } else { 0.0 };
+        r.observe_s = if self.observe {
+            self.cfg.observe_s
+        } else {
+            0.0
+        };
     }
+}
+
+/// Friction feed-forward of a seeker: the nominal Coulomb torque in the
+/// direction of the reference, smoothed like the model's tanh law (2 mm/s).
+pub fn friction_feedforward_nm(coulomb_nm: f64, v_ref_m_per_s: f64) -> f64 {
+    coulomb_nm * (v_ref_m_per_s / 0.002).tanh()
 }

@@ -203,7 +203,9 @@ impl Sequencer {
         let units = cfg.units();
         let homing = Homing::new(&cfg.homing, units, cfg.cycle_period_s(), true);
         // Pre-allocate the homing record for the whole homing timeout.
-        let capacity = (cfg.homing.timeout_s / cfg.cycle_period_s()).ceil().min(2.0e6) as usize;
+        let capacity = (cfg.homing.timeout_s / cfg.cycle_period_s())
+            .ceil()
+            .min(2.0e6) as usize;
         let results = Results {
             homing_path_counts: Vec::with_capacity(capacity),
             homing_path_velocity: Vec::with_capacity(capacity),
@@ -211,7 +213,14 @@ impl Sequencer {
         };
         // Validate the nominal model once here, so later phases can build it.
         robot::Mechanism::new(cfg.robot.clone())?;
-        Ok(Self { plan, cfg, units, stage: Stage::Homing(homing), results, started: false })
+        Ok(Self {
+            plan,
+            cfg,
+            units,
+            stage: Stage::Homing(homing),
+            results,
+            started: false,
+        })
     }
 
     /// The name of the current phase (telemetry column `phase`).
@@ -237,7 +246,10 @@ impl Sequencer {
 
     /// One cycle: measurements in, commands out.
     pub fn step(&mut self, inp: &Inputs, out: &mut Outputs) -> Status {
-        *out = Outputs { reference_counts: [f64::NAN; DRIVES], ..Outputs::default() };
+        *out = Outputs {
+            reference_counts: [f64::NAN; DRIVES],
+            ..Outputs::default()
+        };
         if let Stage::Failed(f) = self.stage {
             return Status::Failed(f);
         }
@@ -248,8 +260,12 @@ impl Sequencer {
         let status = match &mut self.stage {
             Stage::Homing(h) => {
                 if h.is_recording() {
-                    self.results.homing_path_counts.push(inp.drives.map(|d| d.position_counts));
-                    self.results.homing_path_velocity.push(inp.drives.map(|d| d.velocity_counts_per_s));
+                    self.results
+                        .homing_path_counts
+                        .push(inp.drives.map(|d| d.position_counts));
+                    self.results
+                        .homing_path_velocity
+                        .push(inp.drives.map(|d| d.velocity_counts_per_s));
                 }
                 match h.step(inp, out) {
                     PhaseStatus::Running => Status::Running,
@@ -268,7 +284,12 @@ impl Sequencer {
                     let r = c.result();
                     self.results.calibration = Some(r.clone());
                     if self.plan == Plan::Run {
-                        let home = self.results.homing.as_ref().map(|h| h.home_counts).unwrap_or_default();
+                        let home = self
+                            .results
+                            .homing
+                            .as_ref()
+                            .map(|h| h.home_counts)
+                            .unwrap_or_default();
                         let v = Verification::new(
                             &self.cfg.verification,
                             self.units,
@@ -302,7 +323,11 @@ impl Sequencer {
         // The global torque limit, whatever the phase computed.
         let cap = self.cfg.limits.torque_limit_nm;
         for t in out.torque_nm.iter_mut() {
-            *t = if t.is_finite() { t.clamp(-cap, cap) } else { 0.0 };
+            *t = if t.is_finite() {
+                t.clamp(-cap, cap)
+            } else {
+                0.0
+            };
         }
         status
     }
@@ -318,8 +343,12 @@ impl Sequencer {
                     Ok(c) => self.stage = Stage::Calibration(Box::new(c)),
                     Err(_) => {
                         // The model was validated in `new`; unreachable in practice.
-                        self.stage = Stage::Failed(Failure::Timeout { phase: "calibration" });
-                        return Status::Failed(Failure::Timeout { phase: "calibration" });
+                        self.stage = Stage::Failed(Failure::Timeout {
+                            phase: "calibration",
+                        });
+                        return Status::Failed(Failure::Timeout {
+                            phase: "calibration",
+                        });
                     }
                 }
                 Status::Running
@@ -337,7 +366,10 @@ impl Sequencer {
                 return Some(Failure::LimitSwitch { drive: i + 1 });
             }
             if f64::from(d.velocity_counts_per_s).abs() > limit {
-                return Some(Failure::OverSpeed { drive: i + 1, speed_counts_per_s: d.velocity_counts_per_s });
+                return Some(Failure::OverSpeed {
+                    drive: i + 1,
+                    speed_counts_per_s: d.velocity_counts_per_s,
+                });
             }
         }
         None
@@ -372,7 +404,11 @@ pub(crate) struct Settle {
 impl Settle {
     /// Feed one cycle; true once all |v| ≤ `speed` for `cycles` cycles in a row.
     pub(crate) fn update(&mut self, inp: &Inputs, speed_counts_per_s: f64, cycles: u64) -> bool {
-        if inp.drives.iter().all(|d| f64::from(d.velocity_counts_per_s).abs() <= speed_counts_per_s) {
+        if inp
+            .drives
+            .iter()
+            .all(|d| f64::from(d.velocity_counts_per_s).abs() <= speed_counts_per_s)
+        {
             self.still_cycles += 1;
         } else {
             self.still_cycles = 0;
@@ -410,7 +446,13 @@ mod tests {
             let start = random_pose(&cfg, seed);
             let (seq, world, status) = run(&cfg, Plan::Run, seed, start, 400_000);
             let r = seq.results();
-            assert_eq!(status, Status::Done, "seed {seed}: {:?} in {:?}", r.failure, r.failed_phase);
+            assert_eq!(
+                status,
+                Status::Done,
+                "seed {seed}: {:?} in {:?}",
+                r.failure,
+                r.failed_phase
+            );
             assert!(!world.limit_hit, "seed {seed}");
             let h = r.homing.expect("homing result");
             let cal = r.calibration.clone().expect("calibration result");
@@ -420,8 +462,13 @@ mod tests {
                 let est = cal.length_m(i, f64::from(inp.drives[i].position_counts));
                 let err_counts = (est - true_l[i]) / mpc;
                 let ref_err = world.reference_error_m[i] / mpc;
-                println!("seed {seed} drive {i}: origin error {err_counts:.2} counts, reference error {ref_err:.2}");
-                assert!(err_counts.abs() <= ref_err.abs() + 1.0, "seed {seed} drive {i}");
+                println!(
+                    "seed {seed} drive {i}: origin error {err_counts:.2} counts, reference error {ref_err:.2}"
+                );
+                assert!(
+                    err_counts.abs() <= ref_err.abs() + 1.0,
+                    "seed {seed} drive {i}"
+                );
             }
             let end_q = world.plant.state().q;
             let ret = (end_q - start).xy().norm() * 1e3;
@@ -464,7 +511,10 @@ mod debug_tests {
     #[ignore = "diagnostic: prints a trace"]
     fn trace_one_run() {
         let cfg = Config::load(None).expect("default");
-        let seed: u64 = std::env::var("SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+        let seed: u64 = std::env::var("SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(0);
         let start = random_pose(&cfg, seed);
         let mut world = World::new(&cfg, seed, start);
         let mut cfg = cfg.clone();
@@ -476,7 +526,10 @@ mod debug_tests {
         for k in 0..400_000u64 {
             let inp = world.sample(k);
             let st = seq.step(&inp, &mut out);
-            if seq.phase_name() != last_phase || k % 2500 == 0 || st != Status::Running {
+            if seq.phase_name() != last_phase
+                || k % (if k < 3000 { 25 } else { 2500 }) == 0
+                || st != Status::Running
+            {
                 last_phase = seq.phase_name();
                 println!(
                     "{k} {last_phase} pos {:?} vel {:?} marks {:?} tq {:.3?} int {:.3?}",

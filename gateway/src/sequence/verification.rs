@@ -70,7 +70,9 @@ impl Verification {
         velocity: &[[i32; DRIVES]],
         integrators: [f64; DRIVES],
     ) -> Self {
-        let distance_m = (0..DRIVES).map(|i| (home[i] - from[i]).abs() * units.m_per_count).fold(0.0, f64::max);
+        let distance_m = (0..DRIVES)
+            .map(|i| (home[i] - from[i]).abs() * units.m_per_count)
+            .fold(0.0, f64::max);
         let duration_s = (1.5 * distance_m / cfg.move_speed_m_per_s).max(0.1);
         Self {
             cfg: cfg.clone(),
@@ -81,7 +83,10 @@ impl Verification {
             path: path.to_vec(),
             velocity: velocity.to_vec(),
             pids: integrators.map(|i| PositionPid::new(cfg.tracking, i)),
-            step: Step::ToHome { t_s: 0.0, duration_s },
+            step: Step::ToHome {
+                t_s: 0.0,
+                duration_s,
+            },
             settle: Settle::default(),
             started_cycle: None,
             result: VerificationResult::default(),
@@ -108,7 +113,9 @@ impl Verification {
         let mpc = self.units.m_per_count;
         let n = self.path.len();
         if n == 0 {
-            return PhaseStatus::Failed(Failure::Timeout { phase: "verification (no homing record)" });
+            return PhaseStatus::Failed(Failure::Timeout {
+                phase: "verification (no homing record)",
+            });
         }
         let mut reference = [0.0; DRIVES];
         let mut v_ref = [0.0; DRIVES];
@@ -118,14 +125,21 @@ impl Verification {
                 let u = (*t_s / *duration_s).min(1.0);
                 // Cosine blend: zero velocity at both ends.
                 let w = 0.5 - 0.5 * (std::f64::consts::PI * u).cos();
-                let wd = 0.5 * std::f64::consts::PI * (std::f64::consts::PI * u).sin() / *duration_s;
+                let wd =
+                    0.5 * std::f64::consts::PI * (std::f64::consts::PI * u).sin() / *duration_s;
                 for i in 0..DRIVES {
                     reference[i] = self.from[i] + (self.home[i] - self.from[i]) * w;
-                    v_ref[i] = if u < 1.0 { (self.home[i] - self.from[i]) * wd * mpc } else { 0.0 };
+                    v_ref[i] = if u < 1.0 {
+                        (self.home[i] - self.from[i]) * wd * mpc
+                    } else {
+                        0.0
+                    };
                 }
                 if u >= 1.0 {
                     let hold = (self.cfg.settle_s / self.dt_s).ceil() as u64;
-                    self.step = Step::SettleHome { until_cycle: inp.cycle + hold };
+                    self.step = Step::SettleHome {
+                        until_cycle: inp.cycle + hold,
+                    };
                 }
             }
             Step::SettleHome { until_cycle } => {
@@ -149,12 +163,15 @@ impl Verification {
                     let v = f64::from(va[i]) * (1.0 - f) + f64::from(vb[i]) * f;
                     v_ref[i] = -v * self.cfg.speed_factor * mpc;
                     let e = (reference[i] - f64::from(inp.drives[i].position_counts)).abs();
-                    self.result.max_tracking_error_counts = self.result.max_tracking_error_counts.max(e);
+                    self.result.max_tracking_error_counts =
+                        self.result.max_tracking_error_counts.max(e);
                 }
                 if x >= (n - 1) as f64 {
                     self.result.replay_end_cycle = inp.cycle;
                     let hold = (self.cfg.settle_s / self.dt_s).ceil() as u64;
-                    self.step = Step::Final { min_cycle: inp.cycle + hold };
+                    self.step = Step::Final {
+                        min_cycle: inp.cycle + hold,
+                    };
                     self.settle.reset();
                 }
             }
@@ -166,7 +183,8 @@ impl Verification {
             let d = &inp.drives[i];
             let pos = f64::from(d.position_counts);
             let v = f64::from(d.velocity_counts_per_s) * mpc;
-            out.torque_nm[i] = self.pids[i].update(reference[i] * mpc, v_ref[i], pos * mpc, v, self.dt_s);
+            out.torque_nm[i] =
+                self.pids[i].update(reference[i] * mpc, v_ref[i], pos * mpc, v, self.dt_s);
             out.integrator_nm[i] = self.pids[i].integrator_nm();
             out.reference_counts[i] = reference[i];
         }
@@ -177,7 +195,8 @@ impl Verification {
                 (self.cfg.settle_s / self.dt_s).ceil() as u64,
             );
             let close = (0..DRIVES).all(|i| {
-                (f64::from(inp.drives[i].position_counts) - reference[i]).abs() <= self.cfg.final_tolerance_counts
+                (f64::from(inp.drives[i].position_counts) - reference[i]).abs()
+                    <= self.cfg.final_tolerance_counts
             });
             if inp.cycle >= min_cycle && settled && close {
                 self.result.done_cycle = inp.cycle;
@@ -187,7 +206,9 @@ impl Verification {
             }
         }
         if (inp.cycle - started) as f64 * self.dt_s > self.cfg.timeout_s {
-            return PhaseStatus::Failed(Failure::Timeout { phase: "verification" });
+            return PhaseStatus::Failed(Failure::Timeout {
+                phase: "verification",
+            });
         }
         PhaseStatus::Running
     }
