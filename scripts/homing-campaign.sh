@@ -7,6 +7,7 @@
 #
 #   scripts/homing-campaign.sh [N=100] [FIRST_SEED=1] [OUT=out/campaign]
 #
+# BIN=DIR uses prebuilt binaries instead of building.
 # Children are started by this script and stopped by their PIDs (never by name).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,7 +15,9 @@ N=${1:-100}
 FIRST=${2:-1}
 OUT=${3:-out/campaign}
 PROFILE=${PROFILE:-release}
-if [[ $PROFILE == release ]]; then
+if [[ -n ${BIN:-} ]]; then
+    echo "using prebuilt binaries in $BIN"
+elif [[ $PROFILE == release ]]; then
     cargo build --release -p drive-sim -p gateway --bins
     BIN=${CARGO_TARGET_DIR:-target}/release
 else

@@ -16,6 +16,10 @@
 //! log is read only by [`report`] for evaluation. Any lost heartbeat, EMCY,
 //! fault, limit switch or over-speed stops every drive.
 
+// Per-leg loops index several parallel arrays (samples, outputs, laws) by
+// the leg number; an index reads better there than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
 pub mod config;
 pub mod control;
 pub mod master;

@@ -23,7 +23,6 @@ use crate::sequence::{DRIVES, DriveSample, Inputs, Outputs, Plan, Sequencer, Sta
 #[derive(Debug, Clone)]
 pub struct World {
     pub plant: robot::Plant,
-    pub truth: robot::Mechanism,
     pub lead_m: f64,
     pub cpr: u32,
     pub theta0: [f64; DRIVES],
@@ -36,7 +35,6 @@ pub struct World {
     probe_values: [[i32; 4]; DRIVES],
     pending_torque: Vector4<f64>,
     pending_probe: [u16; DRIVES],
-    pub start_q: Vector3<f64>,
     pub limit_hit: bool,
 }
 
@@ -62,7 +60,6 @@ impl World {
                 robot::State::at_rest(start),
                 NonZeroU32::new(2).expect("2 > 0"),
             ),
-            truth,
             lead_m,
             cpr,
             theta0: [0.0; DRIVES],
@@ -75,7 +72,6 @@ impl World {
             probe_values: [[0; 4]; DRIVES],
             pending_torque: Vector4::zeros(),
             pending_probe: [0; DRIVES],
-            start_q: start,
             limit_hit: false,
         };
         for i in 0..DRIVES {

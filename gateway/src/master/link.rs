@@ -126,10 +126,8 @@ impl Link {
                     self.booted.push(node);
                 }
             }
-            Message::Emcy { node, emcy } => {
-                if emcy.code.0 != 0 && self.index_of(node).is_some() {
-                    self.alarms.push(Alarm::Emcy(node, emcy.code.0));
-                }
+            Message::Emcy { node, emcy } if emcy.code.0 != 0 && self.index_of(node).is_some() => {
+                self.alarms.push(Alarm::Emcy(node, emcy.code.0));
             }
             _ => {}
         }

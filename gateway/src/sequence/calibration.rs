@@ -129,7 +129,7 @@ struct Back {
 #[derive(Debug, Clone)]
 enum Step {
     Rehome(Box<Homing>),
-    Approach([ApproachLeg; DRIVES]),
+    Approach(Box<[ApproachLeg; DRIVES]>),
     Back(Box<Back>),
 }
 
@@ -178,7 +178,7 @@ impl Calibration {
             home_q,
             direction,
             drive: 0,
-            step: Step::Approach(approach),
+            step: Step::Approach(Box::new(approach)),
             probes: [ProbeCtl::default(); DRIVES],
             settle: Settle::default(),
             result: CalibrationResult {
@@ -229,7 +229,8 @@ impl Calibration {
                 PhaseStatus::Running => PhaseStatus::Running,
                 PhaseStatus::Failed(f) => PhaseStatus::Failed(f),
                 PhaseStatus::Done => {
-                    self.step = Step::Approach(approach_start(self.cfg.approach_velocity));
+                    self.step =
+                        Step::Approach(Box::new(approach_start(self.cfg.approach_velocity)));
                     self.begin_step(inp.cycle);
                     PhaseStatus::Running
                 }

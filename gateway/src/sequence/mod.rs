@@ -155,7 +155,7 @@ pub enum Plan {
 #[derive(Debug)]
 pub enum Stage {
     /// Paper §2: simultaneous homing, then holding at home.
-    Homing(Homing),
+    Homing(Box<Homing>),
     /// Paper §3.2 steps 1–4.
     Calibration(Box<Calibration>),
     /// Paper §3.2: backward controlled motion to the unknown start pose.
@@ -217,7 +217,7 @@ impl Sequencer {
             plan,
             cfg,
             units,
-            stage: Stage::Homing(homing),
+            stage: Stage::Homing(Box::new(homing)),
             results,
             started: false,
         })
