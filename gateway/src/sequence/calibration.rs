@@ -88,6 +88,12 @@ enum ApproachLeg {
         ramp: Ramp,
         pi: VelocityPi,
     },
+    /// On the "0" side, held softly until every drive is there.
+    Wait {
+        pid: PositionPid,
+        at_counts: f64,
+        carry_nm: f64,
+    },
     Up {
         ramp: Ramp,
         pi: VelocityPi,
@@ -278,7 +284,9 @@ impl Calibration {
                     ApproachLeg::Down { pi, .. } | ApproachLeg::Up { pi, .. } => {
                         *pi = VelocityPi::new(vel_gains)
                     }
-                    ApproachLeg::Hold { carry_nm, .. } => *carry_nm = 0.0,
+                    ApproachLeg::Hold { carry_nm, .. } | ApproachLeg::Wait { carry_nm, .. } => {
+                        *carry_nm = 0.0
+                    }
                 }
             }
         }
@@ -288,11 +296,11 @@ impl Calibration {
             let v = f64::from(d.velocity_counts_per_s) * mpc;
             // Transitions.
             match legs[i] {
-                ApproachLeg::Down { .. } if !d.mark() => {
-                    self.probes[i].arm(P1_ON | P1_POS);
-                    legs[i] = ApproachLeg::Up {
-                        ramp: Ramp::new(0.0),
-                        pi: VelocityPi::new(vel_gains),
+                ApproachLeg::Down { pi, .. } if !d.mark() => {
+                    legs[i] = ApproachLeg::Wait {
+                        pid: PositionPid::new(hold, 0.0),
+                        at_counts: pos,
+                        carry_nm: pi.integrator_nm(),
                     };
                 }
                 ApproachLeg::Up { pi, .. } if d.mark() => {
@@ -314,6 +322,17 @@ impl Calibration {
                     out.torque_nm[i] = pi.update(v_ref, v, self.dt_s)
                         + friction_feedforward_nm(self.homing_cfg.friction_feedforward_nm, v_ref);
                     out.integrator_nm[i] = pi.integrator_nm();
+                }
+                ApproachLeg::Wait {
+                    pid,
+                    at_counts,
+                    carry_nm,
+                } => {
+                    *carry_nm *= (-self.dt_s / CARRY_DECAY_S).exp();
+                    out.torque_nm[i] =
+                        pid.update(*at_counts * mpc, 0.0, pos * mpc, v, self.dt_s) + *carry_nm;
+                    out.integrator_nm[i] = pid.integrator_nm() + *carry_nm;
+                    out.reference_counts[i] = *at_counts;
                 }
                 ApproachLeg::Up { ramp, pi } => {
                     let v_ref = ramp.step(speed, accel, self.dt_s);
@@ -342,6 +361,20 @@ impl Calibration {
                 }
             }
             out.probe_function[i] = self.probes[i].output();
+        }
+        // Step 2 in two moves, so that the seekers never push in the
+        // mechanism's null space (marks like 1010 would make two legs pull
+        // and two push against each other, with no motion): first every
+        // drive on the "1" side crosses to "0" while the others wait, then
+        // all four approach their edges from the "0" side together.
+        if legs.iter().all(|l| matches!(l, ApproachLeg::Wait { .. })) {
+            for (i, l) in legs.iter_mut().enumerate() {
+                self.probes[i].arm(P1_ON | P1_POS);
+                *l = ApproachLeg::Up {
+                    ramp: Ramp::new(0.0),
+                    pi: VelocityPi::new(vel_gains),
+                };
+            }
         }
         let all_hold = legs.iter().all(|l| matches!(l, ApproachLeg::Hold { .. }));
         let settled = self.settle.update(
