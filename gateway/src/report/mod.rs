@@ -82,13 +82,16 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         .last()
         .map(|row| row.inputs.drives.map(|d| f64::from(d.position_counts)));
     let calibration = r.calibration.as_ref().map(|c| {
-        let origin_error: Option<Vec<f64>> = match (&truth, last_counts) {
-            (Some(t), Some(counts)) => t.legs.last().map(|l| {
-                (0..DRIVES)
-                    .map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc)
-                    .collect()
+        let origin_error: Option<Vec<f64>> = match &truth {
+            Some(t) => origin_errors(c, ctx.rows, &t.legs, mpc).or_else(|| {
+                let counts = last_counts?;
+                t.legs.last().map(|l| {
+                    (0..DRIVES)
+                        .map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc)
+                        .collect()
+                })
             }),
-            _ => None,
+            None => None,
         };
         json!({
             "success": true,
@@ -182,6 +185,50 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     }
     write_file("fig7_homing_calibration.svg", &fig7(ctx.rows, dt, mpc))?;
     Ok(summary)
+}
+
+/// The calibrated origin's error per drive, counts: the mean over the cycles
+/// after calibration of (calibrated length − true length), plus ½ count for
+/// the encoder's floor (a count c means a true position in [c, c+1)), so the
+/// quantisation of the *current* count averages out while the robot moves and
+/// what remains is the origin's own error (reference data + index latch).
+/// Truth rows are aligned to the gateway's cycles by the lag (−3..=3) that
+/// makes the difference steadiest.
+fn origin_errors(
+    c: &crate::sequence::calibration::CalibrationResult,
+    rows: &[Row],
+    truth_legs: &[[f64; 4]],
+    mpc: f64,
+) -> Option<Vec<f64>> {
+    let from = rows.iter().position(|r| r.cycle >= c.done_cycle)?;
+    let rows = &rows[from..];
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for lag in -3i64..=3 {
+        let mut sum = [0.0; DRIVES];
+        let mut sq = [0.0; DRIVES];
+        let mut n = 0.0;
+        for r in rows {
+            let k = r.cycle as i64 + lag;
+            let Some(l) = usize::try_from(k).ok().and_then(|k| truth_legs.get(k)) else {
+                continue;
+            };
+            for i in 0..DRIVES {
+                let e = (c.length_m(i, f64::from(r.inputs.drives[i].position_counts)) - l[i]) / mpc
+                    + 0.5;
+                sum[i] += e;
+                sq[i] += e * e;
+            }
+            n += 1.0;
+        }
+        if n < 100.0 {
+            continue;
+        }
+        let var: f64 = (0..DRIVES).map(|i| sq[i] / n - (sum[i] / n).powi(2)).sum();
+        if best.as_ref().is_none_or(|(v, _)| var < *v) {
+            best = Some((var, (0..DRIVES).map(|i| sum[i] / n).collect()));
+        }
+    }
+    best.map(|(_, e)| e)
 }
 
 /// Fig. 6: XY homing paths (one group of series per run), mm.
