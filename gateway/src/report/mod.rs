@@ -137,8 +137,12 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         "failure": ctx.failure,
         "failed_phase": r.failed_phase,
         "homing": homing.unwrap_or_else(|| json!({"success": false})),
-        "calibration": calibration.unwrap_or_else(|| json!({"success": false})),
-        "verification": verification.unwrap_or_else(|| json!({"success": false})),
+        "calibration": calibration.unwrap_or_else(|| {
+            if ctx.plan == Plan::Home { json!({"run": false}) } else { json!({"success": false}) }
+        }),
+        "verification": verification.unwrap_or_else(|| {
+            if ctx.plan == Plan::Run { json!({"success": false}) } else { json!({"run": false}) }
+        }),
         "safety": {
             "limit_hit": truth.as_ref().map(|t| t.limit_hit),
             "fault": ctx.failure,
