@@ -192,12 +192,12 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
 }
 
 /// The calibrated origin's error per drive, counts: the mean over the cycles
-/// after calibration of (calibrated length − true length), plus ½ count for
-/// the encoder's floor (a count c means a true position in [c, c+1)), so the
-/// quantisation of the *current* count averages out while the robot moves and
-/// what remains is the origin's own error (reference data + index latch).
-/// Truth rows are aligned to the gateway's cycles by the lag (−3..=3) that
-/// makes the difference steadiest.
+/// after calibration of (calibrated length − true length). Averaged while the
+/// robot moves, the quantisation of the current count (its fraction) averages
+/// out and what remains is the error of the count → length mapping itself:
+/// the reference data's error plus where inside its count the index pulse
+/// lay (±½ count). Truth rows are aligned to the gateway's cycles by the lag
+/// (−3..=3) that makes the difference steadiest.
 fn origin_errors(
     c: &crate::sequence::calibration::CalibrationResult,
     rows: &[Row],
@@ -217,8 +217,7 @@ fn origin_errors(
                 continue;
             };
             for i in 0..DRIVES {
-                let e = (c.length_m(i, f64::from(r.inputs.drives[i].position_counts)) - l[i]) / mpc
-                    + 0.5;
+                let e = (c.length_m(i, f64::from(r.inputs.drives[i].position_counts)) - l[i]) / mpc;
                 sum[i] += e;
                 sq[i] += e * e;
             }
