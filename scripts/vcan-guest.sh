@@ -34,4 +34,33 @@ grep -q 'vcan0 080#$' "$VCAN_OUT/python-can.candump"
 grep -q 'vcan0 601#4000100000000000' "$VCAN_OUT/python-can.candump"
 check "python-can socketcan frames captured by candump -L"
 
+# 3. The main job over vcan0 with candump listening: drive-sim up (plant and
+#    four drives) and gateway run (bring-up, homing, calibration,
+#    verification), then the capture is read back by python-can.
+job=$VCAN_OUT/mainjob
+mkdir -p "$job"
+# A large socket buffer: under software emulation candump falls behind.
+candump -L -r 16777216 vcan0 > "$job/bus.candump" &
+dump=$!
+"$BIN/drive-sim" up --bus vcan0 --seed "${VCAN_SEED:-7}" --initial-pose random \
+    --truth "$job/truth.csv" --calibration "$job/calibration.toml" > "$job/drive-sim.log" 2>&1 &
+sim=$!
+cleanup() { kill "$sim" "$dump" 2>/dev/null || true; wait "$sim" "$dump" 2>/dev/null || true; }
+trap cleanup EXIT
+for _ in $(seq 300); do [ -f "$job/calibration.toml" ] && break; sleep 0.1; done
+started=$(date +%s)
+if ! "$BIN/gateway" run --bus vcan0 --pace fast --calibration-data "$job/calibration.toml" \
+    --truth "$job/truth.csv" --report-dir "$job" > "$job/gateway.out" 2> "$job/gateway.log"; then
+    tail -n 30 "$job/gateway.log" "$job/drive-sim.log"
+    echo "vcan: FAIL gateway run over vcan0"
+    exit 1
+fi
+echo "vcan: gateway run over vcan0 took $(( $(date +%s) - started )) s"
+cleanup
+trap - EXIT
+check "gateway run over vcan0 (homing, calibration, verification)"
+
+"$PYTHON" "$REPO/scripts/interop/check_mainjob.py" "$job" | tee "$job/check.log"
+check "candump capture and summary.json of the main job"
+
 echo "vcan: $pass passed, 0 failed"

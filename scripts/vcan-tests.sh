@@ -20,11 +20,13 @@ for line in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "vcan":
         print(m["executable"])')
 [ -x "$bus_test" ] || { echo "vcan-tests: could not build the bus vcan test binary" >&2; exit 1; }
+cargo build --release --locked -p drive-sim -p gateway --bins
 python=$(bash scripts/python-env.sh | tail -n 1)
 
 cat > "$out/env.sh" <<ENV
 BUS_TEST=$bus_test
 PYTHON=$python
+BIN=${CARGO_TARGET_DIR:-$repo/target}/release
 REPO=$repo
 ENV
 VCAN_OUT="$out" bash scripts/vcan.sh bash "$repo/scripts/vcan-guest.sh"

@@ -1,0 +1,91 @@
+#!/usr/bin/env bash
+# The main job: the full simulated sequence with its report.
+#
+#   scripts/demo.sh [SEED]          # SEED picks the unknown start pose and the
+#                                   # simulated errors (default: random)
+#
+# Builds in release, chooses the bus (vcan0 when the kernel has it and it is
+# up, otherwise the socketcand hub on a free loopback port, and says which),
+# starts the simulated world (`drive-sim up`: plant and four CiA 402 drives),
+# runs `gateway run --pace fast` (bring-up, homing, calibration, backward
+# verification), stops everything, prints a short summary and the path of
+# the report. Exit code 0 only when every phase succeeded.
+#
+# Output: out/demo/ — summary.json, telemetry.csv, homing_path.csv, the truth
+# log, the mechanical calibration data, the figures (fig6_homing_xy.svg,
+# fig7_homing_calibration.svg), bus.candump and the processes' logs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+seed=${1:-$(( RANDOM * 32768 + RANDOM ))}
+out=${DEMO_OUT:-out/demo}
+
+echo "demo: building (release)"
+cargo build --release --locked -p drive-sim -p gateway --bins
+bin=${CARGO_TARGET_DIR:-target}/release
+rm -rf "$out"; mkdir -p "$out"
+
+sim=; dump=
+cleanup() {
+    [ -n "$sim" ] && { kill "$sim" 2>/dev/null || true; wait "$sim" 2>/dev/null || true; }
+    [ -n "$dump" ] && { kill "$dump" 2>/dev/null || true; wait "$dump" 2>/dev/null || true; }
+    return 0
+}
+trap cleanup EXIT
+
+candump_opt=()
+if ip -brief link show vcan0 2>/dev/null | grep -q 'UP'; then
+    bus=vcan0
+    echo "demo: bus vcan0 (kernel SocketCAN)"
+    if command -v candump >/dev/null; then
+        candump -L -r 16777216 vcan0 > "$out/bus.candump" & dump=$!
+    else
+        echo "demo: candump not installed (can-utils): no bus.candump"
+    fi
+else
+    port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')
+    bus="socketcand://127.0.0.1:$port/can0"
+    echo "demo: no vcan0 here: bus $bus (the socketcand hub on loopback)"
+    candump_opt=(--candump "$out/bus.candump")
+fi
+
+echo "demo: seed $seed, unknown start pose chosen at random by the simulator"
+"$bin/drive-sim" up --bus "$bus" --seed "$seed" --initial-pose random \
+    --truth "$out/truth.csv" --calibration "$out/calibration.toml" "${candump_opt[@]}" \
+    > "$out/drive-sim.log" 2>&1 &
+sim=$!
+for _ in $(seq 300); do [ -f "$out/calibration.toml" ] && break; sleep 0.1; done
+[ -f "$out/calibration.toml" ] || { echo "demo: the simulator did not start; see $out/drive-sim.log"; exit 1; }
+
+started=$(date +%s)
+rc=0
+"$bin/gateway" run --bus "$bus" --pace fast --calibration-data "$out/calibration.toml" \
+    --truth "$out/truth.csv" --report-dir "$out" > "$out/gateway.out" 2> "$out/gateway.log" || rc=$?
+wall=$(( $(date +%s) - started ))
+cleanup; sim=; dump=
+
+python3 - "$out/summary.json" "$wall" <<'PY' || rc=1
+import json, sys
+s = json.load(open(sys.argv[1]))
+h, c, v = s.get("homing", {}), s.get("calibration", {}), s.get("verification", {})
+rows = [
+    ("homing", "success" if h.get("success") else "FAILED", f'{h.get("time_s", float("nan")):.2f} s'),
+    ("homing integrator growth", "", f'{h.get("integrator_growth", float("nan")):.4f} N·m'),
+    ("calibration", "success" if c.get("success") else "FAILED",
+     "origin error " + ", ".join(f"{e:+.2f}" for e in c.get("origin_error_counts", [])) + " counts"),
+    ("  mechanical data error", "", ", ".join(f"{e:+.2f}" for e in c.get("reference_error_counts", [])) + " counts"),
+    ("verification", "success" if v.get("success") else "FAILED",
+     f'return error {v.get("return_error_mm", float("nan")):.3f} mm'),
+    ("  reconstructed start pose", "", f'error {v.get("start_pose_error_mm", float("nan")):.3f} mm'),
+]
+print()
+for name, status, value in rows:
+    print(f"  {name:<28} {status:<9} {value}")
+print(f"  wall time of gateway run    {sys.argv[2]} s")
+if s.get("failure"):
+    print(f"  failure: {s['failure']}")
+sys.exit(0 if s.get("success") else 1)
+PY
+echo
+echo "demo: report in $out/ (summary.json, figures fig6_homing_xy.svg and fig7_homing_calibration.svg, bus.candump)"
+[ "$rc" = 0 ] && echo "demo: every phase succeeded" || echo "demo: FAILED (exit $rc); see $out/gateway.log"
+exit "$rc"
