@@ -48,8 +48,14 @@ sim=$!
 cleanup() { kill "$sim" "$dump" 2>/dev/null || true; wait "$sim" "$dump" 2>/dev/null || true; }
 trap cleanup EXIT
 for _ in $(seq 300); do [ -f "$job/calibration.toml" ] && break; sleep 0.1; done
+# Under qemu's software emulation (TCG) a process can stall for longer than
+# the default 350 ms heartbeat consumer time (seen once: node 1 "lost" with
+# the bus healthy), so this run allows 2 s; everything else is the default.
+sed 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
+    "$REPO/gateway/config/default.toml" > "$job/gateway.toml"
 started=$(date +%s)
-if ! "$BIN/gateway" run --bus vcan0 --pace fast --calibration-data "$job/calibration.toml" \
+if ! "$BIN/gateway" run --bus vcan0 --pace fast --config "$job/gateway.toml" \
+    --calibration-data "$job/calibration.toml" \
     --truth "$job/truth.csv" --report-dir "$job" > "$job/gateway.out" 2> "$job/gateway.log"; then
     tail -n 30 "$job/gateway.log" "$job/drive-sim.log"
     echo "vcan: FAIL gateway run over vcan0"
