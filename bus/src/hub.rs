@@ -21,6 +21,10 @@
 //! - With [`HubConfig::candump`], every forwarded frame is written to a
 //!   candump `-L` log (interface field = the sender's channel name), flushed
 //!   whenever the hub is idle and at shutdown.
+//! - With [`HubConfig::faults`] the hub drops, delays, duplicates or reorders
+//!   a seeded share of the frames, or cuts one client off
+//!   ([`crate::hub_faults`]); without it no injector exists and each frame
+//!   takes the path above unchanged.
 //!
 //! Does not do: socketcand's bcm, control or isotp modes, filters, the UDP
 //! discovery beacon.
@@ -43,6 +47,7 @@ use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinSet;
 
 use crate::codec::{Decoder, Message};
+use crate::hub_faults::{FaultConfig, FaultCounters, FaultInjector, Pending};
 use crate::socketcand::read_message;
 use crate::spec::valid_interface;
 
@@ -65,6 +70,8 @@ pub struct HubConfig {
     pub join_grace: Duration,
     /// Time allowed for a client's handshake.
     pub handshake_timeout: Duration,
+    /// Faults to inject (none by default).
+    pub faults: FaultConfig,
 }
 
 impl Default for HubConfig {
@@ -75,6 +82,7 @@ impl Default for HubConfig {
             client_queue: 4096,
             join_grace: Duration::from_millis(100),
             handshake_timeout: Duration::from_secs(10),
+            faults: FaultConfig::default(),
         }
     }
 }
@@ -96,6 +104,8 @@ pub struct HubStats {
     pub frames_dropped: u64,
     /// Lines written to the candump log.
     pub frames_logged: u64,
+    /// What the fault injection did ([`HubConfig::faults`]).
+    pub faults: FaultCounters,
 }
 
 /// Why the hub could not start or lost its log.
@@ -110,6 +120,9 @@ pub enum HubError {
         /// What the system said.
         error: io::Error,
     },
+    /// The fault configuration is out of range.
+    #[error(transparent)]
+    Faults(#[from] crate::hub_faults::FaultConfigError),
     /// The candump log could not be created or written.
     #[error("hub candump log {path:?}: {error}")]
     Log {
@@ -141,6 +154,7 @@ pub struct HubHandle {
 impl Hub {
     /// Bind the listen address and create the log file.
     pub async fn bind(config: HubConfig) -> Result<Hub, HubError> {
+        config.faults.validate()?;
         let listener = TcpListener::bind(config.listen)
             .await
             .map_err(|error| HubError::Bind {
@@ -222,7 +236,14 @@ impl Hub {
             _ => (None, None),
         };
         let (router_tx, router_rx) = mpsc::channel(4096);
-        let router = tokio::spawn(route(router_rx, log_tx, counters.clone()));
+        let injector = config
+            .faults
+            .is_active()
+            .then(|| FaultInjector::new(config.faults.clone()));
+        if injector.is_some() {
+            tracing::warn!(faults = ?config.faults, "hub injects faults");
+        }
+        let router = tokio::spawn(route(router_rx, log_tx, counters.clone(), injector));
         let mut clients = JoinSet::new();
         let mut next_id = 0u64;
         tokio::pin!(shutdown);
@@ -308,6 +329,7 @@ struct Counters {
     frames_delivered: AtomicU64,
     frames_dropped: AtomicU64,
     frames_logged: AtomicU64,
+    faults: std::sync::Mutex<FaultCounters>,
 }
 
 impl Counters {
@@ -321,6 +343,7 @@ impl Counters {
             frames_delivered: get(&self.frames_delivered),
             frames_dropped: get(&self.frames_dropped),
             frames_logged: get(&self.frames_logged),
+            faults: self.faults.lock().map(|f| *f).unwrap_or_default(),
         }
     }
 }
@@ -349,34 +372,64 @@ struct Slot {
     dropped: u64,
 }
 
-/// The one task that owns the forwarding table: a single order for all frames.
+/// The one task that owns the forwarding table: a single order for all
+/// frames. With an injector, every frame passes through it first and the
+/// router also wakes when a held frame is due.
 async fn route(
     mut rx: mpsc::Receiver<ToRouter>,
-    mut log: Option<mpsc::Sender<String>>,
+    log: Option<mpsc::Sender<String>>,
     counters: Arc<Counters>,
+    mut injector: Option<FaultInjector>,
 ) {
-    let mut slots: Vec<Slot> = Vec::new();
+    let mut table = Table {
+        slots: Vec::new(),
+        log,
+        counters,
+    };
     let echo = Bytes::from(Message::Echo.to_bytes());
-    while let Some(msg) = rx.recv().await {
+    let started = tokio::time::Instant::now();
+    let mut released: Vec<Pending> = Vec::new();
+    loop {
+        let due = injector
+            .as_ref()
+            .and_then(FaultInjector::poll_timeout)
+            .map(|d| started + d);
+        let msg = tokio::select! {
+            m = rx.recv() => match m {
+                Some(m) => m,
+                None => break,
+            },
+            () = async {
+                match due {
+                    Some(t) => tokio::time::sleep_until(t).await,
+                    None => std::future::pending().await,
+                }
+            } => {
+                if let Some(inj) = injector.as_mut() {
+                    inj.on_timeout(started.elapsed(), &mut released);
+                    table.forward_all(&mut released, Some(inj), started.elapsed()).await;
+                }
+                continue;
+            }
+        };
         match msg {
             ToRouter::Join { id, queue } => {
-                slots.push(Slot {
+                table.slots.push(Slot {
                     id,
                     queue,
                     dropped: 0,
                 });
-                counters
-                    .clients_active
-                    .store(slots.len() as u64, Ordering::Relaxed);
+                table.active();
             }
             ToRouter::Leave { id } => {
-                slots.retain(|s| s.id != id);
-                counters
-                    .clients_active
-                    .store(slots.len() as u64, Ordering::Relaxed);
+                table.slots.retain(|s| s.id != id);
+                table.active();
             }
             ToRouter::Echo { id } => {
-                if let Some(s) = slots.iter().find(|s| s.id == id) {
+                let cut = injector
+                    .as_ref()
+                    .is_some_and(|i| i.is_cut(id, started.elapsed()));
+                if let Some(s) = table.slots.iter().find(|s| s.id == id && !cut) {
                     let _ = s.queue.try_send(echo.clone());
                 }
             }
@@ -385,47 +438,123 @@ async fn route(
                 channel,
                 frame,
                 at,
-            } => {
-                counters.frames_forwarded.fetch_add(1, Ordering::Relaxed);
-                if let Some(tx) = &log {
-                    let line = LogLine {
-                        timestamp: at,
-                        interface: channel.to_string(),
-                        frame,
-                    }
-                    .to_string();
-                    if tx.send(line).await.is_err() {
-                        tracing::error!("candump log writer stopped; no longer logging");
-                        log = None;
+            } => match injector.as_mut() {
+                None => {
+                    table
+                        .forward(from, &channel, frame, at, None, Duration::ZERO)
+                        .await
+                }
+                Some(inj) => {
+                    let now = started.elapsed();
+                    inj.on_frame(
+                        now,
+                        Pending {
+                            from,
+                            channel,
+                            frame,
+                        },
+                        &mut released,
+                    );
+                    table.forward_all(&mut released, Some(inj), now).await;
+                }
+            },
+        }
+    }
+    if let Some(inj) = injector.as_mut() {
+        inj.flush(&mut released);
+        let now = started.elapsed();
+        table.forward_all(&mut released, Some(inj), now).await;
+    }
+}
+
+/// The forwarding table and where frames are counted and logged.
+struct Table {
+    slots: Vec<Slot>,
+    log: Option<mpsc::Sender<String>>,
+    counters: Arc<Counters>,
+}
+
+impl Table {
+    fn active(&self) {
+        self.counters
+            .clients_active
+            .store(self.slots.len() as u64, Ordering::Relaxed);
+    }
+
+    /// Forward frames the injector released, stamped now.
+    async fn forward_all(
+        &mut self,
+        released: &mut Vec<Pending>,
+        injector: Option<&mut FaultInjector>,
+        now: Duration,
+    ) {
+        let injector = injector.map(|i| &*i);
+        for p in released.drain(..) {
+            let at = SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .unwrap_or_default();
+            self.forward(p.from, &p.channel, p.frame, at, injector, now)
+                .await;
+        }
+        if let Some(inj) = injector
+            && let Ok(mut c) = self.counters.faults.lock()
+        {
+            *c = inj.counters();
+        }
+    }
+
+    /// Log `frame` and put it in every other client's queue (not a cut one's).
+    async fn forward(
+        &mut self,
+        from: u64,
+        channel: &str,
+        frame: Frame,
+        at: Duration,
+        injector: Option<&FaultInjector>,
+        now: Duration,
+    ) {
+        let counters = &self.counters;
+        counters.frames_forwarded.fetch_add(1, Ordering::Relaxed);
+        if let Some(tx) = &self.log {
+            let line = LogLine {
+                timestamp: at,
+                interface: channel.to_string(),
+                frame,
+            }
+            .to_string();
+            if tx.send(line).await.is_err() {
+                tracing::error!("candump log writer stopped; no longer logging");
+                self.log = None;
+            }
+        }
+        let bytes = Bytes::from(
+            Message::Frame {
+                frame,
+                timestamp: at,
+            }
+            .to_bytes(),
+        );
+        for slot in self.slots.iter_mut().filter(|s| s.id != from) {
+            if injector.is_some_and(|i| i.is_cut(slot.id, now)) {
+                continue;
+            }
+            match slot.queue.try_send(bytes.clone()) {
+                Ok(()) => {
+                    counters.frames_delivered.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
+                    slot.dropped += 1;
+                    if slot.dropped.is_power_of_two() {
+                        tracing::warn!(
+                            client = slot.id,
+                            dropped = slot.dropped,
+                            "client does not keep up; frames for it dropped"
+                        );
                     }
                 }
-                let bytes = Bytes::from(
-                    Message::Frame {
-                        frame,
-                        timestamp: at,
-                    }
-                    .to_bytes(),
-                );
-                for slot in slots.iter_mut().filter(|s| s.id != from) {
-                    match slot.queue.try_send(bytes.clone()) {
-                        Ok(()) => {
-                            counters.frames_delivered.fetch_add(1, Ordering::Relaxed);
-                        }
-                        Err(mpsc::error::TrySendError::Full(_)) => {
-                            counters.frames_dropped.fetch_add(1, Ordering::Relaxed);
-                            slot.dropped += 1;
-                            if slot.dropped.is_power_of_two() {
-                                tracing::warn!(
-                                    client = slot.id,
-                                    dropped = slot.dropped,
-                                    "client does not keep up; frames for it dropped"
-                                );
-                            }
-                        }
-                        // The client is leaving; its Leave follows.
-                        Err(mpsc::error::TrySendError::Closed(_)) => {}
-                    }
-                }
+                // The client is leaving; its Leave follows.
+                Err(mpsc::error::TrySendError::Closed(_)) => {}
             }
         }
     }
@@ -637,5 +766,147 @@ async fn write_queue(mut wr: OwnedWriteHalf, mut queued: mpsc::Receiver<Bytes>) 
         if wr.write_all(&buf).await.is_err() {
             return;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)] // tests: a failed unwrap is a failed test
+
+    use super::*;
+    use crate::Bus;
+    use crate::hub_faults::{Cut, CutTarget};
+    use protocol::{CanId, NodeId};
+
+    async fn hub(faults: FaultConfig, log: Option<PathBuf>) -> HubHandle {
+        Hub::bind(HubConfig {
+            listen: "127.0.0.1:0".parse().unwrap(),
+            faults,
+            candump: log,
+            ..HubConfig::default()
+        })
+        .await
+        .unwrap()
+        .spawn()
+    }
+
+    async fn client(h: &HubHandle) -> Bus {
+        Bus::open_str(&format!("socketcand://{}/can0", h.local_addr()))
+            .await
+            .unwrap()
+    }
+
+    fn f(id: u16, k: u8) -> Frame {
+        Frame::new(CanId::Standard(id), &[k]).unwrap()
+    }
+
+    async fn collect(b: &mut Bus, quiet: Duration) -> Vec<Frame> {
+        let mut got = Vec::new();
+        while let Ok(Some(r)) = b.recv_timeout(quiet).await {
+            got.push(r.frame);
+        }
+        got
+    }
+
+    #[tokio::test]
+    async fn bad_shares_are_refused_at_bind() {
+        let r = Hub::bind(HubConfig {
+            listen: "127.0.0.1:0".parse().unwrap(),
+            faults: FaultConfig {
+                duplicate_share: -0.1,
+                ..FaultConfig::default()
+            },
+            ..HubConfig::default()
+        })
+        .await;
+        assert!(matches!(r, Err(HubError::Faults(_))));
+    }
+
+    #[tokio::test]
+    async fn dropped_frames_reach_nobody_and_are_not_logged() {
+        let dir = std::env::temp_dir().join(format!("hub-faults-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("drop.log");
+        let h = hub(
+            FaultConfig {
+                seed: 9,
+                drop_share: 0.3,
+                duplicate_share: 0.1,
+                ..FaultConfig::default()
+            },
+            Some(log.clone()),
+        )
+        .await;
+        let a = client(&h).await;
+        let mut b = client(&h).await;
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        for k in 0..100u8 {
+            a.send(f(0x181, k)).await.unwrap();
+        }
+        let got = collect(&mut b, Duration::from_millis(300)).await;
+        let stats = h.shutdown().await.unwrap();
+        let c = stats.faults;
+        assert!(c.dropped > 10 && c.dropped < 60, "{c:?}");
+        assert!(c.duplicated > 0, "{c:?}");
+        assert_eq!(got.len() as u64, 100 - c.dropped + c.duplicated);
+        // order kept, duplicates adjacent
+        let bytes: Vec<u8> = got.iter().map(|f| f.data()[0]).collect();
+        assert!(bytes.windows(2).all(|w| w[0] <= w[1]), "{bytes:?}");
+        let lines = std::fs::read_to_string(&log).unwrap().lines().count() as u64;
+        assert_eq!(lines, got.len() as u64, "the log is what the bus carried");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[tokio::test]
+    async fn a_cut_node_is_silent_both_ways_and_keeps_its_socket() {
+        let h = hub(
+            FaultConfig {
+                cut: Some(Cut {
+                    target: CutTarget::Node(NodeId::new(3).unwrap()),
+                    at: Duration::from_millis(400),
+                }),
+                ..FaultConfig::default()
+            },
+            None,
+        )
+        .await;
+        let mut node3 = client(&h).await;
+        let mut master = client(&h).await;
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        node3.send(f(0x703, 0x05)).await.unwrap();
+        assert_eq!(
+            master
+                .recv_timeout(Duration::from_secs(2))
+                .await
+                .unwrap()
+                .unwrap()
+                .frame,
+            f(0x703, 0x05)
+        );
+        master.send(f(0x080, 0)).await.unwrap();
+        assert!(
+            node3
+                .recv_timeout(Duration::from_secs(2))
+                .await
+                .unwrap()
+                .is_some()
+        );
+        tokio::time::sleep(Duration::from_millis(400)).await;
+        node3.send(f(0x703, 0x05)).await.unwrap();
+        master.send(f(0x080, 1)).await.unwrap();
+        assert!(
+            collect(&mut master, Duration::from_millis(200))
+                .await
+                .is_empty()
+        );
+        assert!(
+            collect(&mut node3, Duration::from_millis(200))
+                .await
+                .is_empty()
+        );
+        let stats = h.stats();
+        assert_eq!(stats.clients_active, 2, "the cut client is still connected");
+        assert_eq!(stats.faults.cut_discarded, 1);
+        h.shutdown().await.unwrap();
     }
 }

@@ -33,6 +33,7 @@
 
 pub mod codec;
 pub mod hub;
+pub mod hub_faults;
 pub mod mem;
 pub mod spec;
 

@@ -94,5 +94,39 @@ mod tests {
         assert_eq!(args.listen.port(), 4000);
         assert_eq!(args.candump.as_deref(), Some(std::path::Path::new("x.log")));
         assert!(Cli::try_parse_from(["drive-sim", "hub", "--listen", "nonsense"]).is_err());
+        assert!(!args.faults().is_active(), "no fault unless asked");
+    }
+
+    #[test]
+    fn hub_fault_flags() {
+        let cli = Cli::try_parse_from([
+            "drive-sim",
+            "hub",
+            "--drop",
+            "0.1",
+            "--delay-share",
+            "0.2",
+            "--delay",
+            "25ms",
+            "--cut",
+            "node:2@1.5s",
+            "--fault-seed",
+            "5",
+        ])
+        .unwrap();
+        let Command::Hub(args) = cli.command else {
+            panic!("not hub")
+        };
+        let f = args.faults();
+        assert!(f.is_active());
+        assert_eq!(f.seed, 5);
+        assert_eq!(f.drop_share, 0.1);
+        assert_eq!(f.delay, std::time::Duration::from_millis(25));
+        assert_eq!(
+            f.cut.map(|c| c.at),
+            Some(std::time::Duration::from_millis(1500))
+        );
+        assert!(Cli::try_parse_from(["drive-sim", "hub", "--cut", "node:0@1s"]).is_err());
+        assert!(Cli::try_parse_from(["drive-sim", "hub", "--delay", "5"]).is_err());
     }
 }
