@@ -3,9 +3,10 @@
 //! is the binary's own). Each has an `Args` struct and a `run`.
 
 use crate::config::Config;
+use crate::drive::faults::FaultSpec;
 use crate::drive::run::{self as drive_run, DriveOptions};
 use crate::plant::{self, PlantOptions};
-use crate::world::InitialPose;
+use crate::world::{InitialPose, Jam};
 use anyhow::Context as _;
 use protocol::NodeId;
 use std::path::PathBuf;
@@ -38,6 +39,10 @@ pub struct PlantArgs {
     /// Stop after this many cycles.
     #[arg(long)]
     pub max_cycles: Option<u64>,
+    /// Fault injection: jam leg LEG at simulated time TIME with FORCE_N more
+    /// Coulomb friction (default 600 N, at most 1000 N), e.g. 2@1.5s,600.
+    #[arg(long, value_name = "LEG@TIME[,FORCE_N]")]
+    pub jam: Option<Jam>,
 }
 
 /// `drive-sim drive`: one CiA 402 drive, one CAN node.
@@ -55,6 +60,14 @@ pub struct DriveArgs {
     /// Configuration file (TOML); the built-in default when absent.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// Fault injection at a simulated time (repeatable): crash@T, freeze@T,
+    /// emcy[=CODE]@T, heartbeat-stop@T, sdo-delay=D[@T]; T may be a range
+    /// A..B drawn with --fault-seed. See drive_sim::drive::faults.
+    #[arg(long, value_name = "SPEC")]
+    pub fault: Vec<FaultSpec>,
+    /// Seed of the fault times given as ranges.
+    #[arg(long, default_value_t = 0)]
+    pub fault_seed: u64,
 }
 
 /// `drive-sim calibration-data`: the mechanical calibration data of a seed.
@@ -94,6 +107,7 @@ pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
         calibration: args.calibration,
         drives: args.drives,
         max_cycles: args.max_cycles,
+        jam: args.jam,
     })
     .await
 }
@@ -108,6 +122,8 @@ pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
         link: args.link,
         config,
         connect_timeout: Duration::from_secs(10),
+        faults: args.fault,
+        fault_seed: args.fault_seed,
     })
     .await
 }

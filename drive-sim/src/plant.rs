@@ -4,6 +4,10 @@
 //! world, answers with sensors and appends one truth-log row per cycle
 //! (flushed, so the log is complete up to any fault).
 //!
+//! Fault injection: with [`PlantOptions::jam`] one leg gets a friction spike
+//! at a simulated time ([`crate::world::Jam`]), logged and in the truth log
+//! from that cycle on.
+//!
 //! Guarantees: a drive that sends garbage, disconnects or stalls is dropped and
 //! counts as unpowered (zero torque); the others go on. Does not do: CAN.
 
@@ -11,7 +15,7 @@ use crate::calibration::{self, CalibrationData};
 use crate::config::Config;
 use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
 use crate::lockstep::{Lockstep, Report};
-use crate::world::{InitialPose, World};
+use crate::world::{InitialPose, Jam, World};
 use anyhow::Context as _;
 use protocol::Timestamp;
 use std::collections::BTreeMap;
@@ -40,6 +44,8 @@ pub struct PlantOptions {
     pub drives: Vec<u8>,
     /// Stop after this many cycles (bench and tests); `None` runs forever.
     pub max_cycles: Option<u64>,
+    /// A leg to jam (fault injection).
+    pub jam: Option<Jam>,
 }
 
 enum Event {
@@ -100,6 +106,7 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
     let mut conns: BTreeMap<u64, (u8, mpsc::UnboundedSender<ToDrive>)> = BTreeMap::new();
     let mut by_node: BTreeMap<u8, u64> = BTreeMap::new();
     let mut next_conn = 0u64;
+    let mut jam = opts.jam;
     tracing::info!(seed = opts.seed, pose = ?world.initial_pose(), link = %opts.link.display(), "plant ready");
 
     loop {
@@ -197,6 +204,18 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
                 writeln!(w, "{}", world.truth_row(torques, powered))
                     .context("writing the truth log")?;
                 w.flush().context("flushing the truth log")?;
+            }
+            if let Some(j) = jam.filter(|j| u128::from(world.time_ns()) >= j.at.as_nanos()) {
+                jam = None;
+                tracing::warn!(
+                    leg = j.leg,
+                    force_n = j.extra_coulomb_n,
+                    cycle = world.cycle(),
+                    "injected fault: leg jammed"
+                );
+                world
+                    .jam(j.leg, j.extra_coulomb_n)
+                    .context("jamming the leg")?;
             }
             let sensors = world.step(torques, period);
             for node in step.reports.keys() {

@@ -4,6 +4,11 @@
 //! them, and leave no orphan: every child is killed on every exit path
 //! (children also ask the kernel to signal them when `up` dies, see
 //! [`die_with_parent`]). Exits non-zero when a child dies unexpectedly.
+//!
+//! Fault injection: `--fault NODE:SPEC` goes to that drive
+//! ([`crate::drive::faults`]), `--jam` to the plant. A drive told to crash
+//! is expected to exit: `up` logs it and keeps the rest of the world running
+//! (a crashed drive is the point of the test, not a reason to tear down).
 
 use anyhow::{Context as _, bail};
 use bus::BusSpec;
@@ -46,6 +51,47 @@ pub struct UpArgs {
     /// Candump log of the hub (only when `up` starts the hub).
     #[arg(long, value_name = "FILE")]
     pub candump: Option<PathBuf>,
+    /// Fault injection for one drive (repeatable): NODE:SPEC, e.g.
+    /// 2:crash@1.5s, 3:emcy=0x2310@800ms, 1:sdo-delay=400ms.
+    #[arg(long, value_name = "NODE:SPEC")]
+    pub fault: Vec<NodeFault>,
+    /// Seed of the fault times given as ranges.
+    #[arg(long, default_value_t = 0)]
+    pub fault_seed: u64,
+    /// Jam a leg: LEG@TIME[,FORCE_N] (passed to the plant).
+    #[arg(long, value_name = "LEG@TIME[,FORCE_N]")]
+    pub jam: Option<String>,
+}
+
+/// A drive fault for `up`: the node and the spec for that drive.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeFault {
+    /// Node-ID 1..=4.
+    pub node: u8,
+    /// The spec text (checked when parsed).
+    pub spec: String,
+    /// Whether the spec is a crash.
+    pub crash: bool,
+}
+
+impl std::str::FromStr for NodeFault {
+    type Err = String;
+    fn from_str(s: &str) -> Result<NodeFault, String> {
+        let (n, spec) = s
+            .split_once(':')
+            .ok_or_else(|| format!("expected NODE:SPEC, got `{s}`"))?;
+        let node: u8 = n
+            .parse()
+            .ok()
+            .filter(|n| (1..=4).contains(n))
+            .ok_or_else(|| format!("fault node `{n}`: expected 1..=4"))?;
+        let parsed: crate::drive::faults::FaultSpec = spec.parse().map_err(|e| format!("{e}"))?;
+        Ok(NodeFault {
+            node,
+            spec: spec.to_owned(),
+            crash: parsed.kind == crate::drive::faults::FaultKind::Crash,
+        })
+    }
 }
 
 /// If started by `up`, ask the kernel for SIGTERM when `up` dies, and exit if
@@ -181,6 +227,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         "--initial-pose".to_owned(),
         args.initial_pose.clone(),
     ];
+    if let Some(j) = &args.jam {
+        plant.extend(["--jam".to_owned(), j.clone()]);
+    }
     for (flag, v) in [
         ("--config", &args.config),
         ("--truth", &args.truth),
@@ -206,14 +255,35 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         if let Some(c) = &args.config {
             a.extend(["--config".to_owned(), c.display().to_string()]);
         }
+        for f in args.fault.iter().filter(|f| f.node == n) {
+            a.extend(["--fault".to_owned(), f.spec.clone()]);
+        }
+        if !args.fault.is_empty() {
+            a.extend(["--fault-seed".to_owned(), args.fault_seed.to_string()]);
+        }
         children.spawn(&format!("drive {n}"), &a)?;
     }
+    let crashing: Vec<String> = args
+        .fault
+        .iter()
+        .filter(|f| f.crash)
+        .map(|f| format!("drive {}", f.node))
+        .collect();
     tracing::info!(bus = %args.bus, seed = args.seed, link = %link.display(), "world up");
 
-    let outcome = tokio::select! {
-        _ = sigint.recv() => Ok(()),
-        _ = sigterm.recv() => Ok(()),
-        (name, status) = children.first_exit() => Err((name, status)),
+    let outcome = loop {
+        let exited = tokio::select! {
+            _ = sigint.recv() => break Ok(()),
+            _ = sigterm.recv() => break Ok(()),
+            e = children.first_exit() => e,
+        };
+        let (name, status) = exited;
+        if crashing.contains(&name) {
+            tracing::warn!(child = %name, ?status, "drive exited by injected crash; the world goes on");
+            children.list.retain(|(n, _)| *n != name);
+            continue;
+        }
+        break Err((name, status));
     };
     children.stop_all().await;
     let _ = std::fs::remove_file(&link);

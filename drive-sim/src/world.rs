@@ -24,6 +24,60 @@ use std::fmt::Write as _;
 use std::num::NonZeroU32;
 use std::time::Duration;
 
+/// A jammed leg (fault injection): from simulated time `at`, leg `leg`
+/// (1..=4) has `extra_coulomb_n` more Coulomb friction (a friction spike: a
+/// seized screw or a crash into an obstacle along the leg).
+///
+/// Parsed from `LEG@TIME` or `LEG@TIME,FORCE_N` (default 600 N: more than
+/// the 20 N of the model, less than the ~1700 N a drive pushes at its peak
+/// torque). The force is bounded to 1000 N: the smooth Coulomb law's slope
+/// F/v_s must stay inside the RK4 stability region at the default 250 µs
+/// sub-step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jam {
+    /// Leg number, 1..=4.
+    pub leg: usize,
+    /// Simulated time of the jam.
+    pub at: Duration,
+    /// Coulomb friction added to the leg, N.
+    pub extra_coulomb_n: f64,
+}
+
+impl Jam {
+    /// Default added friction, N.
+    pub const DEFAULT_FORCE_N: f64 = 600.0;
+    /// Largest added friction accepted, N.
+    pub const MAX_FORCE_N: f64 = 1000.0;
+}
+
+impl std::str::FromStr for Jam {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Jam, String> {
+        let bad = || format!("expected LEG@TIME or LEG@TIME,FORCE_N (e.g. 2@1.5s,600), got `{s}`");
+        let (leg, rest) = s.split_once('@').ok_or_else(bad)?;
+        let leg: usize = leg.trim().parse().map_err(|_| bad())?;
+        if !(1..=4).contains(&leg) {
+            return Err(format!("jam leg {leg}: expected 1..=4"));
+        }
+        let (at, force) = match rest.split_once(',') {
+            Some((a, f)) => (a, f.trim().parse::<f64>().map_err(|_| bad())?),
+            None => (rest, Jam::DEFAULT_FORCE_N),
+        };
+        if !(force > 0.0 && force <= Jam::MAX_FORCE_N) {
+            return Err(format!(
+                "jam force {force} N: expected 0 < F ≤ {} N",
+                Jam::MAX_FORCE_N
+            ));
+        }
+        let at = bus::hub_faults::parse_duration(at.trim()).map_err(|e| e.to_string())?;
+        Ok(Jam {
+            leg,
+            at,
+            extra_coulomb_n: force,
+        })
+    }
+}
+
 /// Where the robot stands at power-on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum InitialPose {
@@ -281,6 +335,17 @@ impl World {
             edges: std::mem::take(&mut edges[i]),
             ..self.sensors(i)
         })
+    }
+
+    /// Jam leg `leg` (1..=4) from now on: `extra_coulomb_n` more Coulomb
+    /// friction (see [`Jam`]); the state is kept.
+    pub fn jam(&mut self, leg: usize, extra_coulomb_n: f64) -> Result<(), WorldError> {
+        let i = leg.clamp(1, 4) - 1;
+        let mut params = self.plant.mechanism().params().clone();
+        params.dynamics.coulomb_friction_n[i] += extra_coulomb_n;
+        let state = self.plant.state();
+        self.plant = Plant::new(Mechanism::new(params)?, state, NonZeroU32::MIN);
+        Ok(())
     }
 
     /// The truth log's header line (without newline); see [`World::truth_row`].

@@ -118,6 +118,7 @@ impl Bench {
             calibration: None,
             drives: vec![NODE],
             max_cycles: None,
+            jam: None,
         }));
         let bus_name = format!("mem:drive-{name}");
         let (tx, mut rx) = Bus::open_str(&bus_name).await.unwrap().split();
@@ -127,6 +128,8 @@ impl Bench {
             link,
             config: cfg.clone(),
             connect_timeout: Duration::from_secs(10),
+            faults: Vec::new(),
+            fault_seed: 0,
         }));
         loop {
             let r = timeout(Duration::from_secs(20), rx.recv())

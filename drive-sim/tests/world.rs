@@ -40,6 +40,7 @@ async fn start(dir: &Path, name: &str, seed: u64, drives: &[u8], max_cycles: u64
         calibration: Some(dir.join(format!("{name}.calibration.toml"))),
         drives: drives.to_vec(),
         max_cycles: Some(max_cycles),
+        jam: None,
     }));
     let bus_name = format!("mem:{name}");
     let master = Bus::open_str(&bus_name).await.unwrap();
@@ -52,6 +53,8 @@ async fn start(dir: &Path, name: &str, seed: u64, drives: &[u8], max_cycles: u64
             link: link.clone(),
             config: cfg.clone(),
             connect_timeout: Duration::from_secs(10),
+            faults: Vec::new(),
+            fault_seed: 0,
         })));
     }
     // wait for the boot-ups

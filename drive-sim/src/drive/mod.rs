@@ -29,14 +29,27 @@
 //!   drive refuses torque towards it.
 //! - Following error (CSP): |0x607A − 0x6064| > 0x6065 for longer than 0x6066 →
 //!   fault 0x8611. RPDO watchdog: Operation enabled in NMT operational and no
-//!   RPDO before each of three SYNCs in a row → fault 0x8250 at the third.
+//!   RPDO before each of three SYNCs in a row → fault 0x8250 at the third;
+//!   with an RPDO event timer (0x1400/0x1401 sub 5, CiA 301 deadline
+//!   monitoring) of T ms, no RPDO for more than T ms → fault 0x8250, found
+//!   at the next SYNC or timeout after the deadline, whichever comes first.
 //!   A fault found by the control loop reacts in the SYNC it is found in.
 //!   Fault reaction = quick stop ramp (0x6085), then Fault. A fault reset
 //!   (bit 7 rising) clears limit, following-error and watchdog faults (events,
 //!   latched); a lost plant stays and keeps the drive in Fault.
-//! - NMT stop or reset while the drive function is enabled → quick stop.
+//! - Leaving NMT operational (stop, pre-operational) or an NMT reset while
+//!   the drive function is enabled: the reaction of 0x6007 abort connection
+//!   option code (CiA 402): 0 none, 1 fault (EMCY 0x8100, then the fault
+//!   reaction), 2 disable voltage (torque off at once), 3 quick stop
+//!   (default; then 0x605A decides where it ends).
+//! - Torque: every demand, in every mode, is clamped to 0x6072 max torque
+//!   (and the power stage's peak torque); statusword bit 11 shows it.
+//! - Injected faults ([`faults`]): [`Drive::inject_fault`] is a fault like any
+//!   other (EMCY, fault reaction, cleared by a fault reset);
+//!   [`Drive::stop_heartbeat`] silences the heartbeat producer.
 //! - Plant link lost → fault 0x5000; the node stays on the bus.
 
+pub mod faults;
 pub mod od;
 pub mod run;
 
@@ -58,6 +71,7 @@ use protocol::sync::SyncMessage;
 use protocol::{CanId, CobId, Frame, Index, NodeId, SubIndex, Timestamp};
 use std::collections::VecDeque;
 use std::f64::consts::TAU;
+use std::time::Duration;
 
 /// What the drive reports to the plant on a SYNC.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -75,11 +89,20 @@ struct Faults {
     following: bool,
     watchdog: bool,
     plant: bool,
+    /// 0x6007 = 1: the connection was aborted while enabled.
+    connection: bool,
+    /// An injected fault ([`Drive::inject_fault`]).
+    injected: bool,
 }
 
 impl Faults {
     fn any(self) -> bool {
-        self.limit || self.following || self.watchdog || self.plant
+        self.limit
+            || self.following
+            || self.watchdog
+            || self.plant
+            || self.connection
+            || self.injected
     }
 }
 
@@ -108,6 +131,8 @@ struct Tpdo {
 struct Rpdo {
     cob: CanId,
     mapping: PdoMapping,
+    /// Sub 5 event timer: deadline monitoring, ms (0 = off).
+    event_timer_ms: u16,
 }
 
 /// Fixed physical parameters of the drive.
@@ -161,6 +186,14 @@ pub struct Drive {
     homing: Homing,
     homing_cmd_v: f64,
     hold_position: i64,
+    /// When the last RPDO arrived (or the drive was enabled).
+    last_rpdo: Option<Timestamp>,
+    /// 0x6007 = 2 forces Disable voltage.
+    forced_disable: bool,
+    /// An injected fault stopped the heartbeat.
+    hb_stopped: bool,
+    /// Sum of the cycle periods of the SYNCs processed.
+    sim_time: Duration,
 }
 
 impl Drive {
@@ -212,6 +245,10 @@ impl Drive {
             homing: Homing::Idle,
             homing_cmd_v: 0.0,
             hold_position: 0,
+            last_rpdo: None,
+            forced_disable: false,
+            hb_stopped: false,
+            sim_time: Duration::ZERO,
         };
         d.reload_pdos();
         d
@@ -278,6 +315,24 @@ impl Drive {
         self.publish();
     }
 
+    /// Simulated time: the sum of the 0x1006 periods of the SYNCs processed.
+    pub fn sim_time(&self) -> Duration {
+        self.sim_time
+    }
+
+    /// Raise a fault with EMCY `code` (fault injection): the same reaction as
+    /// any other fault (quick-stop ramp, then Fault); a fault reset clears it.
+    pub fn inject_fault(&mut self, now: Timestamp, code: u16) {
+        self.raise(now, Fault::Injected(code));
+        self.evaluate(now);
+        self.publish();
+    }
+
+    /// Stop producing heartbeats (fault injection); nothing else changes.
+    pub fn stop_heartbeat(&mut self) {
+        self.hb_stopped = true;
+    }
+
     /// The plant link is lost: fault, and go on without sensors.
     pub fn plant_lost(&mut self, now: Timestamp) {
         self.raise(now, Fault::Plant);
@@ -327,6 +382,7 @@ impl Drive {
                     && r.mapping.unpack(self.sdo.od_mut(), frame.data()).is_ok()
                 {
                     self.rpdo_seen = true;
+                    self.last_rpdo = Some(now);
                     self.after_od_change(now);
                 }
             }
@@ -339,6 +395,11 @@ impl Drive {
         self.hb.handle_timeout(now);
         self.sdo.handle_timeout(now);
         self.emcy.handle_timeout(now);
+        if self.rpdo_deadline().is_some_and(|d| now > d) {
+            self.raise(now, Fault::Watchdog);
+            self.evaluate(now);
+            self.publish();
+        }
     }
 
     /// When [`Drive::handle_timeout`] is due.
@@ -347,6 +408,8 @@ impl Drive {
             self.hb.poll_timeout(),
             self.sdo.poll_timeout(),
             self.emcy.poll_timeout(),
+            // the first instant past the deadline
+            self.rpdo_deadline().map(|d| d + Duration::from_micros(1)),
         ]
         .into_iter()
         .flatten()
@@ -360,7 +423,7 @@ impl Drive {
             .or_else(|| self.sdo.poll_transmit())
             .or_else(|| self.emcy.poll_transmit())
             .or_else(|| self.tx.pop_front())
-            .or_else(|| self.hb.poll_transmit())
+            .or_else(|| self.hb.poll_transmit().filter(|_| !self.hb_stopped))
     }
 
     /// Position actual value 0x6064, counts.
@@ -372,8 +435,15 @@ impl Drive {
 
     fn on_sync(&mut self, now: Timestamp, counter: Option<u8>) -> SyncReport {
         let nmt_op = self.nmt.state() == NodeState::Operational;
-        // RPDO watchdog: the third SYNC in a row without an RPDO before it
-        if nmt_op
+        self.sim_time += Duration::from_micros(u64::from(self.period_us()));
+        // RPDO watchdog: past the event-timer deadline, or (without event
+        // timer) the third SYNC in a row without an RPDO before it
+        if self.rpdo_deadline().is_some_and(|d| now > d) {
+            self.raise(now, Fault::Watchdog);
+        }
+        if self.rpdo_timer_ms().is_some() {
+            self.missed_rpdo = 0;
+        } else if nmt_op
             && self.power == PowerState::OperationEnabled
             && self.rpdo.iter().any(Option::is_some)
         {
@@ -733,6 +803,19 @@ impl Drive {
                 self.forced_quick_stop = false;
             }
         }
+        if self.forced_disable {
+            if matches!(
+                self.power,
+                PowerState::OperationEnabled
+                    | PowerState::QuickStopActive
+                    | PowerState::SwitchedOn
+                    | PowerState::ReadyToSwitchOn
+            ) {
+                cw = Controlword(0x0000);
+            } else {
+                self.forced_disable = false;
+            }
+        }
         let motion_stopped =
             self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
         // Limit, following error and watchdog are events, latched until a
@@ -760,6 +843,7 @@ impl Drive {
         for a in step.actions {
             match a {
                 Action::EnableDriveFunction => {
+                    self.last_rpdo = Some(now);
                     self.vel_integral = 0.0;
                     self.prev_target_position = self.position();
                     self.hold_position = self.raw_counts;
@@ -810,6 +894,45 @@ impl Drive {
 
     // ---- faults ----
 
+    /// The shortest RPDO event timer in force, ms (None = SYNC-counting watchdog).
+    fn rpdo_timer_ms(&self) -> Option<u16> {
+        self.rpdo
+            .iter()
+            .flatten()
+            .map(|r| r.event_timer_ms)
+            .filter(|t| *t > 0)
+            .min()
+    }
+
+    /// The RPDO deadline while it is monitored: Operation enabled in NMT
+    /// operational, an event timer set, no watchdog fault yet.
+    fn rpdo_deadline(&self) -> Option<Timestamp> {
+        if self.nmt.state() != NodeState::Operational
+            || self.power != PowerState::OperationEnabled
+            || self.faults.watchdog
+        {
+            return None;
+        }
+        let t = self.rpdo_timer_ms()?;
+        Some(self.last_rpdo? + Duration::from_millis(u64::from(t)))
+    }
+
+    /// 0x6007 abort connection option code (CiA 402): what the drive does
+    /// when the connection is aborted while the drive function is enabled.
+    fn abort_connection(&mut self, now: Timestamp) {
+        let code = self
+            .sdo
+            .od()
+            .get_i16(Index(idx::ABORT_CONNECTION), SubIndex(0))
+            .unwrap_or(3);
+        match code {
+            0 => {}
+            1 => self.raise(now, Fault::Connection),
+            2 => self.forced_disable = true,
+            _ => self.forced_quick_stop = true,
+        }
+    }
+
     fn raise(&mut self, now: Timestamp, f: Fault) {
         let (code, reg, manu) = match f {
             Fault::Limit { positive } => {
@@ -839,6 +962,18 @@ impl Drive {
             Fault::Plant => {
                 self.faults.plant = true;
                 (ErrorCode::DEVICE_HARDWARE, ErrorRegister::GENERIC, 0)
+            }
+            Fault::Connection => {
+                self.faults.connection = true;
+                (
+                    ErrorCode::COMMUNICATION,
+                    ErrorRegister::GENERIC | ErrorRegister::COMMUNICATION,
+                    0,
+                )
+            }
+            Fault::Injected(code) => {
+                self.faults.injected = true;
+                (ErrorCode(code), ErrorRegister::GENERIC, INJECTED_FAULT_MARK)
             }
         };
         self.error_code = code.0;
@@ -897,7 +1032,7 @@ impl Drive {
         let sw = self.statusword();
         let reg = if self.faults.any() {
             ErrorRegister::GENERIC
-                | if self.faults.watchdog {
+                | if self.faults.watchdog || self.faults.connection {
                     ErrorRegister::COMMUNICATION
                 } else {
                     0
@@ -990,18 +1125,18 @@ impl Drive {
                     if to == NodeState::Operational {
                         self.reload_pdos();
                     }
-                    if to == NodeState::Stopped
-                        && from != NodeState::Stopped
-                        && self.power.drive_function_enabled()
-                    {
-                        self.forced_quick_stop = true;
+                    let left_operational = (to == NodeState::Stopped && from != NodeState::Stopped)
+                        || (from == NodeState::Operational && to == NodeState::PreOperational);
+                    if left_operational && self.power.drive_function_enabled() {
+                        self.abort_connection(now);
                         self.evaluate(now);
                     }
                 }
                 NmtEvent::ResetApplication | NmtEvent::ResetCommunication => {
                     let app = ev == NmtEvent::ResetApplication;
                     if self.power.drive_function_enabled() {
-                        self.forced_quick_stop = true;
+                        // the option in force before the reset decides
+                        self.abort_connection(now);
                     }
                     self.reset_od(app);
                     if app {
@@ -1102,7 +1237,11 @@ impl Drive {
                     .and_then(|c| {
                         let cob = valid_cob(c.cob_id)?;
                         let mapping = PdoMapping::read(od, PdoKind::Receive, n).ok()?;
-                        (mapping.byte_len() > 0).then_some(Rpdo { cob, mapping })
+                        (mapping.byte_len() > 0).then_some(Rpdo {
+                            cob,
+                            mapping,
+                            event_timer_ms: c.event_timer_ms,
+                        })
                     });
         }
     }
@@ -1114,7 +1253,12 @@ enum Fault {
     Following,
     Watchdog,
     Plant,
+    Connection,
+    Injected(u16),
 }
+
+/// Manufacturer byte 0 of the EMCY of an injected fault.
+pub const INJECTED_FAULT_MARK: u8 = 0xFE;
 
 fn valid_cob(c: PdoCobId) -> Option<CanId> {
     c.valid.then_some(c.can_id)

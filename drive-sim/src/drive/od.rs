@@ -39,6 +39,7 @@ pub mod idx {
     pub const POSITION_KP: u16 = 0x2003;
     pub const HOME_SWITCH_POLARITY: u16 = 0x2004;
     pub const ERROR_CODE: u16 = 0x603F;
+    pub const ABORT_CONNECTION: u16 = 0x6007;
     pub const CONTROLWORD: u16 = 0x6040;
     pub const STATUSWORD: u16 = 0x6041;
     pub const QUICK_STOP_OPTION: u16 = 0x605A;
@@ -176,6 +177,12 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
             0x2004,
             "Home switch polarity (0 normal, 1 inverted)",
             Entry::u8(0).range(0u8, 1u8),
+        )
+        // 0x6007 (CiA 402): 0 no action, 1 fault, 2 disable voltage, 3 quick stop
+        .var(
+            0x6007,
+            "Abort connection option code",
+            Entry::i16(3).range(0i16, 3i16),
         )
         .var(0x603F, "Error code", Entry::u16(0).ro().mappable())
         .var(0x6040, "Controlword", Entry::u16(0).mappable())

@@ -3,8 +3,14 @@
 //! time. Lockstep (design §4): after a SYNC the drive reports its torque to
 //! the plant and processes no further frame until the plant's answer for the
 //! next cycle has arrived; frames arriving meanwhile wait in order.
+//!
+//! Fault injection ([`super::faults`]): the plan is checked after every
+//! frame and link message against the drive's simulated time; crash returns
+//! an error (the process exits non-zero), freeze stops the loop with both
+//! sockets kept open, SDO delay holds the SDO responses in a timed queue.
 
 use super::Drive;
+use super::faults::{FaultKind, FaultPlan, FaultSpec};
 use crate::config::Config;
 use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
 use anyhow::{Context as _, bail};
@@ -31,6 +37,10 @@ pub struct DriveOptions {
     pub config: Config,
     /// How long to keep trying to reach the plant at start-up.
     pub connect_timeout: Duration,
+    /// Faults to inject (none normally).
+    pub faults: Vec<FaultSpec>,
+    /// Seed of the fault times given as ranges.
+    pub fault_seed: u64,
 }
 
 /// Run one drive until the future is dropped or the bus fails.
@@ -91,14 +101,47 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     let plant_timeout = Duration::from_millis(opts.config.drive.plant_timeout_ms);
     let mut awaiting: Option<Instant> = None;
     let mut queue: VecDeque<Frame> = VecDeque::new();
+    let mut plan = FaultPlan::new(&opts.faults, opts.fault_seed);
+    let mut sdo_delay: Option<Duration> = None;
+    let mut delayed: VecDeque<(Instant, Frame)> = VecDeque::new();
+    let sdo_tx = protocol::CobId::sdo_tx(node).raw();
     tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
 
     loop {
+        for kind in plan.due(drive.sim_time()) {
+            let t = drive.sim_time();
+            tracing::warn!(node = node.get(), ?kind, sim_time = ?t, "injected fault");
+            match kind {
+                FaultKind::Crash => bail!("node {node}: injected crash at simulated time {t:?}"),
+                FaultKind::Freeze => {
+                    reader.abort();
+                    // hold the bus and the plant link open, answer nothing
+                    let _keep = (tx, rx, plant);
+                    return std::future::pending().await;
+                }
+                FaultKind::Emcy(code) => drive.inject_fault(now(), code),
+                FaultKind::HeartbeatStop => drive.stop_heartbeat(),
+                FaultKind::SdoDelay(d) => sdo_delay = Some(d),
+            }
+        }
         while let Some(f) = drive.poll_transmit() {
-            tx.send(f).await.context("sending on the bus")?;
+            match sdo_delay {
+                Some(d) if f.standard_id() == Some(sdo_tx) => {
+                    delayed.push_back((Instant::now() + d, f));
+                }
+                _ => tx.send(f).await.context("sending on the bus")?,
+            }
         }
         let timer = drive.poll_timeout().map(|t| epoch + t.since_epoch());
+        let sdo_due = delayed.front().map(|(t, _)| *t);
         tokio::select! {
+            _ = sleep_until(sdo_due) => {
+                while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
+                    if let Some((_, f)) = delayed.pop_front() {
+                        tx.send(f).await.context("sending on the bus")?;
+                    }
+                }
+            }
             r = rx.recv() => {
                 let r = r.context("receiving from the bus")?;
                 if awaiting.is_some() {
