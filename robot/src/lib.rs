@@ -44,11 +44,17 @@
 //!   the screw efficiency acts on force in both power directions.
 
 mod dynamics;
+mod identify;
 mod kinematics;
 mod params;
 mod plant;
 
 pub use dynamics::{CoulombForm, StateSpace, TorqueSplit, project_torques, projection_matrix};
+pub use identify::{
+    ExcitationOptions, Identifiability, Identification, IdentifyError, IdentifyOptions,
+    IdentifyStatus, LegSample, RigidFit, SHAPE_DOF, excitation_poses, identifiability, identify,
+    rigid_fit, shape_part,
+};
 pub use kinematics::{
     Conditioning, DkOptions, DkSolution, DkStatus, Mechanism, angle_to_counts, counts_to_angle,
 };

@@ -416,6 +416,19 @@ impl RobotParams {
     /// friction turns negative. Screw lead, leg offsets, efficiency, strokes,
     /// home pose and workspace are left nominal (mark mounting errors belong to
     /// the drive simulation).
+    ///
+    /// The gauge: leg lengths cannot tell where the base frame is or how the
+    /// platform frame was chosen, so the true anchors are expressed in the
+    /// frames a machine builder would define from the drawings: the base frame
+    /// in which the base anchors best fit their nominal positions (least
+    /// squares rigid fit), and likewise the platform frame. After the draws,
+    /// the rigid part of the base anchors' deviations and, separately, of the
+    /// platform anchors' deviations is removed ([`crate::shape_part`]): the
+    /// deviations have zero mean and zero moment about the nominal centroid
+    /// ([`crate::rigid_fit`] is zero), so the perturbation is pure shape. Each
+    /// set keeps 5 of its 8 degrees of freedom, so the RMS anchor error is
+    /// σ·√(5/8) ≈ 0.79σ. The identification ([`crate::identify`]) uses the
+    /// same gauge, so true and identified poses and anchors are comparable.
     pub fn perturbed(&self, seed: u64, p: &Perturbation) -> RobotParams {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut out = self.clone();
@@ -425,6 +438,11 @@ impl RobotParams {
         for b in out.geometry.platform_anchors_m.iter_mut().flatten() {
             *b += p.anchor_sigma_m * standard_normal(&mut rng);
         }
+        let g = &mut out.geometry;
+        g.base_anchors_m =
+            crate::identify::shape_part(&self.geometry.base_anchors_m, &g.base_anchors_m);
+        g.platform_anchors_m =
+            crate::identify::shape_part(&self.geometry.platform_anchors_m, &g.platform_anchors_m);
         let d = &mut out.dynamics;
         let scale = |v: &mut f64, sigma: f64, rng: &mut ChaCha8Rng| {
             *v *= (1.0 + sigma * standard_normal(rng)).max(0.2);
@@ -604,11 +622,27 @@ mod tests {
         println!(
             "anchor rms {anchor_rms:.6} m, friction rms {fric_rms:.4}, inertia rms {inertia_rms:.4}"
         );
-        // 6400 anchor draws: the sample σ is within a few per cent of the true one.
+        // 6400 anchor draws, 5 of 8 degrees of freedom per anchor set kept
+        // after removing the rigid part (the gauge): σ·√(5/8).
         assert!(
-            (anchor_rms / p.anchor_sigma_m - 1.0).abs() < 0.05,
+            (anchor_rms / (p.anchor_sigma_m * (5.0_f64 / 8.0).sqrt()) - 1.0).abs() < 0.05,
             "{anchor_rms}"
         );
+        // The gauge: no rigid part left in either anchor set.
+        for seed in 0..20 {
+            let t = nominal.perturbed(seed, &p);
+            for (n, a) in [
+                (&nominal.geometry.base_anchors_m, &t.geometry.base_anchors_m),
+                (
+                    &nominal.geometry.platform_anchors_m,
+                    &t.geometry.platform_anchors_m,
+                ),
+            ] {
+                let f = crate::identify::rigid_fit(n, a);
+                assert!(f.translation_m.iter().all(|v| v.abs() < 1e-15), "{f:?}");
+                assert!(f.rotation_rad.abs() < 1e-14, "{f:?}");
+            }
+        }
         assert!(
             (fric_rms / p.friction_rel_sigma - 1.0).abs() < 0.07,
             "{fric_rms}"
