@@ -447,6 +447,74 @@ mod tests {
     }
 
     #[test]
+    fn jam_parses_and_bounds_the_force() {
+        let j: Jam = "2@1.5s".parse().unwrap();
+        assert_eq!(
+            j,
+            Jam {
+                leg: 2,
+                at: Duration::from_millis(1500),
+                extra_coulomb_n: Jam::DEFAULT_FORCE_N
+            }
+        );
+        let j: Jam = "4@200ms,900".parse().unwrap();
+        assert_eq!((j.leg, j.extra_coulomb_n), (4, 900.0));
+        for bad in [
+            "0@1s",
+            "5@1s",
+            "1",
+            "1@x",
+            "1@1s,0",
+            "1@1s,1001",
+            "1@1s,nan",
+        ] {
+            assert!(bad.parse::<Jam>().is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn a_jammed_leg_stops_under_a_torque_that_moves_it_free_and_stays_stable() {
+        let pose = InitialPose::At(Pose {
+            x_m: 0.0,
+            y_m: 0.0,
+            phi_rad: 0.0,
+        });
+        let cfg = Config::default_config();
+        let period = Duration::from_millis(2);
+        let mut free = World::new(&cfg, 5, pose).unwrap();
+        let mut jammed = World::new(&cfg, 5, pose).unwrap();
+        // 0.5 N·m on leg 1 ≈ 280 N along it: moves freely, not against 1000 N
+        let tau = [0.5, 0.0, 0.0, 0.0];
+        for k in 0..400 {
+            if k == 100 {
+                jammed.jam(1, Jam::MAX_FORCE_N).unwrap();
+            }
+            free.step(tau, period);
+            jammed.step(tau, period);
+        }
+        let v_free = free.sensors(0).motor_velocity_rad_s;
+        let v_jam = jammed.sensors(0).motor_velocity_rad_s;
+        assert!(v_free.abs() > 1.0, "free leg moves: {v_free} rad/s");
+        // the smooth Coulomb law creeps at about v_s·atanh(F_applied/F_c)
+        // (v_s = 0.002 m/s ≙ 1.26 rad/s at the motor): measured 0.96 rad/s
+        // against 1129 rad/s free
+        assert!(
+            v_jam.abs() < 2.0 && v_jam.abs() < v_free.abs() / 100.0,
+            "jammed leg creeps at {v_jam} rad/s (free {v_free})"
+        );
+        assert!(v_jam.is_finite());
+        // at rest with no torque, the jam neither moves nor rings
+        let mut rest = World::new(&cfg, 5, pose).unwrap();
+        rest.jam(1, Jam::MAX_FORCE_N).unwrap();
+        let mut peak: f64 = 0.0;
+        for _ in 0..500 {
+            let s = rest.step([0.0; 4], period);
+            peak = peak.max(s[0].motor_velocity_rad_s.abs());
+        }
+        assert!(peak < 1e-6, "ringing {peak} rad/s");
+    }
+
+    #[test]
     fn seeded_world_is_reproducible_and_different_per_seed() {
         let (a, b, c) = (world(7), world(7), world(8));
         assert_eq!(a.initial_pose(), b.initial_pose());

@@ -15,12 +15,15 @@
 //! What is covered: homing mode 6 (methods 19–22, 33, 34, 35, 37), CSV and
 //! CSP, the following-error fault, the RPDO watchdog, the touch probe, the
 //! torque limit 0x6072, the limit-switch fault, NMT stop/reset while enabled
-//! and heartbeat timing (0x1017).
+//! and heartbeat timing (0x1017); leaving operational while enabled and
+//! 0x6007, the RPDO event-timer watchdog, and the injected faults (EMCY,
+//! heartbeat stop, slow SDO, crash, freeze).
 
 #![allow(clippy::unwrap_used)] // a test file: a failed unwrap is a failed test
 
 use bus::{Bus, BusReceiver, BusSender};
 use drive_sim::config::Config;
+use drive_sim::drive::faults::FaultSpec;
 use drive_sim::drive::run::{DriveOptions, run as run_drive};
 use drive_sim::plant::{PlantOptions, run as run_plant};
 use drive_sim::sensor::Encoder;
@@ -104,6 +107,12 @@ struct Bench {
 
 impl Bench {
     async fn start(name: &str, cfg: Config, pose: Pose) -> Bench {
+        Bench::start_with(name, cfg, pose, &[]).await
+    }
+
+    /// A bench whose drive injects `faults` (drive_sim::drive::faults specs).
+    async fn start_with(name: &str, cfg: Config, pose: Pose, faults: &[&str]) -> Bench {
+        let faults: Vec<FaultSpec> = faults.iter().map(|f| f.parse().unwrap()).collect();
         let dir = tempfile::tempdir().unwrap();
         let link = dir.path().join(format!("{name}.sock"));
         let truth = dir.path().join(format!("{name}.csv"));
@@ -128,7 +137,7 @@ impl Bench {
             link,
             config: cfg.clone(),
             connect_timeout: Duration::from_secs(10),
-            faults: Vec::new(),
+            faults,
             fault_seed: 0,
         }));
         loop {
@@ -1081,5 +1090,270 @@ async fn heartbeat_at_the_period_of_0x1017_with_the_nmt_state() {
     assert!(seen[0].0 >= Duration::from_millis(25), "{:?}", seen[0].0);
     assert_eq!(seen[0].1, 0x7F, "pre-operational");
     assert_eq!(seen.last().unwrap().1, 0x05, "operational after NMT start");
+    b.stop().await;
+}
+
+// ---------------------------------------------------------------------------
+// Abort connection (0x6007), RPDO event timer, injected faults
+// ---------------------------------------------------------------------------
+
+/// Frames of the node that arrive within `quiet` of each other, into `other`.
+async fn gather(b: &mut Bench, quiet: Duration) {
+    while let Ok(r) = timeout(quiet, b.rx.recv()).await {
+        let f = r.unwrap().frame;
+        b.other.push((b.cycle, f));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn nmt_pre_operational_while_enabled_is_a_quick_stop() {
+    let mut b = Bench::start("nmtpreop", cfg(), home_pose_offset(0.0)).await;
+    b.enable(9).await;
+    b.cmd.target = 8192;
+    let t = b.cycles(100).await;
+    assert!(t.velocity > 7000, "{}", t.velocity);
+    let k_preop = b.cycle;
+    b.nmt(0x80).await; // enter pre-operational: RPDOs are no longer processed
+    for _ in 0..150 {
+        b.cycle_with(false).await;
+    }
+    let rows = b.truth_until(b.cycle - 1).await;
+    // moving at 10 mm/s before; the quick-stop ramp brings leg 1 to rest
+    assert!(rows[k_preop as usize - 1][13] > 0.009);
+    let v_after: Vec<f64> = rows[k_preop as usize + 100..]
+        .iter()
+        .map(|r| r[13])
+        .collect();
+    assert!(
+        v_after.iter().all(|v| v.abs() < 1e-4),
+        "leg 1 at rest, not still following the last target: {:?}",
+        &v_after[..3]
+    );
+    // 0x605A = 2: the quick stop ends in Switch on disabled
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(
+        sw & SW_STATE_4F,
+        SWITCH_ON_DISABLED,
+        "statusword 0x{sw:04X}"
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn abort_connection_option_1_is_a_fault_and_2_disables_voltage_at_once() {
+    // option 1: fault with EMCY 0x8100 (communication), then the fault reaction
+    let mut b = Bench::start("abort1", cfg(), home_pose_offset(0.0)).await;
+    assert_eq!(b.read_i16(0x6007).await, 3, "default: quick stop");
+    b.write(0x6007, 0, &1i16.to_le_bytes()).await.unwrap();
+    assert!(
+        b.write(0x6007, 0, &4i16.to_le_bytes()).await.is_err(),
+        "0..=3"
+    );
+    b.enable(10).await;
+    b.cmd.torque = 100;
+    b.cycles(10).await;
+    b.nmt(0x80).await;
+    for _ in 0..100 {
+        b.cycle_with(false).await;
+    }
+    // the drive has processed every SYNC once the plant has stepped them
+    b.truth_until(b.cycle - 1).await;
+    gather(&mut b, Duration::from_millis(100)).await;
+    let emcys = b.emcys();
+    assert_eq!(emcys.len(), 1, "{emcys:?}");
+    assert_eq!(emcys[0].1.code.0, 0x8100);
+    assert_eq!(
+        emcys[0].1.register.0 & 0x11,
+        0x11,
+        "generic + communication"
+    );
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(sw & SW_STATE_4F, FAULT_STATE, "statusword 0x{sw:04X}");
+    b.stop().await;
+
+    // option 2: disable voltage: no torque from the next SYNC on
+    let mut b = Bench::start("abort2", cfg(), home_pose_offset(0.0)).await;
+    b.write(0x6007, 0, &2i16.to_le_bytes()).await.unwrap();
+    b.enable(10).await;
+    b.cmd.torque = 200;
+    b.cycles(10).await;
+    let k = b.cycle;
+    assert_close(b.truth_torque(k).await, 0.2);
+    b.nmt(0x80).await;
+    b.cycle_with(false).await;
+    assert_eq!(b.truth_torque(k + 1).await, 0.0, "torque off at once");
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(
+        sw & SW_STATE_4F,
+        SWITCH_ON_DISABLED,
+        "statusword 0x{sw:04X}"
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rpdo_event_timer_is_a_deadline_in_time_not_in_syncs() {
+    let mut b = Bench::start("evtimer", cfg(), home_pose_offset(0.0)).await;
+    // RPDO1 event timer 0x1400:5 = 500 ms (CiA 301 deadline monitoring)
+    b.write(0x1400, 5, &500u16.to_le_bytes()).await.unwrap();
+    b.enable(10).await;
+    b.cycles(10).await;
+    // five quick SYNCs without RPDOs: within the deadline, no fault (the
+    // three-SYNC rule does not apply with an event timer)
+    b.cmd.send = false;
+    let quiet_from = Instant::now();
+    b.cycles(5).await;
+    b.cmd.send = true;
+    // the drive takes the last RPDO after this instant
+    let last_rpdo = Instant::now();
+    let t = b.cycle().await;
+    assert!(
+        quiet_from.elapsed() < Duration::from_millis(500),
+        "slow bench"
+    );
+    assert!(b.emcys().is_empty(), "{:?}", b.emcys());
+    assert_eq!(t.statusword & SW_STATE, OPERATION_ENABLED);
+    // then nothing at all, not even SYNC: the drive faults on its own clock
+    let emcy_at = loop {
+        let r = timeout(Duration::from_secs(2), b.rx.recv())
+            .await
+            .expect("EMCY 0x8250 within 2 s of silence")
+            .unwrap();
+        if let Ok((_, e)) = Emcy::parse(&r.frame) {
+            assert_eq!(e.code.0, 0x8250, "RPDO timeout");
+            break last_rpdo.elapsed();
+        }
+    };
+    assert!(
+        emcy_at >= Duration::from_millis(500) && emcy_at < Duration::from_millis(1500),
+        "EMCY {emcy_at:?} after the last RPDO, deadline 500 ms"
+    );
+    b.cmd.send = false;
+    let t = b.cycle().await;
+    // at rest the fault reaction (quick-stop ramp) ends at once
+    assert!(
+        [FAULT_REACTION, FAULT_STATE].contains(&(t.statusword & SW_STATE_4F)),
+        "fault: 0x{:04X}",
+        t.statusword
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn injected_emcy_fault_and_heartbeat_stop_at_their_simulated_times() {
+    let mut b = Bench::start_with(
+        "injemcy",
+        cfg(),
+        home_pose_offset(0.0),
+        &["emcy=0x4310@100ms", "heartbeat-stop@300ms"],
+    )
+    .await;
+    b.write(0x1017, 0, &10u16.to_le_bytes()).await.unwrap();
+    b.enable(10).await;
+    let enabled_at = b.cycle;
+    assert!(enabled_at < 50);
+    // 100 ms of 2 ms cycles: the fault comes after SYNC 50
+    b.cycles(49 - enabled_at).await;
+    assert!(b.emcys().is_empty());
+    b.cycles(3).await;
+    let emcys = b.emcys();
+    assert_eq!(emcys.len(), 1, "{emcys:?}");
+    let (at, e) = emcys[0];
+    assert!((50..=51).contains(&at), "EMCY in cycle {at}");
+    assert_eq!(e.code.0, 0x4310, "the injected code");
+    assert_eq!(e.manufacturer[0], 0xFE, "marked as injected");
+    let t = b
+        .until(300, |t| t.statusword & SW_STATE_4F == FAULT_STATE)
+        .await;
+    assert!(t.is_some(), "fault reaction ends in Fault");
+    // a fault reset clears it (EMCY 0x0000 = error reset)
+    b.cmd.cw = 0x0080;
+    b.cycles(2).await;
+    let t = b.cycle().await;
+    assert_eq!(t.statusword & SW_FAULT, 0, "0x{:04X}", t.statusword);
+    assert!(b.emcys().iter().any(|(_, e)| e.code.0 == 0));
+    // heartbeats until 300 ms of simulated time, none after
+    let hb = |b: &Bench| {
+        b.other
+            .iter()
+            .filter(|(_, f)| f.standard_id() == Some(0x701))
+            .count()
+    };
+    assert!(hb(&b) > 0, "heartbeats before the stop");
+    if b.cycle < 152 {
+        b.cycles(152 - b.cycle).await;
+    }
+    b.other.clear();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    b.cycles(2).await;
+    gather(&mut b, Duration::from_millis(100)).await;
+    assert_eq!(
+        hb(&b),
+        0,
+        "no heartbeat after heartbeat-stop: {:?}",
+        b.other
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn injected_sdo_delay_then_crash() {
+    let mut b = Bench::start_with(
+        "injcrash",
+        cfg(),
+        home_pose_offset(0.0),
+        &["sdo-delay=150ms", "crash@40ms"],
+    )
+    .await;
+    let t0 = Instant::now();
+    assert_eq!(
+        b.read(0x1000, 0).await.unwrap(),
+        0x0002_0192u32.to_le_bytes()
+    );
+    let took = t0.elapsed();
+    assert!(
+        took >= Duration::from_millis(150),
+        "SDO answered after {took:?}"
+    );
+    b.enable(10).await;
+    // 40 ms = 20 SYNCs
+    while b.cycle < 19 {
+        b.cycle().await;
+    }
+    assert!(!b.drive.is_finished());
+    b.cycle_with(false).await;
+    let end = timeout(Duration::from_secs(5), &mut b.drive)
+        .await
+        .expect("the drive task ends")
+        .unwrap();
+    let err = end.expect_err("a crash is an error exit");
+    assert!(err.to_string().contains("injected crash"), "{err}");
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn injected_freeze_answers_nothing_and_keeps_running() {
+    let mut b =
+        Bench::start_with("injfreeze", cfg(), home_pose_offset(0.0), &["freeze@20ms"]).await;
+    b.enable(10).await;
+    while b.cycle < 10 {
+        b.cycle().await;
+    }
+    b.cycle_with(false).await;
+    gather(&mut b, Duration::from_millis(300)).await;
+    b.other.clear();
+    b.cycle_with(false).await;
+    let now = b.now();
+    b.sdo.start_upload(now, Index(0x1000), SubIndex(0)).unwrap();
+    while let Some(f) = b.sdo.poll_transmit() {
+        b.tx.send(f).await.unwrap();
+    }
+    gather(&mut b, Duration::from_millis(500)).await;
+    assert!(
+        b.other.is_empty(),
+        "a frozen drive sends nothing: {:?}",
+        b.other
+    );
+    assert!(!b.drive.is_finished(), "frozen, not exited");
     b.stop().await;
 }

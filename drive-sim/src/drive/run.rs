@@ -108,7 +108,17 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
 
     loop {
-        for kind in plan.due(drive.sim_time()) {
+        while let Some(f) = drive.poll_transmit() {
+            match sdo_delay {
+                Some(d) if f.standard_id() == Some(sdo_tx) => {
+                    delayed.push_back((Instant::now() + d, f));
+                }
+                _ => tx.send(f).await.context("sending on the bus")?,
+            }
+        }
+        let due = plan.due(drive.sim_time());
+        let fired = !due.is_empty();
+        for kind in due {
             let t = drive.sim_time();
             tracing::warn!(node = node.get(), ?kind, sim_time = ?t, "injected fault");
             match kind {
@@ -124,13 +134,9 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
                 FaultKind::SdoDelay(d) => sdo_delay = Some(d),
             }
         }
-        while let Some(f) = drive.poll_transmit() {
-            match sdo_delay {
-                Some(d) if f.standard_id() == Some(sdo_tx) => {
-                    delayed.push_back((Instant::now() + d, f));
-                }
-                _ => tx.send(f).await.context("sending on the bus")?,
-            }
+        if fired {
+            // send what the fault produced (EMCY) before waiting again
+            continue;
         }
         let timer = drive.poll_timeout().map(|t| epoch + t.since_epoch());
         let sdo_due = delayed.front().map(|(t, _)| *t);
