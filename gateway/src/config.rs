@@ -10,6 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use crate::control::{PositionGains, VelocityGains};
 use crate::sequence::DRIVES;
@@ -33,6 +34,8 @@ pub struct Config {
     pub calibration: CalibrationConfig,
     /// Backward verification (paper §3.2, §5.2).
     pub verification: VerificationConfig,
+    /// Path tracking with MPC / projected PI / raw PI (paper §4–5, issue 5).
+    pub tracking: TrackingConfig,
     /// The mechanical calibration data: per drive, the physical leg length at
     /// the reference index pulse (see [`CalibrationDatum`]). Empty in the
     /// built-in default: it belongs to one robot; `--calibration-data FILE`
@@ -145,6 +148,160 @@ pub struct VerificationConfig {
     pub timeout_s: f64,
     /// Position PID of every drive.
     pub tracking: PositionGains,
+}
+
+/// Path tracking (paper §4–5): the move to the path start, the controllers,
+/// the sample time, the fallback budget, the safety bounds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingConfig {
+    /// Controller sample time Ts, µs; an integer multiple of
+    /// `bus.sync_period_us` (the torque is held between, zero-order hold).
+    /// Default 20 000 (paper §5.3).
+    pub sample_period_us: u32,
+    /// Share of Ts the MPC may take; slower solves fall back to the projected PI.
+    pub fallback_budget_share: f64,
+    /// Platform speed of the move to the path start, m/s.
+    pub move_speed_m_per_s: f64,
+    /// Settling at the path start before each controller, s.
+    pub settle_s: f64,
+    /// "Settled" leg speed, m/s.
+    pub settle_speed_m_per_s: f64,
+    /// Largest |estimated pose − path start| (x, y) to start a run, m.
+    pub settle_tolerance_m: f64,
+    /// The move to the start and each settle fail after this long, s.
+    pub timeout_s: f64,
+    /// Largest |leg speed| tolerated while tracking (replaces
+    /// `limits.speed_limit_m_per_s` in this stage: the path's feed is faster
+    /// than homing), m/s.
+    pub speed_limit_m_per_s: f64,
+    /// The estimated pose may leave the workspace box by this much in x and y
+    /// before the sequence stops, m.
+    pub workspace_margin_m: f64,
+    /// … and by this much in φ, rad.
+    pub workspace_margin_phi_rad: f64,
+    /// Position PID of every drive for the move to the start and the settles.
+    pub hold: PositionGains,
+    /// The velocity profile of paths read from G-code.
+    pub path: PathProfileConfig,
+    /// The MPC (paper §4.3); its torque limits are `limits.torque_limit_nm`.
+    pub mpc: MpcSettings,
+    /// The decentralised PI (paper §4.2); its torque limit is
+    /// `limits.torque_limit_nm`.
+    pub pi: PiSettings,
+}
+
+/// Velocity profile limits of a path (control::ProfileLimits).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathProfileConfig {
+    /// Tangential acceleration limit, m/s².
+    pub accel_m_per_s2: f64,
+    /// Tangential jerk limit, m/s³.
+    pub jerk_m_per_s3: f64,
+    /// Rest at each stop, s.
+    pub dwell_s: f64,
+}
+
+/// MPC settings (control::MpcConfig without Ts and the torque limits).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcSettings {
+    /// Horizon N, periods (paper: 10).
+    pub horizon: usize,
+    /// Qy (eq. 11): x, y in 1/m², φ in 1/rad².
+    pub qy: [f64; 3],
+    /// Velocity-error weights: ẋ, ẏ in s²/m², φ̇ in s²/rad².
+    pub qv: [f64; 3],
+    /// Qu (eq. 11), 1/(N·m)², positive.
+    pub qu: [f64; 4],
+    /// Δu weights, 1/(N·m)².
+    pub qdu: [f64; 4],
+    /// Active-set iteration limit.
+    pub max_iterations: u32,
+    /// Disturbance estimate gain per period, [0, 1].
+    pub disturbance_gain: f64,
+    /// Bound of the disturbance estimate, m/s², rad/s².
+    pub disturbance_limit: f64,
+    /// Coulomb friction along the horizon from the reference velocities.
+    pub friction_preview: bool,
+}
+
+/// PI settings (control::PiConfig without Ts, the torque limit and the projection).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PiSettings {
+    /// Proportional gain, N·m per m of leg error.
+    pub kp_nm_per_m: f64,
+    /// Integral gain, N·m per m·s.
+    pub ki_nm_per_m_s: f64,
+    /// Velocity-error gain, N·m per m/s.
+    pub kd_nm_s_per_m: f64,
+    /// Bound of each integrator, N·m.
+    pub integrator_limit_nm: f64,
+}
+
+impl TrackingConfig {
+    /// The controller sample time Ts.
+    pub fn sample_period(&self) -> Duration {
+        Duration::from_micros(u64::from(self.sample_period_us))
+    }
+
+    /// The velocity profile limits of G-code paths.
+    pub fn profile_limits(&self) -> control::ProfileLimits {
+        control::ProfileLimits {
+            accel_m_per_s2: self.path.accel_m_per_s2,
+            jerk_m_per_s3: self.path.jerk_m_per_s3,
+            dwell: Duration::from_secs_f64(self.path.dwell_s.max(0.0)),
+            ..control::ProfileLimits::default()
+        }
+    }
+
+    /// The MPC's configuration with torque limit `torque_limit_nm`.
+    pub fn mpc_config(&self, torque_limit_nm: f64) -> control::MpcConfig {
+        let m = &self.mpc;
+        control::MpcConfig {
+            horizon: m.horizon,
+            ts: self.sample_period(),
+            qy: m.qy,
+            qv: m.qv,
+            qu: m.qu,
+            qdu: m.qdu,
+            torque_limit_nm: [torque_limit_nm; DRIVES],
+            max_iterations: m.max_iterations,
+            disturbance_gain: m.disturbance_gain,
+            disturbance_limit: m.disturbance_limit,
+            friction_preview: m.friction_preview,
+        }
+    }
+
+    /// The PI's configuration with torque limit `torque_limit_nm`.
+    pub fn pi_config(
+        &self,
+        torque_limit_nm: f64,
+        projection: control::Projection,
+    ) -> control::PiConfig {
+        let p = &self.pi;
+        control::PiConfig {
+            kp_nm_per_m: p.kp_nm_per_m,
+            ki_nm_per_m_s: p.ki_nm_per_m_s,
+            kd_nm_s_per_m: p.kd_nm_s_per_m,
+            ts: self.sample_period(),
+            torque_limit_nm,
+            integrator_limit_nm: p.integrator_limit_nm,
+            projection,
+        }
+    }
+
+    /// SYNC cycles per control period (Ts / SYNC period); 0 if not an integer
+    /// multiple (refused by validation).
+    pub fn cycles_per_period(&self, sync_period_us: u32) -> u32 {
+        if sync_period_us == 0 || !self.sample_period_us.is_multiple_of(sync_period_us) {
+            0
+        } else {
+            self.sample_period_us / sync_period_us
+        }
+    }
 }
 
 /// One drive's mechanical calibration data (paper §3.1): the physical leg
@@ -436,6 +593,50 @@ impl Config {
         )?;
         positive("verification.timeout_s", v.timeout_s)?;
         position_gains("verification.tracking", &v.tracking, &bad)?;
+        let t = &self.tracking;
+        if t.sample_period_us == 0 || t.cycles_per_period(self.bus.sync_period_us) == 0 {
+            return Err(bad(
+                "tracking.sample_period_us",
+                &format!(
+                    "expected a positive integer multiple of bus.sync_period_us ({} µs), got {}",
+                    self.bus.sync_period_us, t.sample_period_us
+                ),
+            ));
+        }
+        if !(t.fallback_budget_share.is_finite()
+            && t.fallback_budget_share > 0.0
+            && t.fallback_budget_share <= 1.0)
+        {
+            return Err(bad(
+                "tracking.fallback_budget_share",
+                "expected a share of Ts in (0, 1]",
+            ));
+        }
+        positive("tracking.move_speed_m_per_s", t.move_speed_m_per_s)?;
+        positive("tracking.settle_s", t.settle_s)?;
+        positive("tracking.settle_speed_m_per_s", t.settle_speed_m_per_s)?;
+        positive("tracking.settle_tolerance_m", t.settle_tolerance_m)?;
+        positive("tracking.timeout_s", t.timeout_s)?;
+        positive("tracking.speed_limit_m_per_s", t.speed_limit_m_per_s)?;
+        non_neg("tracking.workspace_margin_m", t.workspace_margin_m)?;
+        non_neg(
+            "tracking.workspace_margin_phi_rad",
+            t.workspace_margin_phi_rad,
+        )?;
+        position_gains("tracking.hold", &t.hold, &bad)?;
+        positive("tracking.path.accel_m_per_s2", t.path.accel_m_per_s2)?;
+        positive("tracking.path.jerk_m_per_s3", t.path.jerk_m_per_s3)?;
+        non_neg("tracking.path.dwell_s", t.path.dwell_s)?;
+        control::Mpc::new(
+            robot::Mechanism::new(self.robot.clone()).map_err(|e| bad("robot", &e.to_string()))?,
+            t.mpc_config(self.limits.torque_limit_nm),
+        )
+        .map_err(|e| bad("tracking.mpc", &e.to_string()))?;
+        control::PiController::new(
+            robot::Mechanism::new(self.robot.clone()).map_err(|e| bad("robot", &e.to_string()))?,
+            t.pi_config(self.limits.torque_limit_nm, control::Projection::Reduced),
+        )
+        .map_err(|e| bad("tracking.pi", &e.to_string()))?;
         if !self.calibration_data.is_empty() {
             self.check_calibration_data(file)?;
         }

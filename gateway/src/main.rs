@@ -1,16 +1,19 @@
 //! `gateway`: the CANopen master of the Moving Slide robot.
 //!
-//! Subcommands (issue 4): `home`, `calibrate`, `run` (bring-up, homing,
-//! calibration, backward verification). Each talks to the four drives over
-//! `--bus`, paces SYNC by `--pace`, and writes `summary.json`, telemetry and
-//! figures to `--report-dir`. Logs go to stderr, filtered by `RUST_LOG`.
+//! Subcommands: `home`, `calibrate`, `run` (bring-up, homing, calibration,
+//! backward verification, then the path with the MPC, the projected PI and
+//! the raw PI), `track` (homing, calibration, one controller on a path),
+//! `compare` (homing, calibration, the three controllers on the same path),
+//! `campaign-report`. Each talks to the four drives over `--bus`, paces SYNC
+//! by `--pace`, and writes `summary.json`, telemetry and figures to
+//! `--report-dir`. Logs go to stderr, filtered by `RUST_LOG`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use gateway::master::{Pace, RunOptions};
-use gateway::sequence::Plan;
+use gateway::sequence::{Controller, Plan};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -25,11 +28,42 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Bring-up, homing, calibration and backward verification (the whole sequence so far).
+    /// The whole sequence: bring-up, homing, calibration, backward
+    /// verification, then the path with the MPC, the projected PI and the raw
+    /// PI in turn (re-settling at the path start between them), and the report.
     ///
     /// Example: gateway run --bus socketcand://127.0.0.1:29536/can0 --pace fast
     ///   --calibration-data out/cal.toml --truth out/truth.csv --report-dir out/run
-    Run(CommonArgs),
+    Run {
+        #[command(flatten)]
+        common: CommonArgs,
+        #[command(flatten)]
+        tracking: TrackingArgs,
+    },
+    /// Bring-up, homing, calibration, then one controller along a path.
+    ///
+    /// Example: gateway track --controller pi-raw --path my-path.ngc --bus vcan0
+    ///   --pace fast --calibration-data out/cal.toml --truth out/truth.csv --report-dir out/track
+    Track {
+        /// The controller: mpc, pi (projected, eq. 9) or pi-raw.
+        #[arg(long, value_parser = parse_controller, default_value = "mpc")]
+        controller: Controller,
+        #[command(flatten)]
+        common: CommonArgs,
+        #[command(flatten)]
+        tracking: TrackingArgs,
+    },
+    /// Bring-up, homing, calibration, then the MPC, the projected PI and the
+    /// raw PI on the same path from the same calibrated state (paper Fig. 8).
+    ///
+    /// Example: gateway compare --bus vcan0 --pace fast --calibration-data out/cal.toml
+    ///   --truth out/truth.csv --report-dir out/compare
+    Compare {
+        #[command(flatten)]
+        common: CommonArgs,
+        #[command(flatten)]
+        tracking: TrackingArgs,
+    },
     /// Bring-up and simultaneous homing, then a hold at home (integrator growth).
     ///
     /// Example: gateway home --bus vcan0 --report-dir out/home
@@ -79,6 +113,22 @@ struct CommonArgs {
     truth: Option<PathBuf>,
 }
 
+#[derive(Debug, Args)]
+struct TrackingArgs {
+    /// The path to track, G-code in millimetres (G0, G1, G2, G3, F); default:
+    /// the shipped nine-segment path (control/paths/nine-segment.ngc).
+    #[arg(long, value_name = "FILE")]
+    path: Option<PathBuf>,
+    /// The controllers' model geometry (TOML: a `[robot.geometry]` table, e.g.
+    /// an identified one); default: the configuration's robot.geometry.
+    #[arg(long, value_name = "FILE")]
+    geometry: Option<PathBuf>,
+}
+
+fn parse_controller(s: &str) -> Result<Controller, String> {
+    Controller::parse(s).ok_or_else(|| format!("`{s}`: expected mpc, pi or pi-raw"))
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -88,10 +138,20 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let (plan, args) = match cli.command {
-        Command::Run(a) => (Plan::Run, a),
-        Command::Home(a) => (Plan::Home, a),
-        Command::Calibrate(a) => (Plan::Calibrate, a),
+    let none = || TrackingArgs {
+        path: None,
+        geometry: None,
+    };
+    let (plan, args, tracking, controllers) = match cli.command {
+        Command::Run { common, tracking } => (Plan::Run, common, tracking, vec![]),
+        Command::Track {
+            controller,
+            common,
+            tracking,
+        } => (Plan::Track, common, tracking, vec![controller]),
+        Command::Compare { common, tracking } => (Plan::Compare, common, tracking, vec![]),
+        Command::Home(a) => (Plan::Home, a, none(), vec![]),
+        Command::Calibrate(a) => (Plan::Calibrate, a, none(), vec![]),
         Command::CampaignReport { out, paths, runs } => {
             return match gateway::report::campaign::aggregate(&runs, &out, paths) {
                 Ok(s) => {
@@ -113,6 +173,9 @@ fn main() -> ExitCode {
         report_dir: args.report_dir,
         calibration_data: args.calibration_data,
         truth: args.truth,
+        controllers,
+        path: tracking.path,
+        geometry: tracking.geometry,
     };
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()

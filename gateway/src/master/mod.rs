@@ -19,7 +19,7 @@ use anyhow::Context;
 use protocol::{CobId, Frame, NodeId};
 
 use crate::config::Config;
-use crate::sequence::{DRIVES, Plan, Sequencer};
+use crate::sequence::{Clock, Controller, DRIVES, Plan, Sequencer, TrackingSetup};
 
 /// How SYNC is paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -47,6 +47,91 @@ pub struct RunOptions {
     pub calibration_data: Option<PathBuf>,
     /// Truth log, for evaluation only.
     pub truth: Option<PathBuf>,
+    /// The controllers of a tracking plan (empty: the plan's default).
+    pub controllers: Vec<Controller>,
+    /// A path in G-code (millimetres); the shipped nine-segment path if absent.
+    pub path: Option<PathBuf>,
+    /// A geometry file for the controllers' model (TOML, `[robot.geometry]`
+    /// or `[geometry]` or bare Geometry fields); the configuration's if absent.
+    pub geometry: Option<PathBuf>,
+}
+
+/// The real clock the tracking stage measures the MPC's solve time with.
+#[derive(Debug)]
+pub struct MonotonicClock(std::time::Instant);
+
+impl MonotonicClock {
+    /// A clock starting now.
+    pub fn new() -> Self {
+        Self(std::time::Instant::now())
+    }
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now(&self) -> Duration {
+        self.0.elapsed()
+    }
+}
+
+/// Reads a geometry file: a `[robot.geometry]` table (as in the gateway's
+/// configuration), a `[geometry]` table, or the Geometry's fields at the top.
+pub fn load_geometry(path: &std::path::Path) -> anyhow::Result<robot::Geometry> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read the geometry", path.display()))?;
+    let v: toml::Value = toml::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}: not valid TOML: {e}", path.display()))?;
+    let table = v
+        .get("robot")
+        .and_then(|r| r.get("geometry"))
+        .or_else(|| v.get("geometry"))
+        .cloned()
+        .unwrap_or(v);
+    let g: robot::Geometry = table
+        .try_into()
+        .map_err(|e| anyhow::anyhow!("{}: not a robot geometry: {e}", path.display()))?;
+    Ok(g)
+}
+
+/// The tracking set-up of `opts` (path file, controllers, geometry).
+pub fn tracking_setup(opts: &RunOptions, cfg: &Config) -> anyhow::Result<Option<TrackingSetup>> {
+    if !opts.plan.tracks() {
+        return Ok(None);
+    }
+    let controllers: Vec<Controller> = if !opts.controllers.is_empty() {
+        opts.controllers.clone()
+    } else if opts.plan == Plan::Track {
+        vec![Controller::Mpc]
+    } else {
+        Controller::ALL.to_vec()
+    };
+    let text = match &opts.path {
+        Some(p) => Some(
+            std::fs::read_to_string(p)
+                .with_context(|| format!("{}: cannot read the path", p.display()))?,
+        ),
+        None => None,
+    };
+    let mut setup = TrackingSetup::new(cfg, &controllers, text.as_deref()).map_err(|e| {
+        let file = opts
+            .path
+            .as_ref()
+            .map_or("<nine-segment path>".to_owned(), |p| {
+                p.display().to_string()
+            });
+        anyhow::anyhow!("{file}: {e}")
+    })?;
+    if let Some(g) = &opts.geometry {
+        setup = setup
+            .with_geometry(load_geometry(g)?)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", g.display()))?;
+    }
+    Ok(Some(setup))
 }
 
 /// A failure of the master (transport, a peer, or a drive).
@@ -170,6 +255,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     if let Some(p) = &opts.calibration_data {
         cfg.load_calibration_data(p)?;
     }
+    let setup = tracking_setup(&opts, &cfg)?;
     if opts.plan != Plan::Home {
         cfg.check_calibration_data(
             opts.calibration_data
@@ -202,7 +288,12 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
             return Err(anyhow::Error::new(e).context("bring-up failed"));
         }
     };
-    let mut seq = Sequencer::new(opts.plan, cfg.clone())?;
+    let model_source = match &opts.geometry {
+        Some(g) => format!("geometry file {}", g.display()),
+        None => "configuration (nominal)".to_owned(),
+    };
+    let mut seq = Sequencer::with_tracking(opts.plan, cfg.clone(), setup)?;
+    seq.set_clock(Box::new(MonotonicClock::new()));
     let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s)
         / cfg.cycle_period_s())
     .min(4.0e6) as usize;
@@ -227,6 +318,9 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         truth: opts.truth.as_deref(),
         wall_s,
         frames: stats,
+        tracking_model: seq
+            .tracking_setup()
+            .map(|s| (s.model.clone(), model_source)),
     };
     let summary = crate::report::write(&opts.report_dir, &ctx)?;
     tracing::info!(dir = %opts.report_dir.display(), "report written");

@@ -1,11 +1,13 @@
 //! The run's report: `summary.json`, `telemetry.csv` (every cycle: counts,
 //! velocities, marks, torques, integrators, references), `homing_path.csv`
 //! (the reconstructed homing path), `fig6_homing_xy.svg` and
-//! `fig7_homing_calibration.svg`. Evaluation against the simulator's truth log
+//! `fig7_homing_calibration.svg`; for the tracking plans also `tracking.csv`
+//! and Fig. 8 ([`tracking`]). Evaluation against the simulator's truth log
 //! happens here and only here: the sequence never sees it.
 
 pub mod campaign;
 pub mod svg;
+pub mod tracking;
 pub mod truth;
 
 use std::fmt::Write as _;
@@ -42,6 +44,8 @@ pub struct Context<'a> {
     pub wall_s: f64,
     /// Frames sent, received.
     pub frames: (u64, u64),
+    /// The controllers' model and where it came from (tracking plans only).
+    pub tracking_model: Option<(robot::RobotParams, String)>,
 }
 
 /// Write every file of the report into `dir`; returns the summary.
@@ -130,6 +134,21 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             "done_cycle": v.done_cycle,
         })
     });
+    // Tracking.
+    let tracking = match &ctx.tracking_model {
+        Some((params, source)) if ctx.plan.tracks() => {
+            let model = robot::Mechanism::new(params.clone())?;
+            Some(tracking::report(
+                &r.tracking,
+                ctx.rows,
+                truth.as_ref(),
+                r.calibration.as_ref(),
+                &model,
+                source,
+            ))
+        }
+        _ => None,
+    };
     let success = ctx.failure.is_none();
     let summary = json!({
         "plan": format!("{:?}", ctx.plan).to_lowercase(),
@@ -143,6 +162,8 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         "verification": verification.unwrap_or_else(|| {
             if ctx.plan == Plan::Run { json!({"success": false}) } else { json!({"run": false}) }
         }),
+        "tracking_success": ctx.plan.tracks().then(|| ctx.failure.is_none() && !r.tracking.is_empty()),
+        "tracking": tracking.as_ref().map_or(json!({"run": false}), |t| t.summary.clone()),
         "safety": {
             "limit_hit": truth.as_ref().map(|t| t.limit_hit),
             "fault": ctx.failure,
@@ -188,6 +209,12 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         write_file("fig6_homing_xy.svg", &homing_xy_svg(&[series]))?;
     }
     write_file("fig7_homing_calibration.svg", &fig7(ctx.rows, dt, mpc))?;
+    if let Some(t) = &tracking {
+        write_file("tracking.csv", &t.csv)?;
+        for (name, svg) in &t.figures {
+            write_file(name, svg)?;
+        }
+    }
     Ok(summary)
 }
 

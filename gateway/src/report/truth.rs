@@ -18,6 +18,9 @@ pub struct Truth {
     pub reference_error_counts: Option<[f64; 4]>,
     /// The initial pose from the metadata.
     pub initial_pose: Option<[f64; 3]>,
+    /// The true robot parameters from the metadata (`[robot]`), for the
+    /// antagonism with the true redistribution matrix at the true pose.
+    pub robot: Option<robot::RobotParams>,
 }
 
 /// Read `csv` (and `csv` with extension `.meta.toml` if present).
@@ -81,6 +84,11 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
             }
             t.reference_error_counts = Some(e);
         }
+        t.robot = v
+            .get("robot")
+            .cloned()
+            .and_then(|r| r.try_into::<robot::RobotParams>().ok())
+            .filter(|r| r.validate().is_ok());
         if let Some(p) = v.get("initial_pose") {
             let g = |k: &str| p.get(k).and_then(|x| x.as_float()).unwrap_or(f64::NAN);
             t.initial_pose = Some([g("x_m"), g("y_m"), g("phi_rad")]);

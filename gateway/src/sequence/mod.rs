@@ -14,18 +14,25 @@
 //! [`Status::Failed`] and zero torque. Nothing of the simulated truth is
 //! used: only counts, velocities, marks, touch-probe latches, statuswords.
 //!
-//! What it does not do: MPC or PI path tracking (the tracking issue adds
-//! phases after [`Stage::Verification`]), talk CAN, or evaluate against the
-//! truth (that is [`crate::report`]).
+//! After the verification (plan `Run`) or the calibration (plans `Track`,
+//! `Compare`), [`Stage::Tracking`] runs the path with the MPC, the projected
+//! PI and the raw PI in turn ([`tracking`], paper §4–5); the solve-time
+//! budget is measured with an injected [`Clock`] ([`Sequencer::set_clock`]).
+//!
+//! What it does not do: talk CAN, read a clock of its own, or evaluate
+//! against the truth (that is [`crate::report`]).
 
 pub mod calibration;
 pub mod homing;
 pub mod probe;
+pub mod tracking;
 pub mod verification;
 
 use crate::config::{Config, Units};
 use calibration::{Calibration, CalibrationResult};
 use homing::{Homing, HomingResult};
+pub use tracking::{Clock, Controller, NoClock, TrackingSetup, TrackingTelemetry};
+use tracking::{Tracking, TrackingError, TrackingRun};
 use verification::{Verification, VerificationResult};
 
 /// Number of drives (legs) of the 4×RPR robot.
@@ -88,6 +95,9 @@ pub struct Outputs {
     /// Position reference per drive, counts (telemetry; NaN when a drive is
     /// velocity-controlled).
     pub reference_counts: [f64; DRIVES],
+    /// Tracking telemetry (reference, estimate, solve time, fallback), in the
+    /// tracking stage only.
+    pub tracking: Option<TrackingTelemetry>,
 }
 
 /// What the sequence is doing.
@@ -130,6 +140,18 @@ pub enum Failure {
         /// Phase name.
         phase: &'static str,
     },
+    /// The tracking stage could not be built (checked in
+    /// [`Sequencer::with_tracking`], so not expected at run time).
+    #[error("tracking: the stage could not be built")]
+    TrackingSetup,
+    /// The estimated pose left the workspace box plus the margin.
+    #[error("estimated pose outside the workspace: {axis} = {value_um} µm (µrad for phi)")]
+    OutOfWorkspace {
+        /// `x`, `y` or `phi`.
+        axis: &'static str,
+        /// The estimated value, µm or µrad.
+        value_um: i64,
+    },
     /// A touch-probe latch made no sense (e.g. the index pulse above the mark edge).
     #[error("drive {drive}: implausible touch-probe value in {phase}")]
     ImplausibleLatch {
@@ -147,8 +169,21 @@ pub enum Plan {
     Home,
     /// Homing and calibration (`gateway calibrate`).
     Calibrate,
-    /// Homing, calibration, backward verification (`gateway run`, so far).
+    /// Homing, calibration, backward verification, then the path with the
+    /// MPC, the projected PI and the raw PI (`gateway run`).
     Run,
+    /// Homing, calibration, then the path with one controller (`gateway track`).
+    Track,
+    /// Homing, calibration, then the path with the three controllers from the
+    /// same calibrated state (`gateway compare`).
+    Compare,
+}
+
+impl Plan {
+    /// Whether the plan ends with path tracking.
+    pub fn tracks(self) -> bool {
+        matches!(self, Plan::Run | Plan::Track | Plan::Compare)
+    }
 }
 
 /// The phase being executed.
@@ -160,6 +195,8 @@ pub enum Stage {
     Calibration(Box<Calibration>),
     /// Paper §3.2: backward controlled motion to the unknown start pose.
     Verification(Box<Verification>),
+    /// Paper §4–5: the path with each controller of the plan.
+    Tracking(Box<Tracking>),
     /// Finished; holds zero torque.
     Done,
     /// Stopped.
@@ -175,6 +212,8 @@ pub struct Results {
     pub calibration: Option<CalibrationResult>,
     /// Verification, once finished.
     pub verification: Option<VerificationResult>,
+    /// The tracking runs (complete ones, and the one a failure interrupted).
+    pub tracking: Vec<TrackingRun>,
     /// The recorded homing motion: counts per cycle from the first cycle to
     /// the cycle homing finished (the backward verification replays it).
     pub homing_path_counts: Vec<[i32; DRIVES]>,
@@ -186,7 +225,52 @@ pub struct Results {
     pub failed_phase: Option<&'static str>,
 }
 
-/// The whole sequence: homing → calibration → verification, per [`Plan`].
+/// A sequence that cannot be set up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetupError {
+    /// The nominal model is invalid.
+    #[error("robot: {0}")]
+    Params(#[from] robot::ParamError),
+    /// The tracking stage cannot be built.
+    #[error("tracking: {0}")]
+    Tracking(#[from] TrackingError),
+}
+
+impl TrackingSetup {
+    /// The controllers on the path `gcode` (millimetres; `None`: the shipped
+    /// nine-segment path), sampled at the configured Ts with the configured
+    /// profile, with the configuration's robot as the model.
+    pub fn new(
+        cfg: &Config,
+        controllers: &[Controller],
+        gcode: Option<&str>,
+    ) -> Result<Self, TrackingError> {
+        let ts = cfg.tracking.sample_period();
+        let path = match gcode {
+            Some(text) => control::Path::from_gcode(text, &cfg.tracking.profile_limits(), ts)?,
+            None => control::Path::nine_segment(ts)?,
+        };
+        Ok(Self {
+            controllers: controllers.to_vec(),
+            path,
+            model: cfg.robot.clone(),
+        })
+    }
+
+    /// The same with an identified geometry as the model (e.g. from
+    /// `robot::identify`), keeping the configuration's dynamics.
+    pub fn with_geometry(mut self, geometry: robot::Geometry) -> Result<Self, robot::ParamError> {
+        let params = robot::RobotParams {
+            geometry,
+            dynamics: self.model.dynamics.clone(),
+        };
+        params.validate()?;
+        self.model = params;
+        Ok(self)
+    }
+}
+
+/// The whole sequence: homing → calibration → verification → tracking, per [`Plan`].
 #[derive(Debug)]
 pub struct Sequencer {
     plan: Plan,
@@ -195,11 +279,31 @@ pub struct Sequencer {
     stage: Stage,
     results: Results,
     started: bool,
+    setup: Option<TrackingSetup>,
+    clock: Box<dyn Clock>,
+    last_torque: [f64; DRIVES],
 }
 
 impl Sequencer {
-    /// A sequencer for `plan` with configuration `cfg`.
-    pub fn new(plan: Plan, cfg: Config) -> Result<Self, robot::ParamError> {
+    /// A sequencer for `plan` with configuration `cfg`; a tracking plan runs
+    /// the shipped nine-segment path with the MPC (`Track`) or all three
+    /// controllers (`Run`, `Compare`).
+    pub fn new(plan: Plan, cfg: Config) -> Result<Self, SetupError> {
+        let setup = match plan {
+            Plan::Home | Plan::Calibrate => None,
+            Plan::Track => Some(TrackingSetup::new(&cfg, &[Controller::Mpc], None)?),
+            Plan::Run | Plan::Compare => Some(TrackingSetup::new(&cfg, &Controller::ALL, None)?),
+        };
+        Self::with_tracking(plan, cfg, setup)
+    }
+
+    /// A sequencer with the tracking set-up given (path, controllers, model);
+    /// `setup` is ignored by plans without tracking.
+    pub fn with_tracking(
+        plan: Plan,
+        cfg: Config,
+        setup: Option<TrackingSetup>,
+    ) -> Result<Self, SetupError> {
         let units = cfg.units();
         let homing = Homing::new(&cfg.homing, units, cfg.cycle_period_s(), true);
         // Pre-allocate the homing record for the whole homing timeout.
@@ -213,6 +317,19 @@ impl Sequencer {
         };
         // Validate the nominal model once here, so later phases can build it.
         robot::Mechanism::new(cfg.robot.clone())?;
+        // Build the tracking stage once with a placeholder calibration, so
+        // that every set-up error surfaces here and not at run time.
+        if let (true, Some(s)) = (plan.tracks(), &setup) {
+            Tracking::new(
+                &cfg.tracking,
+                cfg.limits.torque_limit_nm,
+                units,
+                std::time::Duration::from_micros(u64::from(cfg.bus.sync_period_us)),
+                CalibrationResult::default(),
+                s,
+                [0.0; DRIVES],
+            )?;
+        }
         Ok(Self {
             plan,
             cfg,
@@ -220,7 +337,21 @@ impl Sequencer {
             stage: Stage::Homing(Box::new(homing)),
             results,
             started: false,
+            setup: if plan.tracks() { setup } else { None },
+            clock: Box::new(NoClock),
+            last_torque: [0.0; DRIVES],
         })
+    }
+
+    /// The clock the tracking stage measures the MPC's solve time with (the
+    /// fallback budget); [`NoClock`] by default.
+    pub fn set_clock(&mut self, clock: Box<dyn Clock>) {
+        self.clock = clock;
+    }
+
+    /// The tracking set-up, if the plan tracks.
+    pub fn tracking_setup(&self) -> Option<&TrackingSetup> {
+        self.setup.as_ref()
     }
 
     /// The name of the current phase (telemetry column `phase`).
@@ -229,6 +360,7 @@ impl Sequencer {
             Stage::Homing(h) => h.phase_name(),
             Stage::Calibration(c) => c.phase_name(),
             Stage::Verification(v) => v.phase_name(),
+            Stage::Tracking(t) => t.phase_name(),
             Stage::Done => "done",
             Stage::Failed(_) => "failed",
         }
@@ -283,6 +415,10 @@ impl Sequencer {
                 PhaseStatus::Done => {
                     let r = c.result();
                     self.results.calibration = Some(r.clone());
+                    if matches!(self.plan, Plan::Track | Plan::Compare) {
+                        self.last_torque = out.torque_nm;
+                        return self.enter_tracking(out);
+                    }
                     if self.plan == Plan::Run {
                         let home = self
                             .results
@@ -313,6 +449,22 @@ impl Sequencer {
                 PhaseStatus::Failed(f) => return self.fail(f, out),
                 PhaseStatus::Done => {
                     self.results.verification = Some(v.result());
+                    if self.setup.is_some() {
+                        self.last_torque = out.torque_nm;
+                        return self.enter_tracking(out);
+                    }
+                    self.stage = Stage::Done;
+                    Status::Done
+                }
+            },
+            Stage::Tracking(t) => match t.step(inp, out, self.clock.as_ref()) {
+                PhaseStatus::Running => Status::Running,
+                PhaseStatus::Failed(f) => {
+                    self.results.tracking = t.take_runs();
+                    return self.fail(f, out);
+                }
+                PhaseStatus::Done => {
+                    self.results.tracking = t.take_runs();
                     self.stage = Stage::Done;
                     Status::Done
                 }
@@ -332,13 +484,37 @@ impl Sequencer {
         status
     }
 
+    /// Builds the tracking stage (controllers built once, here).
+    fn enter_tracking(&mut self, out: &mut Outputs) -> Status {
+        let (Some(setup), Some(cal)) = (&self.setup, &self.results.calibration) else {
+            self.stage = Stage::Done;
+            return Status::Done;
+        };
+        match Tracking::new(
+            &self.cfg.tracking,
+            self.cfg.limits.torque_limit_nm,
+            self.units,
+            std::time::Duration::from_micros(u64::from(self.cfg.bus.sync_period_us)),
+            cal.clone(),
+            setup,
+            self.last_torque,
+        ) {
+            Ok(t) => {
+                self.stage = Stage::Tracking(Box::new(t));
+                Status::Running
+            }
+            // Unreachable in practice: `with_tracking` built the stage once.
+            Err(_) => self.fail(Failure::TrackingSetup, out),
+        }
+    }
+
     fn next_after_homing(&mut self, holds: [homing::Hold; DRIVES]) -> Status {
         match self.plan {
             Plan::Home => {
                 self.stage = Stage::Done;
                 Status::Done
             }
-            Plan::Calibrate | Plan::Run => {
+            Plan::Calibrate | Plan::Run | Plan::Track | Plan::Compare => {
                 match Calibration::new(&self.cfg, self.units, holds) {
                     Ok(c) => self.stage = Stage::Calibration(Box::new(c)),
                     Err(_) => {
@@ -357,7 +533,11 @@ impl Sequencer {
     }
 
     fn safety(&self, inp: &Inputs) -> Option<Failure> {
-        let limit = self.cfg.limits.speed_limit_m_per_s / self.units.m_per_count;
+        let speed_limit = match self.stage {
+            Stage::Tracking(_) => self.cfg.tracking.speed_limit_m_per_s,
+            _ => self.cfg.limits.speed_limit_m_per_s,
+        };
+        let limit = speed_limit / self.units.m_per_count;
         for (i, d) in inp.drives.iter().enumerate() {
             if d.fault() {
                 return Some(Failure::DriveFault { drive: i + 1 });

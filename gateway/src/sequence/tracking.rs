@@ -1,0 +1,999 @@
+//! Path tracking over the bus (paper §4–5, issue 5): from wherever the
+//! previous phase left the robot, a move to the path start in drive
+//! coordinates, a settle, then the path with each controller of the plan in
+//! turn — the square-root MPC (§4.3), the decentralised PI with the reducing
+//! projection of eq. (9) (§4.2), the raw PI — re-settling at the start
+//! between them.
+//!
+//! What it is for: the decisions of one SYNC cycle of the tracking stage. The
+//! controllers are the `control` crate's, built once when the stage is
+//! created (no allocation in the control loop). They compute every
+//! Ts / SYNC cycles (Ts = `tracking.sample_period_us`, an integer multiple of
+//! the SYNC period, checked at config load) from the state estimate of that
+//! SYNC: the pose by direct kinematics of the calibrated leg lengths
+//! ([`CalibrationResult::length_m`]) with the model geometry, the velocity
+//! from the drives' velocities through J ([`control::estimate_state`]). The
+//! move computed from the values of period k is released so that it acts over
+//! period k+1 — the one-period transport delay the MPC predicts (eq. 6 with
+//! the torque already sent) — and held between (zero-order hold).
+//!
+//! Fallback: while the MPC runs, the projected PI is kept aligned to the
+//! MPC's moves ([`control::PiController::align_to`]); in a period in which
+//! the MPC's solve takes longer than `fallback_budget_share`·Ts (measured with
+//! the injected [`Clock`]) or returns a status that is not usable, the PI's
+//! move is sent instead and the MPC is told so
+//! ([`control::Mpc::set_previous_input`]): bumpless both ways, every such
+//! period counted.
+//!
+//! Guarantees: no I/O and no clock of its own (time comes from the injected
+//! [`Clock`]; [`NoClock`] makes every solve take zero time); the estimated
+//! pose leaving the workspace box plus the configured margin ends the stage
+//! with [`Failure::OutOfWorkspace`]; the move and each settle have a timeout.
+//! The moves to the start use per-leg position PIDs on the part of the leg
+//! errors a rigid motion can remove (the range of J), so that four PIDs on
+//! three degrees of freedom do not wind up against each other when the model
+//! geometry is not the true one.
+//!
+//! What it does not do: evaluate against the truth (the report does, from
+//! the truth log), identify the geometry (it takes a model from outside), or
+//! move φ along the path (the paths are planar).
+
+use std::time::Duration;
+
+use control::{Mpc, Path, PathSample, PiController, Projection, SolveStatus, estimate_state};
+use nalgebra::{Vector3, Vector4};
+use robot::Mechanism;
+
+use super::calibration::CalibrationResult;
+use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
+use crate::config::{TrackingConfig, Units};
+use crate::control::PositionPid;
+
+/// A monotonic time source, injected so that the sequence stays clock-free:
+/// the master passes a real one, tests a fake one.
+pub trait Clock: std::fmt::Debug {
+    /// Time since an arbitrary, fixed origin.
+    fn now(&self) -> Duration;
+}
+
+/// A clock that never moves: every solve takes zero time, so the MPC falls
+/// back only on a non-usable status. The default of [`super::Sequencer`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoClock;
+
+impl Clock for NoClock {
+    fn now(&self) -> Duration {
+        Duration::ZERO
+    }
+}
+
+/// One of the three controllers compared (paper Fig. 8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Controller {
+    /// The square-root MPC with torque limits (paper §4.3).
+    Mpc,
+    /// Decentralised PI with the reducing projection, eq. (9).
+    PiProjected,
+    /// Decentralised PI without projection.
+    PiRaw,
+}
+
+impl Controller {
+    /// The three, in the order `gateway run` and `gateway compare` run them.
+    pub const ALL: [Controller; 3] = [Controller::Mpc, Controller::PiProjected, Controller::PiRaw];
+
+    /// The name in `summary.json` (`tracking.<name>`) and the telemetry.
+    pub fn name(self) -> &'static str {
+        match self {
+            Controller::Mpc => "mpc",
+            Controller::PiProjected => "pi_projected",
+            Controller::PiRaw => "pi_raw",
+        }
+    }
+
+    /// The phase name while this controller tracks.
+    pub fn phase_name(self) -> &'static str {
+        match self {
+            Controller::Mpc => "tracking-mpc",
+            Controller::PiProjected => "tracking-pi_projected",
+            Controller::PiRaw => "tracking-pi_raw",
+        }
+    }
+
+    /// Parses a command-line name: `mpc`, `pi` (= projected), `pi-projected`,
+    /// `pi_projected`, `pi-raw`, `pi_raw`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "mpc" => Some(Controller::Mpc),
+            "pi" | "pi-projected" | "pi_projected" => Some(Controller::PiProjected),
+            "pi-raw" | "pi_raw" => Some(Controller::PiRaw),
+            _ => None,
+        }
+    }
+}
+
+/// What the tracking stage tells the telemetry each cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackingTelemetry {
+    /// Controller name while tracking, `move` / `settle` otherwise.
+    pub controller: &'static str,
+    /// Path sample of the period in effect (0 outside a run).
+    pub sample: usize,
+    /// True when this cycle computed a new move.
+    pub computed: bool,
+    /// Reference pose (x, y, φ), m, m, rad.
+    pub reference: [f64; 3],
+    /// Estimated pose (x, y, φ), m, m, rad.
+    pub estimate: [f64; 3],
+    /// Time the controller took for the last move, µs (injected clock).
+    pub solve_time_us: f64,
+    /// The last move came from the PI fallback.
+    pub fallback: bool,
+}
+
+/// One control period of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeriodRecord {
+    /// The SYNC whose measurements the move was computed from.
+    pub cycle: u64,
+    /// Path sample index k (time k·Ts from the start of the run).
+    pub sample: usize,
+    /// Reference pose of sample k.
+    pub reference: Vector3<f64>,
+    /// The estimated pose at `cycle`.
+    pub estimate: Vector3<f64>,
+    /// The move computed (acts over period k+1), N·m.
+    pub torque_nm: Vector4<f64>,
+    /// Its antagonistic part (I − P)u with the model's redistribution matrix
+    /// at the estimate (eq. 9), N·m.
+    pub null_space_nm: Vector4<f64>,
+    /// The PI's integrators after the step (PI runs only), N·m.
+    pub integrator_nm: Option<Vector4<f64>>,
+    /// Time the controller's step took, µs.
+    pub solve_time_us: f64,
+    /// The projected PI supplied this period's move.
+    pub fallback: bool,
+    /// The MPC's status (MPC runs only).
+    pub status: Option<SolveStatus>,
+    /// In a fallback period, the move the MPC returned (late or not usable),
+    /// N·m: the bump the fallback avoided or made is `torque_nm − this`.
+    pub mpc_torque_nm: Option<Vector4<f64>>,
+}
+
+/// One controller's run along the path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackingRun {
+    /// Which controller.
+    pub controller: Controller,
+    /// First SYNC of the run (sample 0).
+    pub start_cycle: u64,
+    /// Last SYNC of the run.
+    pub end_cycle: u64,
+    /// Every control period.
+    pub periods: Vec<PeriodRecord>,
+    /// Periods in which the projected PI replaced the MPC.
+    pub fallback_cycles: usize,
+    /// Controller sample time.
+    pub ts: Duration,
+}
+
+/// What tracking runs and with which model.
+#[derive(Debug, Clone)]
+pub struct TrackingSetup {
+    /// The controllers, in order.
+    pub controllers: Vec<Controller>,
+    /// The path (sampled at Ts).
+    pub path: Path,
+    /// The controllers' and the estimator's model: the configuration's robot,
+    /// or an identified geometry.
+    pub model: robot::RobotParams,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Step {
+    /// Cosine-blended move of the pose reference from `from` to the start.
+    Move {
+        t_s: f64,
+        duration_s: f64,
+        from: Vector3<f64>,
+        started: u64,
+    },
+    /// Holding at the start until settled.
+    Settle {
+        since: u64,
+    },
+    /// Controller `run` tracking; `t` counts the run's SYNCs.
+    Run {
+        run: usize,
+        t: u64,
+    },
+    Done,
+}
+
+/// The tracking stage.
+#[derive(Debug)]
+pub struct Tracking {
+    cfg: TrackingConfig,
+    units: Units,
+    dt_s: f64,
+    ratio: u64,
+    budget: Duration,
+    model: Mechanism,
+    cal: CalibrationResult,
+    path: Path,
+    controllers: Vec<Controller>,
+    mpc: Mpc,
+    fallback_pi: PiController,
+    pi_projected: PiController,
+    pi_raw: PiController,
+    pids: [PositionPid; DRIVES],
+    step: Step,
+    settle: Settle,
+    guess: Vector3<f64>,
+    /// The torque currently sent (held between releases).
+    held: Vector4<f64>,
+    /// The move computed this period, released at the end of the period.
+    pending: Vector4<f64>,
+    runs: Vec<TrackingRun>,
+    telemetry: TrackingTelemetry,
+}
+
+/// A set-up the tracking stage cannot be built from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrackingError {
+    /// Bad model parameters.
+    #[error("model: {0}")]
+    Params(#[from] robot::ParamError),
+    /// Bad MPC settings.
+    #[error("tracking.mpc: {0}")]
+    Mpc(#[from] control::MpcConfigError),
+    /// Bad PI settings.
+    #[error("tracking.pi: {0}")]
+    Pi(#[from] control::PiConfigError),
+    /// The path cannot be built.
+    #[error("path: {0}")]
+    Path(#[from] control::PathError),
+    /// The path's sample time differs from Ts, or Ts is not a multiple of the
+    /// SYNC period.
+    #[error(
+        "path sampled at {path:?}, but tracking.sample_period_us gives Ts = {ts:?} (a multiple of the SYNC period)"
+    )]
+    SampleTime {
+        /// The path's period.
+        path: Duration,
+        /// The configured Ts.
+        ts: Duration,
+    },
+}
+
+impl Tracking {
+    /// The stage, with the controllers built once. `last_torque` is what the
+    /// previous phase sent (the holds' integrators start there, bumpless).
+    pub fn new(
+        cfg: &TrackingConfig,
+        torque_limit_nm: f64,
+        units: Units,
+        sync_period: Duration,
+        cal: CalibrationResult,
+        setup: &TrackingSetup,
+        last_torque: [f64; DRIVES],
+    ) -> Result<Self, TrackingError> {
+        let ts = cfg.sample_period();
+        let sync_us = u32::try_from(sync_period.as_micros()).unwrap_or(0);
+        let ratio = cfg.cycles_per_period(sync_us);
+        if ratio == 0 || setup.path.ts() != ts {
+            return Err(TrackingError::SampleTime {
+                path: setup.path.ts(),
+                ts,
+            });
+        }
+        let model = Mechanism::new(setup.model.clone())?;
+        let mpc = Mpc::new(model.clone(), cfg.mpc_config(torque_limit_nm))?;
+        let pi = |p| PiController::new(model.clone(), cfg.pi_config(torque_limit_nm, p));
+        let fallback_pi = pi(Projection::Reduced)?;
+        let pi_projected = pi(Projection::Reduced)?;
+        let pi_raw = pi(Projection::Raw)?;
+        let n = setup.path.samples().len();
+        let runs = setup
+            .controllers
+            .iter()
+            .map(|c| TrackingRun {
+                controller: *c,
+                start_cycle: 0,
+                end_cycle: 0,
+                periods: Vec::with_capacity(n),
+                fallback_cycles: 0,
+                ts,
+            })
+            .collect();
+        let guess = model.home();
+        Ok(Self {
+            cfg: cfg.clone(),
+            units,
+            dt_s: sync_period.as_secs_f64(),
+            ratio: u64::from(ratio),
+            budget: ts.mul_f64(cfg.fallback_budget_share),
+            cal,
+            path: setup.path.clone(),
+            controllers: setup.controllers.clone(),
+            mpc,
+            fallback_pi,
+            pi_projected,
+            pi_raw,
+            pids: last_torque.map(|t| PositionPid::new(cfg.hold, t)),
+            step: Step::Move {
+                t_s: 0.0,
+                duration_s: 0.0,
+                from: guess,
+                started: u64::MAX,
+            },
+            settle: Settle::default(),
+            guess,
+            held: Vector4::from(last_torque),
+            pending: Vector4::from(last_torque),
+            runs,
+            telemetry: TrackingTelemetry {
+                controller: "move",
+                sample: 0,
+                computed: false,
+                reference: [0.0; 3],
+                estimate: [0.0; 3],
+                solve_time_us: 0.0,
+                fallback: false,
+            },
+            model,
+        })
+    }
+
+    /// Phase name for telemetry.
+    pub fn phase_name(&self) -> &'static str {
+        match self.step {
+            Step::Move { .. } => "tracking-move",
+            Step::Settle { .. } => "tracking-settle",
+            Step::Run { run, .. } => self.controllers[run].phase_name(),
+            Step::Done => "tracking-done",
+        }
+    }
+
+    /// The runs so far (complete once [`Tracking::step`] returned Done).
+    pub fn runs(&self) -> &[TrackingRun] {
+        &self.runs
+    }
+
+    /// Takes the runs out (at the end of the stage).
+    pub fn take_runs(&mut self) -> Vec<TrackingRun> {
+        std::mem::take(&mut self.runs)
+    }
+
+    /// The path start pose.
+    fn start_pose(&self) -> Vector3<f64> {
+        self.path
+            .samples()
+            .first()
+            .map_or(Vector3::zeros(), |s| s.q)
+    }
+
+    /// One SYNC cycle.
+    pub fn step(&mut self, inp: &Inputs, out: &mut Outputs, clock: &dyn Clock) -> PhaseStatus {
+        let mpc_m = self.units.m_per_count;
+        let counts = inp.drives.map(|d| f64::from(d.position_counts));
+        let l = self.cal.lengths_m(&counts);
+        let ld = Vector4::from_fn(|i, _| f64::from(inp.drives[i].velocity_counts_per_s) * mpc_m);
+        let est = estimate_state(&self.model, &l, &ld, &self.guess);
+        let q: Vector3<f64> = est.x.fixed_rows::<3>(0).into_owned();
+        if !est.x.iter().all(|v| v.is_finite()) {
+            return PhaseStatus::Failed(Failure::OutOfWorkspace {
+                axis: "estimate (not finite)",
+                value_um: 0,
+            });
+        }
+        self.guess = q;
+        if let Some(f) = self.workspace_check(&q) {
+            return PhaseStatus::Failed(f);
+        }
+        self.telemetry.estimate = [q.x, q.y, q.z];
+        self.telemetry.computed = false;
+        let start = self.start_pose();
+        match self.step {
+            Step::Move {
+                mut t_s,
+                mut duration_s,
+                mut from,
+                mut started,
+            } => {
+                if started == u64::MAX {
+                    // First cycle of the move: from the estimate, at the move speed.
+                    from = q;
+                    started = inp.cycle;
+                    let d = (start - from).xy().norm();
+                    let dphi = (start.z - from.z).abs()
+                        * self.model.params().geometry.characteristic_length_m();
+                    duration_s = (1.5 * d.max(dphi) / self.cfg.move_speed_m_per_s).max(0.1);
+                    t_s = 0.0;
+                }
+                t_s += self.dt_s;
+                let u = (t_s / duration_s).min(1.0);
+                let pi = std::f64::consts::PI;
+                let w = 0.5 - 0.5 * (pi * u).cos();
+                let wd = if u < 1.0 {
+                    0.5 * pi * (pi * u).sin() / duration_s
+                } else {
+                    0.0
+                };
+                let q_ref = from + (start - from) * w;
+                let qd_ref = (start - from) * wd;
+                self.hold(&q, &l, &ld, &q_ref, &qd_ref, out);
+                self.telemetry.controller = "move";
+                self.telemetry.reference = [q_ref.x, q_ref.y, q_ref.z];
+                self.step = if u >= 1.0 {
+                    self.settle.reset();
+                    Step::Settle { since: inp.cycle }
+                } else {
+                    Step::Move {
+                        t_s,
+                        duration_s,
+                        from,
+                        started,
+                    }
+                };
+                if (inp.cycle.saturating_sub(started)) as f64 * self.dt_s
+                    > self.cfg.timeout_s + duration_s
+                {
+                    return PhaseStatus::Failed(Failure::Timeout {
+                        phase: "tracking-move",
+                    });
+                }
+            }
+            Step::Settle { since } => {
+                self.hold(&q, &l, &ld, &start, &Vector3::zeros(), out);
+                self.telemetry.controller = "settle";
+                self.telemetry.reference = [start.x, start.y, start.z];
+                let cycles = (self.cfg.settle_s / self.dt_s).ceil() as u64;
+                let still = self
+                    .settle
+                    .update(inp, self.cfg.settle_speed_m_per_s / mpc_m, cycles);
+                let close = (q - start).xy().norm() <= self.cfg.settle_tolerance_m;
+                if still && close {
+                    let run = self.runs.iter().position(|r| r.periods.is_empty());
+                    match run {
+                        Some(run) => {
+                            self.begin_run(run, inp.cycle, &q, &l, &ld);
+                            self.step = Step::Run { run, t: 0 };
+                            // This cycle is the run's first: compute at once.
+                            return self.step(inp, out, clock);
+                        }
+                        None => {
+                            self.step = Step::Done;
+                            return PhaseStatus::Done;
+                        }
+                    }
+                }
+                if (inp.cycle - since) as f64 * self.dt_s > self.cfg.timeout_s {
+                    return PhaseStatus::Failed(Failure::Timeout {
+                        phase: "tracking-settle",
+                    });
+                }
+            }
+            Step::Run { run, t } => {
+                let n = self.path.samples().len();
+                let k = (t / self.ratio) as usize;
+                if t % self.ratio == 0 && k >= n {
+                    // Past the last sample: the run is over; back to the start.
+                    self.runs[run].end_cycle = inp.cycle;
+                    let held = self.held;
+                    self.pids = std::array::from_fn(|i| PositionPid::new(self.cfg.hold, held[i]));
+                    self.step = Step::Move {
+                        t_s: 0.0,
+                        duration_s: 0.0,
+                        from: q,
+                        started: u64::MAX,
+                    };
+                    return self.step(inp, out, clock);
+                }
+                if t % self.ratio == 0 {
+                    self.control(run, k, inp.cycle, &q, &est.x, &l, &ld, clock);
+                }
+                if (t + 1) % self.ratio == 0 {
+                    self.held = self.pending;
+                }
+                let reference = self.path.samples()[k.min(n - 1)].q;
+                let l_ref = self.model.leg_lengths(&reference);
+                for i in 0..DRIVES {
+                    out.torque_nm[i] = self.held[i];
+                    out.reference_counts[i] = l_ref[i] / mpc_m - self.cal.drives[i].offset_counts;
+                    out.integrator_nm[i] = match self.controllers[run] {
+                        Controller::Mpc => self.fallback_pi.integrator()[i],
+                        Controller::PiProjected => self.pi_projected.integrator()[i],
+                        Controller::PiRaw => self.pi_raw.integrator()[i],
+                    };
+                }
+                self.telemetry.controller = self.controllers[run].name();
+                self.telemetry.sample = k;
+                self.telemetry.reference = [reference.x, reference.y, reference.z];
+                self.step = Step::Run { run, t: t + 1 };
+            }
+            Step::Done => {
+                out.torque_nm = self.held.into();
+                out.tracking = Some(self.telemetry);
+                return PhaseStatus::Done;
+            }
+        }
+        out.tracking = Some(self.telemetry);
+        PhaseStatus::Running
+    }
+
+    /// Bumpless start of run `run`: every controller starts from the torque
+    /// being sent, less its antagonistic part (which no controller inherits).
+    fn begin_run(
+        &mut self,
+        run: usize,
+        cycle: u64,
+        q: &Vector3<f64>,
+        l: &Vector4<f64>,
+        ld: &Vector4<f64>,
+    ) {
+        self.runs[run].start_cycle = cycle;
+        let u0 = match robot::projection_matrix(&self.model.redistribution_matrix(q)) {
+            Some(p) => p * self.held,
+            None => self.held,
+        };
+        let first = self.path.samples()[0];
+        self.mpc.reset();
+        self.mpc.set_previous_input(self.held);
+        for pi in [
+            &mut self.fallback_pi,
+            &mut self.pi_projected,
+            &mut self.pi_raw,
+        ] {
+            pi.align_to(&u0, q, l, ld, &first);
+        }
+        self.pending = self.held;
+    }
+
+    /// One control period of run `run` at path sample `k`.
+    #[allow(clippy::too_many_arguments)]
+    fn control(
+        &mut self,
+        run: usize,
+        k: usize,
+        cycle: u64,
+        q: &Vector3<f64>,
+        x: &nalgebra::Vector6<f64>,
+        l: &Vector4<f64>,
+        ld: &Vector4<f64>,
+        clock: &dyn Clock,
+    ) {
+        let samples = self.path.samples();
+        let reference: PathSample = samples[k];
+        let controller = self.controllers[run];
+        let t0 = clock.now();
+        let (mut u, status, integrator) = match controller {
+            Controller::Mpc => {
+                let o = self.mpc.step(x, &samples[k..]);
+                (o.torque_nm, Some(o.status), None)
+            }
+            Controller::PiProjected => {
+                let o = self.pi_projected.step(q, l, ld, &reference);
+                (o.torque_nm, None, Some(o.integrator_nm))
+            }
+            Controller::PiRaw => {
+                let o = self.pi_raw.step(q, l, ld, &reference);
+                (o.torque_nm, None, Some(o.integrator_nm))
+            }
+        };
+        let solve = clock.now().saturating_sub(t0);
+        let mut fallback = false;
+        let mut mpc_torque_nm = None;
+        if controller == Controller::Mpc {
+            let usable = status.is_some_and(SolveStatus::is_usable)
+                && u.iter().all(|v| v.is_finite())
+                && solve <= self.budget;
+            if usable {
+                self.fallback_pi.align_to(&u, q, l, ld, &reference);
+            } else {
+                mpc_torque_nm = Some(u);
+                u = self.fallback_pi.step(q, l, ld, &reference).torque_nm;
+                self.mpc.set_previous_input(u);
+                fallback = true;
+            }
+        }
+        if !u.iter().all(|v| v.is_finite()) {
+            u = Vector4::zeros();
+        }
+        self.pending = u;
+        let null = control::metrics::null_space_part(&self.model.redistribution_matrix(q), &u);
+        let solve_us = solve.as_secs_f64() * 1e6;
+        let r = &mut self.runs[run];
+        if fallback {
+            r.fallback_cycles += 1;
+        }
+        r.periods.push(PeriodRecord {
+            cycle,
+            sample: k,
+            reference: reference.q,
+            estimate: *q,
+            torque_nm: u,
+            null_space_nm: null,
+            integrator_nm: integrator,
+            solve_time_us: solve_us,
+            fallback,
+            status,
+            mpc_torque_nm,
+        });
+        self.telemetry.computed = true;
+        self.telemetry.solve_time_us = solve_us;
+        self.telemetry.fallback = fallback;
+    }
+
+    /// Per-leg position PIDs towards the pose reference, on the part of the
+    /// leg errors that a rigid motion can remove: e_c = J J⁺ e (least squares
+    /// through the model's J at the estimate).
+    #[allow(non_snake_case)]
+    fn hold(
+        &mut self,
+        q: &Vector3<f64>,
+        l: &Vector4<f64>,
+        ld: &Vector4<f64>,
+        q_ref: &Vector3<f64>,
+        qd_ref: &Vector3<f64>,
+        out: &mut Outputs,
+    ) {
+        let l_ref = self.model.leg_lengths(q_ref);
+        let v_ref = self.model.leg_velocities(q_ref, qd_ref);
+        let e = l_ref - l;
+        let J = self.model.jacobian(q);
+        let qr = J.qr();
+        let e_c = qr
+            .r()
+            .solve_upper_triangular(&(qr.q().transpose() * e))
+            .map(|dq| J * dq)
+            .filter(|v| v.iter().all(|x| x.is_finite()))
+            .unwrap_or(e);
+        let mpc_m = self.units.m_per_count;
+        for i in 0..DRIVES {
+            out.torque_nm[i] = self.pids[i].update(l[i] + e_c[i], v_ref[i], l[i], ld[i], self.dt_s);
+            out.integrator_nm[i] = self.pids[i].integrator_nm();
+            out.reference_counts[i] = l_ref[i] / mpc_m - self.cal.drives[i].offset_counts;
+        }
+        self.held = Vector4::from(out.torque_nm);
+        self.pending = self.held;
+    }
+
+    fn workspace_check(&self, q: &Vector3<f64>) -> Option<Failure> {
+        let w = &self.model.params().geometry.workspace;
+        let m = self.cfg.workspace_margin_m;
+        let mphi = self.cfg.workspace_margin_phi_rad;
+        let out = |v: f64, r: [f64; 2], m: f64| v < r[0] - m || v > r[1] + m;
+        if out(q.x, w.x_range_m, m) {
+            return Some(Failure::OutOfWorkspace {
+                axis: "x",
+                value_um: (q.x * 1e6) as i64,
+            });
+        }
+        if out(q.y, w.y_range_m, m) {
+            return Some(Failure::OutOfWorkspace {
+                axis: "y",
+                value_um: (q.y * 1e6) as i64,
+            });
+        }
+        if out(q.z, w.phi_range_rad, mphi) {
+            return Some(Failure::OutOfWorkspace {
+                axis: "phi",
+                value_um: (q.z * 1e6) as i64,
+            });
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::sequence::calibration::DriveCalibration;
+    use crate::testbed::World;
+    use control::{TrackingMetrics, TrackingSample};
+    use std::cell::Cell;
+    use std::collections::HashMap;
+
+    /// A short path: out 30 mm along +x on an arc and back, at 0.1 m/s.
+    const SHORT: &str = "G21 G90 F6000\nG1 X20 Y0\nG3 X20 Y20 I0 J10\nG1 X0 Y0\n";
+
+    fn cfg() -> Config {
+        Config::load(None).expect("built-in default")
+    }
+
+    /// The exact calibration of the world's encoders (the calibration phase's
+    /// job, tested elsewhere): l = (counts + offset)·h/cpr.
+    fn calibration(cfg: &Config, world: &World) -> CalibrationResult {
+        let mpc = cfg.units().m_per_count;
+        let l = world.true_lengths();
+        let mut drives = [DriveCalibration::default(); DRIVES];
+        for i in 0..DRIVES {
+            let c = f64::from(world.sample(0).drives[i].position_counts);
+            // Half a count: the floor of the encoder.
+            drives[i].offset_counts = l[i] / mpc - c - 0.5;
+        }
+        CalibrationResult {
+            drives,
+            m_per_count: mpc,
+            done_cycle: 0,
+        }
+    }
+
+    struct Outcome {
+        tracking: Tracking,
+        status: PhaseStatus,
+        /// True pose per cycle.
+        truth: HashMap<u64, Vector3<f64>>,
+        /// Every output of the run's cycles.
+        torques: Vec<[f64; DRIVES]>,
+    }
+
+    fn run(
+        cfg: &Config,
+        setup: &TrackingSetup,
+        seed: u64,
+        start: Vector3<f64>,
+        clock: &dyn Clock,
+        max_cycles: u64,
+    ) -> Outcome {
+        let mut world = World::new(cfg, seed, start);
+        let cal = calibration(cfg, &world);
+        let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+        let mut t = Tracking::new(
+            &cfg.tracking,
+            cfg.limits.torque_limit_nm,
+            cfg.units(),
+            period,
+            cal,
+            setup,
+            [0.0; DRIVES],
+        )
+        .expect("valid set-up");
+        let mut truth = HashMap::new();
+        let mut torques = Vec::new();
+        let mut status = PhaseStatus::Running;
+        for k in 0..max_cycles {
+            let inp = world.sample(k);
+            truth.insert(k, world.plant.state().q);
+            let mut out = Outputs::default();
+            status = t.step(&inp, &mut out, clock);
+            torques.push(out.torque_nm);
+            if status != PhaseStatus::Running {
+                break;
+            }
+            world.advance(&out, period);
+        }
+        assert!(!world.limit_hit);
+        Outcome {
+            tracking: t,
+            status,
+            truth,
+            torques,
+        }
+    }
+
+    /// Metrics against the estimate (`truth` None: antagonism with the
+    /// model's A at the estimate) or the truth (the true pose, and the true
+    /// mechanism's A at it).
+    fn metrics(
+        r: &TrackingRun,
+        truth: Option<(&HashMap<u64, Vector3<f64>>, &Mechanism)>,
+    ) -> TrackingMetrics {
+        let samples: Vec<TrackingSample> = r
+            .periods
+            .iter()
+            .map(|p| {
+                let (actual, null) = match truth {
+                    None => (p.estimate, p.null_space_nm),
+                    Some((t, m)) => {
+                        let q = t[&p.cycle];
+                        let a = m.redistribution_matrix(&q);
+                        (q, control::metrics::null_space_part(&a, &p.torque_nm))
+                    }
+                };
+                TrackingSample {
+                    t_s: p.sample as f64 * r.ts.as_secs_f64(),
+                    reference: p.reference,
+                    actual,
+                    torque_nm: p.torque_nm,
+                    null_space_nm: null,
+                    integrator_nm: p.integrator_nm,
+                }
+            })
+            .collect();
+        TrackingMetrics::from_samples(&samples, r.ts)
+    }
+
+    /// The three controllers in turn from an off-centre start on the short
+    /// path: every run completes, the MPC tracks its estimate best with the
+    /// least energy and antagonism, the raw PI is the most antagonistic.
+    #[test]
+    fn three_controllers_track_the_path_against_the_plant() {
+        let cfg = cfg();
+        let setup = TrackingSetup::new(&cfg, &Controller::ALL, Some(SHORT)).expect("path");
+        let seed = 3;
+        let o = run(
+            &cfg,
+            &setup,
+            seed,
+            Vector3::new(0.03, -0.02, 0.01),
+            &NoClock,
+            200_000,
+        );
+        let true_m = Mechanism::new(cfg.robot.perturbed(seed, &robot::Perturbation::default()))
+            .expect("perturbed");
+        assert_eq!(o.status, PhaseStatus::Done);
+        let n = setup.path.samples().len();
+        let mut m = Vec::new();
+        for r in o.tracking.runs() {
+            assert_eq!(r.periods.len(), n, "{:?}", r.controller);
+            assert_eq!(r.fallback_cycles, 0);
+            let believed = metrics(r, None);
+            let truth = metrics(r, Some((&o.truth, &true_m)));
+            println!(
+                "{:>12}: believed rms {:.4} mm max {:.4} mm; true rms {:.4} mm max {:.4} mm; \
+                 energy {:.3e} N²m²s antagonism {:.4} (true A {:.4}) peak {:.3} N·m",
+                r.controller.name(),
+                believed.rms_error_mm,
+                believed.max_error_mm,
+                truth.rms_error_mm,
+                truth.max_error_mm,
+                believed.energy_nm2s,
+                believed.antagonism_share,
+                truth.antagonism_share,
+                believed.peak_torque_nm
+            );
+            m.push((believed, truth));
+        }
+        let (mpc, pi, raw) = (&m[0].0, &m[1].0, &m[2].0);
+        assert!(mpc.rms_error_mm < pi.rms_error_mm);
+        assert!(mpc.rms_error_mm < 0.5, "{}", mpc.rms_error_mm);
+        assert!(mpc.energy_nm2s < pi.energy_nm2s);
+        assert!(raw.antagonism_share > pi.antagonism_share);
+        // The projected PI has none by construction (the same A); the MPC's
+        // optimum is free of it up to the solver's accuracy.
+        assert!(mpc.antagonism_share <= pi.antagonism_share + 1e-3);
+        assert!(mpc.antagonism_share < raw.antagonism_share);
+        // The true frame differs by the model's geometry error, bounded.
+        assert!(m[0].1.rms_error_mm < 5.0);
+        let cap = cfg.limits.torque_limit_nm;
+        assert!(o.torques.iter().flatten().all(|t| t.abs() <= cap + 1e-12));
+    }
+
+    /// Every `every`-th MPC solve appears to take 15 ms (> 0.5·Ts).
+    #[derive(Debug)]
+    struct SlowEvery {
+        every: u64,
+        calls: Cell<u64>,
+        t: Cell<Duration>,
+    }
+
+    impl Clock for SlowEvery {
+        fn now(&self) -> Duration {
+            let c = self.calls.get();
+            self.calls.set(c + 1);
+            let mut t = self.t.get() + Duration::from_micros(1);
+            if c % 2 == 1 && (c / 2) % self.every == self.every - 1 {
+                t += Duration::from_millis(15);
+            }
+            self.t.set(t);
+            t
+        }
+    }
+
+    /// Forced fallbacks (a fake clock makes every 5th solve late): each is
+    /// counted, the projected PI's move continues the MPC's without a bump,
+    /// and the tracking stays close to the MPC's own.
+    #[test]
+    fn late_solves_fall_back_to_the_projected_pi_without_a_bump() {
+        let cfg = cfg();
+        let setup = TrackingSetup::new(&cfg, &[Controller::Mpc], Some(SHORT)).expect("path");
+        let start = Vector3::new(0.0, 0.0, 0.0);
+        let clean = run(&cfg, &setup, 5, start, &NoClock, 100_000);
+        let every = 5;
+        let clock = SlowEvery {
+            every,
+            calls: Cell::new(0),
+            t: Cell::new(Duration::ZERO),
+        };
+        let o = run(&cfg, &setup, 5, start, &clock, 100_000);
+        assert_eq!(o.status, PhaseStatus::Done);
+        let r = &o.tracking.runs()[0];
+        let n = r.periods.len();
+        assert_eq!(r.fallback_cycles, n / every as usize);
+        assert_eq!(
+            r.periods.iter().filter(|p| p.fallback).count(),
+            r.fallback_cycles
+        );
+        for (i, p) in r.periods.iter().enumerate() {
+            assert_eq!(p.fallback, i as u64 % every == every - 1, "period {i}");
+            if p.fallback {
+                assert!(p.solve_time_us > 10_000.0);
+            }
+        }
+        // Bumpless: the torque steps into and out of a fallback period are
+        // of the size of the steps between the MPC's own moves along the path.
+        let steps = |fb: bool| {
+            let mut v: Vec<f64> = r
+                .periods
+                .windows(2)
+                .filter(|w| (w[0].fallback || w[1].fallback) == fb)
+                .map(|w| (w[1].torque_nm - w[0].torque_nm).amax())
+                .collect();
+            let max = v.iter().copied().fold(0.0, f64::max);
+            (
+                control::metrics::percentile(&mut v, 90.0).unwrap_or(0.0),
+                max,
+            )
+        };
+        let ((p90, max), (fb_p90, fb_max)) = (steps(false), steps(true));
+        let bump = r
+            .periods
+            .iter()
+            .filter_map(|p| p.mpc_torque_nm.map(|m| (p.torque_nm - m).amax()))
+            .fold(0.0, f64::max);
+        println!(
+            "torque steps between MPC moves p90 {p90:.4} max {max:.4} N·m; at fallbacks p90 {fb_p90:.4} \
+             max {fb_max:.4} N·m; largest |PI − late MPC move| {bump:.4} N·m"
+        );
+        let a = metrics(&clean.tracking.runs()[0], None);
+        let b = metrics(r, None);
+        println!(
+            "rms {:.4} mm clean, {:.4} mm with fallbacks",
+            a.rms_error_mm, b.rms_error_mm
+        );
+        assert!(b.rms_error_mm < 2.0 * a.rms_error_mm + 0.05);
+        assert!(fb_max <= max, "{fb_max} vs {max}");
+        assert!(fb_p90 <= 2.0 * p90 + 0.002, "{fb_p90} vs {p90}");
+    }
+
+    /// A pose estimate outside the workspace box plus the margin stops the stage.
+    #[test]
+    fn leaving_the_workspace_fails() {
+        let cfg = cfg();
+        let setup = TrackingSetup::new(&cfg, &[Controller::Mpc], Some(SHORT)).expect("path");
+        let model = Mechanism::new(cfg.robot.clone()).expect("nominal");
+        let mpc = cfg.units().m_per_count;
+        let cal = CalibrationResult {
+            drives: [DriveCalibration::default(); DRIVES],
+            m_per_count: mpc,
+            done_cycle: 0,
+        };
+        let mut t = Tracking::new(
+            &cfg.tracking,
+            1.0,
+            cfg.units(),
+            Duration::from_millis(2),
+            cal,
+            &setup,
+            [0.0; DRIVES],
+        )
+        .expect("valid");
+        let l = model.leg_lengths(&Vector3::new(0.0, 0.2, 0.0));
+        let mut inp = Inputs::default();
+        for i in 0..DRIVES {
+            inp.drives[i].position_counts = (l[i] / mpc).round() as i32;
+        }
+        let mut out = Outputs::default();
+        let st = t.step(&inp, &mut out, &NoClock);
+        assert!(
+            matches!(
+                st,
+                PhaseStatus::Failed(Failure::OutOfWorkspace { axis: "y", .. })
+            ),
+            "{st:?}"
+        );
+    }
+
+    #[test]
+    fn controller_names_parse() {
+        for c in Controller::ALL {
+            assert_eq!(Controller::parse(c.name()), Some(c));
+        }
+        assert_eq!(Controller::parse("pi"), Some(Controller::PiProjected));
+        assert_eq!(Controller::parse("pi-raw"), Some(Controller::PiRaw));
+        assert_eq!(Controller::parse("lqr"), None);
+    }
+}
