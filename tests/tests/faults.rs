@@ -308,14 +308,14 @@ fn check_quick_stops(frames: &[LogLine], fault_at: Duration, alive: &[u8]) -> Du
         // (x0xx 1111) or Fault (x0xx 1000): no drive is left enabled
         let sw = after
             .iter()
+            .rev()
             .filter(|l| id(l) == 0x280 + u16::from(*n) && l.timestamp > first)
-            .filter_map(|l| {
+            .find_map(|l| {
                 l.frame
                     .data()
                     .get(..2)
                     .map(|b| u16::from_le_bytes([b[0], b[1]]))
             })
-            .last()
             .unwrap_or_else(|| panic!("node {n}: no TPDO2 after the quick stop"));
         assert!(
             sw & 0x6F == 0x07 || [0x40, 0x0F, 0x08].contains(&(sw & 0x4F)),
