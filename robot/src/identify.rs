@@ -50,7 +50,7 @@
 //! `observability_tolerance` at nominal, like the gauge, and identifies the
 //! rest (7 parameters, 11 with offsets), reporting how many it dropped
 //! ([`Identifiability::unobservable`]). Measured over six seeds of the
-//! default perturbation with quantised counts and 2 µm offsets: 2–6 µm RMS
+//! default perturbation with quantised counts and 2 µm offsets: 1.6–4.5 µm RMS
 //! anchor error against the observable part of the truth, but 170–360 µm RMS
 //! against the whole truth (nominal: 560–880 µm); start poses reconstructed
 //! within 0.19 mm (nominal 0.59 mm). Issue 10's 0.05 mm RMS against the
@@ -108,8 +108,8 @@ pub struct IdentifyOptions {
     /// indistinguishable from anchor shifts along the legs (condition number
     /// 3.8·10³ instead of 3.7·10²), so estimating them costs more than the
     /// ≈ 2 µm offsets of drive-sim's calibration data do: measured over six
-    /// seeds, 14–37 µm anchor error (against what lengths can reveal) with
-    /// offsets, 2–6 µm without.
+    /// seeds, 7–34 µm anchor error (against what lengths can reveal) with
+    /// offsets, 1.6–4.5 µm without.
     pub estimate_length_offsets: bool,
     /// Iteration limit of Levenberg–Marquardt. Default 100 (a handful is usual
     /// from the nominal geometry).
@@ -617,15 +617,12 @@ pub fn excitation_poses(geometry: &Geometry, opts: &ExcitationOptions) -> Vec<Po
         return Vec::new();
     }
     let reg = 1e-6;
-    let log_det = |chosen: &[usize]| -> f64 {
+    let information = |chosen: &[usize]| {
         let mut s = DMatrix::identity(np, np) * reg;
         for &k in chosen {
             s += &cand[k].1 * cand[k].1.transpose();
         }
-        match s.cholesky() {
-            Some(c) => c.l().diagonal().iter().map(|d| 2.0 * d.ln()).sum(),
-            None => f64::NEG_INFINITY,
-        }
+        s
     };
     // Greedy: the candidate with the largest gᵀ S⁻¹ g (matrix determinant lemma).
     let mut chosen: Vec<usize> = Vec::with_capacity(count);
@@ -645,24 +642,32 @@ pub fn excitation_poses(geometry: &Geometry, opts: &ExcitationOptions) -> Vec<Po
         s += &cand[k].1 * cand[k].1.transpose();
         chosen.push(k);
     }
-    // Exchange passes (Fedorov), bounded.
-    let mut current = log_det(&chosen);
+    // Exchange passes (Fedorov), bounded: swapping chosen gₒ for candidate
+    // gₖ multiplies det S by (1 − dₒ)(1 + dₖ) + (gₒᵀS⁻¹gₖ)², dⱼ = gⱼᵀS⁻¹gⱼ
+    // (the determinant lemma twice); the best swap per slot is taken.
     for _ in 0..3 {
         let mut improved = false;
         for slot in 0..chosen.len() {
+            let Some(chol) = information(&chosen).cholesky() else {
+                break;
+            };
+            let mg: Vec<DVector<f64>> = cand.iter().map(|(_, g)| chol.solve(g)).collect();
+            let o = chosen[slot];
+            let d_o = cand[o].1.dot(&mg[o]);
+            let mut best = (o, 1.0 + 1e-9);
             for k in 0..cand.len() {
                 if chosen.contains(&k) {
                     continue;
                 }
-                let old = chosen[slot];
-                chosen[slot] = k;
-                let v = log_det(&chosen);
-                if v > current + 1e-9 {
-                    current = v;
-                    improved = true;
-                } else {
-                    chosen[slot] = old;
+                let ratio =
+                    (1.0 - d_o) * (1.0 + cand[k].1.dot(&mg[k])) + cand[o].1.dot(&mg[k]).powi(2);
+                if ratio > best.1 {
+                    best = (k, ratio);
                 }
+            }
+            if best.0 != o {
+                chosen[slot] = best.0;
+                improved = true;
             }
         }
         if !improved {
@@ -1042,8 +1047,9 @@ impl Model {
             .iter()
             .filter(|v| largest > 0.0 && **v > rank_tolerance * largest)
             .count();
-        let condition_number = if rank == np && sv[0] > 0.0 {
-            largest / sv[0]
+        let smallest = sv.first().copied().unwrap_or(0.0);
+        let condition_number = if np > 0 && rank == np && smallest > 0.0 {
+            largest / smallest
         } else {
             f64::INFINITY
         };
@@ -1068,7 +1074,7 @@ fn check_identifiability(
     opts: &IdentifyOptions,
 ) -> Result<(), IdentifyError> {
     let largest = id.singular_values.last().copied().unwrap_or(0.0);
-    if id.rank < id.parameters {
+    if id.rank < id.parameters || id.parameters == 0 {
         return Err(IdentifyError::RankDeficient {
             rank: id.rank,
             parameters: id.parameters,
