@@ -44,9 +44,10 @@
 //! "Moving Slide" geometry: their singular value over a 7×7×7 grid of the
 //! whole workspace is zero to rounding at the nominal geometry (and ≈ 5·10⁻⁵
 //! of the largest for a geometry 5 cm away from it). They are coupled affine
-//! stretches of the base square and the platform square; the four lengths
-//! stay consistent while the poses shift by up to a few tenths of a
-//! millimetre. [`identify`] therefore fixes every direction below
+//! stretches of the base square and the platform square: each, scaled to
+//! 0.5 mm RMS over the anchors, leaves the four lengths consistent to
+//! 0.14–0.35 µm (a third of a count) while the pose they give shifts by
+//! 0.23–0.33 mm (test `the_unobservable_modes_are_invisible_but_move_the_pose`). [`identify`] therefore fixes every direction below
 //! `observability_tolerance` at nominal, like the gauge, and identifies the
 //! rest (7 parameters, 11 with offsets), reporting how many it dropped
 //! ([`Identifiability::unobservable`]). Measured over six seeds of the
@@ -1467,6 +1468,54 @@ mod tests {
                 (sum_nominal / 6.0).sqrt() * 1e6
             );
         }
+    }
+
+    #[test]
+    fn the_unobservable_modes_are_invisible_but_move_the_pose() {
+        // Each dropped direction, scaled to 0.5 mm RMS over the 16 anchor
+        // coordinates: the four lengths stay consistent to a fraction of a
+        // count while the pose they give shifts by tenths of a millimetre.
+        let g = nominal().geometry;
+        let full = Model::new(&g, false).expect("valid");
+        let obs = Model::restrict_to_observable(&g, false, 1e-4).expect("valid");
+        assert_eq!(obs.parameters(), 7);
+        let hidden = DMatrix::<f64>::identity(10, 10) - &obs.basis * obs.basis.transpose();
+        let eig = hidden.symmetric_eigen();
+        let nom = Mechanism::new(nominal()).expect("valid");
+        let mut modes = 0;
+        for k in 0..10 {
+            if eig.eigenvalues[k] < 0.5 {
+                continue;
+            }
+            modes += 1;
+            let v = eig.eigenvectors.column(k).into_owned() * 2e-3;
+            let (a, b, _) = full.unpack(&v);
+            let mut t = nominal();
+            t.geometry.base_anchors_m = a.map(|v| [v.x, v.y]);
+            t.geometry.platform_anchors_m = b.map(|v| [v.x, v.y]);
+            assert!((anchor_rms_error_m(&t.geometry, &g) - 5e-4).abs() < 1e-9);
+            let tm = Mechanism::new(t).expect("valid");
+            let (mut residual, mut shift) = (0.0_f64, 0.0_f64);
+            for ix in -2..=2 {
+                for iy in -2..=2 {
+                    for ip in -2..=2 {
+                        let q = Vector3::new(0.07 * ix as f64, 0.07 * iy as f64, 0.085 * ip as f64);
+                        let s =
+                            nom.direct_kinematics(&tm.leg_lengths(&q), &q, &DkOptions::default());
+                        residual = residual.max(s.residual_rms_m());
+                        shift = shift.max((s.q.x - q.x).hypot(s.q.y - q.y));
+                    }
+                }
+            }
+            println!(
+                "dropped mode {k}: largest DK residual {:.3} µm, largest pose shift {:.1} µm",
+                residual * 1e6,
+                shift * 1e6
+            );
+            assert!(residual < 1e-6, "{residual}");
+            assert!(shift > 1e-4, "{shift}");
+        }
+        assert_eq!(modes, 3);
     }
 
     #[test]
