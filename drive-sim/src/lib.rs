@@ -4,6 +4,10 @@
 //! CiA 402 servo drive (one CANopen node per process), the `up` orchestration
 //! and the drive's EDS.
 //!
+//! Fault injection (issue 8, docs/RELIABILITY.md): drive faults at a
+//! simulated time ([`drive::faults`]), a jammed leg ([`world::Jam`]); the
+//! hub's own injection is in `bus::hub_faults`.
+//!
 //! What it guarantees: the world moves in lockstep with the bus's SYNC, so the
 //! same seed gives a byte-identical truth log; nothing read off the bus, the
 //! plant link or a file panics the process. What it does not do: the CANopen

@@ -98,6 +98,82 @@ mod tests {
     }
 
     #[test]
+    fn drive_and_up_fault_flags() {
+        let cli = Cli::try_parse_from([
+            "drive-sim",
+            "drive",
+            "--node",
+            "2",
+            "--bus",
+            "mem",
+            "--link",
+            "x.sock",
+            "--fault",
+            "crash@1s",
+            "--fault",
+            "sdo-delay=5ms",
+            "--fault-seed",
+            "4",
+        ])
+        .unwrap();
+        let Command::Drive(args) = cli.command else {
+            panic!("not drive")
+        };
+        assert_eq!(args.fault.len(), 2);
+        assert_eq!(args.fault_seed, 4);
+        assert!(
+            Cli::try_parse_from([
+                "drive-sim",
+                "drive",
+                "--node",
+                "2",
+                "--bus",
+                "mem",
+                "--link",
+                "x",
+                "--fault",
+                "crash",
+            ])
+            .is_err(),
+            "a crash needs a time"
+        );
+        let cli = Cli::try_parse_from([
+            "drive-sim",
+            "up",
+            "--bus",
+            "mem",
+            "--fault",
+            "3:emcy=0x2310@1s",
+            "--fault",
+            "2:crash@2s",
+            "--jam",
+            "1@1s,500",
+        ])
+        .unwrap();
+        let Command::Up(args) = cli.command else {
+            panic!("not up")
+        };
+        assert_eq!(args.fault.len(), 2);
+        assert!(!args.fault[0].crash && args.fault[1].crash);
+        assert_eq!(args.fault[1].node, 2);
+        for bad in ["5:crash@1s", "crash@1s", "2:boom@1s"] {
+            assert!(
+                Cli::try_parse_from(["drive-sim", "up", "--bus", "mem", "--fault", bad]).is_err(),
+                "{bad}"
+            );
+        }
+        let cli =
+            Cli::try_parse_from(["drive-sim", "plant", "--link", "x", "--jam", "4@250ms"]).unwrap();
+        let Command::Plant(args) = cli.command else {
+            panic!("not plant")
+        };
+        assert_eq!(args.jam.map(|j| j.leg), Some(4));
+        assert!(
+            Cli::try_parse_from(["drive-sim", "plant", "--link", "x", "--jam", "9@1s"]).is_err()
+        );
+    }
+
+    #[test]
     fn hub_fault_flags() {
         let cli = Cli::try_parse_from([
             "drive-sim",

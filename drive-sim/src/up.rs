@@ -228,6 +228,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         args.initial_pose.clone(),
     ];
     if let Some(j) = &args.jam {
+        // refuse a bad spec here, not in the plant after the world is up
+        j.parse::<crate::world::Jam>()
+            .map_err(|e| anyhow::anyhow!("--jam: {e}"))?;
         plant.extend(["--jam".to_owned(), j.clone()]);
     }
     for (flag, v) in [
