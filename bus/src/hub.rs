@@ -394,23 +394,25 @@ async fn route(
             .as_ref()
             .and_then(FaultInjector::poll_timeout)
             .map(|d| started + d);
-        let msg = tokio::select! {
-            m = rx.recv() => match m {
+        let msg = match due {
+            // nothing held (always so without faults): just the next message
+            None => match rx.recv().await {
                 Some(m) => m,
                 None => break,
             },
-            () = async {
-                match due {
-                    Some(t) => tokio::time::sleep_until(t).await,
-                    None => std::future::pending().await,
+            Some(t) => tokio::select! {
+                m = rx.recv() => match m {
+                    Some(m) => m,
+                    None => break,
+                },
+                () = tokio::time::sleep_until(t) => {
+                    if let Some(inj) = injector.as_mut() {
+                        inj.on_timeout(started.elapsed(), &mut released);
+                        table.forward_all(&mut released, Some(inj), started.elapsed()).await;
+                    }
+                    continue;
                 }
-            } => {
-                if let Some(inj) = injector.as_mut() {
-                    inj.on_timeout(started.elapsed(), &mut released);
-                    table.forward_all(&mut released, Some(inj), started.elapsed()).await;
-                }
-                continue;
-            }
+            },
         };
         match msg {
             ToRouter::Join { id, queue } => {
