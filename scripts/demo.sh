@@ -8,12 +8,15 @@
 # up, otherwise the socketcand hub on a free loopback port, and says which),
 # starts the simulated world (`drive-sim up`: plant and four CiA 402 drives),
 # runs `gateway run --pace fast` (bring-up, homing, calibration, backward
-# verification), stops everything, prints a short summary and the path of
-# the report. Exit code 0 only when every phase succeeded.
+# verification, then the nine-segment path with the MPC, the projected PI and
+# the raw PI), stops everything, prints a short summary and the path of the
+# report. Exit code 0 only when every phase succeeded.
 #
-# Output: out/demo/ — summary.json, telemetry.csv, homing_path.csv, the truth
-# log, the mechanical calibration data, the figures (fig6_homing_xy.svg,
-# fig7_homing_calibration.svg), bus.candump and the processes' logs.
+# Output: out/demo/ — summary.json, telemetry.csv, tracking.csv,
+# homing_path.csv, the truth log, the mechanical calibration data, the
+# figures (fig6_homing_xy.svg, fig7_homing_calibration.svg, fig8a_path_xy.svg,
+# fig8b_torques.svg, fig8c_tracking_error.svg), bus.candump and the
+# processes' logs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 seed=${1:-$(( RANDOM * 32768 + RANDOM ))}
@@ -77,6 +80,21 @@ rows = [
      f'return error {v.get("return_error_mm", float("nan")):.3f} mm'),
     ("  reconstructed start pose", "", f'error {v.get("start_pose_error_mm", float("nan")):.3f} mm'),
 ]
+t = s.get("tracking", {})
+nan = float("nan")
+for c in ("mpc", "pi_projected", "pi_raw"):
+    m = t.get(c)
+    if not isinstance(m, dict):
+        rows.append((f"tracking {c}", "not run", ""))
+        continue
+    f = lambda k, d=m: d.get(k) if isinstance(d.get(k), (int, float)) else nan
+    e = m.get("estimate", {})
+    rows.append((f"tracking {c}", "",
+                 f'true rms {f("rms_error_mm"):.3f} mm max {f("max_error_mm"):.3f} mm '
+                 f'(estimate rms {f("rms_error_mm", e):.3f} max {f("max_error_mm", e):.3f}), '
+                 f'energy {f("energy_nm2s"):.4f} N²m²s, antagonism {f("antagonism_share"):.4f}, '
+                 f'peak {f("peak_torque_nm"):.3f} N·m, fallbacks {m.get("fallback_cycles")}, '
+                 f'solve p50/p99 {f("solve_time_us_p50"):.0f}/{f("solve_time_us_p99"):.0f} µs'))
 print()
 for name, status, value in rows:
     print(f"  {name:<28} {status:<9} {value}")
@@ -86,6 +104,6 @@ if s.get("failure"):
 sys.exit(0 if s.get("success") else 1)
 PY
 echo
-echo "demo: report in $out/ (summary.json, figures fig6_homing_xy.svg and fig7_homing_calibration.svg, bus.candump)"
+echo "demo: report in $out/ (summary.json, tracking.csv, figures fig6_homing_xy.svg, fig7_homing_calibration.svg, fig8a_path_xy.svg, fig8b_torques.svg, fig8c_tracking_error.svg, bus.candump)"
 [ "$rc" = 0 ] && echo "demo: every phase succeeded" || echo "demo: FAILED (exit $rc); see $out/gateway.log"
 exit "$rc"

@@ -772,6 +772,35 @@ mod tests {
     }
 
     #[test]
+    fn tracking_sample_time_must_be_a_multiple_of_the_sync_period() {
+        let c = parse(DEFAULT_TOML).unwrap();
+        assert_eq!(c.tracking.cycles_per_period(c.bus.sync_period_us), 10);
+        assert_eq!(c.tracking.sample_period(), Duration::from_millis(20));
+        let e =
+            parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 21000"))
+                .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.sample_period_us"), "{e}");
+        assert!(
+            e.to_string().contains("multiple of bus.sync_period_us"),
+            "{e}"
+        );
+        let e = parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 0"))
+            .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.sample_period_us"), "{e}");
+        let e = parse(
+            &DEFAULT_TOML.replace("fallback_budget_share = 0.5", "fallback_budget_share = 1.5"),
+        )
+        .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.fallback_budget_share"), "{e}");
+        let e = parse(&DEFAULT_TOML.replace("horizon = 10", "horizon = 0")).unwrap_err();
+        assert_eq!(e.field(), Some("tracking.mpc"), "{e}");
+        // Ts = SYNC is allowed (compute every cycle).
+        let c = parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 2000"))
+            .unwrap();
+        assert_eq!(c.tracking.cycles_per_period(c.bus.sync_period_us), 1);
+    }
+
+    #[test]
     fn calibration_data_is_checked_per_node() {
         let mut c = parse(DEFAULT_TOML).unwrap();
         let dir = std::env::temp_dir().join(format!("gw-cal-{}", std::process::id()));

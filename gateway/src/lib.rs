@@ -1,12 +1,14 @@
 //! `gateway`: the CANopen master of the Moving Slide robot (design §7).
 //!
 //! What it is for: from an unknown pose to a calibrated robot standing at
-//! home, proven by driving back to the unknown start pose (paper §2–3) — and,
-//! next, the MPC / PI path tracking (paper §4–5) and the report.
+//! home, proven by driving back to the unknown start pose (paper §2–3), then
+//! the path tracking with the square-root MPC, the projected PI and the raw
+//! PI over the bus (paper §4–5, [`sequence::tracking`]) and the report.
 //!
 //! Layout: [`config`] (one TOML file), [`control`] (per-drive laws),
-//! [`sequence`] (homing, calibration, verification as pure state machines fed
-//! one cycle's measurements), [`reconstruct`] (direct kinematics of the
+//! [`sequence`] (homing, calibration, verification, tracking as pure state
+//! machines fed one cycle's measurements; the MPC's time budget through an
+//! injected clock), [`reconstruct`] (direct kinematics of the
 //! recorded path), [`master`] (bring-up and the SYNC-paced cycle loop over a
 //! bus: the protocol crate's state machines in a thin tokio driver),
 //! [`report`] (summary.json, telemetry CSV, SVG figures, evaluation against

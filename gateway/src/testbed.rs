@@ -17,7 +17,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{CalibrationDatum, Config};
-use crate::sequence::{DRIVES, DriveSample, Inputs, Outputs, Plan, Sequencer, Status};
+use crate::sequence::{
+    DRIVES, DriveSample, Inputs, Outputs, Plan, Sequencer, Status, TrackingSetup,
+};
 
 /// Truth for evaluation.
 #[derive(Debug, Clone)]
@@ -36,6 +38,9 @@ pub struct World {
     pending_torque: Vector4<f64>,
     pending_probe: [u16; DRIVES],
     pub limit_hit: bool,
+    /// The true pose when the sequencer reported the verification finished
+    /// (set by [`run`]).
+    pub verification_end_q: Option<Vector3<f64>>,
 }
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -73,6 +78,7 @@ impl World {
             pending_torque: Vector4::zeros(),
             pending_probe: [0; DRIVES],
             limit_hit: false,
+            verification_end_q: None,
         };
         for i in 0..DRIVES {
             w.theta0[i] = TAU * start_l[i] / lead_m;
@@ -228,9 +234,11 @@ impl World {
 }
 
 /// Run a plan to its end; returns the sequencer, the world and the status.
+/// `setup` is the tracking set-up of a tracking plan (`None`: no tracking).
 pub fn run(
     cfg: &Config,
     plan: Plan,
+    setup: Option<TrackingSetup>,
     seed: u64,
     start: Vector3<f64>,
     max_cycles: u64,
@@ -239,12 +247,15 @@ pub fn run(
     let mut cfg = cfg.clone();
     cfg.calibration_data = world.calibration_data(&cfg);
     let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
-    let mut seq = Sequencer::new(plan, cfg).expect("valid model");
+    let mut seq = Sequencer::with_tracking(plan, cfg, setup).expect("valid model");
     let mut out = Outputs::default();
     let mut status = Status::Running;
     for k in 0..max_cycles {
         let inp = world.sample(k);
         status = seq.step(&inp, &mut out);
+        if world.verification_end_q.is_none() && seq.results().verification.is_some() {
+            world.verification_end_q = Some(world.plant.state().q);
+        }
         if status != Status::Running {
             break;
         }

@@ -1,7 +1,9 @@
-//! System test of issue 4: the real `drive-sim up` (plant + four CiA 402
-//! drive processes + the socketcand hub on a free loopback port) and the real
-//! `gateway run --pace fast` over that hub, from a seeded random start pose.
-//! Checks the bounds from `summary.json`; the children are always killed.
+//! System test of issues 4 and 5: the real `drive-sim up` (plant + four CiA
+//! 402 drive processes + the socketcand hub on a free loopback port) and the
+//! real `gateway run --pace fast` over that hub, from a seeded random start
+//! pose: homing, calibration, verification, then the nine-segment path with
+//! the MPC, the projected PI and the raw PI. Checks the bounds from
+//! `summary.json`; the children are always killed.
 //!
 //! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
 //! executable, built first with `cargo build --bins` of the same profile.
@@ -165,5 +167,78 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             && report.join("fig7_homing_calibration.svg").exists()
     );
     assert!(report.join("telemetry.csv").exists());
+    // Tracking (issue 5): every field present; the paper's ordering.
+    let t = &s["tracking"];
+    for c in ["mpc", "pi_projected", "pi_raw"] {
+        for f in [
+            "rms_error_mm",
+            "max_error_mm",
+            "rms_phi_error_mrad",
+            "energy_nm2s",
+            "antagonism_share",
+            "peak_torque_nm",
+            "fallback_cycles",
+            "solve_time_us_p50",
+            "solve_time_us_p99",
+        ] {
+            let v = num(t, &[c, f]);
+            assert!(v.is_finite() && v >= 0.0, "tracking.{c}.{f} = {v}");
+        }
+        for f in ["rms_error_mm", "max_error_mm", "antagonism_share"] {
+            assert!(
+                num(t, &[c, "estimate", f]).is_finite(),
+                "tracking.{c}.estimate.{f}"
+            );
+        }
+        assert!(
+            num(t, &[c, "peak_torque_nm"]) <= 1.0 + 1e-9,
+            "{c}: above the torque limit"
+        );
+        assert!(num(t, &[c, "periods"]) > 100.0, "{c}: too few periods");
+    }
+    let (mpc, pi, raw) = (&t["mpc"], &t["pi_projected"], &t["pi_raw"]);
+    let g = |v: &serde_json::Value, f: &str| num(v, &[f]);
+    assert!(
+        g(mpc, "rms_error_mm") < g(pi, "rms_error_mm"),
+        "MPC rms {} mm not below projected PI's {} mm",
+        g(mpc, "rms_error_mm"),
+        g(pi, "rms_error_mm")
+    );
+    assert!(
+        g(mpc, "energy_nm2s") < g(pi, "energy_nm2s"),
+        "MPC energy {} not below projected PI's {}",
+        g(mpc, "energy_nm2s"),
+        g(pi, "energy_nm2s")
+    );
+    assert!(
+        g(raw, "antagonism_share") > g(pi, "antagonism_share"),
+        "raw PI antagonism {} not above projected PI's {}",
+        g(raw, "antagonism_share"),
+        g(pi, "antagonism_share")
+    );
+    // The MPC's share: the smallest, up to 0.002 (the projected PI's is zero
+    // with the model's A by construction; both are ~5e-4 with the true A).
+    assert!(
+        g(mpc, "antagonism_share") < g(raw, "antagonism_share")
+            && g(mpc, "antagonism_share") <= g(pi, "antagonism_share") + 0.002,
+        "MPC antagonism {} (projected PI {}, raw PI {})",
+        g(mpc, "antagonism_share"),
+        g(pi, "antagonism_share"),
+        g(raw, "antagonism_share")
+    );
+    // Sanity of the true tracking with the nominal model (~1 mm anchor errors).
+    assert!(
+        g(mpc, "rms_error_mm") < 3.0,
+        "MPC true rms {}",
+        g(mpc, "rms_error_mm")
+    );
+    for f in [
+        "tracking.csv",
+        "fig8a_path_xy.svg",
+        "fig8b_torques.svg",
+        "fig8c_tracking_error.svg",
+    ] {
+        assert!(report.join(f).exists(), "{f} missing");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -110,7 +110,15 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     // Verification.
     let verification = r.verification.as_ref().map(|v| {
         let start_true = truth.as_ref().and_then(|t| t.pose.first().copied());
-        let end_true = truth.as_ref().and_then(|t| t.pose.last().copied());
+        // At the verification's end (the robot at rest there; tracking may
+        // follow), or the last row if the log is shorter.
+        let end_true = truth.as_ref().and_then(|t| {
+            usize::try_from(v.done_cycle)
+                .ok()
+                .and_then(|k| t.pose.get(k))
+                .or(t.pose.last())
+                .copied()
+        });
         let return_error_mm = match (start_true, end_true) {
             (Some(a), Some(b)) => Some((a[0] - b[0]).hypot(a[1] - b[1]) * 1e3),
             _ => None,

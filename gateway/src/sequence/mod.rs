@@ -615,7 +615,10 @@ mod tests {
 
     /// The whole sequence against the plant, from seeded random start poses:
     /// homing succeeds, each origin is within the calibration data's error + 1
-    /// count, and the backward motion returns to the start pose.
+    /// count, and the backward motion returns to the start pose. For seed 0
+    /// the plan goes on with tracking (the MPC on a short path, to keep the
+    /// test fast): the stage starts from the verification's end, moves to the
+    /// path start and completes the run.
     #[test]
     fn run_closes_the_loop_against_the_plant() {
         let cfg = cfg();
@@ -624,7 +627,15 @@ mod tests {
         let n = 4;
         for seed in 0..n {
             let start = random_pose(&cfg, seed);
-            let (seq, world, status) = run(&cfg, Plan::Run, seed, start, 400_000);
+            let setup = (seed == 0).then(|| {
+                TrackingSetup::new(
+                    &cfg,
+                    &[Controller::Mpc],
+                    Some("G21 G90 F6000\nG1 X20 Y0\nG1 X0 Y0\n"),
+                )
+                .expect("path")
+            });
+            let (seq, world, status) = run(&cfg, Plan::Run, setup, seed, start, 500_000);
             let r = seq.results();
             assert_eq!(
                 status,
@@ -650,7 +661,26 @@ mod tests {
                     "seed {seed} drive {i}"
                 );
             }
-            let end_q = world.plant.state().q;
+            if seed == 0 {
+                let t = &r.tracking;
+                assert_eq!(t.len(), 1);
+                assert_eq!(t[0].controller, Controller::Mpc);
+                assert!(!t[0].periods.is_empty());
+                let v = r.verification.expect("verification");
+                assert!(t[0].start_cycle > v.done_cycle);
+                let worst = t[0]
+                    .periods
+                    .iter()
+                    .map(|p| (p.estimate - p.reference).xy().norm())
+                    .fold(0.0, f64::max);
+                println!(
+                    "seed 0: tracking after verification, worst estimate error {:.4} mm",
+                    worst * 1e3
+                );
+                assert!(worst < 1e-3, "{worst}");
+            }
+            // The return is judged where the verification ended.
+            let end_q = world.verification_end_q.expect("verification finished");
             let ret = (end_q - start).xy().norm() * 1e3;
             sq += ret * ret;
             let rec = reconstruct(
