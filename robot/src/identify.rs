@@ -3,7 +3,8 @@
 //! every pose carries one redundant equation, and over many poses these
 //! equations determine the real anchors and the legs' length offsets, "solved
 //! for both robot dimensions and initial positions", without external
-//! equipment.
+//! equipment — up to the gauge and, for the default geometry, three shape
+//! directions the lengths cannot see (below).
 //!
 //! # What it is for
 //!
@@ -539,15 +540,18 @@ pub fn identifiability(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExcitationOptions {
-    /// Number of poses. Default 24 (at least 15 are needed with offsets; more
-    /// average the noise).
+    /// Number of poses. Default 24 ([`identify`] needs one more sample than it
+    /// identifies parameters: 8 for the default geometry, 12 with offsets;
+    /// more average the noise).
     pub count: usize,
     /// Fraction of each workspace half-range used around its centre, 1.
     /// Default 0.9 (a margin for the point-to-point moves' overshoot).
     pub workspace_fraction: f64,
     /// Candidate grid points per axis (x, y, φ). Default 5 (125 candidates).
     pub grid_points_per_axis: usize,
-    /// Design for the length offsets as well. Default true.
+    /// Design for the length offsets as well. Default true: the same design
+    /// serves identification without offsets (condition 371, against 404 for
+    /// a design without them) and with them (3.8·10³).
     pub with_length_offsets: bool,
 }
 
