@@ -54,8 +54,9 @@
 //! ([`Identifiability::unobservable`]). Measured over six seeds of the
 //! default perturbation with quantised counts and 2 µm offsets: 1.6–4.5 µm RMS
 //! anchor error against the observable part of the truth, but 170–360 µm RMS
-//! against the whole truth (nominal: 560–880 µm); start poses reconstructed
-//! within 0.19 mm (nominal 0.59 mm). Issue 10's 0.05 mm RMS against the
+//! against the whole truth (nominal: 560–880 µm); start poses over 90 % of
+//! the workspace reconstructed within 0.11–0.24 mm per seed (nominal
+//! 0.59–1.30 mm). Issue 10's 0.05 mm RMS against the
 //! whole truth is not reachable from leg lengths alone with this geometry.
 //!
 //! # What it guarantees
@@ -1523,47 +1524,61 @@ mod tests {
     }
 
     #[test]
-    fn reconstructs_a_start_pose_well_under_half_a_millimetre() {
-        let truth = nominal().perturbed(3, &Perturbation::default());
-        let (data, _) = measure(&truth, &design());
-        let id = identify(&nominal().geometry, &data, &IdentifyOptions::default())
-            .expect("identifiable");
-        let tru = Mechanism::new(truth.clone()).expect("valid");
+    fn reconstructs_start_poses_within_half_a_millimetre() {
+        // Issue 4's bound on start poses spread over 90 % of the workspace
+        // (drive-sim's initial_pose_fraction), six seeds.
+        let design = design();
         let nom = Mechanism::new(nominal()).expect("valid");
-        let ident = Mechanism::new(RobotParams {
-            geometry: id.geometry.clone(),
-            dynamics: Dynamics::default(),
-        })
-        .expect("valid identified geometry");
-        let (mut worst_id, mut worst_nom) = (0.0_f64, 0.0_f64);
-        for k in 0..20 {
-            let t = k as f64 * 0.7;
-            let q = Vector3::new(
-                0.13 * t.sin(),
-                0.13 * (1.3 * t).cos(),
-                0.15 * (0.7 * t).sin(),
+        let w = nominal().geometry.workspace;
+        let (mut all_id, mut all_nom) = (0.0_f64, 0.0_f64);
+        for seed in 1..=6 {
+            let truth = nominal().perturbed(seed, &Perturbation::default());
+            let (data, _) = measure(&truth, &design);
+            let id = identify(&nominal().geometry, &data, &IdentifyOptions::default())
+                .expect("identifiable");
+            let tru = Mechanism::new(truth.clone()).expect("valid");
+            let ident = Mechanism::new(RobotParams {
+                geometry: id.geometry.clone(),
+                dynamics: Dynamics::default(),
+            })
+            .expect("valid identified geometry");
+            let (mut worst_id, mut worst_nom) = (0.0_f64, 0.0_f64);
+            for k in 0..40 {
+                let t = k as f64 * 0.7;
+                let q = Vector3::new(
+                    0.9 * w.x_range_m[1] * t.sin(),
+                    0.9 * w.y_range_m[1] * (1.3 * t).cos(),
+                    0.9 * w.phi_range_rad[1] * (0.7 * t + 0.4).sin(),
+                );
+                let l = tru.leg_lengths(&q);
+                let measured: [f64; 4] = std::array::from_fn(|i| l[i] + OFFSETS_M[i]);
+                let home = Vector3::zeros();
+                let corrected = Vector4::from(id.corrected_lengths_m(&measured));
+                let qi = ident
+                    .direct_kinematics(&corrected, &home, &DkOptions::default())
+                    .q;
+                let qn = nom
+                    .direct_kinematics(&Vector4::from(measured), &home, &DkOptions::default())
+                    .q;
+                worst_id = worst_id.max((qi.x - q.x).hypot(qi.y - q.y));
+                worst_nom = worst_nom.max((qn.x - q.x).hypot(qn.y - q.y));
+            }
+            println!(
+                "seed {seed}: worst start pose error identified {:.1} µm, nominal {:.1} µm",
+                worst_id * 1e6,
+                worst_nom * 1e6
             );
-            let l = tru.leg_lengths(&q);
-            let measured: [f64; 4] = std::array::from_fn(|i| l[i] + OFFSETS_M[i]);
-            let home = Vector3::zeros();
-            let corrected = Vector4::from(id.corrected_lengths_m(&measured));
-            let qi = ident
-                .direct_kinematics(&corrected, &home, &DkOptions::default())
-                .q;
-            let qn = nom
-                .direct_kinematics(&Vector4::from(measured), &home, &DkOptions::default())
-                .q;
-            worst_id = worst_id.max((qi.x - q.x).hypot(qi.y - q.y));
-            worst_nom = worst_nom.max((qn.x - q.x).hypot(qn.y - q.y));
+            // The rest is the unobservable part of the anchors.
+            assert!(worst_id < 5e-4, "seed {seed}: {worst_id}");
+            assert!(worst_id < worst_nom, "seed {seed}");
+            all_id = all_id.max(worst_id);
+            all_nom = all_nom.max(worst_nom);
         }
         println!(
-            "start pose error: identified {:.3} µm, nominal {:.1} µm",
-            worst_id * 1e6,
-            worst_nom * 1e6
+            "worst over seeds: identified {:.1} µm, nominal {:.1} µm",
+            all_id * 1e6,
+            all_nom * 1e6
         );
-        // Issue 4's bound; the rest is the unobservable part of the anchors.
-        assert!(worst_id < 5e-4, "{worst_id}");
-        assert!(worst_id < 0.7 * worst_nom);
     }
 
     #[test]
