@@ -185,14 +185,19 @@ impl Config {
             let named = ["unknown field", "missing field"]
                 .iter()
                 .find_map(|k| message.find(k).map(|at| &message[at..]));
-            if let Some(name) = named.and_then(backticked)
-                && !(field == name || field.ends_with(&format!(".{name}")))
-            {
-                field = if field == "." || field.is_empty() {
-                    name.to_owned()
-                } else {
-                    format!("{field}.{name}")
-                };
+            if let Some(name) = named.and_then(backticked) {
+                // an empty key (`"" = 1`) is spelt as TOML quotes it
+                let name = if name.is_empty() { "\"\"" } else { name };
+                if !(field == name || field.ends_with(&format!(".{name}"))) {
+                    field = if field == "." || field.is_empty() {
+                        name.to_owned()
+                    } else {
+                        format!("{field}.{name}")
+                    };
+                }
+            }
+            if field.is_empty() || field == "." {
+                field = "<top level>".to_owned();
             }
             ConfigError::Field {
                 file: file.to_owned(),
@@ -333,6 +338,17 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
         Config::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn an_empty_key_is_named() {
+        // found by the config fuzz target (fuzz/artifacts/config/crash-2339…)
+        for text in ["\n\"\"=2", "[robot]\n\"\" = 1"] {
+            let e = parse(text).unwrap_err();
+            let field = e.field().unwrap().to_owned();
+            assert!(!field.is_empty(), "{e}");
+            assert!(e.to_string().contains(&format!("`{field}`")), "{e}");
+        }
     }
 
     #[test]
