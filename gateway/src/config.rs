@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use crate::control::{PositionGains, VelocityGains};
 use crate::sequence::DRIVES;
+pub use crate::sequence::identification::IdentificationConfig;
 
 /// The built-in default configuration (the text of `config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
@@ -36,6 +37,9 @@ pub struct Config {
     pub verification: VerificationConfig,
     /// Path tracking with MPC / projected PI / raw PI (paper §4–5, issue 5).
     pub tracking: TrackingConfig,
+    /// The excitation run of the on-line geometric identification (paper
+    /// §3.2, issue 10): `gateway identify`, `--identify`.
+    pub identification: IdentificationConfig,
     /// The mechanical calibration data: per drive, the physical leg length at
     /// the reference index pulse (see [`CalibrationDatum`]). Empty in the
     /// built-in default: it belongs to one robot; `--calibration-data FILE`
@@ -593,6 +597,34 @@ impl Config {
         )?;
         positive("verification.timeout_s", v.timeout_s)?;
         position_gains("verification.tracking", &v.tracking, &bad)?;
+        let id = &self.identification;
+        positive("identification.move_speed_m_per_s", id.move_speed_m_per_s)?;
+        if id.move_speed_m_per_s >= self.limits.speed_limit_m_per_s {
+            return Err(bad(
+                "identification.move_speed_m_per_s",
+                "expected below limits.speed_limit_m_per_s",
+            ));
+        }
+        positive("identification.settle_s", id.settle_s)?;
+        positive(
+            "identification.settle_speed_m_per_s",
+            id.settle_speed_m_per_s,
+        )?;
+        positive("identification.sample_s", id.sample_s)?;
+        positive("identification.timeout_s", id.timeout_s)?;
+        if !(16..=200).contains(&id.poses) {
+            return Err(bad(
+                "identification.poses",
+                "expected 16..=200 excitation poses (at least one more than the identified parameters)",
+            ));
+        }
+        if !(id.workspace_fraction > 0.0 && id.workspace_fraction <= 1.0) {
+            return Err(bad(
+                "identification.workspace_fraction",
+                "expected a number in (0, 1]",
+            ));
+        }
+        position_gains("identification.tracking", &id.tracking, &bad)?;
         let t = &self.tracking;
         if t.sample_period_us == 0 || t.cycles_per_period(self.bus.sync_period_us) == 0 {
             return Err(bad(

@@ -4,6 +4,8 @@
 //! backward verification, then the path with the MPC, the projected PI and
 //! the raw PI), `track` (homing, calibration, one controller on a path),
 //! `compare` (homing, calibration, the three controllers on the same path),
+//! `identify` (homing, calibration, the excitation run and the geometric
+//! identification; `--identify` does it inside `run`, `track`, `compare`),
 //! `campaign-report`. Each talks to the four drives over `--bus`, paces SYNC
 //! by `--pace`, and writes `summary.json`, telemetry and figures to
 //! `--report-dir`. Logs go to stderr, filtered by `RUST_LOG`.
@@ -64,6 +66,14 @@ enum Command {
         #[command(flatten)]
         tracking: TrackingArgs,
     },
+    /// Bring-up, homing, calibration, then the excitation run (designed poses,
+    /// a settled record at each) and the geometric identification from the
+    /// redundant leg lengths (paper §3.2); writes identified_geometry.toml,
+    /// which `--geometry` takes.
+    ///
+    /// Example: gateway identify --bus vcan0 --pace fast --calibration-data out/cal.toml
+    ///   --truth out/truth.csv --report-dir out/identify
+    Identify(CommonArgs),
     /// Bring-up and simultaneous homing, then a hold at home (integrator growth).
     ///
     /// Example: gateway home --bus vcan0 --report-dir out/home
@@ -123,6 +133,10 @@ struct TrackingArgs {
     /// an identified one); default: the configuration's robot.geometry.
     #[arg(long, value_name = "FILE")]
     geometry: Option<PathBuf>,
+    /// Identify the geometry on line before tracking (the excitation run of
+    /// `gateway identify`, after verification in `run`) and track with it.
+    #[arg(long, conflicts_with = "geometry")]
+    identify: bool,
 }
 
 fn parse_controller(s: &str) -> Result<Controller, String> {
@@ -141,6 +155,7 @@ fn main() -> ExitCode {
     let none = || TrackingArgs {
         path: None,
         geometry: None,
+        identify: false,
     };
     let (plan, args, tracking, controllers) = match cli.command {
         Command::Run { common, tracking } => (Plan::Run, common, tracking, vec![]),
@@ -150,6 +165,7 @@ fn main() -> ExitCode {
             tracking,
         } => (Plan::Track, common, tracking, vec![controller]),
         Command::Compare { common, tracking } => (Plan::Compare, common, tracking, vec![]),
+        Command::Identify(a) => (Plan::Identify, a, none(), vec![]),
         Command::Home(a) => (Plan::Home, a, none(), vec![]),
         Command::Calibrate(a) => (Plan::Calibrate, a, none(), vec![]),
         Command::CampaignReport { out, paths, runs } => {
@@ -176,6 +192,7 @@ fn main() -> ExitCode {
         controllers,
         path: tracking.path,
         geometry: tracking.geometry,
+        identify: tracking.identify,
     };
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()

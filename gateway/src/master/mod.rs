@@ -54,6 +54,10 @@ pub struct RunOptions {
     /// A geometry file for the controllers' model (TOML, `[robot.geometry]`
     /// or `[geometry]` or bare Geometry fields); the configuration's if absent.
     pub geometry: Option<PathBuf>,
+    /// Run the excitation run and the geometric identification after
+    /// calibration (after verification in `Run`), and track with the
+    /// identified geometry (`--identify`; always on for `Plan::Identify`).
+    pub identify: bool,
 }
 
 /// The real clock the tracking stage measures the MPC's solve time with.
@@ -256,6 +260,11 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         cfg.load_calibration_data(p)?;
     }
     let setup = tracking_setup(&opts, &cfg)?;
+    if opts.identify && opts.geometry.is_some() {
+        anyhow::bail!(
+            "--identify and --geometry both choose the controllers' model: give one of them"
+        );
+    }
     if opts.plan != Plan::Home {
         cfg.check_calibration_data(
             opts.calibration_data
@@ -279,6 +288,11 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("opening bus {}", opts.bus))?;
     let mut link = link::Link::new(bus, &nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms));
+    // The sequencer (with the excitation design) is built before bring-up,
+    // so that nothing slow happens once the drives are configured.
+    let mut seq = Sequencer::with_tracking(opts.plan, cfg.clone(), setup)?;
+    seq.set_identify(opts.identify || opts.plan == Plan::Identify);
+    seq.set_clock(Box::new(MonotonicClock::new()));
     let started = std::time::Instant::now();
     let identities = match bringup::bring_up(&mut link, &cfg, &nodes).await {
         Ok(ids) => ids,
@@ -290,10 +304,11 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     };
     let model_source = match &opts.geometry {
         Some(g) => format!("geometry file {}", g.display()),
+        None if seq.identifies() => {
+            "identified on line (excitation run, robot::identify)".to_owned()
+        }
         None => "configuration (nominal)".to_owned(),
     };
-    let mut seq = Sequencer::with_tracking(opts.plan, cfg.clone(), setup)?;
-    seq.set_clock(Box::new(MonotonicClock::new()));
     let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s)
         / cfg.cycle_period_s())
     .min(4.0e6) as usize;

@@ -6,6 +6,7 @@
 //! happens here and only here: the sequence never sees it.
 
 pub mod campaign;
+pub mod identification;
 pub mod svg;
 pub mod tracking;
 pub mod truth;
@@ -157,6 +158,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         }
         _ => None,
     };
+    let (identification, geometry_toml) = identification::report(cfg, r, truth.as_ref());
     let success = ctx.failure.is_none();
     let summary = json!({
         "plan": format!("{:?}", ctx.plan).to_lowercase(),
@@ -170,6 +172,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         "verification": verification.unwrap_or_else(|| {
             if ctx.plan == Plan::Run { json!({"success": false}) } else { json!({"run": false}) }
         }),
+        "identification": identification,
         "tracking_success": ctx.plan.tracks().then(|| ctx.failure.is_none() && !r.tracking.is_empty()),
         "tracking": tracking.as_ref().map_or(json!({"run": false}), |t| t.summary.clone()),
         "safety": {
@@ -217,6 +220,9 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         write_file("fig6_homing_xy.svg", &homing_xy_svg(&[series]))?;
     }
     write_file("fig7_homing_calibration.svg", &fig7(ctx.rows, dt, mpc))?;
+    if let Some(text) = &geometry_toml {
+        write_file("identified_geometry.toml", text)?;
+    }
     if let Some(t) = &tracking {
         write_file("tracking.csv", &t.csv)?;
         for (name, svg) in &t.figures {

@@ -24,6 +24,7 @@
 
 pub mod calibration;
 pub mod homing;
+pub mod identification;
 pub mod probe;
 pub mod tracking;
 pub mod verification;
@@ -31,6 +32,7 @@ pub mod verification;
 use crate::config::{Config, Units};
 use calibration::{Calibration, CalibrationResult};
 use homing::{Homing, HomingResult};
+use identification::{Identification, IdentificationRecord};
 pub use tracking::{Clock, Controller, NoClock, TrackingSetup, TrackingTelemetry};
 use tracking::{Tracking, TrackingError, TrackingRun};
 use verification::{Verification, VerificationResult};
@@ -144,6 +146,10 @@ pub enum Failure {
     /// [`Sequencer::with_tracking`], so not expected at run time).
     #[error("tracking: the stage could not be built")]
     TrackingSetup,
+    /// The excitation records did not identify the geometry; the reason with
+    /// its numbers is in [`Results::identification_error`].
+    #[error("identification: the records do not identify the geometry")]
+    Identification,
     /// The estimated pose left the workspace box plus the margin.
     #[error("estimated pose outside the workspace: {axis} = {value_um} µm (µrad for phi)")]
     OutOfWorkspace {
@@ -177,6 +183,9 @@ pub enum Plan {
     /// Homing, calibration, then the path with the three controllers from the
     /// same calibrated state (`gateway compare`).
     Compare,
+    /// Homing, calibration, then the excitation run and the geometric
+    /// identification (`gateway identify`, paper §3.2).
+    Identify,
 }
 
 impl Plan {
@@ -195,6 +204,8 @@ pub enum Stage {
     Calibration(Box<Calibration>),
     /// Paper §3.2: backward controlled motion to the unknown start pose.
     Verification(Box<Verification>),
+    /// Paper §3.2, last paragraph: the excitation run of the identification.
+    Identification(Box<Identification>),
     /// Paper §4–5: the path with each controller of the plan.
     Tracking(Box<Tracking>),
     /// Finished; holds zero torque.
@@ -214,6 +225,12 @@ pub struct Results {
     pub verification: Option<VerificationResult>,
     /// The tracking runs (complete ones, and the one a failure interrupted).
     pub tracking: Vec<TrackingRun>,
+    /// The excitation records of the identification, once it ran.
+    pub identification_records: Vec<IdentificationRecord>,
+    /// The identified geometry, once identified.
+    pub identification: Option<robot::Identification>,
+    /// Why the records did not identify the geometry, with the numbers.
+    pub identification_error: Option<String>,
     /// The recorded homing motion: counts per cycle from the first cycle to
     /// the cycle homing finished (the backward verification replays it).
     pub homing_path_counts: Vec<[i32; DRIVES]>,
@@ -282,6 +299,9 @@ pub struct Sequencer {
     setup: Option<TrackingSetup>,
     clock: Box<dyn Clock>,
     last_torque: [f64; DRIVES],
+    /// The excitation poses when the plan identifies the geometry (designed
+    /// once, before the bus starts).
+    excitation: Option<Vec<nalgebra::Vector3<f64>>>,
 }
 
 impl Sequencer {
@@ -290,7 +310,7 @@ impl Sequencer {
     /// controllers (`Run`, `Compare`).
     pub fn new(plan: Plan, cfg: Config) -> Result<Self, SetupError> {
         let setup = match plan {
-            Plan::Home | Plan::Calibrate => None,
+            Plan::Home | Plan::Calibrate | Plan::Identify => None,
             Plan::Track => Some(TrackingSetup::new(&cfg, &[Controller::Mpc], None)?),
             Plan::Run | Plan::Compare => Some(TrackingSetup::new(&cfg, &Controller::ALL, None)?),
         };
@@ -330,7 +350,7 @@ impl Sequencer {
                 [0.0; DRIVES],
             )?;
         }
-        Ok(Self {
+        let mut s = Self {
             plan,
             cfg,
             units,
@@ -340,7 +360,39 @@ impl Sequencer {
             setup: if plan.tracks() { setup } else { None },
             clock: Box::new(NoClock),
             last_torque: [0.0; DRIVES],
-        })
+            excitation: None,
+        };
+        if plan == Plan::Identify {
+            s.set_identify(true);
+        }
+        Ok(s)
+    }
+
+    /// Whether to run the excitation run and the identification after
+    /// calibration (after verification in `Run`), and to track with the
+    /// identified geometry (`--identify`). Designs the excitation poses here,
+    /// before the bus starts; always on for [`Plan::Identify`], ignored by
+    /// `Home` and `Calibrate`.
+    pub fn set_identify(&mut self, on: bool) {
+        self.excitation = (on && !matches!(self.plan, Plan::Home | Plan::Calibrate)).then(|| {
+            let id = &self.cfg.identification;
+            robot::excitation_poses(
+                &self.cfg.robot.geometry,
+                &robot::ExcitationOptions {
+                    count: id.poses,
+                    workspace_fraction: id.workspace_fraction,
+                    ..robot::ExcitationOptions::default()
+                },
+            )
+            .iter()
+            .map(|p| p.to_vector())
+            .collect()
+        });
+    }
+
+    /// Whether the plan identifies the geometry.
+    pub fn identifies(&self) -> bool {
+        self.excitation.is_some()
     }
 
     /// The clock the tracking stage measures the MPC's solve time with (the
@@ -360,6 +412,7 @@ impl Sequencer {
             Stage::Homing(h) => h.phase_name(),
             Stage::Calibration(c) => c.phase_name(),
             Stage::Verification(v) => v.phase_name(),
+            Stage::Identification(i) => i.phase_name(),
             Stage::Tracking(t) => t.phase_name(),
             Stage::Done => "done",
             Stage::Failed(_) => "failed",
@@ -415,8 +468,12 @@ impl Sequencer {
                 PhaseStatus::Done => {
                     let r = c.result();
                     self.results.calibration = Some(r.clone());
-                    if matches!(self.plan, Plan::Track | Plan::Compare) {
+                    if matches!(self.plan, Plan::Track | Plan::Compare | Plan::Identify) {
                         self.last_torque = out.torque_nm;
+                        let integrators = c.integrators();
+                        if self.excitation.is_some() {
+                            return self.enter_identification(inp, integrators);
+                        }
                         return self.enter_tracking(out);
                     }
                     if self.plan == Plan::Run {
@@ -449,12 +506,28 @@ impl Sequencer {
                 PhaseStatus::Failed(f) => return self.fail(f, out),
                 PhaseStatus::Done => {
                     self.results.verification = Some(v.result());
+                    if self.excitation.is_some() {
+                        self.last_torque = out.torque_nm;
+                        return self.enter_identification(inp, [0.0; DRIVES]);
+                    }
                     if self.setup.is_some() {
                         self.last_torque = out.torque_nm;
                         return self.enter_tracking(out);
                     }
                     self.stage = Stage::Done;
                     Status::Done
+                }
+            },
+            Stage::Identification(i) => match i.step(inp, out) {
+                PhaseStatus::Running => Status::Running,
+                PhaseStatus::Failed(f) => {
+                    self.results.identification_records = i.records().to_vec();
+                    return self.fail(f, out);
+                }
+                PhaseStatus::Done => {
+                    self.results.identification_records = i.records().to_vec();
+                    self.last_torque = out.torque_nm;
+                    return self.finish_identification(out);
                 }
             },
             Stage::Tracking(t) => match t.step(inp, out, self.clock.as_ref()) {
@@ -508,13 +581,83 @@ impl Sequencer {
         }
     }
 
+    /// Starts the excitation run from the current pose.
+    fn enter_identification(&mut self, inp: &Inputs, integrators: [f64; DRIVES]) -> Status {
+        let (Some(poses), Some(cal)) = (self.excitation.clone(), &self.results.calibration) else {
+            self.stage = Stage::Done;
+            return Status::Done;
+        };
+        // The nominal model was validated in `with_tracking`.
+        let Ok(model) = robot::Mechanism::new(self.cfg.robot.clone()) else {
+            self.stage = Stage::Failed(Failure::Identification);
+            return Status::Failed(Failure::Identification);
+        };
+        let lengths = cal.lengths_m(&inp.drives.map(|d| f64::from(d.position_counts)));
+        let from = model
+            .direct_kinematics(&lengths, &model.home(), &robot::DkOptions::default())
+            .q;
+        let id = Identification::new(
+            &self.cfg.identification,
+            self.units,
+            self.cfg.cycle_period_s(),
+            model,
+            cal.clone(),
+            poses,
+            from,
+            integrators,
+        );
+        self.stage = Stage::Identification(Box::new(id));
+        Status::Running
+    }
+
+    /// Identifies the geometry from the records; tracks with it next when
+    /// the plan tracks. Runs once, within one cycle, with the robot at rest
+    /// at the last excitation pose (the drives hold the last torques).
+    fn finish_identification(&mut self, out: &mut Outputs) -> Status {
+        let data: Vec<robot::LegSample> = self
+            .results
+            .identification_records
+            .iter()
+            .map(|r| robot::LegSample {
+                lengths_m: r.lengths_m.into(),
+            })
+            .collect();
+        match robot::identify(
+            &self.cfg.robot.geometry,
+            &data,
+            &robot::IdentifyOptions::default(),
+        ) {
+            Ok(id) => {
+                let geometry = id.geometry.clone();
+                self.results.identification = Some(id);
+                if let Some(setup) = self.setup.take() {
+                    match setup.with_geometry(geometry) {
+                        Ok(s) => self.setup = Some(s),
+                        Err(e) => {
+                            self.results.identification_error =
+                                Some(format!("the identified geometry is invalid: {e}"));
+                            return self.fail(Failure::Identification, out);
+                        }
+                    }
+                    return self.enter_tracking(out);
+                }
+                self.stage = Stage::Done;
+                Status::Done
+            }
+            Err(e) => {
+                self.results.identification_error = Some(e.to_string());
+                self.fail(Failure::Identification, out)
+            }
+        }
+    }
+
     fn next_after_homing(&mut self, holds: [homing::Hold; DRIVES]) -> Status {
         match self.plan {
             Plan::Home => {
                 self.stage = Stage::Done;
                 Status::Done
             }
-            Plan::Calibrate | Plan::Run | Plan::Track | Plan::Compare => {
+            Plan::Calibrate | Plan::Run | Plan::Track | Plan::Compare | Plan::Identify => {
                 match Calibration::new(&self.cfg, self.units, holds) {
                     Ok(c) => self.stage = Stage::Calibration(Box::new(c)),
                     Err(_) => {

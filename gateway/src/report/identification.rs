@@ -1,0 +1,161 @@
+//! The identification part of the report (issue 10): what the excitation run
+//! recorded, what `robot::identify` made of it, and — from the truth log's
+//! metadata, for evaluation only — how close the identified anchors, the
+//! identified record poses and the start pose reconstructed with the
+//! identified geometry are to the truth, beside the same numbers for the
+//! nominal geometry.
+//!
+//! Anchors are compared in the gauge both sides share (the base and platform
+//! frames that best fit the nominal anchors, `robot::shape_part`): the
+//! simulator's truth is expressed in it, and so is the identification.
+
+use serde::Serialize;
+use serde_json::{Value, json};
+
+use super::truth::Truth;
+use crate::reconstruct::reconstruct;
+use crate::sequence::Results;
+
+/// The `identification` object of summary.json and, when identified, the
+/// geometry file's text (`[robot.geometry]`, which `--geometry` reads).
+pub fn report(
+    cfg: &crate::config::Config,
+    r: &Results,
+    truth: Option<&Truth>,
+) -> (Value, Option<String>) {
+    let records = &r.identification_records;
+    if records.is_empty() && r.identification.is_none() && r.identification_error.is_none() {
+        return (json!({"run": false}), None);
+    }
+    let spread_um = records.iter().map(|x| x.spread_m * 1e6).fold(0.0, f64::max);
+    let base = json!({
+        "run": true,
+        "success": r.identification.is_some(),
+        "error": r.identification_error,
+        "records": records.len(),
+        "record_max_spread_um": spread_um,
+    });
+    let Some(id) = &r.identification else {
+        return (base, None);
+    };
+    let nominal = &cfg.robot.geometry;
+    let true_geometry = truth.and_then(|t| t.robot.as_ref()).map(|p| &p.geometry);
+    let anchor_rms_um = |g: &robot::Geometry, t: &robot::Geometry| {
+        let mut sq = 0.0;
+        for (a, b, n) in [
+            (
+                &g.base_anchors_m,
+                &t.base_anchors_m,
+                &nominal.base_anchors_m,
+            ),
+            (
+                &g.platform_anchors_m,
+                &t.platform_anchors_m,
+                &nominal.platform_anchors_m,
+            ),
+        ] {
+            let (a, b) = (robot::shape_part(n, a), robot::shape_part(n, b));
+            for i in 0..4 {
+                sq += (a[i][0] - b[i][0]).powi(2) + (a[i][1] - b[i][1]).powi(2);
+            }
+        }
+        (sq / 16.0).sqrt() * 1e6
+    };
+    // Record poses: identified against the truth at the record's cycle (the
+    // robot at rest there), and the nominal direct kinematics likewise.
+    let (mut id_sq, mut id_max, mut nom_sq, mut nom_max, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0);
+    let nominal_mech = robot::Mechanism::new(cfg.robot.clone()).ok();
+    if let Some(t) = truth {
+        for (rec, pose) in records.iter().zip(&id.poses) {
+            let Some(p) = usize::try_from(rec.cycle).ok().and_then(|k| t.pose.get(k)) else {
+                continue;
+            };
+            let e = (pose.x_m - p[0]).hypot(pose.y_m - p[1]) * 1e3;
+            id_sq += e * e;
+            id_max = id_max.max(e);
+            if let Some(m) = &nominal_mech {
+                let q = m
+                    .direct_kinematics(&rec.lengths_m, &rec.target, &robot::DkOptions::default())
+                    .q;
+                let e = (q.x - p[0]).hypot(q.y - p[1]) * 1e3;
+                nom_sq += e * e;
+                nom_max = nom_max.max(e);
+            }
+            n += 1;
+        }
+    }
+    let rms = |sq: f64| (n > 0).then(|| (sq / f64::from(n)).sqrt());
+    // The start pose reconstructed over the homing record with the identified
+    // geometry (the nominal one is verification.start_pose_error_mm).
+    let identified_params = robot::RobotParams {
+        geometry: id.geometry.clone(),
+        dynamics: cfg.robot.dynamics.clone(),
+    };
+    let start_err = match (
+        robot::Mechanism::new(identified_params),
+        &r.calibration,
+        &r.homing,
+        truth.and_then(|t| t.pose.first()),
+    ) {
+        (Ok(m), Some(c), Some(h), Some(s)) => {
+            reconstruct(&m, c, &r.homing_path_counts, &h.home_counts)
+                .start()
+                .map(|q| (q.x - s[0]).hypot(q.y - s[1]) * 1e3)
+        }
+        _ => None,
+    };
+    let ident = &id.identifiability;
+    let mut v = base;
+    if let Value::Object(map) = &mut v {
+        let extra = json!({
+            "parameters": ident.parameters,
+            "rank": ident.rank,
+            "condition_number": ident.condition_number,
+            "unobservable_directions": ident.unobservable,
+            "iterations": id.iterations,
+            "status": format!("{:?}", id.status),
+            "residual_rms_um": id.residual_rms_m * 1e6,
+            "nominal_residual_rms_um": id.nominal_residual_rms_m * 1e6,
+            "anchor_sigma_rms_um": id.anchor_sigma_rms_m() * 1e6,
+            "length_offsets_um": id.length_offsets_m.map(|o| o * 1e6),
+            "anchor_error_rms_um": true_geometry.map(|t| anchor_rms_um(&id.geometry, t)),
+            "nominal_anchor_error_rms_um": true_geometry.map(|t| anchor_rms_um(nominal, t)),
+            "record_pose_error_rms_mm": rms(id_sq),
+            "record_pose_error_max_mm": (n > 0).then_some(id_max),
+            "nominal_record_pose_error_rms_mm": rms(nom_sq),
+            "nominal_record_pose_error_max_mm": (n > 0).then_some(nom_max),
+            "start_pose_error_mm": start_err,
+            "geometry_file": "identified_geometry.toml",
+        });
+        if let Value::Object(e) = extra {
+            map.extend(e);
+        }
+    }
+    #[derive(Serialize)]
+    struct File<'a> {
+        robot: FileRobot<'a>,
+    }
+    #[derive(Serialize)]
+    struct FileRobot<'a> {
+        geometry: &'a robot::Geometry,
+    }
+    let text = toml::to_string(&File {
+        robot: FileRobot {
+            geometry: &id.geometry,
+        },
+    })
+    .ok()
+    .map(|t| {
+        format!(
+            "# Geometry identified on line by the gateway from {} excitation records\n\
+             # (robot::identify; residual rms {:.2} µm, condition number {:.0},\n\
+             # {} directions unobservable from leg lengths held at nominal).\n\
+             # Use it with `gateway track|compare|run --geometry FILE`.\n{t}",
+            records.len(),
+            id.residual_rms_m * 1e6,
+            ident.condition_number,
+            ident.unobservable,
+        )
+    });
+    (v, text)
+}
