@@ -26,6 +26,7 @@ pub mod master;
 pub mod reconstruct;
 pub mod report;
 pub mod sequence;
+pub mod tools;
 
 #[cfg(test)]
 mod testbed;

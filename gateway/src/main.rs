@@ -52,6 +52,9 @@ enum Command {
         /// Report directories of the runs.
         runs: Vec<PathBuf>,
     },
+    /// Inspection tools: decode, monitor, scan, sdo, nmt, config (issue 6).
+    #[command(flatten)]
+    Tools(gateway::tools::ToolCommand),
 }
 
 #[derive(Debug, Args)]
@@ -89,6 +92,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let (plan, args) = match cli.command {
+        Command::Tools(t) => return gateway::tools::main(t),
         Command::Run(a) => (Plan::Run, a),
         Command::Home(a) => (Plan::Home, a),
         Command::Calibrate(a) => (Plan::Calibrate, a),

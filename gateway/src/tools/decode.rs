@@ -1,0 +1,932 @@
+//! The CANopen decoder behind `gateway decode` and `gateway monitor`: one
+//! line of text per frame, naming it by the pre-defined connection set (CiA
+//! 301 §7.3.3) and interpreting its payload — NMT command and target, SYNC
+//! counter, EMCY code and register with their texts, heartbeat / boot-up
+//! state, SDO command, multiplexer, data and abort text (CiA 301 §7.2.4.3),
+//! and PDOs field by field (CiA 402 controlword/statusword with the command
+//! and the power state, torques in ‰ of the rated torque, positions in
+//! counts, digital inputs, touch-probe status), plus a [`Stats`] summary with
+//! a bus load estimate.
+//!
+//! PDO layouts start from the gateway's configuration of design §5
+//! ([`crate::master::bringup`]: TPDO1, TPDO2, RPDO1, and the drive's default
+//! RPDO2) and follow what the log shows: a mapping (0x1600+, 0x1A00+)
+//! written by SDO and confirmed by the server replaces the layout of that
+//! PDO of that node from then on.
+//!
+//! Guarantees: pure (no I/O, no clock); never panics on any frame or line;
+//! every frame gets a line, whatever it holds (anything outside the
+//! connection set is shown raw as "unknown").
+//!
+//! What it does not do: follow COB-ID changes (a PDO moved to another
+//! identifier by 0x1400+/0x1800+ sub 1 is still classified by function code,
+//! see [`protocol::message`]), reassemble segmented SDO transfers (segments
+//! are shown one by one), or know the meaning of manufacturer objects.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::time::Duration;
+
+use protocol::candump::LogLine;
+use protocol::cia402::{Controlword, ModeOfOperation, Statusword};
+use protocol::message::Message;
+use protocol::nmt::NodeState;
+use protocol::pdo::MappingEntry;
+use protocol::sdo::{InitiateData, SdoRequest, SdoResponse};
+use protocol::{Frame, Index, NodeId, SubIndex};
+
+use crate::master::bringup;
+
+/// What kind of frame a line is, for the summary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Kind {
+    /// NMT module control (0x000).
+    Nmt,
+    /// SYNC (0x080).
+    Sync,
+    /// TIME (0x100).
+    Time,
+    /// Emergency (0x080 + node).
+    Emcy,
+    /// Boot-up (0x700 + node, state 0).
+    BootUp,
+    /// Heartbeat (0x700 + node).
+    Heartbeat,
+    /// SDO client → server (0x600 + node).
+    SdoRequest,
+    /// SDO server → client (0x580 + node).
+    SdoResponse,
+    /// Transmit PDO n (sent by the node).
+    Tpdo(u8),
+    /// Receive PDO n (received by the node).
+    Rpdo(u8),
+    /// On an assigned identifier, but not a valid message.
+    Invalid,
+    /// Outside the pre-defined connection set.
+    Unknown,
+}
+
+impl std::fmt::Display for Kind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Kind::Nmt => f.write_str("NMT"),
+            Kind::Sync => f.write_str("SYNC"),
+            Kind::Time => f.write_str("TIME"),
+            Kind::Emcy => f.write_str("EMCY"),
+            Kind::BootUp => f.write_str("boot-up"),
+            Kind::Heartbeat => f.write_str("heartbeat"),
+            Kind::SdoRequest => f.write_str("SDO client->server"),
+            Kind::SdoResponse => f.write_str("SDO server->client"),
+            Kind::Tpdo(n) => write!(f, "TPDO{n}"),
+            Kind::Rpdo(n) => write!(f, "RPDO{n}"),
+            Kind::Invalid => f.write_str("invalid"),
+            Kind::Unknown => f.write_str("unknown"),
+        }
+    }
+}
+
+/// One decoded frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Decoded {
+    /// The kind.
+    pub kind: Kind,
+    /// The node it is from or for (None for broadcasts and unknown frames).
+    pub node: Option<NodeId>,
+    /// The text, e.g. `TPDO1 node 1: position 1234 counts, velocity -5 counts/s`.
+    pub text: String,
+}
+
+/// The decoder: PDO layouts per node (learned from the log) and the last
+/// controlword per node (for the fault-reset edge, CiA 402-2 §6.3.1).
+#[derive(Debug, Clone, Default)]
+pub struct Decoder {
+    /// Layouts learned from confirmed mapping writes: (node, PDO) → entries.
+    learned: BTreeMap<(u8, Pdo), Vec<MappingEntry>>,
+    /// Mapping entries written but not yet activated (sub 0 = count).
+    pending_entries: BTreeMap<(u8, Pdo), BTreeMap<u8, MappingEntry>>,
+    /// The last expedited download request per node, awaiting its response.
+    pending_write: BTreeMap<u8, (Index, SubIndex, [u8; 4], usize)>,
+    last_controlword: BTreeMap<u8, Controlword>,
+}
+
+/// A PDO by direction and number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+enum Pdo {
+    T(u8),
+    R(u8),
+}
+
+impl Decoder {
+    /// A decoder with the project's default PDO layouts.
+    pub fn new() -> Decoder {
+        Decoder::default()
+    }
+
+    /// Decode one frame.
+    pub fn decode(&mut self, frame: &Frame) -> Decoded {
+        let msg = match Message::parse(frame) {
+            Ok(m) => m,
+            Err(e) => {
+                return Decoded {
+                    kind: Kind::Invalid,
+                    node: frame
+                        .standard_id()
+                        .and_then(protocol::CobId::new)
+                        .and_then(|c| c.node()),
+                    text: format!("invalid ({e}): {frame}"),
+                };
+            }
+        };
+        let node = msg.node();
+        let (kind, text) = match msg {
+            Message::Nmt(m) => (Kind::Nmt, format!("NMT {} {}", m.command, m.target)),
+            Message::Sync(s) => (Kind::Sync, s.to_string()),
+            Message::Time(t) => (Kind::Time, t.to_string()),
+            Message::Emcy { .. } => (Kind::Emcy, msg.to_string()),
+            Message::Heartbeat { node, state } => {
+                if state == NodeState::Initialising {
+                    (Kind::BootUp, format!("boot-up node {node}"))
+                } else {
+                    (Kind::Heartbeat, format!("heartbeat node {node}: {state}"))
+                }
+            }
+            Message::SdoRequest { node, data } => (Kind::SdoRequest, self.sdo_request(node, &data)),
+            Message::SdoResponse { node, data } => {
+                (Kind::SdoResponse, self.sdo_response(node, &data))
+            }
+            Message::Tpdo { n, node, data } => {
+                (Kind::Tpdo(n), self.pdo(Pdo::T(n), node, data.as_slice()))
+            }
+            Message::Rpdo { n, node, data } => {
+                (Kind::Rpdo(n), self.pdo(Pdo::R(n), node, data.as_slice()))
+            }
+            Message::Unknown(f) => (Kind::Unknown, format!("unknown {f}")),
+        };
+        Decoded { kind, node, text }
+    }
+
+    fn sdo_request(&mut self, node: NodeId, data: &[u8; 8]) -> String {
+        let head = format!("SDO client->server node {node}: ");
+        let body = match SdoRequest::parse(data) {
+            Ok(SdoRequest::InitiateDownload {
+                index,
+                sub,
+                data: d,
+            }) => {
+                let mut s = format!("write {} {index}:{sub}", object_name(index));
+                match d {
+                    InitiateData::Expedited(x) => {
+                        let mut b = [0u8; 4];
+                        let len = x.data().len().min(4);
+                        b[..len].copy_from_slice(&x.data()[..len]);
+                        self.pending_write.insert(node.get(), (index, sub, b, len));
+                        let _ = write!(s, " expedited {}", bytes_value(x.data()));
+                    }
+                    InitiateData::Segmented { size } => {
+                        self.pending_write.remove(&node.get());
+                        match size {
+                            Some(n) => {
+                                let _ = write!(s, " segmented, {n} bytes follow");
+                            }
+                            None => s.push_str(" segmented, size not indicated"),
+                        }
+                    }
+                }
+                s
+            }
+            Ok(SdoRequest::DownloadSegment { toggle, last, data }) => format!(
+                "download segment toggle {}{}: {}",
+                u8::from(toggle),
+                if last { " last" } else { "" },
+                segment_text(data.data())
+            ),
+            Ok(SdoRequest::InitiateUpload { index, sub }) => {
+                format!("read {} {index}:{sub}", object_name(index))
+            }
+            Ok(SdoRequest::UploadSegment { toggle }) => {
+                format!("upload segment request toggle {}", u8::from(toggle))
+            }
+            Ok(SdoRequest::Abort { index, sub, abort }) => {
+                self.pending_write.remove(&node.get());
+                format!("abort {index}:{sub}: {}", abort_text(abort))
+            }
+            Err(e) => format!("not understood ({e}):{}", hex(data)),
+        };
+        head + &body
+    }
+
+    fn sdo_response(&mut self, node: NodeId, data: &[u8; 8]) -> String {
+        let head = format!("SDO server->client node {node}: ");
+        let body = match SdoResponse::parse(data) {
+            Ok(SdoResponse::InitiateDownload { index, sub }) => {
+                if let Some((i, s, b, len)) = self.pending_write.remove(&node.get())
+                    && i == index
+                    && s == sub
+                {
+                    self.learn(node, index, sub, &b[..len]);
+                }
+                format!("write {} {index}:{sub} confirmed", object_name(index))
+            }
+            Ok(SdoResponse::DownloadSegment { toggle }) => {
+                format!("download segment toggle {} confirmed", u8::from(toggle))
+            }
+            Ok(SdoResponse::InitiateUpload {
+                index,
+                sub,
+                data: d,
+            }) => {
+                let mut s = format!("read {} {index}:{sub} =", object_name(index));
+                match d {
+                    InitiateData::Expedited(x) => {
+                        let _ = write!(s, " expedited {}", bytes_value(x.data()));
+                    }
+                    InitiateData::Segmented { size: Some(n) } => {
+                        let _ = write!(s, " segmented, {n} bytes follow");
+                    }
+                    InitiateData::Segmented { size: None } => {
+                        s.push_str(" segmented, size not indicated");
+                    }
+                }
+                s
+            }
+            Ok(SdoResponse::UploadSegment { toggle, last, data }) => format!(
+                "upload segment toggle {}{}: {}",
+                u8::from(toggle),
+                if last { " last" } else { "" },
+                segment_text(data.data())
+            ),
+            Ok(SdoResponse::Abort { index, sub, abort }) => {
+                self.pending_write.remove(&node.get());
+                format!("abort {index}:{sub}: {}", abort_text(abort))
+            }
+            Err(e) => format!("not understood ({e}):{}", hex(data)),
+        };
+        head + &body
+    }
+
+    /// A confirmed expedited write: follow PDO mapping changes (CiA 301
+    /// §7.5.2.35/36: entries at sub 1.., then the count at sub 0).
+    fn learn(&mut self, node: NodeId, index: Index, sub: SubIndex, bytes: &[u8]) {
+        let pdo = match index.0 {
+            0x1600..=0x17FF => Pdo::R(pdo_number(index.0 - 0x1600)),
+            0x1A00..=0x1BFF => Pdo::T(pdo_number(index.0 - 0x1A00)),
+            _ => return,
+        };
+        let key = (node.get(), pdo);
+        let mut raw = [0u8; 4];
+        let n = bytes.len().min(4);
+        raw[..n].copy_from_slice(&bytes[..n]);
+        let value = u32::from_le_bytes(raw);
+        if sub.0 == 0 {
+            let count = value.min(64) as u8;
+            if count == 0 {
+                // Mapping disabled while it is rewritten: keep the entries
+                // written from here on.
+                self.pending_entries.entry(key).or_default();
+                self.learned.insert(key, Vec::new());
+            } else {
+                let entries = self.pending_entries.remove(&key).unwrap_or_default();
+                let list: Vec<MappingEntry> = (1..=count)
+                    .map(|i| {
+                        entries
+                            .get(&i)
+                            .copied()
+                            .or_else(|| {
+                                self.learned
+                                    .get(&key)
+                                    .and_then(|l| l.get(usize::from(i) - 1))
+                                    .copied()
+                            })
+                            .unwrap_or(MappingEntry::new(0, 0, 0))
+                    })
+                    .collect();
+                self.learned.insert(key, list);
+            }
+        } else {
+            self.pending_entries
+                .entry(key)
+                .or_default()
+                .insert(sub.0, MappingEntry::from_u32(value));
+        }
+    }
+
+    fn layout(&self, pdo: Pdo, node: NodeId) -> Vec<MappingEntry> {
+        if let Some(l) = self.learned.get(&(node.get(), pdo)) {
+            return l.clone();
+        }
+        match pdo {
+            Pdo::T(1) => bringup::TPDO1.to_vec(),
+            Pdo::T(2) => bringup::TPDO2.to_vec(),
+            Pdo::R(1) => bringup::RPDO1.to_vec(),
+            // The drive's default RPDO2 (drive-sim's dictionary, design §5).
+            Pdo::R(2) => vec![
+                MappingEntry::new(0x60FF, 0, 32),
+                MappingEntry::new(0x60B8, 0, 16),
+                MappingEntry::new(0x6060, 0, 8),
+            ],
+            _ => Vec::new(),
+        }
+    }
+
+    fn pdo(&mut self, pdo: Pdo, node: NodeId, data: &[u8]) -> String {
+        let name = match pdo {
+            Pdo::T(n) => format!("TPDO{n}"),
+            Pdo::R(n) => format!("RPDO{n}"),
+        };
+        let mut s = format!("{name} node {node}:");
+        let layout = self.layout(pdo, node);
+        let bits: u32 = layout.iter().map(|e| u32::from(e.bits)).sum();
+        let whole_bytes = layout.iter().all(|e| e.bits % 8 == 0);
+        if layout.is_empty() || !whole_bytes || bits.div_ceil(8) as usize != data.len() {
+            s.push_str(&hex(data));
+            if !layout.is_empty() {
+                let _ = write!(
+                    s,
+                    " ({} bytes, the mapping has {})",
+                    data.len(),
+                    bits.div_ceil(8)
+                );
+            }
+            return s;
+        }
+        let mut pos = 0usize;
+        let mut first = true;
+        for e in &layout {
+            let len = usize::from(e.bits / 8);
+            let Some(field) = data.get(pos..pos + len) else {
+                break;
+            };
+            pos += len;
+            s.push_str(if first { " " } else { ", " });
+            first = false;
+            s.push_str(&self.field(node, *e, field));
+        }
+        s
+    }
+
+    /// One mapped object's value, with its CiA 402 meaning.
+    fn field(&mut self, node: NodeId, e: MappingEntry, b: &[u8]) -> String {
+        let u = le_u64(b);
+        let i = le_i64(b);
+        match (e.index.0, e.sub.0, b.len()) {
+            (0x6040, 0, 2) => {
+                let cw = Controlword(u as u16);
+                let prev = self
+                    .last_controlword
+                    .insert(node.get(), cw)
+                    .unwrap_or_default();
+                format!("controlword {cw} ({})", cw.command(prev))
+            }
+            (0x6041, 0, 2) => format!("statusword {}", Statusword(u as u16)),
+            (0x6060, 0, 1) | (0x6061, 0, 1) => {
+                format!("mode {}", ModeOfOperation::from_i8(i as i8))
+            }
+            (0x6064, 0, 4) => format!("position {i} counts"),
+            (0x607A, 0, 4) => format!("target position {i} counts"),
+            (0x606C, 0, 4) => format!("velocity {i} counts/s"),
+            (0x60FF, 0, 4) => format!("target velocity {i} counts/s"),
+            (0x6071, 0, 2) => format!("target torque {i} ‰"),
+            (0x6077, 0, 2) => format!("torque {i} ‰"),
+            (0x60FD, 0, 4) => format!("digital inputs {}", digital_inputs(u as u32)),
+            (0x60B8, 0, 2) => format!("probe function 0x{u:04X}"),
+            (0x60B9, 0, 2) => format!("probe status {}", probe_status(u as u16)),
+            (0x60BA..=0x60BD, 0, 4) => format!("probe value {i} counts"),
+            (0x1001, 0, 1) => format!("error register 0x{u:02X}"),
+            (0x603F, 0, 2) => format!("error code 0x{u:04X}"),
+            _ => format!("{}:{}={}", e.index, e.sub, hex(b).trim_start()),
+        }
+    }
+}
+
+/// Counters of a decoded stream: frames per kind and node, time span, bits.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Stats {
+    /// Frames per (kind, node) (node 0 = none).
+    pub frames: BTreeMap<(Kind, u8), u64>,
+    /// All frames.
+    pub total: u64,
+    /// Lines that were not candump `-L` lines.
+    pub bad_lines: u64,
+    /// Error frames (live) or error-frame lines (logs).
+    pub error_frames: u64,
+    /// Earliest and latest timestamp.
+    pub span: Option<(Duration, Duration)>,
+    /// Sum of worst-case bits on the wire (ISO 11898-1 stuffing).
+    pub bits: u64,
+}
+
+impl Stats {
+    /// Count one frame at `timestamp`.
+    pub fn count(&mut self, d: &Decoded, frame: &Frame, timestamp: Duration) {
+        *self
+            .frames
+            .entry((d.kind, d.node.map_or(0, NodeId::get)))
+            .or_default() += 1;
+        self.total += 1;
+        self.bits += u64::from(frame.worst_case_bits());
+        self.span = Some(match self.span {
+            None => (timestamp, timestamp),
+            Some((a, b)) => (a.min(timestamp), b.max(timestamp)),
+        });
+    }
+
+    /// Frames of `kind` from/for `node` (0 = none).
+    pub fn of(&self, kind: Kind, node: u8) -> u64 {
+        self.frames.get(&(kind, node)).copied().unwrap_or(0)
+    }
+
+    /// The bus load over the time span at `bitrate_bps`, as a fraction
+    /// (None when the span is empty).
+    pub fn load(&self, bitrate_bps: u32) -> Option<f64> {
+        let (a, b) = self.span?;
+        let s = b.saturating_sub(a).as_secs_f64();
+        (s > 0.0 && bitrate_bps > 0).then(|| self.bits as f64 / (s * f64::from(bitrate_bps)))
+    }
+
+    /// The summary text (several lines, each ending in a newline).
+    pub fn summary(&self, bitrate_bps: u32) -> String {
+        let mut s = String::new();
+        let span = self.span.map(|(a, b)| b.saturating_sub(a));
+        let _ = writeln!(
+            s,
+            "summary: {} frames, {} bad lines, {} error frames, {}",
+            self.total,
+            self.bad_lines,
+            self.error_frames,
+            match (self.span, span) {
+                (Some((a, b)), Some(d)) => format!(
+                    "{:.3} s from {}.{:06} to {}.{:06}",
+                    d.as_secs_f64(),
+                    a.as_secs(),
+                    a.subsec_micros(),
+                    b.as_secs(),
+                    b.subsec_micros()
+                ),
+                _ => "no time span".to_owned(),
+            }
+        );
+        let _ = writeln!(
+            s,
+            "bus load: {} at {} kbit/s ({} worst-case bits, ISO 11898-1 stuffing)",
+            self.load(bitrate_bps)
+                .map_or("n/a".to_owned(), |l| format!("{:.1} %", 100.0 * l)),
+            bitrate_bps / 1000,
+            self.bits
+        );
+        let _ = writeln!(s, "{:<20} {:>5} {:>10}", "kind", "node", "frames");
+        for ((kind, node), n) in &self.frames {
+            let node = if *node == 0 {
+                "-".to_owned()
+            } else {
+                node.to_string()
+            };
+            let _ = writeln!(s, "{:<20} {node:>5} {n:>10}", kind.to_string());
+        }
+        s
+    }
+}
+
+/// Decode a whole candump `-L` log: the decoded lines go to `out`, one per
+/// frame line, bad lines reported there with their number; returns the
+/// statistics. Never panics on any text.
+pub fn decode_log(
+    input: impl std::io::BufRead,
+    out: &mut impl std::io::Write,
+    decoder: &mut Decoder,
+) -> std::io::Result<Stats> {
+    let mut stats = Stats::default();
+    for (i, line) in input.split(b'\n').enumerate() {
+        let line = line?;
+        let number = i + 1;
+        let text = String::from_utf8_lossy(&line);
+        let text = text.trim();
+        if text.is_empty() {
+            continue;
+        }
+        match LogLine::parse(text) {
+            Ok(l) => {
+                let d = decoder.decode(&l.frame);
+                stats.count(&d, &l.frame, l.timestamp);
+                writeln!(out, "{}", format_line(l.timestamp, &l.frame, &d.text))?;
+            }
+            Err(protocol::candump::ParseError::ErrorFrame(class)) => {
+                stats.error_frames += 1;
+                writeln!(
+                    out,
+                    "line {number}: CAN error frame (class 0x{class:08X}): {text}"
+                )?;
+            }
+            Err(e) => {
+                stats.bad_lines += 1;
+                writeln!(out, "line {number}: not a candump -L line ({e}): {text:?}")?;
+            }
+        }
+    }
+    Ok(stats)
+}
+
+/// One output line: `(SECONDS.MICROS) ID#DATA  TEXT`.
+pub fn format_line(timestamp: Duration, frame: &Frame, text: &str) -> String {
+    format!(
+        "({}.{:06}) {:<20} {text}",
+        timestamp.as_secs(),
+        timestamp.subsec_micros(),
+        frame.to_string()
+    )
+}
+
+fn pdo_number(offset: u16) -> u8 {
+    (offset.min(510) + 1) as u8
+}
+
+/// A name for the objects the project uses (CiA 301, CiA 402).
+fn object_name(index: Index) -> &'static str {
+    match index.0 {
+        0x1000 => "device type",
+        0x1001 => "error register",
+        0x1005 => "COB-ID SYNC",
+        0x1006 => "cycle period",
+        0x1008 => "device name",
+        0x1009 => "hardware version",
+        0x100A => "software version",
+        0x1016 => "consumer heartbeat time",
+        0x1017 => "producer heartbeat time",
+        0x1018 => "identity",
+        0x1400..=0x15FF => "RPDO communication",
+        0x1600..=0x17FF => "RPDO mapping",
+        0x1800..=0x19FF => "TPDO communication",
+        0x1A00..=0x1BFF => "TPDO mapping",
+        0x603F => "error code",
+        0x6040 => "controlword",
+        0x6041 => "statusword",
+        0x6060 => "modes of operation",
+        0x6061 => "modes of operation display",
+        0x6064 => "position actual value",
+        0x606C => "velocity actual value",
+        0x6071 => "target torque",
+        0x6072 => "max torque",
+        0x6076 => "rated torque",
+        0x6077 => "torque actual value",
+        0x60B8 => "touch probe function",
+        0x60B9 => "touch probe status",
+        0x60BA => "touch probe 1 positive edge",
+        0x60BB => "touch probe 1 negative edge",
+        0x60BC => "touch probe 2 positive edge",
+        0x60BD => "touch probe 2 negative edge",
+        0x60E3 => "supported homing methods",
+        0x60FD => "digital inputs",
+        0x6502 => "supported drive modes",
+        _ => "object",
+    }
+}
+
+/// Expedited bytes with their little-endian value: `4 bytes 92 01 02 00 (0x00020192)`.
+fn bytes_value(b: &[u8]) -> String {
+    let mut s = format!(
+        "{} byte{}{}",
+        b.len(),
+        if b.len() == 1 { "" } else { "s" },
+        hex(b)
+    );
+    if !b.is_empty() && b.len() <= 4 {
+        let width = 2 * b.len();
+        let _ = write!(s, " (0x{:0width$X})", le_u64(b));
+    }
+    s
+}
+
+/// Segment bytes, with the text when printable.
+fn segment_text(b: &[u8]) -> String {
+    let mut s = format!("{} bytes{}", b.len(), hex(b));
+    if !b.is_empty() && b.iter().all(|c| (0x20..0x7F).contains(c)) {
+        let _ = write!(s, " {:?}", String::from_utf8_lossy(b));
+    }
+    s
+}
+
+fn abort_text(abort: protocol::sdo::SdoAbort) -> String {
+    if abort.text().is_empty() {
+        format!("0x{:08X} (not a CiA 301 code)", abort.code())
+    } else {
+        format!("0x{:08X} {}", abort.code(), abort.text())
+    }
+}
+
+/// 0x60FD digital inputs, CiA 402-2 §6.12: bit 0 negative limit switch,
+/// bit 1 positive limit switch, bit 2 home switch, bit 3 interlock.
+fn digital_inputs(v: u32) -> String {
+    flags(
+        format!("0x{v:08X}"),
+        &[
+            (1 << 0, "negative limit"),
+            (1 << 1, "positive limit"),
+            (1 << 2, "home"),
+            (1 << 3, "interlock"),
+        ],
+        u64::from(v),
+    )
+}
+
+/// 0x60B9 touch probe status, CiA 402-2 §60B9: per probe bit 0 enabled,
+/// bit 1 positive edge stored, bit 2 negative edge stored, bit 7/15 input.
+fn probe_status(v: u16) -> String {
+    flags(
+        format!("0x{v:04X}"),
+        &[
+            (1 << 0, "P1 on"),
+            (1 << 1, "P1+ stored"),
+            (1 << 2, "P1- stored"),
+            (1 << 7, "P1 input"),
+            (1 << 8, "P2 on"),
+            (1 << 9, "P2+ stored"),
+            (1 << 10, "P2- stored"),
+            (1 << 15, "P2 input"),
+        ],
+        u64::from(v),
+    )
+}
+
+fn flags(mut head: String, names: &[(u64, &str)], v: u64) -> String {
+    let set: Vec<&str> = names
+        .iter()
+        .filter(|(bit, _)| v & bit != 0)
+        .map(|(_, n)| *n)
+        .collect();
+    if !set.is_empty() {
+        let _ = write!(head, " [{}]", set.join(", "));
+    }
+    head
+}
+
+fn hex(b: &[u8]) -> String {
+    let mut s = String::with_capacity(3 * b.len());
+    for x in b {
+        let _ = write!(s, " {x:02X}");
+    }
+    s
+}
+
+fn le_u64(b: &[u8]) -> u64 {
+    b.iter()
+        .take(8)
+        .rev()
+        .fold(0u64, |acc, x| (acc << 8) | u64::from(*x))
+}
+
+/// Sign-extended little-endian value of 1..=8 bytes.
+fn le_i64(b: &[u8]) -> i64 {
+    let n = b.len().min(8);
+    if n == 0 {
+        return 0;
+    }
+    let shift = 64 - 8 * n as u32;
+    ((le_u64(b) << shift) as i64) >> shift
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::frame::CanId;
+
+    fn frame(id: u16, data: &[u8]) -> Frame {
+        Frame::new(CanId::Standard(id), data).unwrap()
+    }
+
+    fn text(d: &mut Decoder, id: u16, data: &[u8]) -> (Kind, String) {
+        let r = d.decode(&frame(id, data));
+        (r.kind, r.text)
+    }
+
+    #[test]
+    fn nmt_sync_emcy_heartbeat() {
+        let mut d = Decoder::new();
+        // NMT: command specifier 0x01 (start), node 0x00 (all).
+        assert_eq!(
+            text(&mut d, 0x000, &[0x01, 0x00]),
+            (Kind::Nmt, "NMT start all nodes".into())
+        );
+        // NMT: 0x82 reset communication, node 3.
+        assert_eq!(
+            text(&mut d, 0x000, &[0x82, 0x03]).1,
+            "NMT reset communication node 3"
+        );
+        assert_eq!(text(&mut d, 0x080, &[]), (Kind::Sync, "SYNC".into()));
+        assert_eq!(text(&mut d, 0x080, &[0x07]).1, "SYNC counter 7");
+        // EMCY node 2: code 0x8611 (LE 11 86), register 0x21, no manufacturer bytes.
+        let (k, t) = text(&mut d, 0x082, &[0x11, 0x86, 0x21, 0, 0, 0, 0, 0]);
+        assert_eq!(k, Kind::Emcy);
+        assert!(t.starts_with("EMCY node 2: 0x8611 ("), "{t}");
+        assert!(t.contains("register 0x21"), "{t}");
+        // Boot-up: state byte 0x00; heartbeat 0x05 operational, 0x7F pre-operational.
+        assert_eq!(
+            text(&mut d, 0x704, &[0x00]),
+            (Kind::BootUp, "boot-up node 4".into())
+        );
+        assert_eq!(
+            text(&mut d, 0x701, &[0x05]),
+            (Kind::Heartbeat, "heartbeat node 1: operational".into())
+        );
+        assert_eq!(
+            text(&mut d, 0x701, &[0x7F]).1,
+            "heartbeat node 1: pre-operational"
+        );
+    }
+
+    #[test]
+    fn sdo_requests_responses_and_aborts() {
+        let mut d = Decoder::new();
+        // 0x40 = initiate upload, index 0x1018 (LE 18 10), sub 0x01.
+        assert_eq!(
+            text(&mut d, 0x601, &[0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]),
+            (
+                Kind::SdoRequest,
+                "SDO client->server node 1: read identity 0x1018:0x01".into()
+            )
+        );
+        // 0x43 = upload response, expedited, size indicated, 4 bytes: 0x00020192.
+        assert_eq!(
+            text(
+                &mut d,
+                0x581,
+                &[0x43, 0x00, 0x10, 0x00, 0x92, 0x01, 0x02, 0x00]
+            )
+            .1,
+            "SDO server->client node 1: read device type 0x1000:0x00 = expedited 4 bytes 92 01 02 00 (0x00020192)"
+        );
+        // 0x2B = download, expedited, 2 bytes: 0x1017 := 100 (0x0064).
+        assert_eq!(
+            text(&mut d, 0x602, &[0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0]).1,
+            "SDO client->server node 2: write producer heartbeat time 0x1017:0x00 expedited 2 bytes 64 00 (0x0064)"
+        );
+        // 0x60 = download response.
+        assert_eq!(
+            text(&mut d, 0x582, &[0x60, 0x17, 0x10, 0x00, 0, 0, 0, 0]).1,
+            "SDO server->client node 2: write producer heartbeat time 0x1017:0x00 confirmed"
+        );
+        // 0x80 = abort, 0x06020000 (LE 00 00 02 06): object does not exist.
+        let (k, t) = text(
+            &mut d,
+            0x583,
+            &[0x80, 0x00, 0x20, 0x00, 0x00, 0x00, 0x02, 0x06],
+        );
+        assert_eq!(k, Kind::SdoResponse);
+        assert_eq!(
+            t,
+            "SDO server->client node 3: abort 0x2000:0x00: 0x06020000 Object does not exist in the object dictionary"
+        );
+        // 0x41 = upload response, segmented, size 42.
+        assert!(
+            text(&mut d, 0x581, &[0x41, 0x08, 0x10, 0x00, 42, 0, 0, 0])
+                .1
+                .ends_with("segmented, 42 bytes follow")
+        );
+        // 0x60 from the client = upload segment request toggle 0; 0x10 toggle 1.
+        assert!(
+            text(&mut d, 0x601, &[0x70, 0, 0, 0, 0, 0, 0, 0])
+                .1
+                .ends_with("toggle 1")
+        );
+        // 0x00 = upload segment response, toggle 0, 7 bytes "Moving ".
+        assert_eq!(
+            text(
+                &mut d,
+                0x581,
+                &[0x00, b'M', b'o', b'v', b'i', b'n', b'g', b' ']
+            )
+            .1,
+            "SDO server->client node 1: upload segment toggle 0: 7 bytes 4D 6F 76 69 6E 67 20 \"Moving \""
+        );
+        // 0x1B = segment toggle 1, 5 unused bytes (n = 5), last: 2 bytes.
+        assert_eq!(
+            text(&mut d, 0x581, &[0x1B, b'o', b'k', 0, 0, 0, 0, 0]).1,
+            "SDO server->client node 1: upload segment toggle 1 last: 2 bytes 6F 6B \"ok\""
+        );
+        // Block transfer (0xC0) is named, not misread.
+        assert!(
+            text(&mut d, 0x601, &[0xC0, 0, 0, 0, 0, 0, 0, 0])
+                .1
+                .contains("not understood")
+        );
+        // An SDO that is not 8 bytes is invalid, not a panic.
+        assert_eq!(text(&mut d, 0x601, &[0x40]).0, Kind::Invalid);
+    }
+
+    #[test]
+    fn default_pdos_are_decoded_field_by_field() {
+        let mut d = Decoder::new();
+        // TPDO1 node 1: position 0x00001000 = 4096, velocity 0xFFFFFFFE = -2.
+        assert_eq!(
+            text(&mut d, 0x181, &[0x00, 0x10, 0, 0, 0xFE, 0xFF, 0xFF, 0xFF]),
+            (
+                Kind::Tpdo(1),
+                "TPDO1 node 1: position 4096 counts, velocity -2 counts/s".into()
+            )
+        );
+        // TPDO2 node 2: statusword 0x0627, digital inputs 0x00000004, probe status 0x0003.
+        assert_eq!(
+            text(&mut d, 0x282, &[0x27, 0x06, 0x04, 0, 0, 0, 0x03, 0x00]).1,
+            "TPDO2 node 2: statusword 0x0627 (operation enabled), digital inputs 0x00000004 [home], probe status 0x0003 [P1 on, P1+ stored]"
+        );
+        // RPDO1 node 3: controlword 0x000F, target torque -150 ‰ (0xFF6A), probe function 0x0011.
+        assert_eq!(
+            text(&mut d, 0x203, &[0x0F, 0x00, 0x6A, 0xFF, 0x11, 0x00]),
+            (
+                Kind::Rpdo(1),
+                "RPDO1 node 3: controlword 0x000F (enable operation), target torque -150 ‰, probe function 0x0011".into()
+            )
+        );
+        // Fault reset needs the rising edge of bit 7.
+        assert!(
+            text(&mut d, 0x203, &[0x80, 0, 0, 0, 0, 0])
+                .1
+                .contains("(fault reset)")
+        );
+        // A length that does not fit the mapping is shown raw.
+        assert_eq!(
+            text(&mut d, 0x181, &[1, 2, 3]).1,
+            "TPDO1 node 1: 01 02 03 (3 bytes, the mapping has 8)"
+        );
+        // A PDO without a known layout is shown raw.
+        assert_eq!(text(&mut d, 0x481, &[0xAA]).1, "TPDO4 node 1: AA");
+    }
+
+    #[test]
+    fn confirmed_mapping_writes_change_the_layout() {
+        let mut d = Decoder::new();
+        let write = |d: &mut Decoder, sub: u8, cs: u8, v: [u8; 4]| {
+            d.decode(&frame(
+                0x601,
+                &[cs, 0x00, 0x1A, sub, v[0], v[1], v[2], v[3]],
+            ));
+            d.decode(&frame(0x581, &[0x60, 0x00, 0x1A, sub, 0, 0, 0, 0]));
+        };
+        // 0x1A00:0 := 0 (disable), :1 := 0x60770010 (torque actual, 16 bits), :0 := 1.
+        write(&mut d, 0, 0x2F, [0, 0, 0, 0]);
+        write(&mut d, 1, 0x23, [0x10, 0x00, 0x77, 0x60]);
+        write(&mut d, 0, 0x2F, [1, 0, 0, 0]);
+        assert_eq!(
+            text(&mut d, 0x181, &[0xE8, 0x03]).1,
+            "TPDO1 node 1: torque 1000 ‰"
+        );
+        // Other nodes keep the default.
+        assert!(text(&mut d, 0x182, &[0; 8]).1.contains("position 0 counts"));
+        // An unconfirmed (aborted) write does not change anything.
+        d.decode(&frame(0x602, &[0x2F, 0x00, 0x1A, 0x00, 0, 0, 0, 0]));
+        d.decode(&frame(
+            0x582,
+            &[0x80, 0x00, 0x1A, 0x00, 0x22, 0x00, 0x00, 0x08],
+        ));
+        assert!(text(&mut d, 0x182, &[0; 8]).1.contains("position 0 counts"));
+    }
+
+    #[test]
+    fn unknown_frames_are_raw() {
+        let mut d = Decoder::new();
+        let f = Frame::new(CanId::Extended(0x1234_5678), &[1, 2]).unwrap();
+        let r = d.decode(&f);
+        assert_eq!(r.kind, Kind::Unknown);
+        assert_eq!(r.text, "unknown 12345678#0102");
+        assert_eq!(text(&mut d, 0x7E5, &[0x11]).0, Kind::Unknown);
+        let rtr = Frame::remote(CanId::Standard(0x701), 1).unwrap();
+        assert_eq!(d.decode(&rtr).kind, Kind::Unknown);
+    }
+
+    #[test]
+    fn logs_count_bad_lines_and_summarise() {
+        let log = "(1700000000.000000) vcan0 080#\n\
+                   garbage here\n\
+                   \n\
+                   (1700000000.001000) vcan0 181#0010000000000000\n\
+                   (1700000000.002000) vcan0 20000004#0000000000000000\n\
+                   (1700000001.000000) vcan0 701#05\n\
+                   (17000000xx) vcan0 701#05\n";
+        let mut out = Vec::new();
+        let stats = decode_log(log.as_bytes(), &mut out, &mut Decoder::new()).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        assert_eq!(stats.total, 3);
+        assert_eq!(stats.bad_lines, 2);
+        assert_eq!(stats.error_frames, 1);
+        assert!(out.contains("line 2: not a candump -L line"), "{out}");
+        assert!(out.contains("line 7: not a candump -L line"), "{out}");
+        assert!(out.contains("line 5: CAN error frame"), "{out}");
+        assert_eq!(stats.of(Kind::Sync, 0), 1);
+        assert_eq!(stats.of(Kind::Tpdo(1), 1), 1);
+        assert_eq!(stats.of(Kind::Heartbeat, 1), 1);
+        // 55 + 135 + 65 worst-case bits in 1 s at 1 Mbit/s.
+        assert_eq!(stats.bits, 55 + 135 + 65);
+        let load = stats.load(1_000_000).unwrap();
+        assert!((load - 255e-6).abs() < 1e-9, "{load}");
+        let s = stats.summary(1_000_000);
+        assert!(s.contains("3 frames, 2 bad lines"), "{s}");
+        assert!(s.contains("1.000 s"), "{s}");
+    }
+
+    #[test]
+    fn sign_extension() {
+        assert_eq!(le_i64(&[0xFF]), -1);
+        assert_eq!(le_i64(&[0x00, 0x80]), -32768);
+        assert_eq!(le_i64(&[0xFF, 0x7F]), 32767);
+        assert_eq!(le_u64(&[0x92, 0x01, 0x02, 0x00]), 0x0002_0192);
+        assert_eq!(le_i64(&[]), 0);
+    }
+}

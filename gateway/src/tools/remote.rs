@@ -1,0 +1,297 @@
+//! The tools that talk to nodes: `scan` (read only), `sdo read|write`, `nmt`.
+//!
+//! `scan` listens for heartbeats, then asks every node of the range for
+//! 0x1000 device type at once (CiA 301 §7.5.2.1); each node that answers is
+//! asked for 0x1018:1..=4 (identity) and 0x1008 (name, optional). Nothing is
+//! written and no NMT command is sent. `sdo write` and `nmt` check
+//! [`super::is_virtual`] first.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::process::ExitCode;
+
+use protocol::nmt::{NmtCommand, NmtMessage, NmtTarget, NodeState};
+use protocol::sdo::{SdoError, Transfer};
+use protocol::{Index, NodeId, SubIndex};
+
+use super::link::{Job, ToolLink};
+use super::{
+    NmtArg, NmtArgs, ScanArgs, SdoArgs, SdoOp, confirm_write, encode_value, parse_bus, show_raw,
+    show_value,
+};
+
+/// What `scan` learnt of one node.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+struct Found {
+    device_type: Option<u32>,
+    identity: [Option<u32>; 4],
+    name: Option<String>,
+    state: Option<NodeState>,
+}
+
+pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
+    let spec = parse_bus(&a.bus)?;
+    let mut link = ToolLink::open(&spec, a.timeout).await?;
+    link.listen(a.listen).await?;
+    let nodes: Vec<NodeId> = a
+        .nodes
+        .0
+        .iter()
+        .filter_map(|n| NodeId::new(*n).ok())
+        .collect();
+    let first: BTreeMap<NodeId, VecDeque<Job>> = nodes
+        .iter()
+        .map(|n| (*n, VecDeque::from([Job::Read(Index(0x1000), SubIndex(0))])))
+        .collect();
+    let answers = link.run(first).await?;
+    let mut found: BTreeMap<NodeId, Found> = BTreeMap::new();
+    for (node, outcomes) in &answers {
+        for (_, r) in outcomes {
+            match r {
+                Ok(Transfer::Uploaded { data, .. }) => {
+                    found.entry(*node).or_default().device_type = u32_of(data);
+                }
+                // An abort is an answer too: the node is there.
+                Err(SdoError::Aborted(_)) => {
+                    found.entry(*node).or_default();
+                }
+                _ => {}
+            }
+        }
+    }
+    // Nodes heard by heartbeat only are listed as well.
+    for (node, state) in &link.states {
+        if a.nodes.0.contains(&node.get()) {
+            found.entry(*node).or_default().state = Some(*state);
+        }
+    }
+    let second: BTreeMap<NodeId, VecDeque<Job>> = found
+        .keys()
+        .map(|n| {
+            let mut q: VecDeque<Job> = (1..=4)
+                .map(|s| Job::Read(Index(0x1018), SubIndex(s)))
+                .collect();
+            q.push_back(Job::Read(Index(0x1008), SubIndex(0)));
+            (*n, q)
+        })
+        .collect();
+    let details = link.run(second).await?;
+    for (node, outcomes) in details {
+        let f = found.entry(node).or_default();
+        for (job, r) in outcomes {
+            let (Job::Read(index, sub), Ok(Transfer::Uploaded { data, .. })) = (job, r) else {
+                continue;
+            };
+            match (index.0, sub.0) {
+                (0x1018, s @ 1..=4) => f.identity[usize::from(s) - 1] = u32_of(&data),
+                (0x1008, 0) => f.name = Some(String::from_utf8_lossy(&data).into_owned()),
+                _ => {}
+            }
+        }
+    }
+    // Heartbeats that came in during the reads.
+    for (node, state) in &link.states {
+        if let Some(f) = found.get_mut(node) {
+            f.state = Some(*state);
+        }
+    }
+    link.close().await;
+    println!(
+        "{:<4}  {:<16}  {:<24}  {:<10}  {:<10}  {:<10}  {:<10}  name",
+        "node", "NMT state", "device type", "vendor", "product", "revision", "serial"
+    );
+    for (node, f) in &found {
+        let hex = |v: Option<u32>| v.map_or("-".to_owned(), |v| format!("0x{v:08X}"));
+        let dt = match f.device_type {
+            Some(v) => format!("0x{v:08X} ({})", profile(v)),
+            None => "-".to_owned(),
+        };
+        println!(
+            "{:<4}  {:<16}  {:<24}  {:<10}  {:<10}  {:<10}  {:<10}  {}",
+            node.get(),
+            f.state
+                .map_or("(no heartbeat)".to_owned(), |s| s.to_string()),
+            dt,
+            hex(f.identity[0]),
+            hex(f.identity[1]),
+            hex(f.identity[2]),
+            hex(f.identity[3]),
+            f.name.as_deref().unwrap_or("-")
+        );
+    }
+    println!(
+        "scan: {} node(s) found of {} asked on {}",
+        found.len(),
+        nodes.len(),
+        a.bus
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
+    let spec = parse_bus(&a.bus)?;
+    if let SdoOp::Write { yes, .. } = &a.op {
+        confirm_write(&spec, *yes, "write an object by SDO")?;
+    }
+    let mut link = ToolLink::open(&spec, a.timeout).await?;
+    let code = match a.op {
+        SdoOp::Read { node, object, ty } => {
+            let n = NodeId::new(node).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let (index, sub) = (Index(object.0), SubIndex(object.1));
+            match link.read(n, index, sub).await? {
+                Ok(Transfer::Uploaded { data, .. }) => {
+                    let shown = match ty {
+                        Some(t) => show_value(t, &data).ok_or_else(|| {
+                            anyhow::anyhow!(
+                                "{} bytes are not a {t:?} value: {}",
+                                data.len(),
+                                show_raw(&data)
+                            )
+                        })?,
+                        None => show_raw(&data),
+                    };
+                    println!("node {node} {index}:{sub} = {shown}");
+                    ExitCode::SUCCESS
+                }
+                Ok(Transfer::Downloaded { .. }) => ExitCode::FAILURE,
+                Err(e) => failed(node, index, sub, e),
+            }
+        }
+        SdoOp::Write {
+            node,
+            object,
+            value,
+            ty,
+            ..
+        } => {
+            let n = NodeId::new(node).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let (index, sub) = (Index(object.0), SubIndex(object.1));
+            let ty = match ty {
+                Some(t) => t,
+                // Learn the length from the current value.
+                None => match link.read(n, index, sub).await? {
+                    Ok(Transfer::Uploaded { data, .. }) => match data.len() {
+                        1 => super::ValueType::U8,
+                        2 => super::ValueType::U16,
+                        4 => super::ValueType::U32,
+                        8 => super::ValueType::U64,
+                        len => anyhow::bail!(
+                            "{index}:{sub} holds {len} bytes, not an integer: give --type"
+                        ),
+                    },
+                    Ok(_) => anyhow::bail!("unexpected SDO reply: give --type"),
+                    Err(e) => {
+                        eprintln!("gateway: reading {index}:{sub} to learn its type failed");
+                        link.close().await;
+                        return Ok(failed(node, index, sub, e));
+                    }
+                },
+            };
+            let bytes = encode_value(ty, &value).map_err(|e| anyhow::anyhow!(e))?;
+            match link.write(n, index, sub, bytes).await? {
+                Ok(_) => {
+                    println!("node {node} {index}:{sub} := {value} ({ty:?}) confirmed");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => failed(node, index, sub, e),
+            }
+        }
+    };
+    link.close().await;
+    Ok(code)
+}
+
+pub(super) async fn nmt(a: NmtArgs) -> anyhow::Result<ExitCode> {
+    let spec = parse_bus(&a.bus)?;
+    let target = if a.target.eq_ignore_ascii_case("all") {
+        NmtTarget::All
+    } else {
+        let n = super::parse_node(&a.target).map_err(|e| anyhow::anyhow!(e))?;
+        NmtTarget::Node(NodeId::new(n).map_err(|e| anyhow::anyhow!("{e}"))?)
+    };
+    let command = match a.command {
+        NmtArg::Start => NmtCommand::Start,
+        NmtArg::Stop => NmtCommand::Stop,
+        NmtArg::Preop => NmtCommand::EnterPreOperational,
+        NmtArg::Reset => NmtCommand::ResetNode,
+        NmtArg::ResetComm => NmtCommand::ResetCommunication,
+    };
+    confirm_write(&spec, a.yes, &format!("send NMT {command}"))?;
+    let mut link = ToolLink::open(&spec, std::time::Duration::from_millis(100)).await?;
+    link.send(NmtMessage::new(command, target).emit()).await?;
+    println!("sent NMT {command} to {target}");
+    if matches!(
+        command,
+        NmtCommand::ResetNode | NmtCommand::ResetCommunication
+    ) {
+        link.listen(a.wait).await?;
+        let booted: Vec<String> = link.boot_ups.iter().map(|n| n.to_string()).collect();
+        println!(
+            "boot-ups within {:?}: {}",
+            a.wait,
+            if booted.is_empty() {
+                "none".to_owned()
+            } else {
+                booted.join(", ")
+            }
+        );
+        let missing = match target {
+            NmtTarget::Node(n) => !link.boot_ups.contains(&n),
+            NmtTarget::All => link.boot_ups.is_empty(),
+        };
+        link.close().await;
+        return Ok(if missing {
+            ExitCode::FAILURE
+        } else {
+            ExitCode::SUCCESS
+        });
+    }
+    link.close().await;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn failed(node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
+    match e {
+        SdoError::Aborted(abort) => println!(
+            "node {node} {index}:{sub}: abort 0x{:08X} {}",
+            abort.code(),
+            if abort.text().is_empty() {
+                "(not a CiA 301 code)"
+            } else {
+                abort.text()
+            }
+        ),
+        SdoError::Transport(t) => println!("node {node} {index}:{sub}: no answer ({t:?})"),
+    }
+    ExitCode::FAILURE
+}
+
+fn u32_of(b: &[u8]) -> Option<u32> {
+    match *b {
+        [a, b, c, d] => Some(u32::from_le_bytes([a, b, c, d])),
+        _ => None,
+    }
+}
+
+/// The device profile of a 0x1000 value (low 16 bits), CiA 301 §7.5.2.1.
+fn profile(device_type: u32) -> String {
+    match device_type & 0xFFFF {
+        0 => "no profile".to_owned(),
+        401 => "CiA 401 I/O".to_owned(),
+        402 => "CiA 402 drive".to_owned(),
+        406 => "CiA 406 encoder".to_owned(),
+        p => format!("CiA {p}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn profiles_and_u32() {
+        assert_eq!(profile(0x0002_0192), "CiA 402 drive");
+        assert_eq!(profile(0), "no profile");
+        assert_eq!(u32_of(&[0x92, 0x01, 0x02, 0x00]), Some(0x0002_0192));
+        assert_eq!(u32_of(&[1, 2]), None);
+    }
+}
