@@ -37,6 +37,18 @@ use protocol::{Frame, Index, NodeId, SubIndex};
 
 use crate::master::bringup;
 
+/// The drive's default RPDO1 (drive-sim's dictionary, design §5): controlword, target torque.
+const DRIVE_RPDO1: [MappingEntry; 2] = [
+    MappingEntry::new(0x6040, 0, 16),
+    MappingEntry::new(0x6071, 0, 16),
+];
+/// The drive's default RPDO2: target velocity, touch-probe function, mode.
+const DRIVE_RPDO2: [MappingEntry; 3] = [
+    MappingEntry::new(0x60FF, 0, 32),
+    MappingEntry::new(0x60B8, 0, 16),
+    MappingEntry::new(0x6060, 0, 8),
+];
+
 /// What kind of frame a line is, for the summary.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Kind {
@@ -145,6 +157,9 @@ impl Decoder {
             Message::Emcy { .. } => (Kind::Emcy, msg.to_string()),
             Message::Heartbeat { node, state } => {
                 if state == NodeState::Initialising {
+                    // A boot-up restores the node's default mappings (CiA 301 §7.3.2.2.4).
+                    self.learned.retain(|(n, _), _| *n != node.get());
+                    self.pending_entries.retain(|(n, _), _| *n != node.get());
                     (Kind::BootUp, format!("boot-up node {node}"))
                 } else {
                     (Kind::Heartbeat, format!("heartbeat node {node}: {state}"))
@@ -181,6 +196,7 @@ impl Decoder {
                         b[..len].copy_from_slice(&x.data()[..len]);
                         self.pending_write.insert(node.get(), (index, sub, b, len));
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
+                        s.push_str(&meaning(index, sub, x.data()));
                     }
                     InitiateData::Segmented { size } => {
                         self.pending_write.remove(&node.get());
@@ -239,6 +255,7 @@ impl Decoder {
                 match d {
                     InitiateData::Expedited(x) => {
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
+                        s.push_str(&meaning(index, sub, x.data()));
                     }
                     InitiateData::Segmented { size: Some(n) } => {
                         let _ = write!(s, " segmented, {n} bytes follow");
@@ -310,20 +327,18 @@ impl Decoder {
         }
     }
 
-    fn layout(&self, pdo: Pdo, node: NodeId) -> Vec<MappingEntry> {
+    /// The layouts a PDO of `node` may have, most likely first: the one
+    /// learned from the log, else the gateway's (design §5), then the
+    /// drive's own default (what a node has before a master remaps it).
+    fn layouts(&self, pdo: Pdo, node: NodeId) -> Vec<Vec<MappingEntry>> {
         if let Some(l) = self.learned.get(&(node.get(), pdo)) {
-            return l.clone();
+            return vec![l.clone()];
         }
         match pdo {
-            Pdo::T(1) => bringup::TPDO1.to_vec(),
-            Pdo::T(2) => bringup::TPDO2.to_vec(),
-            Pdo::R(1) => bringup::RPDO1.to_vec(),
-            // The drive's default RPDO2 (drive-sim's dictionary, design §5).
-            Pdo::R(2) => vec![
-                MappingEntry::new(0x60FF, 0, 32),
-                MappingEntry::new(0x60B8, 0, 16),
-                MappingEntry::new(0x6060, 0, 8),
-            ],
+            Pdo::T(1) => vec![bringup::TPDO1.to_vec()],
+            Pdo::T(2) => vec![bringup::TPDO2.to_vec()],
+            Pdo::R(1) => vec![bringup::RPDO1.to_vec(), DRIVE_RPDO1.to_vec()],
+            Pdo::R(2) => vec![DRIVE_RPDO2.to_vec()],
             _ => Vec::new(),
         }
     }
@@ -334,12 +349,17 @@ impl Decoder {
             Pdo::R(n) => format!("RPDO{n}"),
         };
         let mut s = format!("{name} node {node}:");
-        let layout = self.layout(pdo, node);
-        let bits: u32 = layout.iter().map(|e| u32::from(e.bits)).sum();
-        let whole_bytes = layout.iter().all(|e| e.bits % 8 == 0);
-        if layout.is_empty() || !whole_bytes || bits.div_ceil(8) as usize != data.len() {
+        let layouts = self.layouts(pdo, node);
+        let fits = |l: &Vec<MappingEntry>| {
+            let bits: u32 = l.iter().map(|e| u32::from(e.bits)).sum();
+            !l.is_empty()
+                && l.iter().all(|e| e.bits % 8 == 0)
+                && bits.div_ceil(8) as usize == data.len()
+        };
+        let Some(layout) = layouts.iter().find(|l| fits(l)).cloned() else {
             s.push_str(&hex(data));
-            if !layout.is_empty() {
+            if let Some(l) = layouts.first() {
+                let bits: u32 = l.iter().map(|e| u32::from(e.bits)).sum();
                 let _ = write!(
                     s,
                     " ({} bytes, the mapping has {})",
@@ -348,7 +368,7 @@ impl Decoder {
                 );
             }
             return s;
-        }
+        };
         let mut pos = 0usize;
         let mut first = true;
         for e in &layout {
@@ -580,6 +600,47 @@ fn object_name(index: Index) -> &'static str {
     }
 }
 
+/// What an expedited value of a known object means, e.g. ` = operation
+/// enabled` for a statusword; empty when nothing is known.
+fn meaning(index: Index, sub: SubIndex, b: &[u8]) -> String {
+    let u = le_u64(b);
+    match (index.0, sub.0, b.len()) {
+        (0x6041, 0, 2) => match Statusword(u as u16).power_state() {
+            Some(p) => format!(" = {p}"),
+            None => " = no state".to_owned(),
+        },
+        (0x6040, 0, 2) => format!(
+            " = {}",
+            Controlword(u as u16).command(Controlword::default())
+        ),
+        (0x6060 | 0x6061, 0, 1) => format!(" = {}", ModeOfOperation::from_i8(u as u8 as i8)),
+        (0x1017, 0, 2) => format!(" = {u} ms"),
+        (0x1006, 0, 4) => format!(" = {u} µs"),
+        (0x1400..=0x15FF | 0x1800..=0x19FF, 1, 4) => format!(
+            " = COB-ID 0x{:03X}{}",
+            u & 0x7FF,
+            if u & 0x8000_0000 != 0 {
+                " disabled"
+            } else {
+                ""
+            }
+        ),
+        (0x1400..=0x15FF | 0x1800..=0x19FF, 2, 1) => format!(" = transmission type {u}"),
+        (0x1600..=0x17FF | 0x1A00..=0x1BFF, 0, 1) => format!(" = {u} entries"),
+        (0x1600..=0x17FF | 0x1A00..=0x1BFF, 1..=64, 4) => {
+            let e = MappingEntry::from_u32(u as u32);
+            format!(
+                " = {} {}:{} {} bits",
+                object_name(e.index),
+                e.index,
+                e.sub,
+                e.bits
+            )
+        }
+        _ => String::new(),
+    }
+}
+
 /// Expedited bytes with their little-endian value: `4 bytes 92 01 02 00 (0x00020192)`.
 fn bytes_value(b: &[u8]) -> String {
     let mut s = format!(
@@ -756,12 +817,18 @@ mod tests {
         // 0x2B = download, expedited, 2 bytes: 0x1017 := 100 (0x0064).
         assert_eq!(
             text(&mut d, 0x602, &[0x2B, 0x17, 0x10, 0x00, 0x64, 0x00, 0, 0]).1,
-            "SDO client->server node 2: write producer heartbeat time 0x1017:0x00 expedited 2 bytes 64 00 (0x0064)"
+            "SDO client->server node 2: write producer heartbeat time 0x1017:0x00 expedited 2 bytes 64 00 (0x0064) = 100 ms"
         );
         // 0x60 = download response.
         assert_eq!(
             text(&mut d, 0x582, &[0x60, 0x17, 0x10, 0x00, 0, 0, 0, 0]).1,
             "SDO server->client node 2: write producer heartbeat time 0x1017:0x00 confirmed"
+        );
+        // Statusword values are named.
+        assert!(
+            text(&mut d, 0x581, &[0x4B, 0x41, 0x60, 0x00, 0x37, 0x12, 0, 0])
+                .1
+                .ends_with("(0x1237) = operation enabled")
         );
         // 0x80 = abort, 0x06020000 (LE 00 00 02 06): object does not exist.
         let (k, t) = text(
@@ -841,6 +908,11 @@ mod tests {
                 .1
                 .contains("(fault reset)")
         );
+        // Before the gateway remaps it, RPDO1 has the drive's default layout.
+        assert_eq!(
+            text(&mut d, 0x204, &[0x06, 0x00, 0x00, 0x00]).1,
+            "RPDO1 node 4: controlword 0x0006 (shutdown), target torque 0 ‰"
+        );
         // A length that does not fit the mapping is shown raw.
         assert_eq!(
             text(&mut d, 0x181, &[1, 2, 3]).1,
@@ -870,6 +942,20 @@ mod tests {
         );
         // Other nodes keep the default.
         assert!(text(&mut d, 0x182, &[0; 8]).1.contains("position 0 counts"));
+        // The mapping entry's meaning is shown.
+        let (_, t) = text(
+            &mut d,
+            0x601,
+            &[0x23, 0x00, 0x1A, 0x01, 0x20, 0x00, 0x64, 0x60],
+        );
+        assert!(
+            t.ends_with("(0x60640020) = position actual value 0x6064:0x00 32 bits"),
+            "{t}"
+        );
+        d.decode(&frame(0x581, &[0x60, 0x00, 0x1A, 0x01, 0, 0, 0, 0]));
+        // A boot-up restores the defaults (CiA 301 reset communication).
+        d.decode(&frame(0x701, &[0x00]));
+        assert!(text(&mut d, 0x181, &[0; 8]).1.contains("position 0 counts"));
         // An unconfirmed (aborted) write does not change anything.
         d.decode(&frame(0x602, &[0x2F, 0x00, 0x1A, 0x00, 0, 0, 0, 0]));
         d.decode(&frame(

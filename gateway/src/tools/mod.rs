@@ -272,12 +272,12 @@ pub fn is_virtual(spec: &BusSpec) -> bool {
 }
 
 /// `--yes` check for commands that change a node's state.
-fn confirm_write(spec: &BusSpec, yes: bool, what: &str) -> anyhow::Result<()> {
+fn confirm_write(spec: &BusSpec, text: &str, yes: bool, what: &str) -> anyhow::Result<()> {
     if is_virtual(spec) || yes {
         return Ok(());
     }
     anyhow::bail!(
-        "refusing to {what} on {spec:?}, which is not a virtual bus: on a real machine this \
+        "refusing to {what} on {text}, which is not a virtual bus: on a real machine this \
          can move an axis. Check that it is safe and repeat with --yes"
     )
 }
@@ -555,6 +555,9 @@ pub fn show_raw(b: &[u8]) -> String {
         bytes.join(" ")
     );
     if b.len() > 1 && b.iter().all(|c| (0x20..0x7F).contains(c)) {
+        if b.len() > 8 {
+            return format!("{:?} [{} bytes]", String::from_utf8_lossy(b), b.len());
+        }
         return format!("{:?} {raw}", String::from_utf8_lossy(b));
     }
     if !b.is_empty() && b.len() <= 8 {
@@ -583,8 +586,8 @@ mod tests {
         assert!(!v("socketcan:can1"));
         assert!(!v("socketcand://192.168.1.20:29536/can0"));
         let real: BusSpec = "can0".parse().unwrap();
-        assert!(confirm_write(&real, false, "write").is_err());
-        assert!(confirm_write(&real, true, "write").is_ok());
+        assert!(confirm_write(&real, "can0", false, "write").is_err());
+        assert!(confirm_write(&real, "can0", true, "write").is_ok());
     }
 
     #[test]

@@ -96,7 +96,7 @@ pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
     }
     link.close().await;
     println!(
-        "{:<4}  {:<16}  {:<24}  {:<10}  {:<10}  {:<10}  {:<10}  name",
+        "{:<4}  {:<16}  {:<28}  {:<10}  {:<10}  {:<10}  {:<10}  name",
         "node", "NMT state", "device type", "vendor", "product", "revision", "serial"
     );
     for (node, f) in &found {
@@ -106,7 +106,7 @@ pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
             None => "-".to_owned(),
         };
         println!(
-            "{:<4}  {:<16}  {:<24}  {:<10}  {:<10}  {:<10}  {:<10}  {}",
+            "{:<4}  {:<16}  {:<28}  {:<10}  {:<10}  {:<10}  {:<10}  {}",
             node.get(),
             f.state
                 .map_or("(no heartbeat)".to_owned(), |s| s.to_string()),
@@ -130,7 +130,7 @@ pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
 pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
     let spec = parse_bus(&a.bus)?;
     if let SdoOp::Write { yes, .. } = &a.op {
-        confirm_write(&spec, *yes, "write an object by SDO")?;
+        confirm_write(&spec, &a.bus, *yes, "write an object by SDO")?;
     }
     let mut link = ToolLink::open(&spec, a.timeout).await?;
     let code = match a.op {
@@ -215,7 +215,7 @@ pub(super) async fn nmt(a: NmtArgs) -> anyhow::Result<ExitCode> {
         NmtArg::Reset => NmtCommand::ResetNode,
         NmtArg::ResetComm => NmtCommand::ResetCommunication,
     };
-    confirm_write(&spec, a.yes, &format!("send NMT {command}"))?;
+    confirm_write(&spec, &a.bus, a.yes, &format!("send NMT {command}"))?;
     let mut link = ToolLink::open(&spec, std::time::Duration::from_millis(100)).await?;
     link.send(NmtMessage::new(command, target).emit()).await?;
     println!("sent NMT {command} to {target}");
