@@ -1,0 +1,320 @@
+//! System test of the inspection tools (issue 6): the real `drive-sim up`
+//! (the hub on a free loopback port, the plant, four CiA 402 drives) and the
+//! real `gateway scan`, `sdo`, `monitor`, `nmt` and `config` against it.
+//! Takes a few seconds; the children are always killed.
+//!
+//! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
+//! executable, built first with `cargo build --bins` of the same profile.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// A child process killed (and reaped) when dropped.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bin_dir() -> PathBuf {
+    // target/<profile>/deps/<this test> → target/<profile>
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf()
+}
+
+fn build_binaries(dir: &Path) {
+    let release = dir.file_name().is_some_and(|n| n == "release");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let st = cmd.status().expect("cargo build runs");
+    assert!(st.success(), "building drive-sim and gateway failed");
+}
+
+fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    l.local_addr().expect("local address").port()
+}
+
+/// Run `gateway ARGS` to completion (at most 20 s).
+fn gateway(bins: &Path, args: &[&str]) -> Output {
+    let mut child = Command::new(bins.join("gateway"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("gateway starts");
+    let t0 = Instant::now();
+    while child.try_wait().expect("wait").is_none() {
+        if t0.elapsed() > Duration::from_secs(20) {
+            let _ = child.kill();
+            panic!("gateway {args:?} did not finish in 20 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("output")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[test]
+fn scan_sdo_monitor_and_nmt_against_the_simulation() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-tools-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let cal = dir.join("calibration.toml");
+    let dump = dir.join("bus.candump");
+    let sim = Command::new(bins.join("drive-sim"))
+        .args([
+            "up",
+            "--bus",
+            &bus,
+            "--seed",
+            "5",
+            "--initial-pose",
+            "random",
+        ])
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--candump")
+        .arg(&dump)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let _sim = Guard(sim);
+    let t0 = Instant::now();
+    while !cal.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "drive-sim wrote no calibration data"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The drives boot after the plant: wait until all four answer.
+    let t0 = Instant::now();
+    let scan = loop {
+        let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-8"]);
+        assert!(o.status.success(), "scan failed: {o:?}");
+        let text = stdout(&o);
+        if text.contains("4 node(s) found of 8") || t0.elapsed() > Duration::from_secs(10) {
+            break text;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(scan.contains("4 node(s) found of 8 asked"), "{scan}");
+    for n in 1..=4 {
+        let row = scan
+            .lines()
+            .find(|l| l.starts_with(&format!("{n} ")))
+            .unwrap_or_else(|| panic!("no row for node {n}: {scan}"));
+        assert!(row.contains("0x00020192 (CiA 402 drive)"), "{row}");
+        assert!(
+            row.contains(&format!("0x{n:08X}")),
+            "serial of node {n}: {row}"
+        );
+        assert!(
+            row.contains("Moving Slide simulated CiA 402 servo drive"),
+            "{row}"
+        );
+        // Heartbeats are off until a master sets 0x1017: scan does not set it.
+        assert!(row.contains("(no heartbeat)"), "{row}");
+    }
+
+    // sdo read: typed, raw, and an abort (non-zero exit, with its text).
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "read", "2", "0x1018:4", "--type", "u32",
+        ],
+    );
+    assert!(o.status.success(), "{o:?}");
+    assert_eq!(stdout(&o).trim(), "node 2 0x1018:0x04 = 2");
+    let o = gateway(&bins, &["sdo", "--bus", &bus, "read", "1", "0x1000"]);
+    assert!(stdout(&o).contains("= 0x00020192 (131474)"), "{o:?}");
+    let o = gateway(&bins, &["sdo", "--bus", &bus, "read", "1", "0x2999:0"]);
+    assert!(!o.status.success());
+    assert!(
+        stdout(&o).contains("abort 0x06020000 Object does not exist in the object dictionary"),
+        "{o:?}"
+    );
+    // A node that is not there: no answer, non-zero exit.
+    let o = gateway(
+        &bins,
+        &[
+            "sdo",
+            "--bus",
+            &bus,
+            "--timeout",
+            "100ms",
+            "read",
+            "9",
+            "0x1000",
+        ],
+    );
+    assert!(!o.status.success());
+    assert!(stdout(&o).contains("no answer"), "{o:?}");
+
+    // Monitor (transmits nothing) while node 3 is told to send heartbeats.
+    let mon = Command::new(bins.join("gateway"))
+        .args(["monitor", "--bus", &bus, "--duration", "2s"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("monitor starts");
+    let mon = Guard(mon);
+    std::thread::sleep(Duration::from_millis(500));
+    // sdo write without --type learns the length (2 bytes) from a read.
+    let o = gateway(&bins, &["sdo", "--bus", &bus, "write", "3", "0x1017", "50"]);
+    assert!(o.status.success(), "{o:?}");
+    assert!(
+        stdout(&o).contains("0x1017:0x00 := 50 (U16) confirmed"),
+        "{o:?}"
+    );
+    let mut mon = mon;
+    let t0 = Instant::now();
+    while mon.0.try_wait().expect("wait").is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "monitor did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = {
+        use std::io::Read;
+        let mut s = String::new();
+        mon.0
+            .stdout
+            .take()
+            .expect("stdout")
+            .read_to_string(&mut s)
+            .expect("read");
+        s
+    };
+    assert!(
+        out.contains(
+            "SDO client->server node 3: write producer heartbeat time 0x1017:0x00 expedited 2 bytes 32 00 (0x0032) = 50 ms"
+        ),
+        "{out}"
+    );
+    assert!(
+        out.contains(
+            "SDO server->client node 3: write producer heartbeat time 0x1017:0x00 confirmed"
+        ),
+        "{out}"
+    );
+    assert!(out.contains("heartbeat node 3: pre-operational"), "{out}");
+    assert!(out.contains("summary: "), "{out}");
+    assert!(out.contains("heartbeat                3"), "{out}");
+
+    // --count stops the monitor; node 3's heartbeat keeps it fed.
+    let o = gateway(&bins, &["monitor", "--bus", &bus, "--count", "3"]);
+    assert!(o.status.success());
+    assert!(stdout(&o).contains("summary: 3 frames"), "{o:?}");
+
+    // Now scan sees node 3's NMT state.
+    let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "3"]);
+    assert!(stdout(&o).contains("pre-operational"), "{o:?}");
+
+    // NMT reset communication: every node boots again.
+    let o = gateway(
+        &bins,
+        &["nmt", "--bus", &bus, "reset-comm", "all", "--wait", "1s"],
+    );
+    assert!(o.status.success(), "{o:?}");
+    let text = stdout(&o);
+    for n in 1..=4 {
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with("boot-ups") && l.contains(&n.to_string())),
+            "boot-up of node {n}: {text}"
+        );
+    }
+
+    // The hub's log of all this decodes without a bad line.
+    std::thread::sleep(Duration::from_millis(300));
+    let o = gateway(&bins, &["decode", dump.to_str().expect("UTF-8 path")]);
+    assert!(o.status.success());
+    let text = stdout(&o);
+    assert!(text.contains(" 0 bad lines"), "{text}");
+    assert!(text.contains("NMT reset communication all nodes"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn write_commands_refuse_a_real_bus_without_yes() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    // Refused before the bus is opened: no CAN needed.
+    for args in [
+        &["nmt", "--bus", "can0", "start", "all"][..],
+        &[
+            "sdo", "--bus", "can0", "write", "1", "0x6040", "15", "--type", "u16",
+        ][..],
+        &[
+            "sdo",
+            "--bus",
+            "socketcand://192.0.2.1:29536/can0",
+            "write",
+            "1",
+            "0x1017",
+            "0",
+        ][..],
+    ] {
+        let o = gateway(&bins, args);
+        assert!(!o.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("not a virtual bus") && err.contains("--yes"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn config_print_default_and_check() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let o = gateway(&bins, &["config", "--print-default"]);
+    assert!(o.status.success());
+    let default = stdout(&o);
+    assert!(default.contains("[bus]") && default.contains("node_ids = [1, 2, 3, 4]"));
+    let dir = std::env::temp_dir().join(format!("moving-slide-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let good = dir.join("good.toml");
+    std::fs::write(&good, &default).expect("write");
+    let o = gateway(&bins, &["config", "--check", good.to_str().expect("UTF-8")]);
+    assert!(o.status.success());
+    assert_eq!(stdout(&o).trim(), "ok");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        default.replace("sync_period_us = 2000", "sync_period_us = \"fast\""),
+    )
+    .expect("write");
+    let o = gateway(&bins, &["config", "--check", bad.to_str().expect("UTF-8")]);
+    assert!(!o.status.success());
+    let text = stdout(&o);
+    assert!(
+        text.contains("bad.toml") && text.contains("sync_period_us"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
