@@ -66,7 +66,45 @@ cleanup
 trap - EXIT
 check "gateway run over vcan0 (homing, calibration, verification)"
 
-"$PYTHON" "$REPO/scripts/interop/check_mainjob.py" "$job" | tee "$job/check.log"
-check "candump capture and summary.json of the main job"
+# The capture decoded by the project's own decoder (issue 6), checked against
+# python-can's reading of the same file.
+"$BIN/gateway" decode "$job/bus.candump" > "$job/decoded.txt"
+tail -n 40 "$job/decoded.txt"
+"$PYTHON" "$REPO/scripts/interop/check_mainjob.py" "$job" --decoded "$job/decoded.txt" | tee "$job/check.log"
+check "candump capture (python-can and gateway decode) and summary.json of the main job"
+
+# 4. python-can with interface="socketcan" exchanging frames with a real drive
+#    process on vcan0 (SDO reads of 0x1000/0x1018, an abort, heartbeats after
+#    0x1017 := 100 ms), then the gateway's tools over SocketCAN: scan, monitor.
+ex=$VCAN_OUT/exchange
+mkdir -p "$ex"
+"$BIN/drive-sim" up --bus vcan0 --seed 1 --initial-pose 0,0,0 \
+    --calibration "$ex/calibration.toml" > "$ex/drive-sim.log" 2>&1 &
+sim=$!
+trap 'kill "$sim" 2>/dev/null || true; wait "$sim" 2>/dev/null || true' EXIT
+for _ in $(seq 300); do [ -f "$ex/calibration.toml" ] && break; sleep 0.1; done
+# The drives boot after the plant: wait for node 1's SDO server.
+for _ in $(seq 50); do
+    "$BIN/gateway" sdo --bus vcan0 read 1 0x1000 > /dev/null 2>&1 && break
+    sleep 0.2
+done
+"$PYTHON" "$REPO/scripts/interop/drive_exchange.py" --interface socketcan --channel vcan0 --node 1 \
+    | tee "$ex/python-can.log"
+check "python-can socketcan: SDO and heartbeats with a drive process on vcan0"
+"$BIN/gateway" scan --bus vcan0 --nodes 1-8 | tee "$ex/scan.txt"
+grep -q '4 node(s) found of 8 asked' "$ex/scan.txt"
+[ "$(grep -c '0x00020192 (CiA 402 drive)' "$ex/scan.txt")" = 4 ]
+check "gateway scan over vcan0: four CiA 402 drives"
+"$BIN/gateway" monitor --bus vcan0 --duration 3s > "$ex/monitor.txt" &
+mon=$!
+sleep 1
+"$BIN/gateway" sdo --bus vcan0 write 2 0x1017 100 --type u16
+wait "$mon"
+tail -n 12 "$ex/monitor.txt"
+grep -q 'SDO client->server node 2: write producer heartbeat time 0x1017:0x00 expedited 2 bytes 64 00 (0x0064) = 100 ms' "$ex/monitor.txt"
+grep -q 'heartbeat node 2: pre-operational' "$ex/monitor.txt"
+check "gateway monitor over vcan0 decodes an SDO write and the heartbeats it enables"
+kill "$sim" 2>/dev/null || true; wait "$sim" 2>/dev/null || true
+trap - EXIT
 
 echo "vcan: $pass passed, 0 failed"

@@ -4,7 +4,14 @@ of a master with four CiA 402 drives, and its summary.json must meet the
 homing/calibration bounds of the issue.
 
     python check_mainjob.py RUN_DIR      # RUN_DIR holds bus.candump, summary.json
+    python check_mainjob.py RUN_DIR --decoded DECODED.txt
+
+With --decoded, the output of `gateway decode RUN_DIR/bus.candump` is checked
+too: it must name every frame of the capture (as many decoded frames as
+python-can read, no bad line, nothing unknown) and show the boot-ups, SDOs,
+SYNC, the PDOs of all four nodes with decoded fields, and the heartbeats.
 """
+import argparse
 import collections
 import json
 import pathlib
@@ -15,7 +22,7 @@ import can
 NODES = (1, 2, 3, 4)
 
 
-def main(run_dir: pathlib.Path) -> int:
+def main(run_dir: pathlib.Path, decoded: "pathlib.Path | None") -> int:
     failures = []
 
     def expect(cond, what):
@@ -58,6 +65,9 @@ def main(run_dir: pathlib.Path) -> int:
     share = min(by_id[0x180 + n] for n in NODES) / max(syncs, 1)
     expect(share >= 0.5, f"TPDO1 of every node on {share:.0%} of the captured SYNCs (at least 50 %)")
 
+    if decoded is not None:
+        check_decoded(decoded.read_text(), len(msgs), expect)
+
     s = json.loads((run_dir / "summary.json").read_text())
     expect(s["homing"]["success"] is True, "homing.success")
     expect(s["calibration"]["success"] is True, "calibration.success")
@@ -70,5 +80,39 @@ def main(run_dir: pathlib.Path) -> int:
     return 1 if failures else 0
 
 
+def check_decoded(text, frames, expect):
+    """The `gateway decode` output of the same capture."""
+    lines = text.splitlines()
+    summary = next((l for l in lines if l.startswith("summary: ")), "")
+    expect(summary.startswith(f"summary: {frames} frames, 0 bad lines"),
+           f"gateway decode: {summary!r} (python-can read {frames} frames)")
+    frame_lines = [l for l in lines if l.startswith("(")]
+    expect(len(frame_lines) == frames, f"gateway decode: {len(frame_lines)} decoded lines")
+    odd = [l for l in frame_lines if " unknown " in l or " invalid (" in l or "not understood" in l
+           or "the mapping has" in l]
+    expect(not odd, f"gateway decode: every frame named ({len(odd)} unknown/invalid/raw, e.g. {odd[:1]})")
+
+    def count(needle):
+        return sum(needle in l for l in frame_lines)
+
+    expect(count("NMT start all nodes") >= 1, "gateway decode: NMT start all nodes")
+    expect(count(" SYNC") > 500, f"gateway decode: {count(' SYNC')} SYNC")
+    for n in NODES:
+        for needle, least in ((f"boot-up node {n}", 1),
+                              (f"heartbeat node {n}: operational", 1),
+                              (f"SDO client->server node {n}: read identity 0x1018:0x01", 1),
+                              (f"SDO client->server node {n}: write TPDO mapping 0x1A00:0x01", 1),
+                              (f"SDO server->client node {n}: write ", 5),
+                              (f"TPDO1 node {n}: position ", 500),
+                              (f"TPDO2 node {n}: statusword 0x", 500),
+                              (f"RPDO1 node {n}: controlword 0x", 500)):
+            c = count(needle)
+            expect(c >= least, f"gateway decode: {c} x {needle!r}")
+
+
 if __name__ == "__main__":
-    sys.exit(main(pathlib.Path(sys.argv[1])))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run_dir", type=pathlib.Path)
+    ap.add_argument("--decoded", type=pathlib.Path)
+    a = ap.parse_args()
+    sys.exit(main(a.run_dir, a.decoded))
