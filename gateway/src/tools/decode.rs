@@ -1007,6 +1007,60 @@ mod tests {
         assert!(s.contains("1.000 s"), "{s}");
     }
 
+    /// Nothing read off the bus or from a file panics: random frames (every
+    /// identifier kind, length and payload) and random text lines.
+    #[test]
+    fn random_frames_and_lines_never_panic() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let mut d = Decoder::new();
+        let mut stats = Stats::default();
+        for _ in 0..30_000 {
+            let len = rng.random_range(0..=8usize);
+            let mut data = [0u8; 8];
+            rng.fill(&mut data[..]);
+            // Bias towards the assigned identifiers and the SDO/mapping bytes.
+            let id = match rng.random_range(0..4) {
+                0 => CanId::Extended(rng.random_range(0..=CanId::MAX_EXTENDED)),
+                1 => CanId::Standard(rng.random_range(0..=CanId::MAX_STANDARD)),
+                _ => CanId::Standard(
+                    [
+                        0x000, 0x080, 0x081, 0x181, 0x201, 0x281, 0x301, 0x581, 0x601, 0x701,
+                    ][rng.random_range(0..10)]
+                        + rng.random_range(0..4),
+                ),
+            };
+            if rng.random_range(0..3) == 0 {
+                data[1] = 0x1A;
+            }
+            let f = if rng.random_range(0..20) == 0 {
+                Frame::remote(id, len as u8).unwrap()
+            } else {
+                Frame::new(id, &data[..len]).unwrap()
+            };
+            let r = d.decode(&f);
+            assert!(!r.text.is_empty());
+            stats.count(
+                &r,
+                &f,
+                Duration::from_micros(rng.random_range(0..10_000_000)),
+            );
+        }
+        assert_eq!(stats.total, 30_000);
+        let _ = stats.summary(0);
+        let alphabet = b"()0123456789.#R vcan:xFFfz\t\xff";
+        let mut text = Vec::new();
+        for _ in 0..20_000 {
+            for _ in 0..rng.random_range(0..40) {
+                text.push(alphabet[rng.random_range(0..alphabet.len())]);
+            }
+            text.push(b'\n');
+        }
+        let mut out = Vec::new();
+        let stats = decode_log(&text[..], &mut out, &mut Decoder::new()).unwrap();
+        assert!(stats.bad_lines > 0);
+    }
+
     #[test]
     fn sign_extension() {
         assert_eq!(le_i64(&[0xFF]), -1);
