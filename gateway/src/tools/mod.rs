@@ -112,11 +112,11 @@ pub struct ScanArgs {
 /// `gateway sdo`.
 #[derive(Debug, Args)]
 pub struct SdoArgs {
-    /// The bus.
-    #[arg(long)]
-    pub bus: String,
+    /// The bus (required; before or after read/write).
+    #[arg(long, global = true)]
+    pub bus: Option<String>,
     /// SDO response timeout.
-    #[arg(long, default_value = "500ms", value_parser = parse_duration)]
+    #[arg(long, global = true, default_value = "500ms", value_parser = parse_duration)]
     pub timeout: Duration,
     /// Read or write.
     #[command(subcommand)]
@@ -574,6 +574,52 @@ pub fn show_raw(b: &[u8]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, clap::Parser)]
+    struct Cli {
+        #[command(subcommand)]
+        command: ToolCommand,
+    }
+
+    #[test]
+    fn command_line() {
+        use clap::{CommandFactory, Parser};
+        Cli::command().debug_assert();
+        let parse = |args: &[&str]| Cli::try_parse_from([&["gateway"][..], args].concat());
+        for args in [
+            &["sdo", "read", "--bus", "vcan0", "1", "0x1000"][..],
+            &[
+                "sdo", "--bus", "vcan0", "read", "1", "0x1018:4", "--type", "u32",
+            ][..],
+            &[
+                "sdo", "write", "1", "0x6071", "-100", "--type", "i16", "--bus", "can0", "--yes",
+            ][..],
+            &["nmt", "--bus", "vcan0", "reset-comm", "all"][..],
+            &["scan", "--bus", "vcan0", "--nodes", "1-4,10"][..],
+            &[
+                "monitor",
+                "--bus",
+                "mem",
+                "--count",
+                "10",
+                "--duration",
+                "1s",
+            ][..],
+            &["decode", "-"][..],
+            &["config", "--print-default"][..],
+        ] {
+            assert!(parse(args).is_ok(), "{args:?}: {:?}", parse(args).err());
+        }
+        for args in [
+            &["sdo", "read", "--bus", "vcan0", "0", "0x1000"][..],
+            &["sdo", "read", "--bus", "vcan0", "1", "0x1000:300"][..],
+            &["config"][..],
+            &["config", "--print-default", "--check", "x.toml"][..],
+            &["nmt", "--bus", "vcan0", "boot", "1"][..],
+        ] {
+            assert!(parse(args).is_err(), "{args:?}");
+        }
+    }
 
     #[test]
     fn virtual_buses() {

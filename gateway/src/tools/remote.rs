@@ -128,9 +128,12 @@ pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
 }
 
 pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
-    let spec = parse_bus(&a.bus)?;
+    let Some(bus) = a.bus.as_deref() else {
+        anyhow::bail!("sdo needs --bus (e.g. --bus vcan0)");
+    };
+    let spec = parse_bus(bus)?;
     if let SdoOp::Write { yes, .. } = &a.op {
-        confirm_write(&spec, &a.bus, *yes, "write an object by SDO")?;
+        confirm_write(&spec, bus, *yes, "write an object by SDO")?;
     }
     let mut link = ToolLink::open(&spec, a.timeout).await?;
     let code = match a.op {
