@@ -284,9 +284,10 @@ impl Decoder {
     /// A confirmed expedited write: follow PDO mapping changes (CiA 301
     /// §7.5.2.35/36: entries at sub 1.., then the count at sub 0).
     fn learn(&mut self, node: NodeId, index: Index, sub: SubIndex, bytes: &[u8]) {
+        // Only PDOs 1..=4 have pre-defined COB-IDs to be recognised by.
         let pdo = match index.0 {
-            0x1600..=0x17FF => Pdo::R(pdo_number(index.0 - 0x1600)),
-            0x1A00..=0x1BFF => Pdo::T(pdo_number(index.0 - 0x1A00)),
+            0x1600..=0x1603 => Pdo::R((index.0 - 0x1600 + 1) as u8),
+            0x1A00..=0x1A03 => Pdo::T((index.0 - 0x1A00 + 1) as u8),
             _ => return,
         };
         let key = (node.get(), pdo);
@@ -553,10 +554,6 @@ pub fn format_line(timestamp: Duration, frame: &Frame, text: &str) -> String {
         timestamp.subsec_micros(),
         frame.to_string()
     )
-}
-
-fn pdo_number(offset: u16) -> u8 {
-    (offset.min(510) + 1) as u8
 }
 
 /// A name for the objects the project uses (CiA 301, CiA 402).

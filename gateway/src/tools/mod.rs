@@ -9,12 +9,13 @@
 //!
 //! Guarantees: `decode` and `monitor` never transmit and never panic on any
 //! input (bad lines are counted and reported with their number); `scan` only
-//! reads (SDO uploads of 0x1000, 0x1018:1..=4, 0x1008) and listens for
-//! heartbeats — it changes no state and enables nothing; commands that can
-//! change a node's state (`sdo write`, `nmt`) refuse to run on a bus that is
-//! not known to be virtual (`vcan*`, `mem`, socketcand on a loopback address
-//! — the hub) unless `--yes` is given: on a real machine an NMT start or an
-//! SDO write can move an axis.
+//! reads (SDO uploads of 0x1000, 0x1018:1..=4, 0x1008, and the SDO abort
+//! 0x05040000 that CiA 301 has a client send when a server does not answer)
+//! and listens for heartbeats — it changes no state and enables nothing;
+//! commands that can change a node's state (`sdo write`, `nmt`) refuse to
+//! run on a bus that is not known to be virtual (`vcan*`, `mem`, socketcand
+//! on a loopback address — the hub) unless `--yes` is given: on a real
+//! machine an NMT start or an SDO write can move an axis.
 //!
 //! What it does not do: block SDO transfers, LSS, node guarding, or any
 //! configuration of the nodes beyond the single write asked for. A
