@@ -96,6 +96,9 @@ enum Command {
         /// Report directories of the runs.
         runs: Vec<PathBuf>,
     },
+    /// Inspection tools: decode, monitor, scan, sdo, nmt, config (issue 6).
+    #[command(flatten)]
+    Tools(gateway::tools::ToolCommand),
 }
 
 #[derive(Debug, Args)]
@@ -158,6 +161,7 @@ fn main() -> ExitCode {
         identify: false,
     };
     let (plan, args, tracking, controllers) = match cli.command {
+        Command::Tools(t) => return gateway::tools::main(t),
         Command::Run { common, tracking } => (Plan::Run, common, tracking, vec![]),
         Command::Track {
             controller,
