@@ -36,7 +36,8 @@ check "python-can socketcan frames captured by candump -L"
 
 # 3. The main job over vcan0 with candump listening: drive-sim up (plant and
 #    four drives) and gateway run (bring-up, homing, calibration,
-#    verification), then the capture is read back by python-can.
+#    verification, the three controllers on a short path), then the capture
+#    is read back by python-can and by gateway decode.
 job=$VCAN_OUT/mainjob
 mkdir -p "$job"
 # A large socket buffer: under software emulation candump falls behind.
@@ -50,11 +51,18 @@ trap cleanup EXIT
 for _ in $(seq 300); do [ -f "$job/calibration.toml" ] && break; sleep 0.1; done
 # Under qemu's software emulation (TCG) a process can stall for longer than
 # the default 350 ms heartbeat consumer time (seen once: node 1 "lost" with
-# the bus healthy), so this run allows 2 s; everything else is the default.
-sed 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
+# the bus healthy) and, on a loaded host, longer than the 1 s TPDO wait (seen
+# twice: "TPDOs of SYNC n missing" with every drive alive), so this run
+# allows 2 s and 3 s; everything else is the default.
+sed -e 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
+    -e 's/^tpdo_timeout_ms = .*/tpdo_timeout_ms = 3000/' \
     "$REPO/gateway/config/default.toml" > "$job/gateway.toml"
+grep -q '^tpdo_timeout_ms = 3000' "$job/gateway.toml"
 started=$(date +%s)
+# The path: scripts/vcan-path.ngc, a short one (software emulation is slow);
+# the nine-segment path runs over the hub in the system tests and the demo.
 if ! "$BIN/gateway" run --bus vcan0 --pace fast --config "$job/gateway.toml" \
+    --path "$REPO/scripts/vcan-path.ngc" \
     --calibration-data "$job/calibration.toml" \
     --truth "$job/truth.csv" --report-dir "$job" > "$job/gateway.out" 2> "$job/gateway.log"; then
     tail -n 30 "$job/gateway.log" "$job/drive-sim.log"
@@ -64,7 +72,7 @@ fi
 echo "vcan: gateway run over vcan0 took $(( $(date +%s) - started )) s"
 cleanup
 trap - EXIT
-check "gateway run over vcan0 (homing, calibration, verification)"
+check "gateway run over vcan0 (homing, calibration, verification, tracking with the three controllers)"
 
 # The capture decoded by the project's own decoder (issue 6), checked against
 # python-can's reading of the same file.

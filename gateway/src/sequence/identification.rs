@@ -352,8 +352,12 @@ mod tests {
         assert!(!world.limit_hit);
         assert_eq!(r.identification_records.len(), cfg.identification.poses);
         for rec in &r.identification_records {
-            // At rest: the window's samples within a few counts of the mean.
-            assert!(rec.spread_m < 5e-6, "{rec:?}");
+            // Settled: at most the configured creep over the window.
+            assert!(
+                rec.spread_m
+                    <= cfg.identification.settle_speed_m_per_s * cfg.identification.sample_s + 2e-6,
+                "{rec:?}"
+            );
         }
         let id = r.identification.as_ref().expect("identified");
         let truth = &world.plant.mechanism().params().geometry;
