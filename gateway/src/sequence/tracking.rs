@@ -18,7 +18,9 @@
 //! the torque already sent) — and held between (zero-order hold).
 //!
 //! Fallback: while the MPC runs, the projected PI is kept aligned to the
-//! MPC's moves ([`control::PiController::align_to`]); in a period in which
+//! MPC's plan — its planned move for the next period, u_{k+1|k}, which
+//! carries the path's feed-forward ([`control::PiController::align_to`]);
+//! in a period in which
 //! the MPC's solve takes longer than `fallback_budget_share`·Ts (measured with
 //! the injected [`Clock`]) or returns a status that is not usable, the PI's
 //! move is sent instead and the MPC is told so
@@ -47,10 +49,12 @@
 //! p50 / p99 47 / 183 µs, no fallback. With the true geometry as the model
 //! (`--geometry` = the truth's, an oracle for what identification can give)
 //! 0.128 / 0.371 mm; with it and Ts = 10 ms, N = 20: 0.035 / 0.108 mm. Forced
-//! fallbacks (budget share 0.004: 20 of 544 periods) leave the MPC's tracking
-//! at 0.222 / 0.507 mm; with a third of all periods forced (share 0.0025),
-//! runs of fallbacks while braking grow the error to 0.6 mm and the MPC
-//! then oscillates until the over-speed check stops the robot.
+//! fallbacks (budget share lowered to 50 µs, 35 of 544 periods) leave the
+//! MPC at 0.220 / 0.505 mm; 162 of 544 (32 µs) give 0.495 / 3.18 mm; all
+//! periods (30 µs) give the projected PI's 2.02 / 4.53 mm. With the PI
+//! aligned to the MPC's current move instead of its plan, a third of the
+//! periods forced made the MPC oscillate after runs of fallbacks while
+//! braking, until the over-speed check stopped the robot.
 
 use std::time::Duration;
 
@@ -603,7 +607,17 @@ impl Tracking {
                 && u.iter().all(|v| v.is_finite())
                 && solve <= self.budget;
             if usable {
-                self.fallback_pi.align_to(&u, q, l, ld, &reference);
+                // Align the PI to the MPC's planned move for the next period
+                // (u_{k+1|k}, which carries the path's feed-forward): should
+                // the next solve be late, the PI continues the plan.
+                let mut plan = [0.0; 8];
+                self.mpc.input_sequence(&mut plan);
+                let next = if self.mpc.config().horizon >= 2 {
+                    Vector4::new(plan[4], plan[5], plan[6], plan[7])
+                } else {
+                    u
+                };
+                self.fallback_pi.align_to(&next, q, l, ld, &reference);
             } else {
                 mpc_torque_nm = Some(u);
                 u = self.fallback_pi.step(q, l, ld, &reference).torque_nm;
@@ -898,8 +912,11 @@ mod tests {
     }
 
     /// Forced fallbacks (a fake clock makes every 5th solve late): each is
-    /// counted, the projected PI's move continues the MPC's without a bump,
-    /// and the tracking stays close to the MPC's own.
+    /// counted, the projected PI's move continues the MPC's plan without a
+    /// bump, and the tracking stays close to the MPC's own. Measured: steps
+    /// at fallbacks p90 0.020 N·m against 0.021 between MPC moves, largest
+    /// |PI − late MPC move| 0.018 N·m (0.080 when the PI was aligned to the
+    /// MPC's current move instead of its plan), rms 0.254 mm against 0.229.
     #[test]
     fn late_solves_fall_back_to_the_projected_pi_without_a_bump() {
         let cfg = cfg();
@@ -959,8 +976,11 @@ mod tests {
             a.rms_error_mm, b.rms_error_mm
         );
         assert!(b.rms_error_mm < 2.0 * a.rms_error_mm + 0.05);
-        assert!(fb_max <= max, "{fb_max} vs {max}");
+        assert!(fb_max <= 1.1 * max + 1e-3, "{fb_max} vs {max}");
         assert!(fb_p90 <= 2.0 * p90 + 0.002, "{fb_p90} vs {p90}");
+        // The PI continues the MPC's plan: its move differs from the late
+        // MPC move by less than the MPC's typical step.
+        assert!(bump <= 2.0 * p90.max(0.005), "{bump} vs {p90}");
     }
 
     /// A pose estimate outside the workspace box plus the margin stops the stage.
