@@ -61,7 +61,9 @@ for _ in $(seq 300); do [ -f "$out/calibration.toml" ] && break; sleep 0.1; done
 
 started=$(date +%s)
 rc=0
-"$bin/gateway" run --bus "$bus" --pace fast --calibration-data "$out/calibration.toml" \
+# --identify: the excitation run and the on-line geometric identification
+# after verification; the controllers then track with the identified geometry.
+"$bin/gateway" run --identify --bus "$bus" --pace fast --calibration-data "$out/calibration.toml" \
     --truth "$out/truth.csv" --report-dir "$out" > "$out/gateway.out" 2> "$out/gateway.log" || rc=$?
 wall=$(( $(date +%s) - started ))
 cleanup; sim=; dump=
@@ -80,8 +82,17 @@ rows = [
      f'return error {v.get("return_error_mm", float("nan")):.3f} mm'),
     ("  reconstructed start pose", "", f'error {v.get("start_pose_error_mm", float("nan")):.3f} mm'),
 ]
-t = s.get("tracking", {})
 nan = float("nan")
+i = s.get("identification", {})
+if i.get("run"):
+    g = lambda k: i.get(k) if isinstance(i.get(k), (int, float)) else nan
+    rows.append(("identification", "success" if i.get("success") else "FAILED",
+                 f'{i.get("records")} records, anchors {g("anchor_error_rms_um"):.0f} µm rms '
+                 f'(nominal {g("nominal_anchor_error_rms_um"):.0f}), record poses {g("record_pose_error_rms_mm"):.3f} mm rms '
+                 f'(nominal {g("nominal_record_pose_error_rms_mm"):.3f}), cond {g("condition_number"):.0f}, '
+                 f'{i.get("unobservable_directions")} directions unobservable'
+                 + (f' — {i["error"]}' if i.get("error") else "")))
+t = s.get("tracking", {})
 for c in ("mpc", "pi_projected", "pi_raw"):
     m = t.get(c)
     if not isinstance(m, dict):

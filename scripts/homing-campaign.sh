@@ -41,7 +41,10 @@ for ((seed = FIRST; seed < FIRST + N; seed++)); do
     for _ in $(seq 150); do [[ -f $d/calibration.toml ]] && break; sleep 0.1; done
     sleep 0.3
     start=$(date +%s)
-    if timeout 1200 "$BIN/gateway" run --bus "$bus" --pace fast --calibration-data "$d/calibration.toml" \
+    # The campaign is about homing, calibration and verification (issue 4):
+    # the short path of the vcan stage keeps the tracking part brief.
+    if timeout 1200 "$BIN/gateway" run --path scripts/vcan-path.ngc --bus "$bus" --pace fast \
+        --calibration-data "$d/calibration.toml" \
         --truth "$d/truth.csv" --report-dir "$d" >"$d/gateway.out" 2>"$d/gateway.log"; then rc=0; else rc=$?; fi
     cleanup; SIM_PID=
     printf 'seed %d: gateway exit %d in %d s\n' "$seed" "$rc" "$(( $(date +%s) - start ))"

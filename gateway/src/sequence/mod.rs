@@ -699,6 +699,17 @@ impl Sequencer {
     }
 
     fn fail(&mut self, f: Failure, out: &mut Outputs) -> Status {
+        // Keep what the interrupted phase recorded (a safety stop ends it
+        // from outside its own step).
+        match &mut self.stage {
+            Stage::Tracking(t) if self.results.tracking.is_empty() => {
+                self.results.tracking = t.take_runs();
+            }
+            Stage::Identification(i) if self.results.identification_records.is_empty() => {
+                self.results.identification_records = i.records().to_vec();
+            }
+            _ => {}
+        }
         out.torque_nm = [0.0; DRIVES];
         self.results.failed_phase = Some(self.phase_name());
         self.stage = Stage::Failed(f);
