@@ -86,7 +86,10 @@ pub fn report(
     }
     let rms = |sq: f64| (n > 0).then(|| (sq / f64::from(n)).sqrt());
     // The start pose reconstructed over the homing record with the identified
-    // geometry (the nominal one is verification.start_pose_error_mm).
+    // geometry (the nominal one is verification.start_pose_error_mm). With an
+    // identified geometry the absolute direct kinematics is the estimate: the
+    // home-anchored one assumes homing ended exactly at the home pose, which
+    // the marks' mounting errors (σ 0.5 mm in the simulator) do not allow.
     let identified_params = robot::RobotParams {
         geometry: id.geometry.clone(),
         dynamics: cfg.robot.dynamics.clone(),
@@ -98,11 +101,12 @@ pub fn report(
         truth.and_then(|t| t.pose.first()),
     ) {
         (Ok(m), Some(c), Some(h), Some(s)) => {
-            reconstruct(&m, c, &r.homing_path_counts, &h.home_counts)
-                .start()
-                .map(|q| (q.x - s[0]).hypot(q.y - s[1]) * 1e3)
+            let rec = reconstruct(&m, c, &r.homing_path_counts, &h.home_counts);
+            let err =
+                |q: Option<nalgebra::Vector3<f64>>| q.map(|q| (q.x - s[0]).hypot(q.y - s[1]) * 1e3);
+            (err(rec.absolute_start()), err(rec.start()))
         }
-        _ => None,
+        _ => (None, None),
     };
     let ident = &id.identifiability;
     let mut v = base;
@@ -124,7 +128,8 @@ pub fn report(
             "record_pose_error_max_mm": (n > 0).then_some(id_max),
             "nominal_record_pose_error_rms_mm": rms(nom_sq),
             "nominal_record_pose_error_max_mm": (n > 0).then_some(nom_max),
-            "start_pose_error_mm": start_err,
+            "start_pose_error_mm": start_err.0,
+            "start_pose_error_anchored_mm": start_err.1,
             "geometry_file": "identified_geometry.toml",
         });
         if let Value::Object(e) = extra {

@@ -6,6 +6,7 @@
 //! happens here and only here: the sequence never sees it.
 
 pub mod campaign;
+pub mod html;
 pub mod identification;
 pub mod svg;
 pub mod tracking;
@@ -194,6 +195,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         std::fs::write(&p, text).with_context(|| format!("{}: cannot write", p.display()))
     };
     write_file("summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    let mut figures: Vec<(String, String)> = Vec::new();
     write_file("telemetry.csv", &telemetry_csv(ctx.rows))?;
     if let Some(rec) = &recon {
         let mut s = String::from("cycle,x_m,y_m,phi_rad,abs_x_m,abs_y_m,abs_phi_rad\n");
@@ -217,9 +219,19 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
                 colour: COLOURS[1],
             });
         }
-        write_file("fig6_homing_xy.svg", &homing_xy_svg(&[series]))?;
+        let svg = homing_xy_svg(&[series]);
+        write_file("fig6_homing_xy.svg", &svg)?;
+        figures.push((
+            "Fig. 6: the homing path in XY (fig6_homing_xy.svg)".into(),
+            svg,
+        ));
     }
-    write_file("fig7_homing_calibration.svg", &fig7(ctx.rows, dt, mpc))?;
+    let svg = fig7(ctx.rows, dt, mpc);
+    write_file("fig7_homing_calibration.svg", &svg)?;
+    figures.push((
+        "Fig. 7: homing and calibration over time (fig7_homing_calibration.svg)".into(),
+        svg,
+    ));
     if let Some(text) = &geometry_toml {
         write_file("identified_geometry.toml", text)?;
     }
@@ -227,8 +239,14 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         write_file("tracking.csv", &t.csv)?;
         for (name, svg) in &t.figures {
             write_file(name, svg)?;
+            figures.push((format!("Fig. 8: {name}"), svg.clone()));
         }
     }
+    let refs: Vec<(&str, &str)> = figures
+        .iter()
+        .map(|(t, s)| (t.as_str(), s.as_str()))
+        .collect();
+    write_file("report.html", &html::page(&summary, &refs))?;
     Ok(summary)
 }
 
