@@ -167,6 +167,10 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             && report.join("fig7_homing_calibration.svg").exists()
     );
     assert!(report.join("telemetry.csv").exists());
+    // The self-contained page: the summary's tables and the figures inline.
+    let html = std::fs::read_to_string(report.join("report.html")).expect("report.html written");
+    assert!(html.contains("<h2>tracking</h2>") && html.matches("<svg").count() >= 5);
+    assert!(!html.contains("<script"));
     // Tracking (issue 5): every field present; the paper's ordering.
     let t = &s["tracking"];
     for c in ["mpc", "pi_projected", "pi_raw"] {
