@@ -470,7 +470,9 @@ fn parse_timestamp(text: &str) -> Result<Duration, MessageError> {
     let frac_value: u32 = frac.parse().map_err(|_| bad())?;
     // Checked above: 1..=9 digits, so the scale is 1..=10^8 and the product < 10^9.
     let nanos = frac_value * 10u32.pow(9 - frac.len() as u32);
-    Ok(Duration::new(secs, nanos))
+    // The protocol's unit is the microsecond (socketcand writes six digits):
+    // finer digits are dropped, so that what is parsed re-emits unchanged.
+    Ok(Duration::new(secs, nanos - nanos % 1_000))
 }
 
 /// DLC as python-can writes it (`{:X}`) or decimal: one digit 0..=8.
@@ -537,6 +539,21 @@ mod tests {
         let mut d = Decoder::new();
         d.feed(bytes);
         std::iter::from_fn(|| d.decode()).collect()
+    }
+
+    /// Found by the fuzz target `socketcand` (120 s run): nine fraction
+    /// digits were kept as nanoseconds but re-emitted as microseconds.
+    #[test]
+    fn finer_than_microsecond_timestamps_round_trip() {
+        let m = Message::parse(b"< error 0F 2222222.444444888 >").expect("an error frame");
+        assert_eq!(
+            m,
+            Message::ErrorFrame {
+                class: 0x0F,
+                timestamp: Duration::new(2_222_222, 444_444_000),
+            }
+        );
+        assert_eq!(Message::parse(&m.to_bytes()).ok(), Some(m));
     }
 
     #[test]
