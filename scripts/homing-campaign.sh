@@ -7,7 +7,10 @@
 #
 #   scripts/homing-campaign.sh [N=100] [FIRST_SEED=1] [OUT=out/campaign]
 #
-# BIN=DIR uses prebuilt binaries instead of building.
+# BIN=DIR uses prebuilt binaries instead of building. GATEWAY_ARGS adds
+# options to every `gateway run`, e.g. GATEWAY_ARGS=--identify (the start pose
+# is then also reconstructed over the identified geometry, campaign.json's
+# identified_start_pose_*).
 # Children are started by this script and stopped by their PIDs (never by name).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -43,7 +46,8 @@ for ((seed = FIRST; seed < FIRST + N; seed++)); do
     start=$(date +%s)
     # The campaign is about homing, calibration and verification (issue 4):
     # the short path of the vcan stage keeps the tracking part brief.
-    if timeout 1200 "$BIN/gateway" run --path scripts/vcan-path.ngc --bus "$bus" --pace fast \
+    # shellcheck disable=SC2086 # GATEWAY_ARGS is a list of options
+    if timeout 1200 "$BIN/gateway" run ${GATEWAY_ARGS:-} --path scripts/vcan-path.ngc --bus "$bus" --pace fast \
         --calibration-data "$d/calibration.toml" \
         --truth "$d/truth.csv" --report-dir "$d" >"$d/gateway.out" 2>"$d/gateway.log"; then rc=0; else rc=$?; fi
     cleanup; SIM_PID=

@@ -20,6 +20,7 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
     let (mut ret_sq, mut ret_n, mut ret_max) = (0.0, 0usize, 0.0f64);
     let (mut start_max, mut start_sq, mut start_within) = (0.0f64, 0.0, 0usize);
     let (mut abs_max, mut origin_excess_max) = (0.0f64, f64::NEG_INFINITY);
+    let (mut id_max, mut id_sq, mut id_n, mut id_within) = (0.0f64, 0.0, 0usize, 0usize);
     let mut homing_times = Vec::new();
     let mut growth = Vec::new();
     let mut failures = Vec::new();
@@ -85,6 +86,15 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
         if let Some(e) = s["verification"]["start_pose_error_absolute_dk_mm"].as_f64() {
             abs_max = abs_max.max(e);
         }
+        // Runs with --identify: the start pose over the identified geometry.
+        if let Some(e) = s["identification"]["start_pose_error_mm"].as_f64() {
+            id_max = id_max.max(e);
+            id_sq += e * e;
+            id_n += 1;
+            if e <= 0.5 {
+                id_within += 1;
+            }
+        }
         if series.len() < paths
             && let Ok(csv) = std::fs::read_to_string(dir.join("homing_path.csv"))
         {
@@ -130,6 +140,10 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
         "start_pose_error_rms_mm": if ret_n > 0 { Some((start_sq / ret_n as f64).sqrt()) } else { None },
         "start_pose_within_0_5_mm": start_within,
         "start_pose_error_absolute_dk_max_mm": abs_max,
+        "identified_runs": id_n,
+        "identified_start_pose_error_max_mm": (id_n > 0).then_some(id_max),
+        "identified_start_pose_error_rms_mm": (id_n > 0).then(|| (id_sq / id_n as f64).sqrt()),
+        "identified_start_pose_within_0_5_mm": id_within,
         "homing_time_mean_s": mean(&homing_times),
         "integrator_growth_mean_nm": mean(&growth),
         "failures": failures,
