@@ -40,27 +40,7 @@ pub fn report(
     };
     let nominal = &cfg.robot.geometry;
     let true_geometry = truth.and_then(|t| t.robot.as_ref()).map(|p| &p.geometry);
-    let anchor_rms_um = |g: &robot::Geometry, t: &robot::Geometry| {
-        let mut sq = 0.0;
-        for (a, b, n) in [
-            (
-                &g.base_anchors_m,
-                &t.base_anchors_m,
-                &nominal.base_anchors_m,
-            ),
-            (
-                &g.platform_anchors_m,
-                &t.platform_anchors_m,
-                &nominal.platform_anchors_m,
-            ),
-        ] {
-            let (a, b) = (robot::shape_part(n, a), robot::shape_part(n, b));
-            for i in 0..4 {
-                sq += (a[i][0] - b[i][0]).powi(2) + (a[i][1] - b[i][1]).powi(2);
-            }
-        }
-        (sq / 16.0).sqrt() * 1e6
-    };
+    let anchor_rms_um = |g, t| anchor_error_rms_m(nominal, g, t) * 1e6;
     // Record poses: identified against the truth at the record's cycle (the
     // robot at rest there), and the nominal direct kinematics likewise.
     let (mut id_sq, mut id_max, mut nom_sq, mut nom_max, mut n) = (0.0, 0.0f64, 0.0, 0.0f64, 0);
@@ -163,4 +143,33 @@ pub fn report(
         )
     });
     (v, text)
+}
+
+/// RMS error of the 16 anchor coordinates of `g` against `t`, both taken in
+/// the gauge of `nominal` (`robot::shape_part`: the frames in which the base
+/// and the platform anchors best fit their nominal positions), m.
+pub fn anchor_error_rms_m(
+    nominal: &robot::Geometry,
+    g: &robot::Geometry,
+    t: &robot::Geometry,
+) -> f64 {
+    let mut sq = 0.0;
+    for (a, b, n) in [
+        (
+            &g.base_anchors_m,
+            &t.base_anchors_m,
+            &nominal.base_anchors_m,
+        ),
+        (
+            &g.platform_anchors_m,
+            &t.platform_anchors_m,
+            &nominal.platform_anchors_m,
+        ),
+    ] {
+        let (a, b) = (robot::shape_part(n, a), robot::shape_part(n, b));
+        for i in 0..4 {
+            sq += (a[i][0] - b[i][0]).powi(2) + (a[i][1] - b[i][1]).powi(2);
+        }
+    }
+    (sq / 16.0).sqrt()
 }

@@ -302,35 +302,9 @@ fn projector(J: &nalgebra::Matrix4x3<f64>) -> Option<Matrix4<f64>> {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::report::identification::anchor_error_rms_m;
     use crate::sequence::{Failure, Plan, Status};
     use crate::testbed::run;
-
-    /// Anchor RMS error of `g` against `t` in the shared gauge, m.
-    fn anchor_error_rms_m(
-        nominal: &robot::Geometry,
-        g: &robot::Geometry,
-        t: &robot::Geometry,
-    ) -> f64 {
-        let mut sq = 0.0;
-        for (a, b, n) in [
-            (
-                &g.base_anchors_m,
-                &t.base_anchors_m,
-                &nominal.base_anchors_m,
-            ),
-            (
-                &g.platform_anchors_m,
-                &t.platform_anchors_m,
-                &nominal.platform_anchors_m,
-            ),
-        ] {
-            let (a, b) = (robot::shape_part(n, a), robot::shape_part(n, b));
-            for i in 0..4 {
-                sq += (a[i][0] - b[i][0]).powi(2) + (a[i][1] - b[i][1]).powi(2);
-            }
-        }
-        (sq / 16.0).sqrt()
-    }
 
     /// `gateway identify` against the plant: every designed pose recorded at
     /// rest, the geometry identified, and the identified anchors closer to
