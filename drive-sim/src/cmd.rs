@@ -4,6 +4,7 @@
 
 use crate::config::Config;
 use crate::drive::faults::FaultSpec;
+use crate::drive::profile::DriveProfile;
 use crate::drive::run::{self as drive_run, DriveOptions};
 use crate::plant::{self, PlantOptions};
 use crate::world::{InitialPose, Jam};
@@ -68,6 +69,10 @@ pub struct DriveArgs {
     /// Seed of the fault times given as ranges.
     #[arg(long, default_value_t = 0)]
     pub fault_seed: u64,
+    /// The drive to play: `default` (design §5) or `quirky` (another drive
+    /// family's differences, see drive_sim::drive::profile).
+    #[arg(long, value_enum, default_value_t = DriveProfile::Default)]
+    pub profile: DriveProfile,
 }
 
 /// `drive-sim calibration-data`: the mechanical calibration data of a seed.
@@ -124,6 +129,7 @@ pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
         connect_timeout: Duration::from_secs(10),
         faults: args.fault,
         fault_seed: args.fault_seed,
+        profile: args.profile,
     })
     .await
 }

@@ -61,6 +61,9 @@ pub struct UpArgs {
     /// Jam a leg: LEG@TIME[,FORCE_N] (passed to the plant).
     #[arg(long, value_name = "LEG@TIME[,FORCE_N]")]
     pub jam: Option<String>,
+    /// Nodes that play the quirky drive (`drive --profile quirky`), e.g. 2,4.
+    #[arg(long, value_name = "NODES", value_delimiter = ',')]
+    pub quirky: Vec<u8>,
 }
 
 /// A drive fault for `up`: the node and the spec for that drive.
@@ -188,6 +191,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         .bus
         .parse()
         .with_context(|| format!("--bus {}", args.bus))?;
+    if let Some(n) = args.quirky.iter().find(|n| !(1..=4).contains(*n)) {
+        bail!("--quirky: node {n} is not one of the drives 1..=4");
+    }
     let link = args.link.clone().unwrap_or_else(|| {
         std::env::temp_dir().join(format!("drive-sim-{}.sock", std::process::id()))
     });
@@ -257,6 +263,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         ];
         if let Some(c) = &args.config {
             a.extend(["--config".to_owned(), c.display().to_string()]);
+        }
+        if args.quirky.contains(&n) {
+            a.extend(["--profile".to_owned(), "quirky".to_owned()]);
         }
         for f in args.fault.iter().filter(|f| f.node == n) {
             a.extend(["--fault".to_owned(), f.spec.clone()]);

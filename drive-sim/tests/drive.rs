@@ -139,6 +139,7 @@ impl Bench {
             connect_timeout: Duration::from_secs(10),
             faults,
             fault_seed: 0,
+            profile: Default::default(),
         }));
         loop {
             let r = timeout(Duration::from_secs(20), rx.recv())

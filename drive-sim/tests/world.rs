@@ -55,6 +55,7 @@ async fn start(dir: &Path, name: &str, seed: u64, drives: &[u8], max_cycles: u64
             connect_timeout: Duration::from_secs(10),
             faults: Vec::new(),
             fault_seed: 0,
+            profile: Default::default(),
         })));
     }
     // wait for the boot-ups

@@ -46,6 +46,11 @@ pub struct Config {
     /// supplies it.
     #[serde(default)]
     pub calibration_data: Vec<CalibrationDatum>,
+    /// Drive profiles (`[[drives]]`, issue 11), at most one per node; a
+    /// node without one gets the simulated drive's
+    /// ([`crate::profile::DriveProfile::simulated`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub drives: Vec<crate::profile::DriveProfile>,
 }
 
 /// CANopen nodes and timing.
@@ -441,6 +446,40 @@ impl Config {
         }
     }
 
+    /// The drive profile of leg `leg` (0-based, `bus.node_ids` order) and
+    /// the index of its `[[drives]]` entry (`None`: the built-in simulated one).
+    pub fn drive_profile(&self, leg: usize) -> (crate::profile::DriveProfile, Option<usize>) {
+        let node = self.bus.node_ids.get(leg).copied().unwrap_or(0);
+        match self.drives.iter().position(|d| d.node == node) {
+            Some(i) => (self.drives[i].clone(), Some(i)),
+            None => (
+                crate::profile::DriveProfile::simulated(node, &self.robot),
+                None,
+            ),
+        }
+    }
+
+    /// The unit conversions of leg `leg`: the model's, with the rated torque
+    /// of its profile (bring-up sets it to the drive's 0x6076).
+    pub fn node_units(&self, leg: usize) -> Units {
+        let mut u = self.units();
+        if let Some(t) = self.drive_profile(leg).0.rated_torque_nm {
+            u.rated_torque_nm = t;
+        }
+        u
+    }
+
+    /// Record the rated torque bring-up read from leg `leg`'s 0x6076, so that
+    /// [`Config::node_units`] scales 0x6071 / 0x6072 by it.
+    pub fn set_rated_torque(&mut self, leg: usize, rated_torque_nm: f64) {
+        let (mut p, at) = self.drive_profile(leg);
+        p.rated_torque_nm = Some(rated_torque_nm);
+        match at {
+            Some(i) => self.drives[i] = p,
+            None => self.drives.push(p),
+        }
+    }
+
     /// The communication cycle period, s.
     pub fn cycle_period_s(&self) -> f64 {
         f64::from(self.bus.sync_period_us) * 1e-6
@@ -672,6 +711,30 @@ impl Config {
         if !self.calibration_data.is_empty() {
             self.check_calibration_data(file)?;
         }
+        let leg_speed = self
+            .limits
+            .speed_limit_m_per_s
+            .max(self.tracking.speed_limit_m_per_s);
+        for (i, d) in self.drives.iter().enumerate() {
+            let at = format!("drives[{i}]");
+            if !self.bus.node_ids.contains(&d.node) {
+                return Err(bad(
+                    &format!("{at}.node"),
+                    &format!(
+                        "node {} is not one of bus.node_ids {:?}",
+                        d.node, self.bus.node_ids
+                    ),
+                ));
+            }
+            if self.drives[..i].iter().any(|e| e.node == d.node) {
+                return Err(bad(
+                    &format!("{at}.node"),
+                    &format!("a second profile for node {}", d.node),
+                ));
+            }
+            d.validate(&at, &self.robot, self.limits.torque_limit_nm, leg_speed)
+                .map_err(|(f, m)| bad(&f, &m))?;
+        }
         Ok(())
     }
 }
@@ -852,5 +915,36 @@ mod tests {
         c.load_calibration_data(&f).unwrap();
         assert_eq!(c.reference_lengths_m()[3], 0.7205);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn drive_profiles_default_to_the_simulated_drive_and_name_their_field() {
+        let mut c = parse(DEFAULT_TOML).unwrap();
+        assert!(c.drives.is_empty());
+        let (p, at) = c.drive_profile(1);
+        assert_eq!((p.node, at), (2, None));
+        assert_eq!(p.product_code, Some(crate::profile::SIM_PRODUCT_CODE));
+        assert_eq!(c.node_units(1).torque_permille(0.5), 500);
+        c.set_rated_torque(1, 0.8);
+        assert_eq!(c.node_units(1).torque_permille(0.5), 625);
+        assert_eq!(c.node_units(0).torque_permille(0.5), 500);
+        let with = |extra: &str| parse(&format!("{DEFAULT_TOML}\n{extra}"));
+        let c = with("[[drives]]\nnode = 4\nproduct_code = 0x403\n").unwrap();
+        assert_eq!(c.drive_profile(3).0.product_code, Some(0x403));
+        assert_eq!(c.drive_profile(3).1, Some(0));
+        let e = with("[[drives]]\nnode = 9\n").unwrap_err();
+        assert_eq!(e.field(), Some("drives[0].node"), "{e}");
+        let e = with("[[drives]]\nnode = 1\n[[drives]]\nnode = 3\nvendor_id = -1\n").unwrap_err();
+        assert!(
+            e.field()
+                .is_some_and(|f| f.starts_with("drives[1].vendor_id")),
+            "{e}"
+        );
+        let e =
+            with("[[drives]]\nnode = 1\n[[drives]]\nnode = 3\nmax_torque_nm = 0.5\n").unwrap_err();
+        assert_eq!(e.field(), Some("drives[1].max_torque_nm"), "{e}");
+        assert!(e.to_string().contains("0.5 N·m"), "{e}");
+        let e = with("[[drives]]\nnode = 2\n[[drives]]\nnode = 2\n").unwrap_err();
+        assert_eq!(e.field(), Some("drives[1].node"), "{e}");
     }
 }

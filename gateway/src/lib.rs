@@ -25,6 +25,7 @@
 pub mod config;
 pub mod control;
 pub mod master;
+pub mod profile;
 pub mod reconstruct;
 pub mod report;
 pub mod sequence;

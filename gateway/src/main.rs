@@ -124,6 +124,16 @@ struct CommonArgs {
     /// summary, never by the sequence. Its `.meta.toml` is read beside it.
     #[arg(long, value_name = "FILE")]
     truth: Option<PathBuf>,
+    /// Print every SDO write bring-up would make (node, index:sub, value,
+    /// meaning) and exit: only SDO uploads are sent, no NMT, no download,
+    /// no SYNC, nothing is enabled.
+    #[arg(long)]
+    dry_run: bool,
+    /// Allow enabling the drives on a bus that is not virtual (canN, other
+    /// SocketCAN names, socketcand to a non-loopback host): see
+    /// docs/REAL-DRIVES.md's safety checklist first.
+    #[arg(long)]
+    enable_motion: bool,
 }
 
 #[derive(Debug, Args)]
@@ -197,6 +207,8 @@ fn main() -> ExitCode {
         path: tracking.path,
         geometry: tracking.geometry,
         identify: tracking.identify,
+        dry_run: args.dry_run,
+        enable_motion: args.enable_motion,
     };
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -51,12 +51,14 @@
 
 pub mod faults;
 pub mod od;
+pub mod profile;
 pub mod run;
 
 use crate::config::Config;
 use crate::link::Sensors;
 use crate::sensor::{Edge, EdgeKind, Encoder, TouchProbe};
 use od::idx;
+use profile::DriveProfile;
 use protocol::cia402::{
     Action, Controlword, DriveInputs, PowerState, QuickStopOption, StatusFlags, Statusword,
     TransitionId, transition_with,
@@ -194,12 +196,24 @@ pub struct Drive {
     hb_stopped: bool,
     /// Sum of the cycle periods of the SYNCs processed.
     sim_time: Duration,
+    /// The cycle period of a drive without 0x1006 (quirky profile), µs.
+    fixed_period_us: u32,
 }
 
 impl Drive {
-    /// A drive for `node`, still initialising (call [`Drive::boot`]).
+    /// A default drive for `node`, still initialising (call [`Drive::boot`]).
     pub fn new(node: NodeId, cfg: &Config, now: Timestamp) -> Drive {
-        let sdo = od::sdo_server(node, cfg);
+        Drive::with_profile(node, cfg, DriveProfile::Default, now)
+    }
+
+    /// A drive of `profile` ([`profile`]) for `node`, still initialising.
+    pub fn with_profile(
+        node: NodeId,
+        cfg: &Config,
+        profile: DriveProfile,
+        now: Timestamp,
+    ) -> Drive {
+        let sdo = od::sdo_server_profile(node, cfg, profile);
         let hb_ms = sdo
             .od()
             .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
@@ -209,7 +223,7 @@ impl Drive {
             node,
             params: DriveParams {
                 counts_per_rev: dy.encoder_counts_per_rev.max(1),
-                rated_torque_nm: dy.rated_torque_nm,
+                rated_torque_nm: profile.rated_torque_nm(dy.rated_torque_nm),
                 peak_torque_nm: dy.peak_torque_nm,
             },
             nmt: NmtSlave::new(node),
@@ -249,6 +263,7 @@ impl Drive {
             forced_disable: false,
             hb_stopped: false,
             sim_time: Duration::ZERO,
+            fixed_period_us: cfg.drive.cycle_period_us,
         };
         d.reload_pdos();
         d
@@ -495,7 +510,7 @@ impl Drive {
         self.sdo
             .od()
             .get_u32(Index(idx::CYCLE_PERIOD), SubIndex(0))
-            .unwrap_or(0)
+            .unwrap_or(self.fixed_period_us)
     }
 
     fn period(&self) -> f64 {

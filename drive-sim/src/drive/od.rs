@@ -8,6 +8,7 @@
 //! design §5, so the drive also works with a master that does not remap.
 //! The EDS in `drive-sim/eds/` is generated from this (see [`crate::eds`]).
 
+use super::profile::DriveProfile;
 use crate::config::Config;
 use protocol::od::{DataType, Entry, ObjectDictionary, Value, WriteValidator};
 use protocol::pdo::{
@@ -71,14 +72,18 @@ pub mod idx {
     pub const SUPPORTED_MODES: u16 = 0x6502;
 }
 
-/// The drive's dictionary for `node` with the defaults from `cfg`.
+/// The default drive's dictionary for `node` with the defaults from `cfg`.
 pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
+    build_profile(node, cfg, DriveProfile::Default)
+}
+
+/// The dictionary of a drive of `profile` (see [`super::profile`]).
+pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> ObjectDictionary {
     let d = &cfg.drive;
     let dy = &cfg.robot.dynamics;
-    let rated_mnm = (dy.rated_torque_nm * 1000.0)
-        .round()
-        .clamp(1.0, f64::from(u32::MAX)) as u32;
-    let max_torque_permille = (dy.peak_torque_nm / dy.rated_torque_nm * 1000.0)
+    let rated_nm = profile.rated_torque_nm(dy.rated_torque_nm);
+    let rated_mnm = (rated_nm * 1000.0).round().clamp(1.0, f64::from(u32::MAX)) as u32;
+    let max_torque_permille = (dy.peak_torque_nm / rated_nm * 1000.0)
         .round()
         .clamp(0.0, 65535.0) as u16;
     let sync = TransmissionType::SyncCyclic(1);
@@ -101,7 +106,8 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
         MappingEntry::new(0x6060, 0, 8),
     ];
     let serial = d.serial_base.wrapping_add(u32::from(node.get()) - 1);
-    let homing: Vec<(u8, String, Entry)> = HOMING_METHODS
+    let homing: Vec<(u8, String, Entry)> = profile
+        .homing_methods()
         .iter()
         .enumerate()
         .map(|(i, m)| {
@@ -112,20 +118,34 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
             )
         })
         .collect();
+    let product_code = match profile {
+        DriveProfile::Default => d.product_code,
+        DriveProfile::Quirky => super::profile::QUIRKY_PRODUCT_CODE,
+    };
+    let device_name = match profile {
+        DriveProfile::Default => d.device_name.clone(),
+        DriveProfile::Quirky => format!("{} (quirky profile)", d.device_name),
+    };
     let b = ObjectDictionary::builder()
         .var(0x1000, "Device type", Entry::u32(DEVICE_TYPE).constant())
         .var(0x1001, "Error register", Entry::u8(0).ro().mappable())
         .var(0x1005, "COB-ID SYNC message", Entry::u32(0x80))
-        .var(
-            0x1006,
-            "Communication cycle period",
-            Entry::u32(d.cycle_period_us),
-        )
+        .with(|b| {
+            if profile.has(idx::CYCLE_PERIOD) {
+                b.var(
+                    0x1006,
+                    "Communication cycle period",
+                    Entry::u32(d.cycle_period_us),
+                )
+            } else {
+                b
+            }
+        })
         .var(0x1007, "Synchronous window length", Entry::u32(0))
         .var(
             0x1008,
             "Manufacturer device name",
-            Entry::string(&d.device_name).constant(),
+            Entry::string(&device_name).constant(),
         )
         .var(
             0x1009,
@@ -149,7 +169,7 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
             "Identity object",
             [
                 (1, "Vendor-ID", Entry::u32(d.vendor_id).ro()),
-                (2, "Product code", Entry::u32(d.product_code).ro()),
+                (2, "Product code", Entry::u32(product_code).ro()),
                 (3, "Revision number", Entry::u32(d.revision).ro()),
                 (4, "Serial number", Entry::u32(serial).ro()),
             ],
@@ -227,7 +247,13 @@ pub fn build(node: NodeId, cfg: &Config) -> ObjectDictionary {
         .var(0x6076, "Motor rated torque", Entry::u32(rated_mnm))
         .var(0x6077, "Torque actual value", Entry::i16(0).ro().mappable())
         .var(0x607A, "Target position", Entry::i32(0).mappable())
-        .var(0x607C, "Home offset", Entry::i32(0).mappable())
+        .with(|b| {
+            if profile.has(idx::HOME_OFFSET) {
+                b.var(0x607C, "Home offset", Entry::i32(0).mappable())
+            } else {
+                b
+            }
+        })
         .var(0x6080, "Max motor speed", Entry::u32(3000))
         .var(
             0x6083,
@@ -333,9 +359,13 @@ fn unreachable_od(e: protocol::od::BuildError) -> ObjectDictionary {
 }
 
 /// The drive's SDO write checks on top of the PDO rules: modes of operation
-/// must be supported (or 0), the homing method must be one of 0x60E3.
+/// must be supported (or 0), the homing method must be one of 0x60E3, and
+/// (quirky profile) a PDO COB-ID must keep bit 30 set.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct DriveValidator;
+pub struct DriveValidator {
+    /// The profile whose rules apply.
+    pub profile: DriveProfile,
+}
 
 impl WriteValidator for DriveValidator {
     fn validate(
@@ -345,12 +375,18 @@ impl WriteValidator for DriveValidator {
         sub: SubIndex,
         value: &Value,
     ) -> Result<(), SdoAbort> {
-        let _ = (od, sub);
+        let _ = od;
+        let pdo_cob_id = matches!(index.0, 0x1400..=0x1403 | 0x1800..=0x1803) && sub.0 == 1;
         match (index.0, value) {
             (idx::MODES, Value::I8(m)) if ![0, 6, 8, 9, 10].contains(m) => {
                 Err(SdoAbort::InvalidValue)
             }
-            (idx::HOMING_METHOD, Value::I8(m)) if !HOMING_METHODS.contains(m) => {
+            (idx::HOMING_METHOD, Value::I8(m)) if !self.profile.homing_methods().contains(m) => {
+                Err(SdoAbort::InvalidValue)
+            }
+            (_, Value::U32(v))
+                if pdo_cob_id && self.profile.rtr_fixed_off() && v & (1 << 30) == 0 =>
+            {
                 Err(SdoAbort::InvalidValue)
             }
             _ => Ok(()),
@@ -365,7 +401,20 @@ pub type Validator = (PdoValidator, DriveValidator);
 /// PDO rules and the drive's own checks — exactly what a drive process
 /// serves (also the fuzz target's subject).
 pub fn sdo_server(node: NodeId, cfg: &Config) -> SdoServer<Validator> {
-    SdoServer::with_validator(node, build(node, cfg), (PdoValidator, DriveValidator))
+    sdo_server_profile(node, cfg, DriveProfile::Default)
+}
+
+/// The SDO server of a drive of `profile`.
+pub fn sdo_server_profile(
+    node: NodeId,
+    cfg: &Config,
+    profile: DriveProfile,
+) -> SdoServer<Validator> {
+    SdoServer::with_validator(
+        node,
+        build_profile(node, cfg, profile),
+        (PdoValidator, DriveValidator { profile }),
+    )
 }
 
 /// The type of `index`/`sub`, for tests and the EDS.
@@ -411,7 +460,7 @@ mod tests {
     #[test]
     fn validator_refuses_unsupported_modes_and_methods() {
         let od = build(NodeId::new(1).unwrap(), &Config::default_config());
-        let mut v = DriveValidator;
+        let mut v = DriveValidator::default();
         assert_eq!(
             v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(1)),
             Err(SdoAbort::InvalidValue)
@@ -428,5 +477,63 @@ mod tests {
             v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(34)),
             Ok(())
         );
+    }
+
+    #[test]
+    fn the_quirky_profile_differs_where_documented() {
+        let cfg = Config::default_config();
+        let n = NodeId::new(2).unwrap();
+        let od = build_profile(n, &cfg, DriveProfile::Quirky);
+        assert!(
+            od.entry(Index(0x607C), SubIndex(0)).is_err(),
+            "no home offset"
+        );
+        assert!(
+            od.entry(Index(0x1006), SubIndex(0)).is_err(),
+            "no cycle period"
+        );
+        assert_eq!(od.get_u32(Index(0x6076), SubIndex(0)), Ok(800));
+        assert_eq!(od.get_u16(Index(0x6072), SubIndex(0)), Ok(3750));
+        assert_eq!(od.get_u16(Index(0x1017), SubIndex(0)), Ok(0));
+        assert_eq!(
+            od.get_u32(Index(0x1018), SubIndex(2)),
+            Ok(super::super::profile::QUIRKY_PRODUCT_CODE)
+        );
+        assert_eq!(od.get_u8(Index(0x60E3), SubIndex(0)), Ok(5));
+        let methods: Vec<i8> = (1..=5)
+            .map(|s| od.get_i8(Index(0x60E3), SubIndex(s)).unwrap())
+            .collect();
+        assert_eq!(methods, [7, 11, 23, 27, 37]);
+        // TPDO COB-IDs with bit 30 set (no RTR), as the default drive's
+        assert_eq!(od.get_u32(Index(0x1800), SubIndex(1)), Ok(0x4000_0182));
+        let mut v = DriveValidator {
+            profile: DriveProfile::Quirky,
+        };
+        for (index, raw, ok) in [
+            (0x1800u16, 0x8000_0182u32, false),
+            (0x1800, 0xC000_0182, true),
+            (0x1801, 0x0000_0282, false),
+            (0x1400, 0x4000_0202, true),
+            (0x1400, 0x0000_0202, false),
+        ] {
+            let r = v.validate(&od, Index(index), SubIndex(1), &Value::U32(raw));
+            assert_eq!(r.is_ok(), ok, "{index:#x} = {raw:#x}: {r:?}");
+        }
+        assert_eq!(
+            v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(35)),
+            Err(SdoAbort::InvalidValue)
+        );
+        assert_eq!(
+            v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(23)),
+            Ok(())
+        );
+        // the default drive accepts bit 30 clear
+        let mut d = DriveValidator::default();
+        let od = build(n, &cfg);
+        assert!(
+            d.validate(&od, Index(0x1800), SubIndex(1), &Value::U32(0x182))
+                .is_ok()
+        );
+        assert!(od.entry(Index(0x607C), SubIndex(0)).is_ok());
     }
 }

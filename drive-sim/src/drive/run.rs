@@ -41,6 +41,8 @@ pub struct DriveOptions {
     pub faults: Vec<FaultSpec>,
     /// Seed of the fault times given as ranges.
     pub fault_seed: u64,
+    /// Which drive to play ([`super::profile`]).
+    pub profile: super::profile::DriveProfile,
 }
 
 /// Run one drive until the future is dropped or the bus fails.
@@ -93,7 +95,7 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     let (tx, mut rx) = bus.split();
 
     // 3. The node.
-    let mut drive = Drive::new(node, &opts.config, now());
+    let mut drive = Drive::with_profile(node, &opts.config, opts.profile, now());
     drive.power_on(&sensors);
     drive.boot(now());
     let mut cycle = sensors.cycle;

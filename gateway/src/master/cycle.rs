@@ -58,7 +58,7 @@ pub async fn run(
 ) -> LoopEnd {
     let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
     let tpdo_timeout = Duration::from_millis(cfg.bus.tpdo_timeout_ms);
-    let units = cfg.units();
+    let units: [crate::config::Units; DRIVES] = std::array::from_fn(|k| cfg.node_units(k));
     let mut samples = [DriveSample::default(); DRIVES];
     let mut values: [[Option<i32>; 4]; DRIVES] = [[None; 4]; DRIVES];
     let mut prev_status = [0u16; DRIVES];
@@ -182,7 +182,7 @@ pub async fn run(
         for k in 0..DRIVES {
             let torque = match status {
                 Status::Failed(_) => 0,
-                _ => units.torque_permille(out.torque_nm[k]),
+                _ => units[k].torque_permille(out.torque_nm[k]),
             };
             let mut b = [0u8; 6];
             b[0..2].copy_from_slice(&0x000Fu16.to_le_bytes());

@@ -58,6 +58,12 @@ pub struct RunOptions {
     /// calibration (after verification in `Run`), and track with the
     /// identified geometry (`--identify`; always on for `Plan::Identify`).
     pub identify: bool,
+    /// `--dry-run`: read and print the SDO writes bring-up would make; send
+    /// no NMT, no SDO download, no SYNC, enable nothing.
+    pub dry_run: bool,
+    /// `--enable-motion`: consent to enable drives on a bus that is not
+    /// virtual ([`crate::profile::motion_needs_consent`]).
+    pub enable_motion: bool,
 }
 
 /// The real clock the tracking stage measures the MPC's solve time with.
@@ -245,6 +251,9 @@ pub enum MasterError {
         /// Error code.
         code: u16,
     },
+    /// The drive does not fit its profile or the configuration (issue 11).
+    #[error(transparent)]
+    Profile(#[from] crate::profile::ProfileRefusal),
     /// A node rebooted while running.
     #[error("node {node}: unexpected boot-up (reset) while running")]
     UnexpectedBootUp {
@@ -255,6 +264,16 @@ pub enum MasterError {
 
 /// `gateway home|calibrate|run`.
 pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
+    let spec: bus::BusSpec = opts.bus.parse()?;
+    let real_bus = crate::profile::motion_needs_consent(&spec);
+    if real_bus && !opts.enable_motion && !opts.dry_run {
+        anyhow::bail!(
+            "{}: not a virtual bus (vcan*, mem, socketcand on loopback): enabling drives on it \
+             needs --enable-motion, after docs/REAL-DRIVES.md's safety checklist; --dry-run \
+             shows what bring-up would write",
+            opts.bus
+        );
+    }
     let mut cfg = Config::load(opts.config.as_deref())?;
     if let Some(p) = &opts.calibration_data {
         cfg.load_calibration_data(p)?;
@@ -283,7 +302,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     for (i, n) in cfg.bus.node_ids.iter().enumerate() {
         nodes[i] = NodeId::new(*n).map_err(|e| anyhow::anyhow!("bus.node_ids: {e}"))?;
     }
-    tracing::info!(bus = %opts.bus, plan = ?opts.plan, pace = ?opts.pace, "opening the bus");
+    tracing::info!(bus = %opts.bus, plan = ?opts.plan, pace = ?opts.pace, real_bus, dry_run = opts.dry_run, "opening the bus");
     let bus = bus::Bus::open_str(&opts.bus)
         .await
         .with_context(|| format!("opening bus {}", opts.bus))?;
@@ -294,14 +313,27 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     seq.set_identify(opts.identify || opts.plan == Plan::Identify);
     seq.set_clock(Box::new(MonotonicClock::new()));
     let started = std::time::Instant::now();
-    let identities = match bringup::bring_up(&mut link, &cfg, &nodes).await {
+    let bopts = bringup::BringupOptions {
+        dry_run: opts.dry_run,
+        real_bus,
+    };
+    let identities = match bringup::bring_up(&mut link, &cfg, &nodes, bopts).await {
         Ok(ids) => ids,
         Err(e) => {
-            stop_all(&mut link, &nodes, &cfg).await;
+            if !opts.dry_run {
+                stop_all(&mut link, &nodes, &cfg).await;
+            }
             link.close().await;
             return Err(anyhow::Error::new(e).context("bring-up failed"));
         }
     };
+    if opts.dry_run {
+        link.close().await;
+        return print_dry_run(&identities);
+    }
+    for (leg, id) in identities.iter().enumerate() {
+        cfg.set_rated_torque(leg, id.bringup.rated_torque_nm);
+    }
     let model_source = match &opts.geometry {
         Some(g) => format!("geometry file {}", g.display()),
         None if seq.identifies() => {
@@ -347,6 +379,32 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         None => Ok(()),
         Some(why) => Err(anyhow::anyhow!("{why}: all drives stopped")),
     }
+}
+
+/// `--dry-run`: every planned SDO write on stdout, then what was found.
+fn print_dry_run(ids: &[bringup::Identity]) -> anyhow::Result<()> {
+    println!("dry run: SDO uploads only; no NMT, no SDO download, no SYNC, no PDO sent");
+    for id in ids {
+        println!(
+            "node {}: vendor {:#x} product {:#x} {:?}, {} via profile {}, rated torque {} N·m",
+            id.node,
+            id.identity[0],
+            id.identity[1],
+            id.name,
+            id.bringup.mode,
+            id.bringup.profile,
+            id.bringup.rated_torque_nm
+        );
+        for w in &id.bringup.workarounds {
+            println!("  work-around {w}");
+        }
+        for w in &id.bringup.planned_writes {
+            println!("  would write {w}");
+        }
+    }
+    let n: usize = ids.iter().map(|i| i.bringup.planned_writes.len()).sum();
+    println!("dry run: {n} SDO writes planned, none sent; no drive enabled");
+    Ok(())
 }
 
 /// Zero torque and quick stop on every drive (RPDO, two SYNCs, then 0x6040 by SDO).

@@ -1,0 +1,396 @@
+//! System test of issue 11 (pointing at real CiA 402 drives): the real
+//! `drive-sim up --quirky 2,4` (nodes 2 and 4 play another drive family:
+//! bit 30 fixed in the PDO COB-IDs, no 0x607C, no 0x1006, homing methods
+//! 7/11/23/27/37 only, rated torque 0.8 N·m, product code 0x403) over the
+//! hub, and the real `gateway`:
+//! - `--dry-run` prints the planned SDO writes (bit 30 preserved on the
+//!   quirky nodes) and, in the hub's candump log, sends no SDO download, no
+//!   NMT, no SYNC and no PDO;
+//! - a wrong product code, a homing method the drive does not offer, and a
+//!   torque limit above the drive's 0x6072 are refused naming both values;
+//! - `gateway calibrate` homes and calibrates the mixed set, and summary.json
+//!   names each node's work-arounds and rated torque;
+//! - on a bus that is not virtual nothing starts without `--enable-motion`.
+//!
+//! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
+//! executable, built first with `cargo build --bins` of the same profile.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// A child process killed (and reaped) when dropped.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf()
+}
+
+fn build_binaries(dir: &Path) {
+    let release = dir.file_name().is_some_and(|n| n == "release");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let st = cmd.status().expect("cargo build runs");
+    assert!(st.success(), "building drive-sim and gateway failed");
+}
+
+fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    l.local_addr().expect("local address").port()
+}
+
+fn gateway(bins: &Path, args: &[&str]) -> Output {
+    Command::new(bins.join("gateway"))
+        .args(args)
+        .output()
+        .expect("gateway runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// The profiles of the mixed set: nodes 2 and 4 are the quirky family.
+const QUIRKY_PROFILES: &str = "
+[[drives]]
+node = 2
+vendor_id = 0
+product_code = 0x403
+rated_torque_nm = 0.8
+
+[[drives]]
+node = 4
+vendor_id = 0
+product_code = 0x403
+";
+
+/// (CAN-ID, data) of every frame of a candump `-L` log.
+fn frames(log: &str) -> Vec<(u32, Vec<u8>)> {
+    log.lines()
+        .filter_map(|l| {
+            let f = l.split_whitespace().nth(2)?;
+            let (id, data) = f.split_once('#')?;
+            let id = u32::from_str_radix(id, 16).ok()?;
+            let bytes = (0..data.len() / 2)
+                .filter_map(|i| u8::from_str_radix(data.get(2 * i..2 * i + 2)?, 16).ok())
+                .collect();
+            Some((id, bytes))
+        })
+        .collect()
+}
+
+#[test]
+fn a_mixed_set_of_default_and_quirky_drives() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-realdrives-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let cal = dir.join("calibration.toml");
+    let truth = dir.join("truth.csv");
+    let dump = dir.join("bus.candump");
+    let sim = Command::new(bins.join("drive-sim"))
+        .args(["up", "--bus", &bus, "--seed", "11", "--quirky", "2,4"])
+        .args(["--initial-pose", "random"])
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--candump")
+        .arg(&dump)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let _sim = Guard(sim);
+    let t0 = Instant::now();
+    while !cal.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "drive-sim wrote no calibration data"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Wait until the four drives answer SDO (they boot after the plant).
+    let t0 = Instant::now();
+    loop {
+        let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
+        if text(&o).contains("4 node(s) found") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(15), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let default_cfg = gateway(&bins, &["config", "--print-default"]);
+    assert!(default_cfg.status.success());
+    let default_cfg = String::from_utf8_lossy(&default_cfg.stdout).into_owned();
+    let write_cfg = |name: &str, extra: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, format!("{default_cfg}\n{extra}")).expect("config written");
+        p.display().to_string()
+    };
+    let mixed = write_cfg("mixed.toml", QUIRKY_PROFILES);
+    let frames_before = frames(&std::fs::read_to_string(&dump).unwrap_or_default()).len();
+
+    // 1. The dry run: the plan on stdout, only SDO uploads on the bus.
+    let dry = gateway(
+        &bins,
+        &["home", "--bus", &bus, "--config", &mixed, "--dry-run"],
+    );
+    let out = text(&dry);
+    assert!(dry.status.success(), "dry run failed: {out}");
+    assert!(out.contains("none sent; no drive enabled"), "{out}");
+    // bit 30 (no RTR) as the quirky drive has it; the default drive's too
+    assert!(
+        out.contains("would write node 2 0x1800:1 = 0xc0000182 (TPDO1 COB-ID: disabled"),
+        "{out}"
+    );
+    assert!(
+        out.contains("would write node 2 0x1800:1 = 0x40000182"),
+        "{out}"
+    );
+    assert!(out.contains("would write node 1 0x1006:0"), "{out}");
+    assert!(!out.contains("would write node 2 0x1006"), "{out}");
+    // 1 N·m limit in ‰ of 0.8 N·m on the quirky node, of 1 N·m on the others
+    assert!(
+        out.contains("would write node 2 0x6072:0 = 0x04e2"),
+        "{out}"
+    );
+    assert!(
+        out.contains("would write node 1 0x6072:0 = 0x03e8"),
+        "{out}"
+    );
+    assert!(out.contains("work-around 0x607C"), "{out}");
+    std::thread::sleep(Duration::from_millis(500));
+    let all = frames(&std::fs::read_to_string(&dump).expect("candump log"));
+    let during = &all[frames_before.min(all.len())..];
+    let mut uploads = 0;
+    for (id, data) in during {
+        match id {
+            0x000 => panic!("dry run sent NMT {data:02x?}"),
+            0x080 => panic!("dry run sent SYNC"),
+            0x200..=0x57F => panic!("dry run sent a PDO {id:#x} {data:02x?}"),
+            0x601..=0x67F => {
+                let ccs = data.first().map_or(0xFF, |b| b >> 5);
+                assert!(
+                    matches!(ccs, 2 | 3 | 4),
+                    "dry run sent an SDO request that is not an upload: {id:#x} {data:02x?}"
+                );
+                uploads += usize::from(ccs == 2);
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        uploads >= 4 * 20,
+        "only {uploads} SDO uploads in the dry run"
+    );
+
+    // 2. Refusals, each naming both values (dry runs: nothing written).
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--config",
+            &write_cfg("wrong.toml", &QUIRKY_PROFILES.replacen("0x403", "0x999", 1)),
+            "--dry-run",
+        ],
+    );
+    let out = text(&o);
+    assert!(!o.status.success(), "{out}");
+    assert!(
+        out.contains("node 2: 0x1018:2 product code is 0x403") && out.contains("expects 0x999"),
+        "{out}"
+    );
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--config",
+            &write_cfg(
+                "method.toml",
+                &QUIRKY_PROFILES
+                    .replace("node = 4\n", "node = 4\nhoming = { drive_method = 35 }\n"),
+            ),
+            "--dry-run",
+        ],
+    );
+    let out = text(&o);
+    assert!(!o.status.success(), "{out}");
+    assert!(
+        out.contains("node 4: homing method 35") && out.contains("[7, 11, 23, 27, 37]"),
+        "{out}"
+    );
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "write", "4", "0x6072", "500", "--type", "u16",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let o = gateway(
+        &bins,
+        &["home", "--bus", &bus, "--config", &mixed, "--dry-run"],
+    );
+    let out = text(&o);
+    assert!(!o.status.success(), "{out}");
+    assert!(
+        out.contains("node 4: torque limit")
+            && out.contains("asks for 1 N·m")
+            && out.contains("allows 0.4 N·m"),
+        "{out}"
+    );
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "write", "4", "0x6072", "3750", "--type", "u16",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+
+    // 3. The main job on the mixed set: homing and calibration.
+    let report = dir.join("report");
+    let gw = Command::new(bins.join("gateway"))
+        .args([
+            "calibrate",
+            "--bus",
+            &bus,
+            "--pace",
+            "fast",
+            "--config",
+            &mixed,
+        ])
+        .arg("--calibration-data")
+        .arg(&cal)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--report-dir")
+        .arg(&report)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("gateway.log")).expect("log file"))
+        .spawn()
+        .expect("gateway starts");
+    let mut gw = Guard(gw);
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let status = loop {
+        if let Some(st) = gw.0.try_wait().expect("wait for gateway") {
+            break st;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "gateway did not finish in 600 s (logs in {})",
+            dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let summary = std::fs::read_to_string(report.join("summary.json")).expect("summary.json");
+    let s: serde_json::Value = serde_json::from_str(&summary).expect("summary.json is JSON");
+    assert!(
+        status.success(),
+        "gateway failed: {} ({})",
+        s["failure"],
+        dir.display()
+    );
+    assert_eq!(s["homing"]["success"], true, "{}", s["homing"]);
+    assert_eq!(s["safety"]["limit_hit"], false);
+    for i in 0..4 {
+        let b = &s["drives"][i]["bringup"];
+        let quirky = i == 1 || i == 3;
+        let rated = b["rated_torque_nm"].as_f64().expect("rated torque");
+        let expected = if quirky { 0.8 } else { 1.0 };
+        assert!((rated - expected).abs() < 1e-9, "node {}: {b}", i + 1);
+        assert_eq!(b["mode"], "CST");
+        let w: Vec<String> = b["workarounds"]
+            .as_array()
+            .expect("workarounds")
+            .iter()
+            .filter_map(|x| x.as_str().map(str::to_owned))
+            .collect();
+        for obj in ["0x607C", "0x1006"] {
+            assert_eq!(
+                w.iter().any(|x| x.starts_with(obj)),
+                quirky,
+                "node {}: {obj} in {w:?}",
+                i + 1
+            );
+        }
+        assert!(
+            w.iter().any(|x| x.starts_with("0x1017")),
+            "heartbeat off at boot: {w:?}"
+        );
+        let objects = b["objects"].as_array().expect("objects");
+        let tpdo1 = objects
+            .iter()
+            .find(|o| o["object"] == "0x1800:1")
+            .expect("0x1800:1 checked");
+        assert_eq!(tpdo1["found"], format!("0x{:08x}", 0x4000_0180 + i + 1));
+    }
+    for i in 0..4 {
+        let origin = s["calibration"]["origin_error_counts"][i]
+            .as_f64()
+            .expect("origin error");
+        let reference = s["calibration"]["reference_error_counts"][i]
+            .as_f64()
+            .expect("reference error");
+        assert!(
+            origin.abs() <= reference.abs() + 1.0,
+            "drive {}: origin error {origin} counts > reference error {reference} + 1",
+            i + 1
+        );
+    }
+}
+
+#[test]
+fn nothing_is_enabled_on_a_real_bus_without_enable_motion() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    for bus in [
+        "can0",
+        "socketcan:can1",
+        "socketcand://192.0.2.1:29536/can0",
+    ] {
+        let t0 = Instant::now();
+        let o = gateway(
+            &bins,
+            &["home", "--bus", bus, "--report-dir", "/nonexistent/x"],
+        );
+        let out = text(&o);
+        assert!(!o.status.success(), "{bus}: {out}");
+        assert!(
+            out.contains("not a virtual bus") && out.contains("--enable-motion"),
+            "{bus}: {out}"
+        );
+        // refused before any connection attempt (192.0.2.1 is unroutable)
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{bus}: took {:?}",
+            t0.elapsed()
+        );
+    }
+}
