@@ -260,7 +260,7 @@ pub fn motor_rpm(leg_m_per_s: f64, lead_m: f64) -> f64 {
 pub enum ProfileRefusal {
     /// 0x1018 does not match the profile.
     #[error(
-        "node {node}: 0x1018:{sub} {what} is {found:#x}, the profile (drives[{entry}].{field}) expects {expected:#x}"
+        "node {node}: 0x1018:{sub} {what} is {found:#x}, the profile ({profile}, `{field}`) expects {expected:#x}"
     )]
     Identity {
         /// Node-ID.
@@ -271,8 +271,8 @@ pub enum ProfileRefusal {
         what: &'static str,
         /// The profile's field name.
         field: &'static str,
-        /// Index of the profile (in leg order).
-        entry: usize,
+        /// The profile: `drives[i]` or the built-in one.
+        profile: String,
         /// Expected value.
         expected: u32,
         /// Read value.
@@ -280,14 +280,14 @@ pub enum ProfileRefusal {
     },
     /// On a real bus, motion needs an identity to check.
     #[error(
-        "node {node}: the bus is not virtual and drives[{entry}].{field} is not set: \
+        "node {node}: the bus is not virtual and the profile ({profile}) has no `{field}`: \
          --enable-motion checks every drive's 0x1018 identity, give the expected value"
     )]
     IdentityUnchecked {
         /// Node-ID.
         node: u8,
-        /// Index of the profile.
-        entry: usize,
+        /// The profile: `drives[i]` or the built-in one.
+        profile: String,
         /// `vendor_id` or `product_code`.
         field: &'static str,
     },
@@ -301,13 +301,13 @@ pub enum ProfileRefusal {
     },
     /// The configured homing method is not offered.
     #[error(
-        "node {node}: homing method {method} (drives[{entry}].homing) is not among the drive's 0x60E3 methods {offered:?}"
+        "node {node}: homing method {method} (profile {profile}, `homing`) is not among the drive's 0x60E3 methods {offered:?}"
     )]
     HomingMethod {
         /// Node-ID.
         node: u8,
-        /// Index of the profile.
-        entry: usize,
+        /// The profile: `drives[i]` or the built-in one.
+        profile: String,
         /// Configured method.
         method: i8,
         /// What 0x60E3 lists.
@@ -331,13 +331,13 @@ pub enum ProfileRefusal {
     },
     /// 0x6076 differs from the profile.
     #[error(
-        "node {node}: 0x6076 motor rated torque is {found_nm} N·m, the profile (drives[{entry}].rated_torque_nm) expects {expected_nm} N·m"
+        "node {node}: 0x6076 motor rated torque is {found_nm} N·m, the profile ({profile}, `rated_torque_nm`) expects {expected_nm} N·m"
     )]
     RatedTorque {
         /// Node-ID.
         node: u8,
-        /// Index of the profile.
-        entry: usize,
+        /// The profile: `drives[i]` or the built-in one.
+        profile: String,
         /// Profile.
         expected_nm: f64,
         /// Drive.

@@ -290,7 +290,6 @@ async fn identify(
     let a = cfg.bus.sdo_attempts;
     let node = n.get();
     let (profile, entry) = cfg.drive_profile(leg);
-    let entry_ix = entry.unwrap_or(leg);
     let mut rec = NodeBringup {
         profile: entry.map_or("built-in simulated drive".to_owned(), |i| {
             format!("drives[{i}]")
@@ -331,7 +330,7 @@ async fn identify(
                     sub,
                     what,
                     field,
-                    entry: entry_ix,
+                    profile: rec.profile.clone(),
                     expected: e,
                     found,
                 }
@@ -346,7 +345,7 @@ async fn identify(
             None if opts.real_bus => {
                 return Err(ProfileRefusal::IdentityUnchecked {
                     node,
-                    entry: entry_ix,
+                    profile: rec.profile.clone(),
                     field,
                 }
                 .into());
@@ -408,7 +407,7 @@ async fn identify(
             if !homing_methods.contains(&m) {
                 return Err(ProfileRefusal::HomingMethod {
                     node,
-                    entry: entry_ix,
+                    profile: rec.profile.clone(),
                     method: m,
                     offered: homing_methods,
                 }
@@ -433,7 +432,7 @@ async fn identify(
             {
                 return Err(ProfileRefusal::RatedTorque {
                     node,
-                    entry: entry_ix,
+                    profile: rec.profile.clone(),
                     expected_nm: e,
                     found_nm: v,
                 }

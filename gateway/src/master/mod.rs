@@ -292,12 +292,14 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         )
         .context("calibration needs the mechanical calibration data (--calibration-data FILE)")?;
     }
-    std::fs::create_dir_all(&opts.report_dir).with_context(|| {
-        format!(
-            "{}: cannot create the report directory",
-            opts.report_dir.display()
-        )
-    })?;
+    if !opts.dry_run {
+        std::fs::create_dir_all(&opts.report_dir).with_context(|| {
+            format!(
+                "{}: cannot create the report directory",
+                opts.report_dir.display()
+            )
+        })?;
+    }
     let mut nodes = [NodeId::MIN; DRIVES];
     for (i, n) in cfg.bus.node_ids.iter().enumerate() {
         nodes[i] = NodeId::new(*n).map_err(|e| anyhow::anyhow!("bus.node_ids: {e}"))?;
