@@ -249,7 +249,7 @@ async fn read_optional(
     attempts: u32,
 ) -> Result<Option<Vec<u8>>, MasterError> {
     match link.sdo_read(n, index, sub, attempts).await {
-        Ok(d) => Ok(Some(d)),
+        Ok(d) => Ok(Some(d.to_vec())),
         Err(e) if is_absent(&e) => Ok(None),
         Err(e) => Err(e),
     }
@@ -311,7 +311,7 @@ async fn identify(
     let mut identity = [0u32; 4];
     for s in 1..=4u8 {
         let v = if s <= 2 {
-            Some(link.sdo_read(n, 0x1018, s, a).await?)
+            Some(link.sdo_read(n, 0x1018, s, a).await?.to_vec())
         } else {
             read_optional(link, n, 0x1018, s, a).await?
         };
