@@ -26,6 +26,7 @@
 pub mod config;
 pub mod control;
 pub mod master;
+pub mod profile;
 pub mod progress;
 pub mod reconstruct;
 pub mod report;

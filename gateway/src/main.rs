@@ -129,9 +129,15 @@ struct CommonArgs {
     /// homing, without restarting the drives, at most N times.
     #[arg(long, value_name = "N", default_value_t = 0)]
     recover: u32,
+    /// Print every SDO write bring-up would make (node, index:sub, value,
+    /// meaning) and exit: only SDO uploads are sent, no NMT, no download,
+    /// no SYNC, nothing is enabled.
+    #[arg(long)]
+    dry_run: bool,
     /// Allow enabling drives on a bus that is not virtual (canN, other
     /// SocketCAN names, socketcand to a host that is not loopback). Without
-    /// it such a bus is refused before anything is sent.
+    /// it such a bus is refused before anything is sent; see
+    /// docs/REAL-DRIVES.md's safety checklist first.
     #[arg(long)]
     enable_motion: bool,
 }
@@ -195,7 +201,7 @@ fn main() -> ExitCode {
             };
         }
     };
-    if let Err(e) = motion_allowed(&args.bus, args.enable_motion) {
+    if let Err(e) = motion_allowed(&args.bus, args.enable_motion || args.dry_run) {
         eprintln!("gateway: {e}");
         return ExitCode::FAILURE;
     }
@@ -212,6 +218,8 @@ fn main() -> ExitCode {
         geometry: tracking.geometry,
         identify: tracking.identify,
         recover: args.recover,
+        dry_run: args.dry_run,
+        enable_motion: args.enable_motion,
     };
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -241,8 +249,8 @@ fn motion_allowed(bus: &str, enable_motion: bool) -> Result<(), String> {
     }
     Err(format!(
         "refusing to enable drives on {bus}, which is not a virtual bus: on a real machine \
-         this moves the robot. Read the README's \"Real drives\" section first, then repeat \
-         with --enable-motion"
+         this moves the robot. Go through docs/REAL-DRIVES.md's safety checklist first, \
+         then repeat with --enable-motion (or look first with --dry-run)"
     ))
 }
 

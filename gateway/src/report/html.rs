@@ -51,9 +51,19 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
     );
     if let Value::Object(map) = summary {
         for (section, v) in map {
-            if matches!(v, Value::Object(_)) {
-                let _ = writeln!(h, "<h2>{}</h2>", esc(section));
-                table(&mut h, v);
+            match v {
+                Value::Object(_) => {
+                    let _ = writeln!(h, "<h2>{}</h2>", esc(section));
+                    table(&mut h, v);
+                }
+                // `drives`: one table per node (what bring-up found and did).
+                Value::Array(items) if items.iter().all(|i| matches!(i, Value::Object(_))) => {
+                    let _ = writeln!(h, "<h2>{}</h2>", esc(section));
+                    for i in items {
+                        table(&mut h, i);
+                    }
+                }
+                _ => {}
             }
         }
     }
@@ -169,7 +179,8 @@ mod tests {
             "failure": "drive 2: <lost> & gone",
             "homing": {"success": true, "time_s": 3.0123456789, "home_counts": [1, 2, 3, 4]},
             "tracking": {"mpc": {"rms_error_mm": 0.139, "estimate": {"rms_error_mm": 0.1}}},
-            "run": {"drives": [{"node": 1}, {"node": 2}]},
+            "run": {"cycles": 7},
+            "drives": [{"node": 1, "bringup": {"workarounds": ["0x607C: absent"]}}, {"node": 2}],
         });
         let svg = "<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><text>x</text></svg>";
         let p = page(&s, &[("Fig. 6 <homing>", svg)]);
@@ -181,6 +192,8 @@ mod tests {
         assert!(p.contains("3.01235"), "{p}");
         assert!(p.contains("1, 2, 3, 4"));
         assert!(p.contains("<h2>tracking</h2>"));
+        assert!(p.contains("<h2>drives</h2>"));
+        assert!(p.contains("0x607C: absent"));
         // Nothing is fetched: no script, no external reference but the SVG namespace.
         assert!(!p.contains("<script"));
         assert!(!p.contains("src="));

@@ -199,8 +199,8 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             "wall_time_s": ctx.wall_s,
             "frames_sent": ctx.frames.0,
             "frames_received": ctx.frames.1,
-            "drives": ctx.identities,
         },
+        "drives": ctx.identities,
     });
     let write_file = |name: &str, text: &str| {
         let p = dir.join(name);
