@@ -8,8 +8,9 @@
 //!   NMT, no SYNC and no PDO;
 //! - a wrong product code, a homing method the drive does not offer, and a
 //!   torque limit above the drive's 0x6072 are refused naming both values;
-//! - `gateway calibrate` homes and calibrates the mixed set, and summary.json
-//!   names each node's work-arounds and rated torque;
+//! - `gateway run` (the main job: homing, calibration, verification, the
+//!   tracking comparison) succeeds on the mixed set within the torque limit,
+//!   and summary.json names each node's work-arounds and rated torque;
 //! - on a bus that is not virtual nothing starts without `--enable-motion`.
 //!
 //! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
@@ -274,18 +275,11 @@ fn a_mixed_set_of_default_and_quirky_drives() {
     );
     assert!(o.status.success(), "{}", text(&o));
 
-    // 3. The main job on the mixed set: homing and calibration.
+    // 3. The main job on the mixed set: homing, calibration, verification
+    //    and the tracking comparison.
     let report = dir.join("report");
     let gw = Command::new(bins.join("gateway"))
-        .args([
-            "calibrate",
-            "--bus",
-            &bus,
-            "--pace",
-            "fast",
-            "--config",
-            &mixed,
-        ])
+        .args(["run", "--bus", &bus, "--pace", "fast", "--config", &mixed])
         .arg("--calibration-data")
         .arg(&cal)
         .arg("--truth")
@@ -351,6 +345,26 @@ fn a_mixed_set_of_default_and_quirky_drives() {
             .expect("0x1800:1 checked");
         assert_eq!(tpdo1["found"], format!("0x{:08x}", 0x4000_0180 + i + 1));
     }
+    assert_eq!(s["tracking_success"], true, "{}", s["tracking"]);
+    for c in ["mpc", "pi_projected", "pi_raw"] {
+        let t = &s["tracking"][c];
+        let peak = t["peak_torque_nm"].as_f64().expect("peak torque");
+        // 1 N·m configured: 1250 ‰ of 0.8 N·m on the quirky nodes, 1000 ‰ of
+        // 1 N·m on the others; a wrong scaling shows here or in the errors.
+        assert!(peak <= 1.0 + 1e-9, "{c}: peak torque {peak} N·m");
+        let rms = t["rms_error_mm"].as_f64().expect("rms error");
+        assert!(rms.is_finite() && rms < 20.0, "{c}: rms error {rms} mm");
+    }
+    let mpc = s["tracking"]["mpc"]["rms_error_mm"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let pi = s["tracking"]["pi_projected"]["rms_error_mm"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    assert!(
+        mpc < pi,
+        "MPC {mpc} mm not better than projected PI {pi} mm"
+    );
     for i in 0..4 {
         let origin = s["calibration"]["origin_error_counts"][i]
             .as_f64()
