@@ -55,19 +55,21 @@ for _ in $(seq 300); do [ -f "$job/calibration.toml" ] && break; sleep 0.1; done
 # (seen twice with every drive alive), so this run allows 2 s and 3 s (and
 # the drives' RPDO event timer 5 s, which must exceed the TPDO wait, and 1 s
 # for the other TPDOs of a SYNC once the first came). And the SYNC period is
-# 5 ms instead of 2 ms (Ts stays 20 ms, four SYNCs): under emulation every
-# cycle costs about the same wall time whatever its period, so the same
-# sequence takes 2.5 times fewer cycles (546 s before). Over the hub, seed 7
-# gives the same homing and calibration at both periods (origin errors equal
-# to 0.01 count, return error 1.8 vs 3.3 µm). Everything else is the default.
+# 10 ms instead of 2 ms (Ts stays 20 ms: two SYNCs per control sample):
+# under emulation every cycle costs about the same wall time whatever its
+# period, so the same sequence takes five times fewer cycles (546 s at 2 ms,
+# 240 s at 5 ms). Over the hub on the host, seeds 1-7 at 10 ms all home and
+# calibrate within the bounds (origin within reference + 1 count), and seed
+# 7 gives the same origin errors at 5 and 10 ms to 0.02 count and MPC rms
+# 1.164 mm at both. Everything else is the default.
 sed -e 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
     -e 's/^tpdo_timeout_ms = .*/tpdo_timeout_ms = 3000/' \
     -e 's/^tpdo_grace_ms = .*/tpdo_grace_ms = 1000/' \
     -e 's/^rpdo_event_timer_ms = .*/rpdo_event_timer_ms = 5000/' \
-    -e 's/^sync_period_us = .*/sync_period_us = 5000/' \
+    -e 's/^sync_period_us = .*/sync_period_us = 10000/' \
     "$REPO/gateway/config/default.toml" > "$job/gateway.toml"
 grep -q '^tpdo_timeout_ms = 3000' "$job/gateway.toml"
-grep -q '^sync_period_us = 5000' "$job/gateway.toml"
+grep -q '^sync_period_us = 10000' "$job/gateway.toml"
 grep -q '^tpdo_grace_ms = 1000' "$job/gateway.toml"
 started=$(date +%s)
 # The path: scripts/vcan-path.ngc, a short one (software emulation is slow);

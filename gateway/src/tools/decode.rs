@@ -116,10 +116,17 @@ pub struct Decoder {
     learned: BTreeMap<(u8, Pdo), Vec<MappingEntry>>,
     /// Mapping entries written but not yet activated (sub 0 = count).
     pending_entries: BTreeMap<(u8, Pdo), BTreeMap<u8, MappingEntry>>,
-    /// The last expedited download request per node, awaiting its response.
-    pending_write: BTreeMap<u8, (Index, SubIndex, [u8; 4], usize)>,
+    /// Expedited download requests awaiting their response, by node and
+    /// multiplexer: a response is paired with the request it names, so a
+    /// capture whose lines are not in time order (candump on a loaded
+    /// machine can print a response before the next request's line) or a
+    /// client with several transfers open still learns every write.
+    pending_write: BTreeMap<(u8, Index, SubIndex), ([u8; 4], usize)>,
     last_controlword: BTreeMap<u8, Controlword>,
 }
+
+/// Open expedited downloads the decoder keeps at most (all nodes).
+const MAX_PENDING_WRITES: usize = 1024;
 
 /// A PDO by direction and number.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -194,12 +201,16 @@ impl Decoder {
                         let mut b = [0u8; 4];
                         let len = x.data().len().min(4);
                         b[..len].copy_from_slice(&x.data()[..len]);
-                        self.pending_write.insert(node.get(), (index, sub, b, len));
+                        // Bounded: a log of garbage requests cannot grow it.
+                        if self.pending_write.len() >= MAX_PENDING_WRITES {
+                            self.pending_write.clear();
+                        }
+                        self.pending_write.insert((node.get(), index, sub), (b, len));
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
                         s.push_str(&meaning(index, sub, x.data()));
                     }
                     InitiateData::Segmented { size } => {
-                        self.pending_write.remove(&node.get());
+                        self.pending_write.remove(&(node.get(), index, sub));
                         match size {
                             Some(n) => {
                                 let _ = write!(s, " segmented, {n} bytes follow");
@@ -223,7 +234,7 @@ impl Decoder {
                 format!("upload segment request toggle {}", u8::from(toggle))
             }
             Ok(SdoRequest::Abort { index, sub, abort }) => {
-                self.pending_write.remove(&node.get());
+                self.pending_write.remove(&(node.get(), index, sub));
                 format!("abort {index}:{sub}: {}", abort_text(abort))
             }
             Err(e) => format!("not understood ({e}):{}", hex(data)),
@@ -235,10 +246,7 @@ impl Decoder {
         let head = format!("SDO server->client node {node}: ");
         let body = match SdoResponse::parse(data) {
             Ok(SdoResponse::InitiateDownload { index, sub }) => {
-                if let Some((i, s, b, len)) = self.pending_write.remove(&node.get())
-                    && i == index
-                    && s == sub
-                {
+                if let Some((b, len)) = self.pending_write.remove(&(node.get(), index, sub)) {
                     self.learn(node, index, sub, &b[..len]);
                 }
                 format!("write {} {index}:{sub} confirmed", object_name(index))
@@ -273,7 +281,7 @@ impl Decoder {
                 segment_text(data.data())
             ),
             Ok(SdoResponse::Abort { index, sub, abort }) => {
-                self.pending_write.remove(&node.get());
+                self.pending_write.remove(&(node.get(), index, sub));
                 format!("abort {index}:{sub}: {}", abort_text(abort))
             }
             Err(e) => format!("not understood ({e}):{}", hex(data)),
@@ -960,6 +968,30 @@ mod tests {
             &[0x80, 0x00, 0x1A, 0x00, 0x22, 0x00, 0x00, 0x08],
         ));
         assert!(text(&mut d, 0x182, &[0; 8]).1.contains("position 0 counts"));
+    }
+
+    /// Seen in a candump capture over vcan under software emulation: the
+    /// request for 0x1A00:0 is printed before the response to 0x1A00:2.
+    /// Each response is paired with the request of its multiplexer.
+    #[test]
+    fn a_response_printed_after_the_next_request_still_confirms_its_own_write() {
+        let mut d = Decoder::new();
+        let req = |sub: u8, cs: u8, v: [u8; 4]| {
+            frame(0x603, &[cs, 0x00, 0x1A, sub, v[0], v[1], v[2], v[3]])
+        };
+        let resp = |sub: u8| frame(0x583, &[0x60, 0x00, 0x1A, sub, 0, 0, 0, 0]);
+        d.decode(&req(0, 0x2F, [0, 0, 0, 0]));
+        d.decode(&resp(0));
+        d.decode(&req(1, 0x23, [0x10, 0x00, 0x77, 0x60]));
+        d.decode(&resp(1));
+        d.decode(&req(2, 0x23, [0x10, 0x00, 0x41, 0x60]));
+        d.decode(&req(0, 0x2F, [2, 0, 0, 0]));
+        d.decode(&resp(2));
+        d.decode(&resp(0));
+        assert_eq!(
+            text(&mut d, 0x183, &[0xE8, 0x03, 0x37, 0x12]).1,
+            "TPDO1 node 3: torque 1000 ‰, statusword 0x1237 (operation enabled)"
+        );
     }
 
     #[test]
