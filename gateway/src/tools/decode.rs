@@ -205,7 +205,8 @@ impl Decoder {
                         if self.pending_write.len() >= MAX_PENDING_WRITES {
                             self.pending_write.clear();
                         }
-                        self.pending_write.insert((node.get(), index, sub), (b, len));
+                        self.pending_write
+                            .insert((node.get(), index, sub), (b, len));
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
                         s.push_str(&meaning(index, sub, x.data()));
                     }
