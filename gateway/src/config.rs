@@ -148,6 +148,9 @@ pub struct HomingConfig {
     pub observe_s: f64,
     /// Homing fails after this long, s.
     pub timeout_s: f64,
+    /// Homing fails when every mark has been found and the robot is still
+    /// not settled this long after, s (0: off).
+    pub settle_timeout_s: f64,
     /// A seeker asked for at least half the homing speed that moves slower
     /// than this in its direction … (m/s)
     pub stall_speed_m_per_s: f64,
@@ -740,6 +743,18 @@ impl Config {
             return Err(bad(
                 "homing.stall_time_s",
                 "expected a finite number of seconds, 0 or more (0: off)",
+            ));
+        }
+        if !(h.settle_timeout_s.is_finite() && h.settle_timeout_s >= 0.0) {
+            return Err(bad(
+                "homing.settle_timeout_s",
+                "expected a finite number of seconds, 0 or more (0: off)",
+            ));
+        }
+        if h.settle_timeout_s > 0.0 && h.settle_timeout_s <= h.settle_time_s {
+            return Err(bad(
+                "homing.settle_timeout_s",
+                "expected more than homing.settle_time_s (or 0: off)",
             ));
         }
         positive("homing.stall_speed_m_per_s", h.stall_speed_m_per_s)?;

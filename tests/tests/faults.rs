@@ -852,6 +852,52 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
     );
 }
 
+/// Leg 1 seized (+1000 N Coulomb friction) at 300 ms, near the marks: the
+/// holds cannot settle the robot, homing fails naming drive 1 5 s after the
+/// last mark (`homing.settle_timeout_s`) instead of the 120 s timeout, and
+/// every drive is stopped.
+#[test]
+fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
+    let mut w = World::start_with("jam", &[], &["--jam", "1@300ms,1000"]);
+    let (status, s, stderr) = w.gateway_home();
+    let (frames, _hub) = w.stop_hub();
+    assert!(
+        !status.success(),
+        "the gateway must fail ({})",
+        w.dir.display()
+    );
+    let failure = s["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("drive 1") && failure.contains("cannot settle"),
+        "failure names drive 1 and the unsettled homing: {failure:?}"
+    );
+    assert!(!stderr.contains("panicked"), "no panic");
+    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    w.check_logs(cycles);
+    let simulated = cycles as f64 * 0.002;
+    assert!(
+        simulated < 10.0,
+        "found after {simulated} s simulated, long before the 120 s timeout"
+    );
+    // the failed cycle: the last SYNC before the first quick stop
+    let first_stop = frames
+        .iter()
+        .position(|l| quick_stop_to(l).is_some())
+        .expect("a quick stop on the bus");
+    let failed_sync = frames[..first_stop]
+        .iter()
+        .rev()
+        .find(|l| id(l) == 0x080)
+        .expect("SYNCs before the quick stop")
+        .timestamp;
+    let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
+    eprintln!(
+        "MEASURED jam: homing failed after {simulated:.2} s simulated ({failure}); \
+         last quick stop {:.1} ms after the failed cycle's SYNC",
+        reaction.as_secs_f64() * 1e3
+    );
+}
+
 #[test]
 fn after_an_emcy_fault_the_gateway_recovers_and_homes_again() {
     let mut w = World::start("recover", &[], &["3:emcy@300ms"]);

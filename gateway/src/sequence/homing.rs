@@ -17,6 +17,13 @@
 //! `stall_time_s` in a row (a jammed leg, a seized screw) fails homing with
 //! [`Failure::Stalled`] naming the drive, instead of pushing on until the
 //! homing timeout.
+//!
+//! Not settling (issue 8): when every mark has been found (all four legs
+//! hold) and the robot is still not at rest `settle_timeout_s` later,
+//! homing fails with [`Failure::Unsettled`] naming the fastest leg. A leg
+//! jammed near its mark edge slides under the holds (the seized screw's
+//! friction is a very stiff damper, not a lock, in the plant) and keeps the
+//! whole mechanism creeping; nothing settles it.
 
 use super::probe::{Latch, P1_NEG, P1_ON, P1_POS, ProbeCtl};
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
@@ -111,6 +118,8 @@ pub struct Homing {
     legs: [Leg; DRIVES],
     probes: [ProbeCtl; DRIVES],
     settle: Settle,
+    /// Cycle from which every leg holds (all marks found).
+    all_holding_since: Option<u64>,
     result: HomingResult,
 }
 
@@ -132,6 +141,7 @@ impl Homing {
             legs: [seek; DRIVES],
             probes: [ProbeCtl::default(); DRIVES],
             settle: Settle::default(),
+            all_holding_since: None,
             result: HomingResult::default(),
         }
     }
@@ -307,6 +317,24 @@ impl Homing {
                     self.step = Step::Done;
                     return PhaseStatus::Done;
                 }
+                if all_holding {
+                    let since = *self.all_holding_since.get_or_insert(inp.cycle);
+                    let held_s = (inp.cycle - since) as f64 * self.dt_s;
+                    if self.cfg.settle_timeout_s > 0.0 && held_s >= self.cfg.settle_timeout_s {
+                        out.torque_nm = [0.0; DRIVES];
+                        let (i, d) = inp
+                            .drives
+                            .iter()
+                            .enumerate()
+                            .max_by_key(|(_, d)| d.velocity_counts_per_s.unsigned_abs())
+                            .unwrap_or((0, &inp.drives[0]));
+                        return PhaseStatus::Failed(Failure::Unsettled {
+                            drive: i + 1,
+                            speed_um_per_s: (f64::from(d.velocity_counts_per_s) * mpc * 1e6) as i64,
+                            after_ms: (self.cfg.settle_timeout_s * 1e3).round() as u64,
+                        });
+                    }
+                }
                 if elapsed_s > self.cfg.timeout_s {
                     return PhaseStatus::Failed(Failure::Timeout { phase: "homing" });
                 }
@@ -414,6 +442,59 @@ mod tests {
         let t = k as f64 * dt;
         assert!((1.0..1.2).contains(&t), "stall found at {t} s");
         assert_eq!(out.torque_nm, [0.0; DRIVES], "no torque on a stall");
+    }
+
+    /// Every mark found at cycle 1, then the legs keep creeping at 1 mm/s
+    /// (a jammed leg sliding under the holds): not settled after
+    /// `settle_timeout_s`, homing fails naming the fastest leg. At rest
+    /// instead, homing finishes.
+    #[test]
+    fn all_marks_found_but_never_at_rest_is_unsettled_naming_the_fastest_leg() {
+        let cfg = Config::load(None).expect("built-in default");
+        assert!(cfg.homing.settle_timeout_s > cfg.homing.settle_time_s);
+        let dt = cfg.cycle_period_s();
+        let creeping = [0.0004, -0.0006, 0.0003, -0.001];
+        let run = |v: [f64; DRIVES]| {
+            let mut h = Homing::new(&cfg.homing, cfg.units(), dt, false);
+            let mut out = Outputs::default();
+            for k in 0..20_000u64 {
+                let mut inp = inputs(&cfg, k, if k == 0 { [0.0; DRIVES] } else { v });
+                if k > 0 {
+                    for d in &mut inp.drives {
+                        d.digital_inputs = 0b100; // every mark changed
+                    }
+                }
+                match h.step(&inp, &mut out) {
+                    PhaseStatus::Running => {}
+                    s => return (k, s, out.torque_nm),
+                }
+            }
+            (20_000, PhaseStatus::Running, out.torque_nm)
+        };
+        let (k, s, torque) = run(creeping);
+        let PhaseStatus::Failed(f) = s else {
+            panic!("expected a failure, got {s:?} at cycle {k}");
+        };
+        assert!(
+            matches!(
+                f,
+                Failure::Unsettled {
+                    drive: 4,
+                    speed_um_per_s: -1000..=-999,
+                    after_ms: 5000
+                }
+            ),
+            "{f}"
+        );
+        let t = k as f64 * dt;
+        assert!(
+            (cfg.homing.settle_timeout_s..cfg.homing.settle_timeout_s + 0.01).contains(&t),
+            "found at {t} s"
+        );
+        assert_eq!(torque, [0.0; DRIVES], "no torque when homing fails");
+        let (k, s, _) = run([0.0; DRIVES]);
+        assert_eq!(s, PhaseStatus::Done, "at rest: homing done (cycle {k})");
+        assert!((k as f64 * dt) < 1.0);
     }
 
     #[test]

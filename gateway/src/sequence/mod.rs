@@ -145,6 +145,21 @@ pub enum Failure {
         /// Its leg speed in the last cycle, µm/s.
         speed_um_per_s: i64,
     },
+    /// Every homing mark was found, but the robot did not come to rest
+    /// within `homing.settle_timeout_s` (a leg that keeps sliding under the
+    /// holds: a jammed or blocked leg, a hold fighting an obstacle).
+    #[error(
+        "drive {drive}: homing cannot settle: every mark found, the robot still moves {after_ms} ms \
+         later (drive {drive} the fastest at {speed_um_per_s} µm/s; a jammed or blocked leg?)"
+    )]
+    Unsettled {
+        /// The fastest leg's drive number 1..=4.
+        drive: usize,
+        /// Its speed in the last cycle, µm/s.
+        speed_um_per_s: i64,
+        /// `homing.settle_timeout_s`, ms.
+        after_ms: u64,
+    },
     /// A phase did not finish within its timeout.
     #[error("{phase}: timeout")]
     Timeout {
