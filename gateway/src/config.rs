@@ -152,10 +152,11 @@ pub struct HomingConfig {
     /// not settled this long after, s (0: off).
     pub settle_timeout_s: f64,
     /// A seeker asked for at least half the homing speed that moves slower
-    /// than this in its direction … (m/s)
+    /// than this in its direction, while another leg moves at half the
+    /// homing speed or more … (m/s)
     pub stall_speed_m_per_s: f64,
     /// … for this long in a row is stalled (a jammed leg): homing fails
-    /// naming the drive, s.
+    /// naming the drive, s (0: off).
     pub stall_time_s: f64,
 }
 
@@ -1067,23 +1068,36 @@ mod tests {
             "the cycle may go tpdo_timeout_ms without an RPDO"
         );
         assert!(with("rpdo_event_timer_ms = 1000", "rpdo_event_timer_ms = 0").is_ok());
-        let stall_on = DEFAULT_TOML.replace("stall_time_s = 0.0", "stall_time_s = 1.0");
-        assert!(parse(&stall_on).is_ok());
-        let stall_fast =
-            stall_on.replace("stall_speed_m_per_s = 0.002", "stall_speed_m_per_s = 0.015");
+        // the stall check is on by default
+        assert!(DEFAULT_TOML.contains("\nstall_time_s = 1.0\n"));
         assert_eq!(
-            field(parse(&stall_fast)),
+            field(with(
+                "stall_speed_m_per_s = 0.002",
+                "stall_speed_m_per_s = 0.015"
+            )),
             Some("homing.stall_speed_m_per_s".into()),
             "a stall speed of half the homing speed or more is refused when the check is on"
         );
+        let stall_off = DEFAULT_TOML.replace("stall_time_s = 1.0", "stall_time_s = 0.0");
         assert!(
-            with("stall_speed_m_per_s = 0.002", "stall_speed_m_per_s = 0.015").is_ok(),
+            parse(&stall_off.replace("stall_speed_m_per_s = 0.002", "stall_speed_m_per_s = 0.015"))
+                .is_ok(),
             "the stall speed does not matter while the check is off"
         );
         assert_eq!(
-            field(with("stall_time_s = 0.0", "stall_time_s = -1.0")),
+            field(with("stall_time_s = 1.0", "stall_time_s = -1.0")),
             Some("homing.stall_time_s".into())
         );
+        assert_eq!(
+            field(with("settle_timeout_s = 5.0", "settle_timeout_s = 0.2")),
+            Some("homing.settle_timeout_s".into()),
+            "not more than homing.settle_time_s"
+        );
+        assert_eq!(
+            field(with("settle_timeout_s = 5.0", "settle_timeout_s = nan")),
+            Some("homing.settle_timeout_s".into())
+        );
+        assert!(with("settle_timeout_s = 5.0", "settle_timeout_s = 0.0").is_ok());
         let c = with("max_missed_tpdo_cycles = 3", "max_missed_tpdo_cycles = 0").unwrap();
         assert_eq!(c.bus.max_missed_tpdo_cycles, 0);
     }

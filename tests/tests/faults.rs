@@ -105,6 +105,16 @@ impl World {
 
     /// Hub with `hub_flags`, `drive-sim up` with the extra arguments `sim_args`.
     fn start_with(name: &str, hub_flags: &[&str], sim_args: &[&str]) -> World {
+        World::start_at(name, hub_flags, ("3", NEAR_HOME), sim_args)
+    }
+
+    /// As [`World::start_with`], with the world's seed and start pose.
+    fn start_at(
+        name: &str,
+        hub_flags: &[&str],
+        (seed, pose): (&str, &str),
+        sim_args: &[&str],
+    ) -> World {
         let bins = bin_dir();
         build_binaries(&bins);
         let dir =
@@ -130,19 +140,11 @@ impl World {
         }
         let cal = dir.join("calibration.toml");
         let mut sim = Command::new(bins.join("drive-sim"));
-        sim.args([
-            "up",
-            "--bus",
-            &bus,
-            "--seed",
-            "3",
-            "--initial-pose",
-            NEAR_HOME,
-        ])
-        .arg("--truth")
-        .arg(dir.join("truth.csv"))
-        .arg("--calibration")
-        .arg(&cal);
+        sim.args(["up", "--bus", &bus, "--seed", seed, "--initial-pose", pose])
+            .arg("--truth")
+            .arg(dir.join("truth.csv"))
+            .arg("--calibration")
+            .arg(&cal);
         sim.args(sim_args);
         let sim = sim
             .stdout(Stdio::null())
@@ -893,6 +895,50 @@ fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
     let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
     eprintln!(
         "MEASURED jam: homing failed after {simulated:.2} s simulated ({failure}); \
+         last quick stop {:.1} ms after the failed cycle's SYNC",
+        reaction.as_secs_f64() * 1e3
+    );
+}
+
+/// Leg 1 seized at 300 ms while every leg seeks from a random start (seed
+/// 11): the others move, leg 1 does not; homing fails on the stall check
+/// (`homing.stall_time_s` = 1 s) naming drive 1, and every drive is stopped.
+#[test]
+fn a_leg_jammed_while_seeking_is_a_stall_naming_the_drive() {
+    let mut w = World::start_at("stall", &[], ("11", "random"), &["--jam", "1@300ms,1000"]);
+    let (status, s, stderr) = w.gateway_home();
+    let (frames, _hub) = w.stop_hub();
+    assert!(
+        !status.success(),
+        "the gateway must fail ({})",
+        w.dir.display()
+    );
+    let failure = s["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("drive 1: stalled"),
+        "failure names drive 1 and the stall: {failure:?}"
+    );
+    assert!(!stderr.contains("panicked"), "no panic");
+    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    w.check_logs(cycles);
+    let simulated = cycles as f64 * 0.002;
+    assert!(
+        (1.2..3.0).contains(&simulated),
+        "found after {simulated} s simulated: the jam at 0.3 s plus the 1 s stall time"
+    );
+    let first_stop = frames
+        .iter()
+        .position(|l| quick_stop_to(l).is_some())
+        .expect("a quick stop on the bus");
+    let failed_sync = frames[..first_stop]
+        .iter()
+        .rev()
+        .find(|l| id(l) == 0x080)
+        .expect("SYNCs before the quick stop")
+        .timestamp;
+    let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
+    eprintln!(
+        "MEASURED stall: homing failed after {simulated:.2} s simulated ({failure}); \
          last quick stop {:.1} ms after the failed cycle's SYNC",
         reaction.as_secs_f64() * 1e3
     );

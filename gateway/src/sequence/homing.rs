@@ -13,10 +13,14 @@
 //! (the paper's Fig. 7 effect) is measured.
 //!
 //! Stall (issue 8): a seeker asked for at least half the homing speed that
-//! moves slower than `stall_speed_m_per_s` in its direction for
-//! `stall_time_s` in a row (a jammed leg, a seized screw) fails homing with
-//! [`Failure::Stalled`] naming the drive, instead of pushing on until the
-//! homing timeout.
+//! moves slower than `stall_speed_m_per_s` in its direction while another
+//! leg moves at half the homing speed or more, for `stall_time_s` in a row
+//! (a jammed leg, a seized screw), fails homing with [`Failure::Stalled`]
+//! naming the drive, instead of pushing on until the homing timeout. Not a
+//! stall: four seekers blocking each other near inconsistent marks (nothing
+//! moves; they resolve by creep), and a last seeker dragging the others'
+//! soft holds (nothing else moves). A jammed last seeker is therefore found
+//! only by the homing timeout.
 //!
 //! Not settling (issue 8): when every mark has been found (all four legs
 //! hold) and the robot is still not at rest `settle_timeout_s` later,
@@ -259,9 +263,19 @@ impl Homing {
                     out.integrator_nm[i] = pi.integrator_nm();
                     // Stall: asked for at least half the homing speed (full
                     // effort, the governor not holding it back), moving
-                    // slower than stall_speed in its direction.
+                    // slower than stall_speed in its direction, while
+                    // another leg moves at half the homing speed or more:
+                    // the mechanism is free, this leg is not. (Four seekers
+                    // that block each other near inconsistent marks all
+                    // stand still; that deadlock resolves by creep and is
+                    // not a stall.)
                     let pushing = v_ref.abs() >= 0.5 * self.cfg.speed_m_per_s;
-                    if pushing && *dir * v < self.cfg.stall_speed_m_per_s {
+                    let others_move = inp.drives.iter().enumerate().any(|(j, o)| {
+                        j != i
+                            && f64::from(o.velocity_counts_per_s).abs() * mpc
+                                >= 0.5 * self.cfg.speed_m_per_s
+                    });
+                    if pushing && others_move && *dir * v < self.cfg.stall_speed_m_per_s {
                         *stalled_cycles += 1;
                     } else {
                         *stalled_cycles = 0;
@@ -408,7 +422,6 @@ mod tests {
     #[test]
     fn a_seeker_without_progress_is_a_stall_naming_its_drive() {
         let mut cfg = Config::load(None).expect("built-in default");
-        // off by default (see default.toml); the check itself, on
         cfg.homing.stall_time_s = 1.0;
         let dt = cfg.cycle_period_s();
         let v = cfg.homing.speed_m_per_s;
@@ -423,12 +436,9 @@ mod tests {
                 },
             );
         let (k, f) = stalled_at.expect("a stall");
-        let mut off = Homing::new(
-            &Config::load(None).expect("default").homing,
-            cfg.units(),
-            dt,
-            false,
-        );
+        let mut off_cfg = cfg.homing.clone();
+        off_cfg.stall_time_s = 0.0;
+        let mut off = Homing::new(&off_cfg, cfg.units(), dt, false);
         for k in 0..2_000u64 {
             let s = off.step(&inputs(&cfg, k, [v, v, 0.0, v]), &mut Outputs::default());
             assert_eq!(s, PhaseStatus::Running, "stall check off: cycle {k}");
@@ -442,6 +452,23 @@ mod tests {
         let t = k as f64 * dt;
         assert!((1.0..1.2).contains(&t), "stall found at {t} s");
         assert_eq!(out.torque_nm, [0.0; DRIVES], "no torque on a stall");
+    }
+
+    /// Four seekers blocking each other (none moves: the deadlock near
+    /// inconsistent marks after a recovery, seen at 13 µm/s) and a lone
+    /// seeker that barely moves while nothing else does: no stall.
+    #[test]
+    fn seekers_blocking_each_other_are_not_a_stall() {
+        let mut cfg = Config::load(None).expect("built-in default");
+        cfg.homing.stall_time_s = 1.0;
+        let dt = cfg.cycle_period_s();
+        let creep = 13e-6;
+        let mut h = Homing::new(&cfg.homing, cfg.units(), dt, false);
+        let mut out = Outputs::default();
+        for k in 0..2_000u64 {
+            let s = h.step(&inputs(&cfg, k, [creep; DRIVES]), &mut out);
+            assert_eq!(s, PhaseStatus::Running, "cycle {k}");
+        }
     }
 
     /// Every mark found at cycle 1, then the legs keep creeping at 1 mm/s
