@@ -171,11 +171,19 @@ fn main() -> anyhow::Result<()> {
     let wall_total_s = started.elapsed().as_secs_f64();
     write_trace(&args.out.join("trace.csv"), &trace)?;
     let summary_path = report.join("summary.json");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&summary_path)
-            .with_context(|| format!("reading {}", summary_path.display()))?,
-    )
-    .with_context(|| format!("{}: not JSON", summary_path.display()))?;
+    let text = match std::fs::read_to_string(&summary_path) {
+        Ok(t) => t,
+        // No report: the gateway failed before writing one (a bad
+        // configuration, say); its error is the one to show.
+        Err(e) => {
+            outcome?;
+            return Err(
+                anyhow::Error::new(e).context(format!("reading {}", summary_path.display()))
+            );
+        }
+    };
+    let summary: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not JSON", summary_path.display()))?;
     let cycles = read_cycles(&report)?;
     let result = evaluate(&args, &trace, &summary, &cycles, wall_total_s)?;
     let text = serde_json::to_string_pretty(&result)?;
