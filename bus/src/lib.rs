@@ -271,6 +271,11 @@ impl Bus {
         self.rx.recv_timeout(limit).await
     }
 
+    /// [`BusReceiver::try_recv`]: a frame that has already arrived, or `None`.
+    pub fn try_recv(&mut self) -> Result<Option<Received>, BusError> {
+        self.rx.try_recv()
+    }
+
     /// A sending handle for another task.
     pub fn sender(&self) -> BusSender {
         self.tx.clone()
@@ -360,9 +365,27 @@ impl BusReceiver {
 
     /// [`BusReceiver::recv`] with a time limit: `Ok(None)` when nothing came.
     pub async fn recv_timeout(&mut self, limit: Duration) -> Result<Option<Received>, BusError> {
+        if limit.is_zero() {
+            // Only what is already there. `timeout(0, …)` would wait for the
+            // timer's next 1 ms tick when nothing is: a millisecond lost in
+            // every fast-pace cycle that drains late frames (issue 9).
+            return self.try_recv();
+        }
         match tokio::time::timeout(limit, self.recv()).await {
             Ok(r) => r.map(Some),
             Err(_elapsed) => Ok(None),
+        }
+    }
+
+    /// A frame that has already arrived, without waiting: `Ok(None)` when
+    /// none has. Polls the receive future once; it is cancel safe, so
+    /// nothing is lost when it is not ready.
+    pub fn try_recv(&mut self) -> Result<Option<Received>, BusError> {
+        let fut = std::pin::pin!(self.recv());
+        let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+        match std::future::Future::poll(fut, &mut cx) {
+            std::task::Poll::Ready(r) => r.map(Some),
+            std::task::Poll::Pending => Ok(None),
         }
     }
 

@@ -416,3 +416,30 @@ async fn bad_listen_address_and_log_path_are_errors() {
     ));
     hub.shutdown().await.unwrap();
 }
+
+/// `recv_timeout(0)` and `try_recv` take only what has arrived: `None` on a
+/// quiet bus, every frame in order once they are there, none lost by the
+/// polls in between (the receive future is cancel safe).
+#[tokio::test]
+async fn a_zero_limit_receive_takes_what_has_arrived_and_loses_nothing() {
+    let hub = start_hub(HubConfig::default()).await;
+    let a = client(hub.local_addr(), "can0").await;
+    let mut b = client(hub.local_addr(), "can0").await;
+    assert!(b.recv_timeout(Duration::ZERO).await.unwrap().is_none());
+    assert!(b.try_recv().unwrap().is_none());
+    let sent = frames();
+    for f in &sent {
+        a.send(*f).await.unwrap();
+    }
+    let mut got = Vec::new();
+    let t0 = std::time::Instant::now();
+    while got.len() < sent.len() {
+        assert!(t0.elapsed() < WAIT, "only {} frames came", got.len());
+        match b.recv_timeout(Duration::ZERO).await.unwrap() {
+            Some(r) => got.push(r.frame),
+            None => tokio::task::yield_now().await,
+        }
+    }
+    assert_eq!(got, sent);
+    assert!(b.try_recv().unwrap().is_none());
+}

@@ -100,14 +100,20 @@ pub async fn run(
     let mut prev_status = [0u16; DRIVES];
     let mut pending_read: [Option<Latch>; DRIVES] = [None; DRIVES];
     let mut out = Outputs::default();
-    let mut next_tick = Instant::now();
+    // Realtime: the SYNC clock thread (µs timer; tokio's is 1 ms).
+    let mut pacer = match pace {
+        Pace::Realtime => match super::pacer::Pacer::start(period) {
+            Ok(p) => Some(p),
+            Err(e) => return LoopEnd::Alarm(MasterError::Pacer(e.to_string())),
+        },
+        Pace::Fast => None,
+    };
     let mut cycle: u64;
     // Progress: a spinner on a terminal, plain lines otherwise (crate::progress).
     let mut progress = crate::progress::Progress::new(period);
     loop {
-        if pace == Pace::Realtime {
-            tokio::time::sleep_until(next_tick).await;
-            next_tick += period;
+        if let Some(p) = pacer.as_mut() {
+            p.tick().await;
         }
         // Frames that came after the last cycle's deadline (late TPDOs)
         // update the held values before this SYNC; they do not count for it.

@@ -15,6 +15,7 @@
 pub mod bringup;
 pub mod cycle;
 pub mod link;
+pub mod pacer;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -211,6 +212,9 @@ pub enum MasterError {
     /// Not a node of the configuration.
     #[error("node {0} is not configured")]
     UnknownNode(u8),
+    /// The realtime SYNC clock's thread could not be started.
+    #[error("cannot start the SYNC clock thread: {0}")]
+    Pacer(String),
     /// 0x1000 is not a CiA 402 device.
     #[error(
         "node {node}: device type {device_type:#010x} is not a CiA 402 drive (low word 0x0192)"
