@@ -112,7 +112,9 @@ done
 "$PYTHON" "$REPO/scripts/interop/drive_exchange.py" --interface socketcan --channel vcan0 --node 1 \
     | tee "$ex/python-can.log"
 check "python-can socketcan: SDO and heartbeats with a drive process on vcan0"
-"$BIN/gateway" scan --bus vcan0 --nodes 1-8 | tee "$ex/scan.txt"
+# A 1 s SDO timeout (the default is 100 ms): under software emulation two of
+# the four drive processes once answered later than 100 ms.
+"$BIN/gateway" scan --bus vcan0 --nodes 1-8 --timeout 1s | tee "$ex/scan.txt"
 grep -q '4 node(s) found of 8 asked' "$ex/scan.txt"
 [ "$(grep -c '0x00020192 (CiA 402 drive)' "$ex/scan.txt")" = 4 ]
 check "gateway scan over vcan0: four CiA 402 drives"
