@@ -36,48 +36,15 @@
 //! executable, built first with `cargo build --bins` of the same profile.
 
 use std::io::{Read, Write};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use protocol::candump::LogLine;
 
-/// A child process killed (and reaped) when dropped.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn bin_dir() -> PathBuf {
-    // target/<profile>/deps/<this test> → target/<profile>
-    let exe = std::env::current_exe().expect("test executable path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>")
-        .to_path_buf()
-}
-
-fn build_binaries(dir: &Path) {
-    let release = dir.file_name().is_some_and(|n| n == "release");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
-    if release {
-        cmd.arg("--release");
-    }
-    let st = cmd.status().expect("cargo build runs");
-    assert!(st.success(), "building drive-sim and gateway failed");
-}
-
-fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    l.local_addr().expect("local address").port()
-}
+mod common;
+use common::{Guard, bin_dir, build_binaries, free_port};
 
 /// Near home: a short homing, in motion from the first cycles.
 const NEAR_HOME: &str = "0.003,-0.002,0.01";
@@ -334,6 +301,21 @@ fn quick_stop_to(l: &LogLine) -> Option<u8> {
         return Some((i - 0x600) as u8);
     }
     None
+}
+
+/// When the sequence itself failed (no fault frame to time from): the
+/// failed cycle's SYNC, the last one before the first quick stop.
+fn failed_cycle_sync(frames: &[LogLine]) -> Duration {
+    let first_stop = frames
+        .iter()
+        .position(|l| quick_stop_to(l).is_some())
+        .expect("a quick stop on the bus");
+    frames[..first_stop]
+        .iter()
+        .rev()
+        .find(|l| id(l) == 0x080)
+        .expect("SYNCs before the quick stop")
+        .timestamp
 }
 
 /// What the gateway sent after the fault at `fault_at`, and the checks that
@@ -886,17 +868,7 @@ fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
         simulated < 10.0,
         "found after {simulated} s simulated, long before the 120 s timeout"
     );
-    // the failed cycle: the last SYNC before the first quick stop
-    let first_stop = frames
-        .iter()
-        .position(|l| quick_stop_to(l).is_some())
-        .expect("a quick stop on the bus");
-    let failed_sync = frames[..first_stop]
-        .iter()
-        .rev()
-        .find(|l| id(l) == 0x080)
-        .expect("SYNCs before the quick stop")
-        .timestamp;
+    let failed_sync = failed_cycle_sync(&frames);
     let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
     eprintln!(
         "MEASURED jam: homing failed after {simulated:.2} s simulated ({failure}); \
@@ -931,16 +903,7 @@ fn a_leg_jammed_while_seeking_is_a_stall_naming_the_drive() {
         (1.2..3.0).contains(&simulated),
         "found after {simulated} s simulated: the jam at 0.3 s plus the 1 s stall time"
     );
-    let first_stop = frames
-        .iter()
-        .position(|l| quick_stop_to(l).is_some())
-        .expect("a quick stop on the bus");
-    let failed_sync = frames[..first_stop]
-        .iter()
-        .rev()
-        .find(|l| id(l) == 0x080)
-        .expect("SYNCs before the quick stop")
-        .timestamp;
+    let failed_sync = failed_cycle_sync(&frames);
     let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
     eprintln!(
         "MEASURED stall: homing failed after {simulated:.2} s simulated ({failure}); \

@@ -8,46 +8,11 @@
 //! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
 //! executable, built first with `cargo build --bins` of the same profile.
 
-use std::net::TcpListener;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
-/// A child process killed (and reaped) when dropped.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn bin_dir() -> PathBuf {
-    // target/<profile>/deps/<this test> → target/<profile>
-    let exe = std::env::current_exe().expect("test executable path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>")
-        .to_path_buf()
-}
-
-fn build_binaries(dir: &Path) {
-    let release = dir.file_name().is_some_and(|n| n == "release");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
-    if release {
-        cmd.arg("--release");
-    }
-    let st = cmd.status().expect("cargo build runs");
-    assert!(st.success(), "building drive-sim and gateway failed");
-}
-
-fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    l.local_addr().expect("local address").port()
-}
+mod common;
+use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
 
 fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
     let mut x = v;
@@ -95,14 +60,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         .spawn()
         .expect("drive-sim up starts");
     let _sim = Guard(sim);
-    let t0 = Instant::now();
-    while !cal.exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "drive-sim wrote no calibration data"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
     std::thread::sleep(Duration::from_millis(300));
     let report = dir.join("report");
     let gw = Command::new(bins.join("gateway"))
@@ -118,20 +76,8 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         .spawn()
         .expect("gateway starts");
     let mut gw = Guard(gw);
-    let deadline = Instant::now() + Duration::from_secs(900);
-    let status = loop {
-        if let Some(st) = gw.0.try_wait().expect("wait for gateway") {
-            break st;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "gateway did not finish in 900 s (logs in {})",
-            dir.display()
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    };
-    let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
-    let s: serde_json::Value = serde_json::from_str(&text).expect("summary.json is JSON");
+    let status = wait_exit(&mut gw, Duration::from_secs(900), &dir);
+    let s = summary(&report);
     assert!(
         status.success(),
         "gateway failed: {} ({})",

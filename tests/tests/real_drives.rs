@@ -16,45 +16,12 @@
 //! Binaries: `target/<profile>/{drive-sim,gateway}` next to this test's
 //! executable, built first with `cargo build --bins` of the same profile.
 
-use std::net::TcpListener;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// A child process killed (and reaped) when dropped.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>")
-        .to_path_buf()
-}
-
-fn build_binaries(dir: &Path) {
-    let release = dir.file_name().is_some_and(|n| n == "release");
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
-    if release {
-        cmd.arg("--release");
-    }
-    let st = cmd.status().expect("cargo build runs");
-    assert!(st.success(), "building drive-sim and gateway failed");
-}
-
-fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    l.local_addr().expect("local address").port()
-}
+mod common;
+use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
 
 fn gateway(bins: &Path, args: &[&str]) -> Output {
     Command::new(bins.join("gateway"))
@@ -126,14 +93,7 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         .spawn()
         .expect("drive-sim up starts");
     let _sim = Guard(sim);
-    let t0 = Instant::now();
-    while !cal.exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "drive-sim wrote no calibration data"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
     // Wait until the four drives answer SDO (they boot after the plant).
     let t0 = Instant::now();
     loop {
@@ -291,20 +251,8 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         .spawn()
         .expect("gateway starts");
     let mut gw = Guard(gw);
-    let deadline = Instant::now() + Duration::from_secs(600);
-    let status = loop {
-        if let Some(st) = gw.0.try_wait().expect("wait for gateway") {
-            break st;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "gateway did not finish in 600 s (logs in {})",
-            dir.display()
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    };
-    let summary = std::fs::read_to_string(report.join("summary.json")).expect("summary.json");
-    let s: serde_json::Value = serde_json::from_str(&summary).expect("summary.json is JSON");
+    let status = wait_exit(&mut gw, Duration::from_secs(600), &dir);
+    let s = summary(&report);
     assert!(
         status.success(),
         "gateway failed: {} ({})",

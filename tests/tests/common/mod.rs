@@ -1,0 +1,87 @@
+//! What every system test needs: the binaries of this build, built first,
+//! a free loopback port for a hub, and child processes that cannot outlive
+//! a failing test.
+//!
+//! Binaries: `target/<profile>/{drive-sim,gateway}` next to the test's
+//! executable (`target/<profile>/deps/<test>`), built with `cargo build
+//! --bins` of the same profile.
+
+// Each test crate includes this module and uses a part of it.
+#![allow(dead_code)]
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+
+/// A child process killed (and reaped) when dropped.
+pub struct Guard(pub Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `target/<profile>`, where the binaries of this build are.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>")
+        .to_path_buf()
+}
+
+/// Build `drive-sim` and `gateway` in the profile of `dir`.
+pub fn build_binaries(dir: &Path) {
+    let release = dir.file_name().is_some_and(|n| n == "release");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "-p", "drive-sim", "-p", "gateway", "--bins"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let st = cmd.status().expect("cargo build runs");
+    assert!(st.success(), "building drive-sim and gateway failed");
+}
+
+/// A loopback port free a moment ago.
+pub fn free_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    l.local_addr().expect("local address").port()
+}
+
+/// Wait until `path` exists (a file the simulator writes once it is up).
+pub fn wait_for_file(path: &Path, limit: std::time::Duration, what: &str) {
+    let t0 = std::time::Instant::now();
+    while !path.exists() {
+        assert!(
+            t0.elapsed() < limit,
+            "{what}: {} not written",
+            path.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}
+
+/// Wait for a child to exit, at most `limit`; `logs` is named on a timeout.
+pub fn wait_exit(child: &mut Guard, limit: std::time::Duration, logs: &Path) -> ExitStatus {
+    let deadline = std::time::Instant::now() + limit;
+    loop {
+        if let Some(st) = child.0.try_wait().expect("wait for the child") {
+            return st;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "did not finish in {limit:?} (logs in {})",
+            logs.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+}
+
+/// The report's `summary.json`, parsed.
+pub fn summary(report: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
