@@ -20,7 +20,9 @@ for line in sys.stdin:
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "vcan":
         print(m["executable"])')
 [ -x "$bus_test" ] || { echo "vcan-tests: could not build the bus vcan test binary" >&2; exit 1; }
-cargo build --release --locked -p drive-sim -p gateway --bins
+# The same command as scripts/test.sh's build stage: another set of
+# packages or targets unifies other features and rebuilds (100 s in CI).
+cargo build --workspace --release --locked --bins --examples
 python=$(bash scripts/python-env.sh | tail -n 1)
 
 cat > "$out/env.sh" <<ENV
