@@ -175,13 +175,54 @@ pub async fn bring_up(
         return Ok(ids);
     }
     link.monitor_heartbeats(u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX));
-    link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit())
-        .await?;
-    tracing::info!("NMT start sent to all nodes");
+    start(link, cfg, nodes).await?;
     for n in nodes {
         enable(link, cfg, *n).await?;
     }
     Ok(ids)
+}
+
+/// NMT start, confirmed by each node's heartbeat saying Operational. An NMT
+/// command has no acknowledgement (CiA 301 §7.2.8.3.1): one lost on the bus
+/// (seen with the hub dropping 1 % of frames) left the drives
+/// pre-operational, ignoring SYNC and RPDOs. A node that has not reported
+/// Operational within three heartbeat periods gets NMT start again, at most
+/// `bus.boot_attempts` times in all.
+async fn start(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), MasterError> {
+    use protocol::nmt::NodeState;
+    link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit())
+        .await?;
+    tracing::info!("NMT start sent to all nodes");
+    let wait = Duration::from_millis(3 * u64::from(cfg.bus.heartbeat_producer_ms).max(10));
+    for attempt in 1..=cfg.bus.boot_attempts {
+        let deadline = Instant::now() + wait;
+        let pending = |link: &Link| -> Vec<NodeId> {
+            nodes
+                .iter()
+                .copied()
+                .filter(|n| link.node_state(*n) != Some(NodeState::Operational))
+                .collect()
+        };
+        while !pending(link).is_empty() && Instant::now() < deadline {
+            link.recv_until(deadline).await?;
+        }
+        let missing = pending(link);
+        let Some(first) = missing.first() else {
+            return Ok(());
+        };
+        if attempt == cfg.bus.boot_attempts {
+            return Err(MasterError::NotOperational {
+                node: first.get(),
+                attempts: attempt,
+            });
+        }
+        tracing::warn!(attempt, ?missing, "not operational yet; NMT start again");
+        for n in &missing {
+            link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::Node(*n)).emit())
+                .await?;
+        }
+    }
+    Ok(())
 }
 
 async fn boot(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), MasterError> {

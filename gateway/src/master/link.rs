@@ -104,6 +104,12 @@ impl Link {
         Timestamp::from_duration(self.epoch.elapsed())
     }
 
+    /// The last NMT state `node`'s heartbeat reported (None: none seen
+    /// since monitoring began, or lost).
+    pub fn node_state(&self, node: NodeId) -> Option<protocol::nmt::NodeState> {
+        self.heartbeat.state_of(node)
+    }
+
     /// Start monitoring each node's heartbeat with `timeout_ms`.
     pub fn monitor_heartbeats(&mut self, timeout_ms: u16) {
         for n in &self.nodes {

@@ -169,6 +169,14 @@ pub enum MasterError {
         /// Attempts made.
         attempts: u32,
     },
+    /// A node's heartbeat never said Operational after NMT start.
+    #[error("node {node}: not operational after {attempts} NMT start commands (its heartbeat)")]
+    NotOperational {
+        /// Node-ID.
+        node: u8,
+        /// NMT starts sent.
+        attempts: u32,
+    },
     /// An SDO exchange timed out.
     #[error("node {node}: SDO {index:#06x}:{sub} timed out")]
     SdoTimeout {
