@@ -841,11 +841,13 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
     );
 }
 
-/// `gateway home` in `w` must fail homing with a failure that contains
-/// `expect`, stop every drive, leave complete logs and no panic; the
-/// simulated time to the failure (checked by `when`) and the reaction are
-/// printed as `MEASURED name`.
-fn homing_fails_and_stops_all(mut w: World, name: &str, expect: &str, when: impl Fn(f64) -> bool) {
+/// Leg 1 seized (+1000 N Coulomb friction) at 300 ms, near the marks: the
+/// holds cannot settle the robot, homing fails naming drive 1 5 s after the
+/// last mark (`homing.settle_timeout_s`) instead of the 120 s timeout, and
+/// every drive is stopped.
+#[test]
+fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
+    let mut w = World::start_with("jam", &[], &["--jam", "1@300ms,1000"]);
     let (status, s, stderr) = w.gateway_home();
     let (frames, _hub) = w.stop_hub();
     assert!(
@@ -855,32 +857,24 @@ fn homing_fails_and_stops_all(mut w: World, name: &str, expect: &str, when: impl
     );
     let failure = s["failure"].as_str().unwrap_or_default();
     assert!(
-        failure.contains(expect),
-        "failure names {expect:?}: {failure:?}"
+        failure.contains("drive 1") && failure.contains("cannot settle"),
+        "failure names drive 1 and the unsettled homing: {failure:?}"
     );
     assert!(!stderr.contains("panicked"), "no panic");
     let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
     w.check_logs(cycles);
     let simulated = cycles as f64 * 0.002;
-    assert!(when(simulated), "found after {simulated} s simulated");
+    assert!(
+        simulated < 10.0,
+        "found after {simulated} s simulated, long before the 120 s timeout"
+    );
     let failed_sync = failed_cycle_sync(&frames);
     let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
     eprintln!(
-        "MEASURED {name}: homing failed after {simulated:.2} s simulated ({failure}); \
+        "MEASURED jam: homing failed after {simulated:.2} s simulated ({failure}); \
          last quick stop {:.1} ms after the failed cycle's SYNC",
         reaction.as_secs_f64() * 1e3
     );
-}
-
-/// Leg 1 seized (+1000 N Coulomb friction) at 300 ms, near the marks: the
-/// holds cannot settle the robot, homing fails naming drive 1 5 s after the
-/// last mark (`homing.settle_timeout_s`) instead of the 120 s timeout, and
-/// every drive is stopped.
-#[test]
-fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
-    let w = World::start_with("jam", &[], &["--jam", "1@300ms,1000"]);
-    // long before the 120 s homing timeout
-    homing_fails_and_stops_all(w, "jam", "drive 1: homing cannot settle", |t| t < 10.0);
 }
 
 /// Leg 1 seized at 300 ms while every leg seeks from a random start (seed
@@ -888,9 +882,34 @@ fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
 /// (`homing.stall_time_s` = 1 s) naming drive 1, and every drive is stopped.
 #[test]
 fn a_leg_jammed_while_seeking_is_a_stall_naming_the_drive() {
-    let w = World::start_at("stall", &[], ("11", "random"), &["--jam", "1@300ms,1000"]);
-    // the jam at 0.3 s plus the 1 s stall time
-    homing_fails_and_stops_all(w, "stall", "drive 1: stalled", |t| (1.2..3.0).contains(&t));
+    let mut w = World::start_at("stall", &[], ("11", "random"), &["--jam", "1@300ms,1000"]);
+    let (status, s, stderr) = w.gateway_home();
+    let (frames, _hub) = w.stop_hub();
+    assert!(
+        !status.success(),
+        "the gateway must fail ({})",
+        w.dir.display()
+    );
+    let failure = s["failure"].as_str().unwrap_or_default();
+    assert!(
+        failure.contains("drive 1: stalled"),
+        "failure names drive 1 and the stall: {failure:?}"
+    );
+    assert!(!stderr.contains("panicked"), "no panic");
+    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    w.check_logs(cycles);
+    let simulated = cycles as f64 * 0.002;
+    assert!(
+        (1.2..3.0).contains(&simulated),
+        "found after {simulated} s simulated: the jam at 0.3 s plus the 1 s stall time"
+    );
+    let failed_sync = failed_cycle_sync(&frames);
+    let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
+    eprintln!(
+        "MEASURED stall: homing failed after {simulated:.2} s simulated ({failure}); \
+         last quick stop {:.1} ms after the failed cycle's SYNC",
+        reaction.as_secs_f64() * 1e3
+    );
 }
 
 #[test]

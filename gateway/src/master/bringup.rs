@@ -194,17 +194,19 @@ async fn start(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), Ma
         .await?;
     tracing::info!("NMT start sent to all nodes");
     let wait = Duration::from_millis(3 * u64::from(cfg.bus.heartbeat_producer_ms).max(10));
-    let operational = |link: &Link, n: &NodeId| link.node_state(*n) == Some(NodeState::Operational);
     for attempt in 1..=cfg.bus.boot_attempts {
         let deadline = Instant::now() + wait;
-        while !nodes.iter().all(|n| operational(link, n)) && Instant::now() < deadline {
+        let pending = |link: &Link| -> Vec<NodeId> {
+            nodes
+                .iter()
+                .copied()
+                .filter(|n| link.node_state(*n) != Some(NodeState::Operational))
+                .collect()
+        };
+        while !pending(link).is_empty() && Instant::now() < deadline {
             link.recv_until(deadline).await?;
         }
-        let missing: Vec<NodeId> = nodes
-            .iter()
-            .copied()
-            .filter(|n| !operational(link, n))
-            .collect();
+        let missing = pending(link);
         let Some(first) = missing.first() else {
             return Ok(());
         };

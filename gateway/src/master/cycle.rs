@@ -104,9 +104,7 @@ pub async fn run(
     let mut pacer = match pace {
         Pace::Realtime => match super::pacer::Pacer::start(period) {
             Ok(p) => Some(p),
-            Err(e) => {
-                return LoopEnd::Alarm(MasterError::Pacer(format!("cannot start its thread: {e}")));
-            }
+            Err(e) => return LoopEnd::Alarm(MasterError::Pacer(e.to_string())),
         },
         Pace::Fast => None,
     };
@@ -114,10 +112,8 @@ pub async fn run(
     // Progress: a spinner on a terminal, plain lines otherwise (crate::progress).
     let mut progress = crate::progress::Progress::new(period);
     loop {
-        if let Some(p) = pacer.as_mut()
-            && p.tick().await.is_none()
-        {
-            return LoopEnd::Alarm(MasterError::Pacer("the SYNC clock thread ended".into()));
+        if let Some(p) = pacer.as_mut() {
+            p.tick().await;
         }
         // Frames that came after the last cycle's deadline (late TPDOs)
         // update the held values before this SYNC; they do not count for it.

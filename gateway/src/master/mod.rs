@@ -220,8 +220,8 @@ pub enum MasterError {
     /// Not a node of the configuration.
     #[error("node {0} is not configured")]
     UnknownNode(u8),
-    /// The realtime SYNC clock's thread could not be started, or ended.
-    #[error("SYNC clock: {0}")]
+    /// The realtime SYNC clock's thread could not be started.
+    #[error("cannot start the SYNC clock thread: {0}")]
     Pacer(String),
     /// 0x1000 is not a CiA 402 device.
     #[error(
