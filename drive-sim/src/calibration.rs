@@ -81,8 +81,12 @@ pub fn truth_meta_toml(world: &World, seed: u64, power_on_angles_rad: [f64; 4]) 
     let cpr = f64::from(params.dynamics.encoder_counts_per_rev);
     let mut s = format!(
         "# Ground truth of one simulated world (evaluation only; never read by the gateway).\n\
-         seed = {seed}\n\n[initial_pose]\nx_m = {:?}\ny_m = {:?}\nphi_rad = {:?}\n",
-        p.x_m, p.y_m, p.phi_rad
+         seed = {seed}\n# The world: \"realistic\" (drive-sim's physics and sensor effects) or \"ideal\"\n\
+         # (the rigid model plant with exact sensors).\nworld = \"{}\"\n\n[initial_pose]\nx_m = {:?}\ny_m = {:?}\nphi_rad = {:?}\n",
+        world.kind(),
+        p.x_m,
+        p.y_m,
+        p.phi_rad
     );
     for (i, angle) in power_on_angles_rad.iter().enumerate() {
         let l = world.leg(i);
@@ -101,6 +105,28 @@ pub fn truth_meta_toml(world: &World, seed: u64, power_on_angles_rad: [f64; 4]) 
             err * cpr / l.screw.lead_m,
             angle,
         ));
+        if l.mark_hysteresis_m > 0.0 {
+            s.push_str(&format!("mark_hysteresis_m = {:?}\n", l.mark_hysteresis_m));
+        }
+        if let Some(d) = world.drive_truth() {
+            let d = d[i];
+            let ph = &d.physics;
+            s.push_str(&format!(
+                "moving_mass_kg = {:?}\ncurrent_loop_s = {:?}\ntorque_constant_ratio = {:?}\n\
+                 stiffness_n_per_m = {:?}\nbacklash_m = {:?}\nbreakaway_n = {:?}\n\
+                 friction_regularisation_m_per_s = {:?}\nrpdo_apply_delay_us = {:?}\n\
+                 tpdo_sample_lead_us = {:?}\n",
+                ph.moving_mass_kg,
+                ph.current_loop_s,
+                ph.torque_constant_ratio,
+                ph.stiffness_n_per_m,
+                ph.backlash_m,
+                ph.breakaway_n,
+                ph.regularisation_m_per_s,
+                d.rpdo_apply_delay_ns as f64 / 1000.0,
+                d.tpdo_sample_lead_ns as f64 / 1000.0,
+            ));
+        }
     }
     s.push_str("\n# True robot parameters (the nominal ones perturbed by the seed).\n");
     match toml::to_string(&TrueParams {

@@ -44,6 +44,10 @@ pub struct PlantArgs {
     /// Coulomb friction (default 600 N, at most 1000 N), e.g. 2@1.5s,600.
     #[arg(long, value_name = "LEG@TIME[,FORCE_N]")]
     pub jam: Option<Jam>,
+    /// The ideal world (`world.ideal = true`): the rigid model plant and
+    /// exact sensors instead of the realistic world.
+    #[arg(long)]
+    pub ideal: bool,
 }
 
 /// `drive-sim drive`: one CiA 402 drive, one CAN node.
@@ -87,6 +91,9 @@ pub struct CalibrationArgs {
     /// Output file (TOML).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+    /// The ideal world's calibration data (`world.ideal = true`).
+    #[arg(long)]
+    pub ideal: bool,
 }
 
 /// `drive-sim eds`: write the drive's EDS.
@@ -102,7 +109,8 @@ pub struct EdsArgs {
 
 /// Run `drive-sim plant`.
 pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
-    let config = Config::load(args.config.as_deref())?;
+    let mut config = Config::load(args.config.as_deref())?;
+    config.world.ideal |= args.ideal;
     plant::run(PlantOptions {
         link: args.link,
         config,
@@ -136,7 +144,8 @@ pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
 
 /// Run `drive-sim calibration-data`.
 pub fn calibration(args: CalibrationArgs) -> anyhow::Result<()> {
-    let config = Config::load(args.config.as_deref())?;
+    let mut config = Config::load(args.config.as_deref())?;
+    config.world.ideal |= args.ideal;
     plant::write_calibration_data(&config, args.seed, &args.out)
 }
 

@@ -28,6 +28,137 @@ pub struct Config {
     pub plant: PlantConfig,
     /// Drive defaults (object dictionary defaults and loop gains).
     pub drive: DriveConfig,
+    /// The effects of a real robot the gateway's model does not contain.
+    pub world: WorldConfig,
+}
+
+/// The realistic world (`crate::physics`, docs/ARCHITECTURE.md "The simulated
+/// world"): each effect of a real Moving Slide that the gateway's rigid model
+/// leaves out, with the size it has by default. `ideal = true` (or
+/// `drive-sim up --ideal`) turns every one of them off and gives the rigid
+/// world of the `robot` crate's plant with exact sensors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldConfig {
+    /// Rigid plant, exact sensors, calibration data to
+    /// `sensors.ideal_calibration_sigma_m`.
+    pub ideal: bool,
+    /// RK4 sub-step of the realistic plant, µs (its stiff transmission needs
+    /// a shorter one than `plant.substep_us`).
+    pub substep_us: u32,
+    /// The legs' moving parts.
+    pub legs: LegMassConfig,
+    /// The drives' current loops and motors.
+    pub current_loop: CurrentLoopConfig,
+    /// Screw and coupling between motor and leg.
+    pub transmission: TransmissionConfig,
+    /// Friction beyond the model's smooth law.
+    pub friction: FrictionConfig,
+    /// How a drive measures velocity.
+    pub encoder: EncoderConfig,
+    /// Homing marks, index pulses, touch probes.
+    pub marks: MarksConfig,
+    /// When each drive applies its RPDO and samples its TPDO.
+    pub timing: TimingConfig,
+}
+
+/// The nut and tube of each leg, a point mass riding with the leg.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LegMassConfig {
+    /// Nominal moving mass per leg, kg.
+    pub moving_mass_kg: f64,
+    /// Relative standard deviation per leg, 1.
+    pub moving_mass_rel_sigma: f64,
+    /// Distance of its centre behind the platform anchor along the leg, m.
+    pub moving_mass_offset_m: f64,
+}
+
+/// The drive's current loop and the motor's torque.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurrentLoopConfig {
+    /// Nominal time constant of the first-order torque lag, µs.
+    pub time_constant_us: f64,
+    /// Half-width of the uniform per-drive spread of it, relative, 1.
+    pub time_constant_rel_spread: f64,
+    /// Standard deviation of the torque-constant error per drive, relative, 1.
+    pub torque_constant_rel_sigma: f64,
+    /// Commutation ripple amplitude, share of the motor's torque, 1.
+    pub ripple_rel_torque: f64,
+    /// Ripple periods per motor revolution.
+    pub ripple_per_rev: f64,
+    /// Cogging amplitude, share of the rated torque, 1.
+    pub cogging_rel_rated: f64,
+    /// Cogging periods per motor revolution.
+    pub cogging_per_rev: f64,
+}
+
+/// Compliance and lost motion between motor and leg.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransmissionConfig {
+    /// Nominal axial stiffness of screw, nut, bearings and coupling, N/µm.
+    pub stiffness_n_per_um: f64,
+    /// Relative standard deviation per leg, 1.
+    pub stiffness_rel_sigma: f64,
+    /// Damping ratio of the motor against the transmission, 1.
+    pub damping_ratio: f64,
+    /// Nominal backlash (total lost motion), µm.
+    pub backlash_um: f64,
+    /// Half-width of the uniform per-leg spread of it, relative, 1.
+    pub backlash_rel_spread: f64,
+}
+
+/// Friction with break-away and a pitch ripple.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionConfig {
+    /// Break-away (static) friction over the Coulomb level, ≥ 1.
+    pub breakaway_ratio: f64,
+    /// Stribeck velocity, m/s.
+    pub stribeck_velocity_m_per_s: f64,
+    /// Smallest regularisation velocity of the friction's sign, m/s (raised
+    /// per leg where the RK4 sub-step needs it).
+    pub regularisation_m_per_s: f64,
+    /// Friction ripple with the screw pitch, relative amplitude, 1.
+    pub pitch_ripple_rel: f64,
+}
+
+/// The drive's velocity measurement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Period of the count differences, µs.
+    pub velocity_sample_us: u32,
+    /// Time constant of the velocity filter, µs (0: unfiltered).
+    pub velocity_filter_us: f64,
+}
+
+/// Homing marks, index pulses and touch probes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarksConfig {
+    /// Hysteresis band of each homing mark, m.
+    pub hysteresis_m: f64,
+    /// Repeatability of each switching point, standard deviation, m.
+    pub repeatability_sigma_m: f64,
+    /// Repeatability of the index pulse, standard deviation, counts.
+    pub index_repeatability_sigma_counts: f64,
+    /// Delay of the touch-probe latch after its input edge, µs.
+    pub touch_probe_delay_us: f64,
+}
+
+/// When a drive acts inside the SYNC period.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingConfig {
+    /// A drive applies the RPDO of a SYNC this long after it, drawn per
+    /// drive uniformly from [0, max], µs.
+    pub rpdo_apply_delay_max_us: u32,
+    /// A drive's TPDO carries the sample taken this long before the SYNC,
+    /// drawn per drive uniformly from [0, max], µs.
+    pub tpdo_sample_lead_max_us: u32,
 }
 
 /// Sensor mounting and measurement errors.
@@ -38,6 +169,8 @@ pub struct SensorConfig {
     pub mark_mounting_sigma_m: f64,
     /// Standard deviation of the error of the mechanical calibration data, m.
     pub calibration_sigma_m: f64,
+    /// The same in the ideal world (`world.ideal`), m.
+    pub ideal_calibration_sigma_m: f64,
 }
 
 /// The plant process.
@@ -247,6 +380,10 @@ impl Config {
             "sensors.calibration_sigma_m",
             self.sensors.calibration_sigma_m,
         )?;
+        non_neg(
+            "sensors.ideal_calibration_sigma_m",
+            self.sensors.ideal_calibration_sigma_m,
+        )?;
         if self.plant.substep_us == 0 {
             return Err(bad("plant.substep_us", "expected at least 1 µs"));
         }
@@ -270,6 +407,9 @@ impl Config {
         ] {
             non_neg(field, f64::from(v))?;
         }
+        self.world
+            .validate(self.drive.cycle_period_us)
+            .map_err(|(f, m)| bad(&f, m))?;
         if self.drive.device_name.len() <= 4 {
             return Err(bad(
                 "drive.device_name",
@@ -287,7 +427,8 @@ impl Config {
             perturbation: robot::Perturbation::default(),
             sensors: SensorConfig {
                 mark_mounting_sigma_m: 0.0005,
-                calibration_sigma_m: 2e-6,
+                calibration_sigma_m: 1e-5,
+                ideal_calibration_sigma_m: 2e-6,
             },
             plant: PlantConfig {
                 substep_us: 250,
@@ -314,7 +455,179 @@ impl Config {
                 homing_acceleration_counts_per_s2: 65536,
                 plant_timeout_ms: 3000,
             },
+            world: WorldConfig {
+                ideal: false,
+                substep_us: 100,
+                legs: LegMassConfig {
+                    moving_mass_kg: 0.8,
+                    moving_mass_rel_sigma: 0.1,
+                    moving_mass_offset_m: 0.25,
+                },
+                current_loop: CurrentLoopConfig {
+                    time_constant_us: 500.0,
+                    time_constant_rel_spread: 0.2,
+                    torque_constant_rel_sigma: 0.03,
+                    ripple_rel_torque: 0.01,
+                    ripple_per_rev: 24.0,
+                    cogging_rel_rated: 0.005,
+                    cogging_per_rev: 72.0,
+                },
+                transmission: TransmissionConfig {
+                    stiffness_n_per_um: 100.0,
+                    stiffness_rel_sigma: 0.1,
+                    damping_ratio: 0.05,
+                    backlash_um: 4.0,
+                    backlash_rel_spread: 0.25,
+                },
+                friction: FrictionConfig {
+                    breakaway_ratio: 1.3,
+                    stribeck_velocity_m_per_s: 0.001,
+                    regularisation_m_per_s: 1e-4,
+                    pitch_ripple_rel: 0.05,
+                },
+                encoder: EncoderConfig {
+                    velocity_sample_us: 125,
+                    velocity_filter_us: 1000.0,
+                },
+                marks: MarksConfig {
+                    hysteresis_m: 15e-6,
+                    repeatability_sigma_m: 3e-6,
+                    index_repeatability_sigma_counts: 0.2,
+                    touch_probe_delay_us: 20.0,
+                },
+                timing: TimingConfig {
+                    rpdo_apply_delay_max_us: 300,
+                    tpdo_sample_lead_max_us: 125,
+                },
+            },
         }
+    }
+}
+
+impl Config {
+    /// This configuration with the ideal world (`world.ideal = true`).
+    pub fn ideal(mut self) -> Config {
+        self.world.ideal = true;
+        self
+    }
+
+    /// The standard deviation of the calibration data's error in the world
+    /// this configuration selects, m.
+    pub fn calibration_sigma_m(&self) -> f64 {
+        if self.world.ideal {
+            self.sensors.ideal_calibration_sigma_m
+        } else {
+            self.sensors.calibration_sigma_m
+        }
+    }
+}
+
+impl WorldConfig {
+    /// Every value in range; the error names the field (dotted path) and what
+    /// was expected.
+    fn validate(&self, cycle_period_us: u32) -> Result<(), (String, &'static str)> {
+        let field = |f: &str| format!("world.{f}");
+        let non_neg = |f: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err((field(f), "expected a finite number ≥ 0"))
+            }
+        };
+        let positive = |f: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((field(f), "expected a finite number > 0"))
+            }
+        };
+        let fraction = |f: &str, v: f64| {
+            if v.is_finite() && (0.0..1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err((field(f), "expected a number in [0, 1)"))
+            }
+        };
+        if self.substep_us == 0 || self.substep_us > 1000 {
+            return Err((field("substep_us"), "expected 1 to 1000 µs"));
+        }
+        non_neg("legs.moving_mass_kg", self.legs.moving_mass_kg)?;
+        fraction(
+            "legs.moving_mass_rel_sigma",
+            self.legs.moving_mass_rel_sigma / 3.0,
+        )?;
+        non_neg("legs.moving_mass_offset_m", self.legs.moving_mass_offset_m)?;
+        if self.legs.moving_mass_offset_m >= 0.4 {
+            return Err((
+                field("legs.moving_mass_offset_m"),
+                "expected less than 0.4 m (shorter than the shortest leg)",
+            ));
+        }
+        let c = &self.current_loop;
+        non_neg("current_loop.time_constant_us", c.time_constant_us)?;
+        fraction(
+            "current_loop.time_constant_rel_spread",
+            c.time_constant_rel_spread,
+        )?;
+        fraction(
+            "current_loop.torque_constant_rel_sigma",
+            c.torque_constant_rel_sigma * 3.0,
+        )?;
+        fraction("current_loop.ripple_rel_torque", c.ripple_rel_torque)?;
+        fraction("current_loop.cogging_rel_rated", c.cogging_rel_rated)?;
+        positive("current_loop.ripple_per_rev", c.ripple_per_rev)?;
+        positive("current_loop.cogging_per_rev", c.cogging_per_rev)?;
+        let t = &self.transmission;
+        positive("transmission.stiffness_n_per_um", t.stiffness_n_per_um)?;
+        fraction(
+            "transmission.stiffness_rel_sigma",
+            t.stiffness_rel_sigma * 3.0,
+        )?;
+        non_neg("transmission.damping_ratio", t.damping_ratio)?;
+        non_neg("transmission.backlash_um", t.backlash_um)?;
+        fraction("transmission.backlash_rel_spread", t.backlash_rel_spread)?;
+        let f = &self.friction;
+        if !(f.breakaway_ratio.is_finite() && f.breakaway_ratio >= 1.0) {
+            return Err((field("friction.breakaway_ratio"), "expected a number ≥ 1"));
+        }
+        positive(
+            "friction.stribeck_velocity_m_per_s",
+            f.stribeck_velocity_m_per_s,
+        )?;
+        positive("friction.regularisation_m_per_s", f.regularisation_m_per_s)?;
+        fraction("friction.pitch_ripple_rel", f.pitch_ripple_rel)?;
+        if self.encoder.velocity_sample_us == 0 {
+            return Err((
+                field("encoder.velocity_sample_us"),
+                "expected at least 1 µs",
+            ));
+        }
+        non_neg(
+            "encoder.velocity_filter_us",
+            self.encoder.velocity_filter_us,
+        )?;
+        let m = &self.marks;
+        non_neg("marks.hysteresis_m", m.hysteresis_m)?;
+        non_neg("marks.repeatability_sigma_m", m.repeatability_sigma_m)?;
+        non_neg(
+            "marks.index_repeatability_sigma_counts",
+            m.index_repeatability_sigma_counts,
+        )?;
+        non_neg("marks.touch_probe_delay_us", m.touch_probe_delay_us)?;
+        let half = cycle_period_us / 2;
+        if self.timing.rpdo_apply_delay_max_us > half {
+            return Err((
+                field("timing.rpdo_apply_delay_max_us"),
+                "expected at most half of drive.cycle_period_us",
+            ));
+        }
+        if self.timing.tpdo_sample_lead_max_us > half {
+            return Err((
+                field("timing.tpdo_sample_lead_max_us"),
+                "expected at most half of drive.cycle_period_us",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -21,6 +21,7 @@ pub mod drive;
 pub mod eds;
 pub mod link;
 pub mod lockstep;
+pub mod physics;
 pub mod plant;
 pub mod sensor;
 pub mod up;

@@ -164,6 +164,152 @@ impl HomingMark {
     }
 }
 
+/// A homing mark as a real switch: hysteresis around its mounting point and a
+/// repeatability error drawn anew after every switching (the next threshold
+/// is `centre ± hysteresis/2 + σ·N(0,1)`). Datasheets of inductive and
+/// optical position switches give a hysteresis of 1–2 % of the switching
+/// distance and a repeatability of a few µm; the defaults are in
+/// `config/default.toml` `[world.marks]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarkSwitch {
+    /// Leg length at the middle of the hysteresis band, m.
+    pub centre_m: f64,
+    /// Width of the hysteresis band, m.
+    pub hysteresis_m: f64,
+    /// Repeatability (standard deviation of each switching point), m.
+    pub sigma_m: f64,
+    on: bool,
+    on_at_m: f64,
+    off_at_m: f64,
+}
+
+impl MarkSwitch {
+    /// A switch reading what a leg of length `length_m` shows at power-on;
+    /// `normal` draws the repeatability errors (one standard normal a call).
+    pub fn new(
+        centre_m: f64,
+        hysteresis_m: f64,
+        sigma_m: f64,
+        length_m: f64,
+        normal: &mut impl FnMut() -> f64,
+    ) -> MarkSwitch {
+        let mut m = MarkSwitch {
+            centre_m,
+            hysteresis_m,
+            sigma_m,
+            on: length_m > centre_m,
+            on_at_m: 0.0,
+            off_at_m: 0.0,
+        };
+        m.draw(normal);
+        m
+    }
+
+    fn draw(&mut self, normal: &mut impl FnMut() -> f64) {
+        let h = 0.5 * self.hysteresis_m;
+        if self.on {
+            self.off_at_m = self.centre_m - h + self.sigma_m * normal();
+        } else {
+            self.on_at_m = self.centre_m + h + self.sigma_m * normal();
+        }
+    }
+
+    /// The switch's output.
+    pub fn state(&self) -> bool {
+        self.on
+    }
+
+    /// The leg length at which the output will change next, m.
+    pub fn next_threshold_m(&self) -> f64 {
+        if self.on { self.off_at_m } else { self.on_at_m }
+    }
+
+    /// The leg moves from `from_m` to `to_m` (one short interval): the edge
+    /// it switches, with the fraction of the interval at which it did.
+    pub fn update(
+        &mut self,
+        from_m: f64,
+        to_m: f64,
+        normal: &mut impl FnMut() -> f64,
+    ) -> Option<(EdgeKind, f64)> {
+        let at = self.next_threshold_m();
+        let crossed = if self.on { to_m < at } else { to_m > at };
+        if !crossed {
+            return None;
+        }
+        let s = if to_m == from_m {
+            1.0
+        } else {
+            ((at - from_m) / (to_m - from_m)).clamp(0.0, 1.0)
+        };
+        self.on = !self.on;
+        self.draw(normal);
+        Some((
+            if self.on {
+                EdgeKind::MarkRising
+            } else {
+                EdgeKind::MarkFalling
+            },
+            s,
+        ))
+    }
+}
+
+/// The velocity a drive reports (0x606C): the difference of encoder counts
+/// over its sampling period, low-pass filtered (first order, exact
+/// discretisation), as real servo drives compute it. The counts are the
+/// encoder's absolute line count ⌊cpr·θ/2π⌋, so the quantisation falls where
+/// the encoder's lines are, wherever the drive's count started.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CountVelocity {
+    counts_per_rev: u32,
+    sample_s: f64,
+    alpha: f64,
+    last_count: i64,
+    filtered_counts_per_s: f64,
+}
+
+impl CountVelocity {
+    /// At rest at angle `angle_rad`, sampling every `sample_s` seconds through
+    /// a filter of time constant `filter_s` (0: no filter).
+    pub fn new(counts_per_rev: u32, sample_s: f64, filter_s: f64, angle_rad: f64) -> Self {
+        let alpha = if filter_s > 0.0 {
+            1.0 - (-sample_s / filter_s).exp()
+        } else {
+            1.0
+        };
+        CountVelocity {
+            counts_per_rev,
+            sample_s,
+            alpha,
+            last_count: line_count(angle_rad, counts_per_rev),
+            filtered_counts_per_s: 0.0,
+        }
+    }
+
+    /// One sample at angle `angle_rad`.
+    pub fn sample(&mut self, angle_rad: f64) {
+        let c = line_count(angle_rad, self.counts_per_rev);
+        let raw = (c - self.last_count) as f64 / self.sample_s;
+        self.last_count = c;
+        self.filtered_counts_per_s += self.alpha * (raw - self.filtered_counts_per_s);
+    }
+
+    /// The filtered velocity, rad/s.
+    pub fn rad_per_s(&self) -> f64 {
+        self.filtered_counts_per_s * TAU / f64::from(self.counts_per_rev)
+    }
+}
+
+fn line_count(angle_rad: f64, counts_per_rev: u32) -> i64 {
+    let c = (angle_rad * f64::from(counts_per_rev) / TAU).floor();
+    if c.is_finite() {
+        c.clamp(i64::MIN as f64, i64::MAX as f64) as i64
+    } else {
+        0
+    }
+}
+
 /// The leg length of the reference index pulse of the mechanical calibration
 /// data: the *first index pulse met when shortening the leg across the mark
 /// edge from the mark's "1" side*, i.e. the largest leg length strictly below
@@ -289,6 +435,7 @@ impl TouchProbe {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn encoder_starts_at_zero_and_counts_whole_revolutions() {
@@ -327,6 +474,97 @@ mod tests {
         assert_eq!(m.crossing(0.49, 0.51), Some(EdgeKind::MarkRising));
         assert_eq!(m.crossing(0.51, 0.49), Some(EdgeKind::MarkFalling));
         assert_eq!(m.crossing(0.51, 0.52), None);
+    }
+
+    /// The hysteresis loop of a mark: lengthening switches on above the band,
+    /// shortening switches off below it, and each switching point scatters
+    /// with the repeatability.
+    #[test]
+    fn a_mark_switches_with_hysteresis_and_scatter() {
+        let mut seq = [0.0, 0.0, 0.0, 0.0].into_iter();
+        let mut none = || seq.next().unwrap_or(0.0);
+        let mut m = MarkSwitch::new(0.7, 20e-6, 0.0, 0.69, &mut none);
+        assert!(!m.state());
+        // up in 1 µm steps: on at centre + 10 µm
+        let mut on_at = None;
+        let mut l = 0.6999;
+        while l < 0.7001 {
+            if let Some((k, s)) = m.update(l, l + 1e-6, &mut none) {
+                assert_eq!(k, EdgeKind::MarkRising);
+                on_at = Some(l + s * 1e-6);
+            }
+            l += 1e-6;
+        }
+        let mut off_at = None;
+        while l > 0.6999 {
+            if let Some((k, s)) = m.update(l, l - 1e-6, &mut none) {
+                assert_eq!(k, EdgeKind::MarkFalling);
+                off_at = Some(l - s * 1e-6);
+            }
+            l -= 1e-6;
+        }
+        let (on_at, off_at) = (on_at.unwrap(), off_at.unwrap());
+        println!(
+            "on at +{:.2} µm, off at {:.2} µm",
+            (on_at - 0.7) * 1e6,
+            (off_at - 0.7) * 1e6
+        );
+        assert!((on_at - 0.70001).abs() < 1e-9 && (off_at - 0.69999).abs() < 1e-9);
+        // with scatter: 200 switchings spread with σ around ±h/2
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut normal = || {
+            use rand::Rng;
+            let u1: f64 = 1.0 - rng.random::<f64>();
+            let u2: f64 = rng.random::<f64>();
+            (-2.0 * u1.ln()).sqrt() * (TAU * u2).cos()
+        };
+        let mut m = MarkSwitch::new(0.7, 20e-6, 3e-6, 0.69, &mut normal);
+        let mut ons = Vec::new();
+        for _ in 0..200 {
+            let t = m.next_threshold_m();
+            m.update(t - 1e-9, t + 1e-9, &mut normal);
+            ons.push(t);
+            let t = m.next_threshold_m();
+            m.update(t + 1e-9, t - 1e-9, &mut normal);
+        }
+        let mean = ons.iter().sum::<f64>() / 200.0;
+        let sd = (ons.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 199.0).sqrt();
+        println!(
+            "on threshold mean +{:.2} µm, σ {:.2} µm",
+            (mean - 0.7) * 1e6,
+            sd * 1e6
+        );
+        assert!((mean - 0.70001).abs() < 1e-6 && (sd - 3e-6).abs() < 1e-6);
+    }
+
+    /// The reported velocity is quantised: at a constant speed it is the
+    /// mean of whole counts per sample, and a speed below one count per
+    /// sample shows as pulses, not as the true value.
+    #[test]
+    fn the_reported_velocity_comes_from_count_differences() {
+        let cpr = 8192;
+        let q = TAU / f64::from(cpr);
+        let dt = 1e-4;
+        // 12.3 counts per sample: the filtered value settles to 123 000 counts/s
+        let mut v = CountVelocity::new(cpr, dt, 1e-3, 0.0);
+        let w = 12.3 * q / dt;
+        for k in 1..=400 {
+            v.sample(w * dt * k as f64);
+        }
+        assert!(
+            (v.rad_per_s() - w).abs() < 0.05 * q / dt,
+            "{} vs {w}",
+            v.rad_per_s()
+        );
+        // 0.3 counts per sample: the unfiltered value is 0 or one count per sample
+        let mut v = CountVelocity::new(cpr, dt, 0.0, 0.0);
+        let w = 0.3 * q / dt;
+        let mut seen = std::collections::BTreeSet::new();
+        for k in 1..=100 {
+            v.sample(w * dt * k as f64);
+            seen.insert((v.rad_per_s() / (q / dt)).round() as i64);
+        }
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![0, 1]);
     }
 
     #[test]

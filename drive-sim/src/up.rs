@@ -64,6 +64,10 @@ pub struct UpArgs {
     /// Nodes that play the quirky drive (`drive --profile quirky`), e.g. 2,4.
     #[arg(long, value_name = "NODES", value_delimiter = ',')]
     pub quirky: Vec<u8>,
+    /// The ideal world: the rigid model plant and exact sensors (passed to
+    /// the plant; see `[world]` in the configuration).
+    #[arg(long)]
+    pub ideal: bool,
 }
 
 /// A drive fault for `up`: the node and the spec for that drive.
@@ -238,6 +242,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         j.parse::<crate::world::Jam>()
             .map_err(|e| anyhow::anyhow!("--jam: {e}"))?;
         plant.extend(["--jam".to_owned(), j.clone()]);
+    }
+    if args.ideal {
+        plant.push("--ideal".to_owned());
     }
     for (flag, v) in [
         ("--config", &args.config),

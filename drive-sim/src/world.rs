@@ -1,13 +1,24 @@
-//! The simulated world without I/O: the true mechanism (robot crate's
-//! [`robot::Plant`] with perturbed parameters), the per-leg sensors (homing
-//! marks with mounting errors, index pulses at seeded angles, limit switches),
-//! one cycle of integration with the exact sensor events inside it, the truth
-//! log's rows and the mechanical calibration data.
+//! The simulated world without I/O: the true mechanism, the per-leg sensors
+//! (homing marks with mounting errors, index pulses at seeded angles, limit
+//! switches), one cycle of integration with the sensor events inside it, the
+//! truth log's rows and the mechanical calibration data.
+//!
+//! Two worlds (docs/ARCHITECTURE.md "The simulated world"):
+//! - **realistic** (the default): the plant of [`crate::physics`] (current
+//!   loops, ripple, compliant transmissions with backlash, Stribeck friction,
+//!   moving leg masses), marks with hysteresis and scatter, index pulses with
+//!   a repeatability error, a delayed touch-probe latch, the velocity from
+//!   count differences, and per drive a seeded instant inside the cycle at
+//!   which it applies its RPDO and one before the SYNC at which it samples;
+//! - **ideal** (`world.ideal`): the `robot` crate's rigid [`robot::Plant`] —
+//!   the gateway's own model with perturbed parameters — and exact sensors.
 //!
 //! Seeds: the true robot parameters come from `RobotParams::perturbed(seed)`;
 //! the drive-sim's own draws (mark mounting errors, index phases, calibration
 //! measurement errors, random initial pose) come from ChaCha8 seeded with the
-//! same seed on stream 1 (stream 2 for the initial pose), in that order.
+//! same seed on stream 1 (stream 2 for the initial pose), in that order; the
+//! realistic world's per-drive values from stream 3, its per-event scatter
+//! (mark switching points, index pulses) from stream 4.
 //!
 //! Guarantees: deterministic (same seed, configuration and torques → bit-
 //! identical states); a leg outside its stroke is a limit-switch reading, never
@@ -15,11 +26,12 @@
 
 use crate::config::Config;
 use crate::link::Sensors;
-use crate::sensor::{self, Edge, EdgeKind, HomingMark, Screw};
+use crate::physics::{FlexPlant, LegPhysics, PlatformPhysics};
+use crate::sensor::{self, CountVelocity, Edge, EdgeKind, HomingMark, MarkSwitch, Screw};
 use nalgebra::{Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use robot::{Mechanism, Plant, Pose, RobotParams, State, StrokeEnd};
+use robot::{Mechanism, Plant, Pose, RobotParams, State};
 use std::fmt::Write as _;
 use std::num::NonZeroU32;
 use std::time::Duration;
@@ -118,8 +130,11 @@ pub struct LegTruth {
     pub screw: Screw,
     /// The true leg length at the home pose, m.
     pub home_length_m: f64,
-    /// The homing mark (edge = home length + mounting error).
+    /// The homing mark (edge = home length + mounting error; in the realistic
+    /// world the middle of its hysteresis band).
     pub mark: HomingMark,
+    /// Width of the mark's hysteresis band, m (0 in the ideal world).
+    pub mark_hysteresis_m: f64,
     /// Index pulse phase φ, rad.
     pub index_phase_rad: f64,
     /// Length of the reference index pulse (see [`crate::calibration`]), m.
@@ -130,10 +145,53 @@ pub struct LegTruth {
     pub stroke_m: [f64; 2],
 }
 
+/// The realistic world's per-drive truth (for the truth log's metadata).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveTruth {
+    /// The leg's and drive's physics.
+    pub physics: LegPhysics,
+    /// The drive applies a SYNC's RPDO this long after it, ns.
+    pub rpdo_apply_delay_ns: u64,
+    /// The drive's TPDO carries the sample this long before the SYNC, ns.
+    pub tpdo_sample_lead_ns: u64,
+}
+
+/// The mechanism the world integrates.
+#[derive(Debug, Clone)]
+enum Mech {
+    /// The ideal world: the rigid model with exact sensors.
+    Rigid(Box<Plant>),
+    /// The realistic world.
+    Flex(Box<Flex>),
+}
+
+/// The realistic world's plant, sensors and their state.
+#[derive(Debug, Clone)]
+struct Flex {
+    plant: FlexPlant,
+    drives: [DriveTruth; 4],
+    marks: [MarkSwitch; 4],
+    velocity: [CountVelocity; 4],
+    /// Commands in effect until each drive's apply instant, N·m.
+    held: Vector4<f64>,
+    latch_delay_s: f64,
+    index_sigma_rad: f64,
+    velocity_sample_ns: u64,
+    substep_ns: u64,
+    /// Edges crossed after a drive's sample instant: reported with the next.
+    pending: [Vec<Edge>; 4],
+    /// Each drive's last sample.
+    last: [Sensors; 4],
+    noise: ChaCha8Rng,
+    events: Vec<u64>,
+    /// Largest stable friction slope per leg at the sub-step, N·s/m.
+    max_slope: [f64; 4],
+}
+
 /// The simulated world.
 #[derive(Debug, Clone)]
 pub struct World {
-    plant: Plant,
+    mech: Mech,
     legs: [LegTruth; 4],
     substep: Duration,
     cycle: u64,
@@ -166,8 +224,12 @@ impl World {
         let mounting: [f64; 4] =
             std::array::from_fn(|_| cfg.sensors.mark_mounting_sigma_m * normal(&mut rng));
         let phases: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * std::f64::consts::TAU);
-        let meas: [f64; 4] =
-            std::array::from_fn(|_| cfg.sensors.calibration_sigma_m * normal(&mut rng));
+        let meas: [f64; 4] = std::array::from_fn(|_| cfg.calibration_sigma_m() * normal(&mut rng));
+        let hysteresis = if cfg.world.ideal {
+            0.0
+        } else {
+            cfg.world.marks.hysteresis_m
+        };
         let legs: [LegTruth; 4] = std::array::from_fn(|i| {
             let screw = Screw {
                 offset_m: g.leg_offset_m[i],
@@ -176,11 +238,18 @@ impl World {
             let mark = HomingMark {
                 edge_length_m: home_lengths[i] + mounting[i],
             };
-            let reference = sensor::reference_index_length_m(mark.edge_length_m, screw, phases[i]);
+            // the first index pulse met when the mark falls, i.e. below the
+            // lower side of its hysteresis band
+            let reference = sensor::reference_index_length_m(
+                mark.edge_length_m - 0.5 * hysteresis,
+                screw,
+                phases[i],
+            );
             LegTruth {
                 screw,
                 home_length_m: home_lengths[i],
                 mark,
+                mark_hysteresis_m: hysteresis,
                 index_phase_rad: phases[i],
                 reference_index_length_m: reference,
                 reference_index_measured_m: reference + meas[i],
@@ -213,9 +282,23 @@ impl World {
                 return Err(WorldError::OutsideStroke(pose, i + 1));
             }
         }
-        let plant = Plant::new(mechanism, State::at_rest(pose.to_vector()), NonZeroU32::MIN);
+        let mech = if cfg.world.ideal {
+            Mech::Rigid(Box::new(Plant::new(
+                mechanism,
+                State::at_rest(pose.to_vector()),
+                NonZeroU32::MIN,
+            )))
+        } else {
+            Mech::Flex(Box::new(Flex::new(
+                cfg,
+                seed,
+                &true_params,
+                &legs,
+                pose.to_vector(),
+            )))
+        };
         Ok(World {
-            plant,
+            mech,
             legs,
             substep: Duration::from_micros(u64::from(cfg.plant.substep_us)),
             cycle: 0,
@@ -252,12 +335,68 @@ impl World {
 
     /// The current true state.
     pub fn state(&self) -> State {
-        self.plant.state()
+        match &self.mech {
+            Mech::Rigid(p) => p.state(),
+            Mech::Flex(f) => {
+                let s = f.plant.state();
+                State { q: s.q, qd: s.qd }
+            }
+        }
     }
 
-    /// Sensors of leg `i` (0..=3) now, without events.
+    /// `"realistic"` or `"ideal"`: the world this is (for the truth log).
+    pub fn kind(&self) -> &'static str {
+        match &self.mech {
+            Mech::Rigid(_) => "ideal",
+            Mech::Flex(_) => "realistic",
+        }
+    }
+
+    /// The realistic world's per-drive truth; `None` in the ideal world.
+    pub fn drive_truth(&self) -> Option<[DriveTruth; 4]> {
+        match &self.mech {
+            Mech::Rigid(_) => None,
+            Mech::Flex(f) => Some(std::array::from_fn(|i| {
+                let mut d = f.drives[i];
+                d.physics = f.plant.legs()[i];
+                d
+            })),
+        }
+    }
+
+    /// True leg lengths, m.
+    fn leg_lengths(&self) -> Vector4<f64> {
+        match &self.mech {
+            Mech::Rigid(p) => p.outputs().leg_lengths_m,
+            Mech::Flex(f) => f.plant.leg_lengths(),
+        }
+    }
+
+    /// The homing marks' outputs.
+    fn marks(&self) -> [bool; 4] {
+        match &self.mech {
+            Mech::Rigid(p) => {
+                let l = p.outputs().leg_lengths_m;
+                std::array::from_fn(|i| self.legs[i].mark.state(l[i]))
+            }
+            Mech::Flex(f) => std::array::from_fn(|i| f.marks[i].state()),
+        }
+    }
+
+    /// Sensors of leg `i` (0..=3) now, without events (in the realistic
+    /// world: the drive's last sample).
     pub fn sensors(&self, i: usize) -> Sensors {
-        let out = self.plant.outputs();
+        let plant = match &self.mech {
+            Mech::Rigid(p) => p,
+            Mech::Flex(f) => {
+                return Sensors {
+                    cycle: self.cycle,
+                    edges: Vec::new(),
+                    ..f.last[i.min(3)].clone()
+                };
+            }
+        };
+        let out = plant.outputs();
         let i = i.min(3);
         let l = out.leg_lengths_m[i];
         let leg = &self.legs[i];
@@ -275,13 +414,26 @@ impl World {
     /// Integrate one cycle of `period` with `torques_nm` held; returns each
     /// leg's sensors at the end with the edges crossed inside the cycle.
     pub fn step(&mut self, torques_nm: [f64; 4], period: Duration) -> [Sensors; 4] {
+        let plant = match &mut self.mech {
+            Mech::Rigid(p) => p,
+            Mech::Flex(f) => {
+                let total_ns = period.as_nanos() as u64;
+                let out = f.step(&self.legs, torques_nm, total_ns);
+                self.cycle += 1;
+                self.time_ns += total_ns;
+                return out.map(|s| Sensors {
+                    cycle: self.cycle,
+                    ..s
+                });
+            }
+        };
         let total_ns = period.as_nanos() as u64;
         let sub_ns = (self.substep.as_nanos() as u64).max(1);
         let n = total_ns.div_ceil(sub_ns).max(1);
         let h = Duration::from_nanos(total_ns / n);
         let u = Vector4::from(torques_nm);
         let mut edges: [Vec<Edge>; 4] = Default::default();
-        let mut prev = self.plant.outputs();
+        let mut prev = plant.outputs();
         let mut t_prev = 0u64;
         for k in 0..n {
             let h_k = if k + 1 == n {
@@ -289,8 +441,8 @@ impl World {
             } else {
                 h
             };
-            self.plant.step(&u, h_k);
-            let now = self.plant.outputs();
+            plant.step(&u, h_k);
+            let now = plant.outputs();
             let t_now = t_prev + h_k.as_nanos() as u64;
             for (i, leg) in self.legs.iter().enumerate() {
                 let (a0, a1) = (prev.motor_angles_rad[i], now.motor_angles_rad[i]);
@@ -341,10 +493,25 @@ impl World {
     /// friction (see [`Jam`]); the state is kept.
     pub fn jam(&mut self, leg: usize, extra_coulomb_n: f64) -> Result<(), WorldError> {
         let i = leg.clamp(1, 4) - 1;
-        let mut params = self.plant.mechanism().params().clone();
-        params.dynamics.coulomb_friction_n[i] += extra_coulomb_n;
-        let state = self.plant.state();
-        self.plant = Plant::new(Mechanism::new(params)?, state, NonZeroU32::MIN);
+        match &mut self.mech {
+            Mech::Rigid(plant) => {
+                let mut params = plant.mechanism().params().clone();
+                params.dynamics.coulomb_friction_n[i] += extra_coulomb_n;
+                let state = plant.state();
+                **plant = Plant::new(Mechanism::new(params)?, state, NonZeroU32::MIN);
+            }
+            Mech::Flex(f) => {
+                let max_slope = f.max_slope[i];
+                let l = f.plant.leg_mut(i);
+                l.coulomb_n += extra_coulomb_n;
+                l.breakaway_n += extra_coulomb_n;
+                l.regularisation_m_per_s = l.regularisation_m_per_s.max(stable_regularisation(
+                    l.breakaway_n,
+                    l.viscous_n_s_per_m,
+                    max_slope,
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -366,8 +533,12 @@ impl World {
     /// each drive was powered (connected to the plant). Numbers are printed in
     /// Rust's shortest round-trip form, so the log is exact and deterministic.
     pub fn truth_row(&self, torques_nm: [f64; 4], powered: [bool; 4]) -> String {
-        let s = self.plant.state();
-        let out = self.plant.outputs();
+        let s = self.state();
+        let lengths = self.leg_lengths();
+        let velocities = match &self.mech {
+            Mech::Rigid(p) => p.outputs().leg_velocities_m_per_s,
+            Mech::Flex(f) => f.plant.leg_velocities(),
+        };
         let mut r = String::with_capacity(400);
         let _ = write!(
             r,
@@ -378,28 +549,26 @@ impl World {
             s.q.y,
             s.q.z
         );
-        for v in out.leg_lengths_m.iter() {
+        for v in lengths.iter() {
             let _ = write!(r, ",{v}");
         }
         for v in torques_nm {
             let _ = write!(r, ",{v}");
         }
-        for v in out.leg_velocities_m_per_s.iter() {
+        for v in velocities.iter() {
             let _ = write!(r, ",{v}");
         }
-        for i in 0..4 {
-            let _ = write!(
-                r,
-                ",{}",
-                u8::from(self.legs[i].mark.state(out.leg_lengths_m[i]))
-            );
+        for m in self.marks() {
+            let _ = write!(r, ",{}", u8::from(m));
         }
-        let stroke = self.plant.stroke_status();
-        for st in stroke {
-            let v = match st.map(|v| v.end) {
-                Some(StrokeEnd::Min) => -1,
-                Some(StrokeEnd::Max) => 1,
-                None => 0,
+        for i in 0..4 {
+            let [lo, hi] = self.legs[i].stroke_m;
+            let v = if lengths[i] < lo {
+                -1
+            } else if lengths[i] > hi {
+                1
+            } else {
+                0
             };
             let _ = write!(r, ",{v}");
         }
@@ -411,7 +580,286 @@ impl World {
 
     /// The true pose vector.
     pub fn q(&self) -> Vector3<f64> {
-        self.plant.state().q
+        self.state().q
+    }
+}
+
+/// The smallest regularisation velocity of a friction law with break-away
+/// force `breakaway_n` and viscous coefficient `viscous` whose slope at rest
+/// stays below `max_slope` (N·s/m), m/s.
+fn stable_regularisation(breakaway_n: f64, viscous: f64, max_slope: f64) -> f64 {
+    let room = (max_slope - viscous).max(0.1 * max_slope);
+    breakaway_n / room
+}
+
+impl Flex {
+    fn new(
+        cfg: &Config,
+        seed: u64,
+        true_params: &RobotParams,
+        legs: &[LegTruth; 4],
+        q: Vector3<f64>,
+    ) -> Flex {
+        let w = &cfg.world;
+        let g = &true_params.geometry;
+        let d = &true_params.dynamics;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(3);
+        let h = f64::from(w.substep_us) * 1e-6;
+        let rated = d.rated_torque_nm;
+        let spread =
+            |rng: &mut ChaCha8Rng, half: f64| 1.0 + half * (2.0 * rng.random::<f64>() - 1.0);
+        let sigma = |rng: &mut ChaCha8Rng, s: f64| (1.0 + s * normal(rng)).max(0.2);
+        let mut max_slope = [0.0; 4];
+        let drives: [DriveTruth; 4] = std::array::from_fn(|i| {
+            let mass = w.legs.moving_mass_kg * sigma(&mut rng, w.legs.moving_mass_rel_sigma);
+            let tau_i = w.current_loop.time_constant_us
+                * 1e-6
+                * spread(&mut rng, w.current_loop.time_constant_rel_spread);
+            let kt = sigma(&mut rng, w.current_loop.torque_constant_rel_sigma);
+            let ripple_phase = rng.random::<f64>() * std::f64::consts::TAU;
+            let cogging_phase = rng.random::<f64>() * std::f64::consts::TAU;
+            let stiffness = w.transmission.stiffness_n_per_um
+                * 1e6
+                * sigma(&mut rng, w.transmission.stiffness_rel_sigma);
+            let backlash = w.transmission.backlash_um
+                * 1e-6
+                * spread(&mut rng, w.transmission.backlash_rel_spread);
+            let pitch_phase = rng.random::<f64>() * std::f64::consts::TAU;
+            let apply = (rng.random::<f64>() * f64::from(w.timing.rpdo_apply_delay_max_us)).round()
+                as u64
+                * 1000;
+            let lead = (rng.random::<f64>() * f64::from(w.timing.tpdo_sample_lead_max_us)).round()
+                as u64
+                * 1000;
+            let lead_m = g.screw_lead_m;
+            let eta = d.screw_efficiency;
+            let j_r = d.rotor_inertia_kg_m2[i];
+            // the motor as a linear mass at the nut: J_r (2π/h)² η
+            let m_lin = j_r * (std::f64::consts::TAU / lead_m).powi(2) * eta;
+            // RK4 is stable for λh up to 2.8 on the real axis; keep 1.5
+            max_slope[i] = 1.5 * m_lin / h;
+            let coulomb = d.coulomb_friction_n[i];
+            let breakaway = coulomb * w.friction.breakaway_ratio;
+            let viscous = d.viscous_friction_n_s_per_m[i];
+            DriveTruth {
+                physics: LegPhysics {
+                    base_anchor_m: g.base_anchors_m[i],
+                    platform_anchor_m: g.platform_anchors_m[i],
+                    leg_offset_m: g.leg_offset_m[i],
+                    lead_m,
+                    efficiency: eta,
+                    rotor_inertia_kg_m2: j_r,
+                    torque_constant_ratio: kt,
+                    current_loop_s: tau_i,
+                    ripple: (
+                        w.current_loop.ripple_rel_torque,
+                        w.current_loop.ripple_per_rev,
+                        ripple_phase,
+                    ),
+                    cogging: (
+                        w.current_loop.cogging_rel_rated * rated,
+                        w.current_loop.cogging_per_rev,
+                        cogging_phase,
+                    ),
+                    stiffness_n_per_m: stiffness,
+                    damping_n_s_per_m: 2.0
+                        * w.transmission.damping_ratio
+                        * (stiffness * m_lin).sqrt(),
+                    backlash_m: backlash,
+                    viscous_n_s_per_m: viscous,
+                    coulomb_n: coulomb,
+                    breakaway_n: breakaway,
+                    stribeck_m_per_s: w.friction.stribeck_velocity_m_per_s,
+                    regularisation_m_per_s: w
+                        .friction
+                        .regularisation_m_per_s
+                        .max(stable_regularisation(breakaway, viscous, max_slope[i])),
+                    friction_ripple: (w.friction.pitch_ripple_rel, pitch_phase),
+                    moving_mass_kg: mass,
+                    moving_mass_offset_m: w.legs.moving_mass_offset_m,
+                },
+                rpdo_apply_delay_ns: apply,
+                tpdo_sample_lead_ns: lead,
+            }
+        });
+        let plant = FlexPlant::at_rest(
+            std::array::from_fn(|i| drives[i].physics),
+            PlatformPhysics {
+                mass_kg: d.platform_mass_kg,
+                inertia_kg_m2: d.platform_inertia_kg_m2,
+            },
+            q,
+        );
+        let mut noise = ChaCha8Rng::seed_from_u64(seed);
+        noise.set_stream(4);
+        let l = plant.leg_lengths();
+        let theta = plant.state().theta;
+        let marks: [MarkSwitch; 4] = std::array::from_fn(|i| {
+            MarkSwitch::new(
+                legs[i].mark.edge_length_m,
+                w.marks.hysteresis_m,
+                w.marks.repeatability_sigma_m,
+                l[i],
+                &mut || normal(&mut noise),
+            )
+        });
+        let cpr = d.encoder_counts_per_rev;
+        let sample_s = f64::from(w.encoder.velocity_sample_us) * 1e-6;
+        let velocity = std::array::from_fn(|i| {
+            CountVelocity::new(cpr, sample_s, w.encoder.velocity_filter_us * 1e-6, theta[i])
+        });
+        let last = std::array::from_fn(|i| Sensors {
+            cycle: 0,
+            motor_angle_rad: theta[i],
+            motor_velocity_rad_s: 0.0,
+            mark: marks[i].state(),
+            limit_negative: l[i] < legs[i].stroke_m[0],
+            limit_positive: l[i] > legs[i].stroke_m[1],
+            edges: Vec::new(),
+        });
+        Flex {
+            plant,
+            drives,
+            marks,
+            velocity,
+            held: Vector4::zeros(),
+            latch_delay_s: w.marks.touch_probe_delay_us * 1e-6,
+            index_sigma_rad: w.marks.index_repeatability_sigma_counts * std::f64::consts::TAU
+                / f64::from(cpr),
+            velocity_sample_ns: u64::from(w.encoder.velocity_sample_us) * 1000,
+            substep_ns: u64::from(w.substep_us) * 1000,
+            pending: Default::default(),
+            last,
+            noise,
+            events: Vec::new(),
+            max_slope,
+        }
+    }
+
+    /// One cycle of `total_ns`: each drive's new command from its apply
+    /// instant on, the sensor events in between, each drive's sample at its
+    /// instant before the cycle's end.
+    fn step(&mut self, legs: &[LegTruth; 4], torques_nm: [f64; 4], total_ns: u64) -> [Sensors; 4] {
+        let new = Vector4::from(torques_nm).map(|v| if v.is_finite() { v } else { 0.0 });
+        // the event instants: sub-steps, velocity samples, apply and sample instants
+        let mut events = std::mem::take(&mut self.events);
+        events.clear();
+        let mut t = self.substep_ns.max(1);
+        while t < total_ns {
+            events.push(t);
+            t += self.substep_ns.max(1);
+        }
+        let mut t = self.velocity_sample_ns.max(1);
+        while t <= total_ns {
+            events.push(t);
+            t += self.velocity_sample_ns.max(1);
+        }
+        for d in &self.drives {
+            if d.rpdo_apply_delay_ns > 0 && d.rpdo_apply_delay_ns < total_ns {
+                events.push(d.rpdo_apply_delay_ns);
+            }
+            events.push(total_ns.saturating_sub(d.tpdo_sample_lead_ns).max(1));
+        }
+        events.push(total_ns);
+        events.sort_unstable();
+        events.dedup();
+
+        let mut edges: [Vec<Edge>; 4] =
+            std::array::from_fn(|i| std::mem::take(&mut self.pending[i]));
+        let mut out: [Option<Sensors>; 4] = Default::default();
+        let mut t0 = 0u64;
+        for &t1 in &events {
+            let h = (t1 - t0) as f64 * 1e-9;
+            let cmd = Vector4::from_fn(|i, _| {
+                if t0 >= self.drives[i].rpdo_apply_delay_ns {
+                    new[i]
+                } else {
+                    self.held[i]
+                }
+            });
+            let l0 = self.plant.leg_lengths();
+            let th0 = self.plant.state().theta;
+            self.plant.step(&cmd, h);
+            let l1 = self.plant.leg_lengths();
+            let th1 = self.plant.state().theta;
+            for i in 0..4 {
+                let sample_at = total_ns
+                    .saturating_sub(self.drives[i].tpdo_sample_lead_ns)
+                    .max(1);
+                let rate = if h > 0.0 { (th1[i] - th0[i]) / h } else { 0.0 };
+                let noise = &mut self.noise;
+                let mut found: Vec<(u64, Edge)> = Vec::new();
+                if let Some((kind, s)) = self.marks[i].update(l0[i], l1[i], &mut || normal(noise)) {
+                    let at = t0 + ((t1 - t0) as f64 * s).round() as u64;
+                    let angle = th0[i] + s * (th1[i] - th0[i]) + rate * self.latch_delay_s;
+                    found.push((
+                        at,
+                        Edge {
+                            kind,
+                            offset_ns: at,
+                            angle_rad: angle,
+                        },
+                    ));
+                }
+                let kind = if th1[i] > th0[i] {
+                    EdgeKind::IndexPositive
+                } else {
+                    EdgeKind::IndexNegative
+                };
+                for a in sensor::index_crossings(th0[i], th1[i], legs[i].index_phase_rad) {
+                    let at = sensor::crossing_instant_ns(th0[i], th1[i], t0, t1, a);
+                    let angle = a
+                        + self.index_sigma_rad * normal(&mut self.noise)
+                        + rate * self.latch_delay_s;
+                    found.push((
+                        at,
+                        Edge {
+                            kind,
+                            offset_ns: at,
+                            angle_rad: angle,
+                        },
+                    ));
+                }
+                found.sort_by_key(|(at, _)| *at);
+                for (at, e) in found {
+                    if at <= sample_at {
+                        edges[i].push(e);
+                    } else {
+                        self.pending[i].push(e);
+                    }
+                }
+            }
+            if t1 % self.velocity_sample_ns.max(1) == 0 {
+                for i in 0..4 {
+                    self.velocity[i].sample(th1[i]);
+                }
+            }
+            for i in 0..4 {
+                let sample_at = total_ns
+                    .saturating_sub(self.drives[i].tpdo_sample_lead_ns)
+                    .max(1);
+                if t1 == sample_at {
+                    self.last[i] = Sensors {
+                        cycle: 0,
+                        motor_angle_rad: th1[i],
+                        motor_velocity_rad_s: self.velocity[i].rad_per_s(),
+                        mark: self.marks[i].state(),
+                        limit_negative: l1[i] < legs[i].stroke_m[0],
+                        limit_positive: l1[i] > legs[i].stroke_m[1],
+                        edges: Vec::new(),
+                    };
+                    out[i] = Some(Sensors {
+                        edges: std::mem::take(&mut edges[i]),
+                        ..self.last[i].clone()
+                    });
+                }
+            }
+            t0 = t1;
+        }
+        self.events = events;
+        self.held = new;
+        std::array::from_fn(|i| out[i].take().unwrap_or_else(|| self.last[i].clone()))
     }
 }
 
@@ -479,7 +927,8 @@ mod tests {
             y_m: 0.0,
             phi_rad: 0.0,
         });
-        let cfg = Config::default_config();
+        // the ideal world: the rigid model's smooth friction law
+        let cfg = Config::default_config().ideal();
         let period = Duration::from_millis(2);
         let mut free = World::new(&cfg, 5, pose).unwrap();
         let mut jammed = World::new(&cfg, 5, pose).unwrap();
@@ -530,8 +979,9 @@ mod tests {
 
     #[test]
     fn pushing_a_leg_crosses_index_pulses_with_exact_angles() {
+        // the ideal world: exact index angles
         let mut w = World::new(
-            &Config::default_config(),
+            &Config::default_config().ideal(),
             3,
             InitialPose::At(Pose {
                 x_m: 0.0,
@@ -560,6 +1010,144 @@ mod tests {
             assert!((k - k.round()).abs() < 1e-9);
             assert!(e.offset_ns <= 2_000_000);
         }
+    }
+
+    fn centre() -> InitialPose {
+        InitialPose::At(Pose {
+            x_m: 0.0,
+            y_m: 0.0,
+            phi_rad: 0.0,
+        })
+    }
+
+    /// The realistic world: the same seed and torques give the same sensors;
+    /// the index pulses scatter around their exact angles by the
+    /// repeatability and the latch delay; the encoder is not the leg.
+    #[test]
+    fn the_realistic_world_is_reproducible_and_its_sensors_are_not_exact() {
+        let cfg = Config::default_config();
+        assert!(!cfg.world.ideal);
+        let mut a = World::new(&cfg, 3, centre()).unwrap();
+        let mut b = World::new(&cfg, 3, centre()).unwrap();
+        assert_eq!(a.kind(), "realistic");
+        let cpr = f64::from(a.true_params().dynamics.encoder_counts_per_rev);
+        let count = std::f64::consts::TAU / cpr;
+        let phase = a.leg(0).index_phase_rad;
+        let mut worst_index: f64 = 0.0;
+        let mut n_index = 0;
+        let mut worst_gap: f64 = 0.0;
+        // a velocity loop on the reported velocities: 30 rad/s ≈ 48 mm/s
+        let dir = [-1.0, 1.0, 1.0, -1.0];
+        let mut tau = [0.0; 4];
+        for _ in 0..1000 {
+            let sa = a.step(tau, Duration::from_millis(2));
+            let sb = b.step(tau, Duration::from_millis(2));
+            assert_eq!(sa, sb);
+            tau = std::array::from_fn(|i| {
+                (0.01 * (30.0 * dir[i] - sa[i].motor_velocity_rad_s)).clamp(-0.5, 0.5)
+            });
+            for e in sa[0].edges.iter().filter(|e| !e.kind.is_mark()) {
+                let k = ((e.angle_rad - phase) / std::f64::consts::TAU).round();
+                let off = e.angle_rad - (phase + k * std::f64::consts::TAU);
+                worst_index = worst_index.max(off.abs());
+                n_index += 1;
+            }
+            // the screw-implied length of the encoder's angle against the leg
+            let leg = a.leg(0);
+            let l = a.truth_row([0.0; 4], [true; 4]);
+            let l1: f64 = l.split(',').nth(5).unwrap().parse().unwrap();
+            let implied = leg.screw.length_m(a.sensors(0).motor_angle_rad);
+            worst_gap = worst_gap.max((implied - l1).abs());
+        }
+        println!(
+            "{n_index} index pulses, worst {:.2} counts from the exact angle; encoder vs leg up to {:.2} µm",
+            worst_index / count,
+            worst_gap * 1e6
+        );
+        assert!(n_index >= 5);
+        // σ 0.2 count; the 20 µs latch at about 30 rad/s adds 0.8 count
+        assert!(
+            worst_index > 0.0 && worst_index < 2.5 * count,
+            "{worst_index}"
+        );
+        // backlash, deflection and the sample lead (≤ 125 µs at 48 mm/s):
+        // more than a count, less than 0.03 mm
+        assert!(worst_gap > 1e-6 && worst_gap < 3e-5, "{worst_gap}");
+    }
+
+    /// The reported velocity is quantised count differences: at rest it is
+    /// exactly zero, while moving it is within a few per cent of the truth.
+    #[test]
+    fn the_realistic_velocity_is_quantised() {
+        let cfg = Config::default_config();
+        let mut w = World::new(&cfg, 4, centre()).unwrap();
+        for _ in 0..10 {
+            let s = w.step([0.0; 4], Duration::from_millis(2));
+            assert_eq!(s[0].motor_velocity_rad_s, 0.0);
+        }
+        let mut s = w.step([0.0; 4], Duration::from_millis(2));
+        for _ in 0..200 {
+            s = w.step([-0.4, 0.4, 0.4, -0.4], Duration::from_millis(2));
+        }
+        let lead = w.leg(0).screw.lead_m;
+        let ld: f64 = w
+            .truth_row([0.0; 4], [true; 4])
+            .split(',')
+            .nth(13)
+            .unwrap()
+            .parse()
+            .unwrap();
+        let truth = ld * std::f64::consts::TAU / lead;
+        let q = std::f64::consts::TAU / 8192.0 / 125e-6;
+        let k = s[0].motor_velocity_rad_s / q;
+        println!(
+            "reported {:.3} rad/s, true {truth:.3} rad/s ({k:.3} counts per sample)",
+            s[0].motor_velocity_rad_s
+        );
+        assert!(truth.abs() > 5.0 * q);
+        assert!((s[0].motor_velocity_rad_s - truth).abs() < 0.05 * truth.abs() + q);
+    }
+
+    /// A 1000 N jam in the realistic world stays stable (the friction's
+    /// regularisation is raised for the sub-step) and holds the leg.
+    #[test]
+    fn a_jam_in_the_realistic_world_is_stable() {
+        let cfg = Config::default_config();
+        let mut w = World::new(&cfg, 5, centre()).unwrap();
+        w.jam(1, Jam::MAX_FORCE_N).unwrap();
+        let mut peak: f64 = 0.0;
+        for _ in 0..500 {
+            let s = w.step([0.5, 0.0, 0.0, 0.0], Duration::from_millis(2));
+            peak = peak.max(s[0].motor_velocity_rad_s.abs());
+            assert!(s[0].motor_angle_rad.is_finite());
+        }
+        println!("jammed leg under 0.5 N·m: peak {peak:.3} rad/s");
+        assert!(peak < 5.0, "{peak}");
+    }
+
+    /// The ideal world is the rigid model: a truth log row of seed 7 equals
+    /// the robot crate's plant integrated alone.
+    #[test]
+    fn the_ideal_world_is_the_rigid_model() {
+        let cfg = Config::default_config().ideal();
+        let mut w = World::new(&cfg, 7, centre()).unwrap();
+        assert_eq!(w.kind(), "ideal");
+        let m = Mechanism::new(w.true_params().clone()).unwrap();
+        let mut p = Plant::new(
+            m,
+            State::at_rest(Vector3::zeros()),
+            NonZeroU32::new(8).unwrap(),
+        );
+        for _ in 0..50 {
+            w.step([0.3, -0.2, 0.1, 0.0], Duration::from_millis(2));
+            p.step(&Vector4::new(0.3, -0.2, 0.1, 0.0), Duration::from_millis(2));
+        }
+        assert!((w.q() - p.state().q).norm() < 1e-12);
+        let s = w.sensors(0);
+        assert_eq!(
+            s.motor_velocity_rad_s,
+            p.outputs().motor_velocities_rad_per_s[0]
+        );
     }
 
     #[test]

@@ -454,8 +454,11 @@ fn home_pose_offset(dl_m: f64) -> Pose {
     }
 }
 
+/// The ideal world: these tests check the drive's logic (homing, probes,
+/// counts) against exact sensors; the realistic world has its own tests in
+/// `drive_sim::world` and `drive_sim::physics`.
 fn cfg() -> Config {
-    Config::default_config()
+    Config::default_config().ideal()
 }
 
 #[track_caller]
