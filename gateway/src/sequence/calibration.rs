@@ -381,6 +381,7 @@ impl Calibration {
             inp,
             self.homing_cfg.settle_speed_m_per_s / mpc,
             (self.homing_cfg.settle_time_s / self.dt_s).ceil() as u64,
+            self.dt_s,
         );
         if !all_hold {
             self.settle.reset();
@@ -534,6 +535,7 @@ impl Calibration {
                 inp,
                 self.homing_cfg.settle_speed_m_per_s / mpc,
                 (self.homing_cfg.settle_time_s / self.dt_s).ceil() as u64,
+                self.dt_s,
             );
             if settled && let Some(found) = b.found {
                 self.result.drives[i] = found;

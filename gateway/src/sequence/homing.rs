@@ -315,7 +315,9 @@ impl Homing {
             Step::Seek => {
                 let settle_speed = self.cfg.settle_speed_m_per_s / mpc;
                 let settle_cycles = (self.cfg.settle_time_s / self.dt_s).ceil() as u64;
-                let settled = self.settle.update(inp, settle_speed, settle_cycles);
+                let settled = self
+                    .settle
+                    .update(inp, settle_speed, settle_cycles, self.dt_s);
                 if !all_holding {
                     self.settle.reset();
                 }
@@ -407,12 +409,16 @@ mod tests {
 
     /// Inputs with every mark "0" (every drive seeks longer) and leg speeds
     /// `v_m_per_s`.
+    /// The inputs of cycle `cycle` of legs moving at constant speeds from
+    /// count 0 (positions consistent with the velocities).
     fn inputs(cfg: &Config, cycle: u64, v_m_per_s: [f64; DRIVES]) -> Inputs {
         let mpc = cfg.units().m_per_count;
+        let t = cycle as f64 * cfg.cycle_period_s();
         Inputs {
             cycle,
             drives: std::array::from_fn(|i| DriveSample {
                 velocity_counts_per_s: (v_m_per_s[i] / mpc) as i32,
+                position_counts: (v_m_per_s[i] * t / mpc).round() as i32,
                 statusword: 0x0027,
                 ..DriveSample::default()
             }),

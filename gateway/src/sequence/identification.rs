@@ -218,9 +218,12 @@ impl Identification {
         );
         match &mut self.step {
             Step::Settle { min_cycle } => {
-                let settled =
-                    self.settle
-                        .update(inp, self.cfg.settle_speed_m_per_s / mpc, settle_cycles);
+                let settled = self.settle.update(
+                    inp,
+                    self.cfg.settle_speed_m_per_s / mpc,
+                    settle_cycles,
+                    self.dt_s,
+                );
                 if inp.cycle >= *min_cycle && settled {
                     self.step = Step::Sample {
                         sum_m: Vector4::zeros(),

@@ -753,25 +753,41 @@ pub enum PhaseStatus {
     Failed(Failure),
 }
 
-/// Tracks "all legs slow for a while".
+/// Tracks "all legs still for a while".
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(crate) struct Settle {
     still_cycles: u64,
+    start: [i32; DRIVES],
 }
 
 impl Settle {
-    /// Feed one cycle; true once all |v| ≤ `speed` for `cycles` cycles in a row.
-    pub(crate) fn update(&mut self, inp: &Inputs, speed_counts_per_s: f64, cycles: u64) -> bool {
-        if inp
-            .drives
-            .iter()
-            .all(|d| f64::from(d.velocity_counts_per_s).abs() <= speed_counts_per_s)
-        {
-            self.still_cycles += 1;
+    /// Feed one cycle of `dt_s`; true once no drive's position has moved
+    /// more than `speed`·T (+ 2 counts of quantisation) over the last
+    /// `cycles` cycles (T = `cycles`·`dt_s`).
+    ///
+    /// From positions, not from the drives' velocity (0x606C): a real drive's
+    /// velocity is a filtered difference of encoder counts, so a leg creeping
+    /// far below `speed` still shows a spike of one count per velocity sample
+    /// each time it passes a count, and "every velocity below `speed` for T"
+    /// would never hold.
+    pub(crate) fn update(
+        &mut self,
+        inp: &Inputs,
+        speed_counts_per_s: f64,
+        cycles: u64,
+        dt_s: f64,
+    ) -> bool {
+        let allowance = speed_counts_per_s * cycles as f64 * dt_s + 2.0;
+        let moved = (0..DRIVES).any(|i| {
+            (f64::from(inp.drives[i].position_counts) - f64::from(self.start[i])).abs() > allowance
+        });
+        if self.still_cycles == 0 || moved {
+            self.start = std::array::from_fn(|i| inp.drives[i].position_counts);
+            self.still_cycles = 1;
         } else {
-            self.still_cycles = 0;
+            self.still_cycles += 1;
         }
-        self.still_cycles >= cycles
+        self.still_cycles > cycles
     }
 
     /// Start over.
@@ -789,6 +805,35 @@ mod tests {
 
     fn cfg() -> Config {
         Config::load(None).expect("built-in default")
+    }
+
+    /// A leg creeping at a tenth of the settle speed shows velocity spikes of
+    /// one count per 125 µs sample (filtered: ~940 counts/s) whenever it
+    /// passes a count, as a real drive's 0x606C does; it is still settled.
+    /// A leg moving at twice the settle speed is not.
+    #[test]
+    fn settled_is_judged_from_positions_not_from_velocity_spikes() {
+        let dt = 0.002;
+        let speed = 400.0; // counts/s
+        let cycles = 150;
+        let run = |counts_per_s: f64| {
+            let mut s = Settle::default();
+            (0..1000u64).any(|k| {
+                let pos = (counts_per_s * k as f64 * dt).floor() as i32;
+                let spike = if k % 25 == 0 { 940 } else { 0 };
+                let inp = Inputs {
+                    cycle: k,
+                    drives: std::array::from_fn(|_| DriveSample {
+                        position_counts: pos,
+                        velocity_counts_per_s: spike,
+                        ..DriveSample::default()
+                    }),
+                };
+                s.update(&inp, speed, cycles, dt)
+            })
+        };
+        assert!(run(0.1 * speed), "creeping is settled");
+        assert!(!run(2.0 * speed), "moving is not");
     }
 
     /// The whole sequence against the plant, from seeded random start poses:

@@ -467,9 +467,12 @@ impl Tracking {
                 self.telemetry.controller = "settle";
                 self.telemetry.reference = [start.x, start.y, start.z];
                 let cycles = (self.cfg.settle_s / self.dt_s).ceil() as u64;
-                let still = self
-                    .settle
-                    .update(inp, self.cfg.settle_speed_m_per_s / mpc_m, cycles);
+                let still = self.settle.update(
+                    inp,
+                    self.cfg.settle_speed_m_per_s / mpc_m,
+                    cycles,
+                    self.dt_s,
+                );
                 let close = (q - start).xy().norm() <= self.cfg.settle_tolerance_m;
                 if still && close {
                     let run = self.runs.iter().position(|r| r.periods.is_empty());

@@ -193,6 +193,7 @@ impl Verification {
                 inp,
                 self.cfg.settle_speed_m_per_s / mpc,
                 (self.cfg.settle_s / self.dt_s).ceil() as u64,
+                self.dt_s,
             );
             let close = (0..DRIVES).all(|i| {
                 (f64::from(inp.drives[i].position_counts) - reference[i]).abs()
