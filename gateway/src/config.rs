@@ -194,8 +194,14 @@ pub struct VerificationConfig {
     pub settle_s: f64,
     /// "Settled" speed, m/s.
     pub settle_speed_m_per_s: f64,
-    /// Final |reference − position| per drive to finish, counts.
+    /// Final |reference − position| per drive to finish, counts (of the part
+    /// of the errors a rigid motion can remove).
     pub final_tolerance_counts: f64,
+    /// Largest part of the final errors that no rigid motion can remove
+    /// (the four recorded start counts are inconsistent with the four now:
+    /// encoder counts lost or gained since the recording), counts; more at
+    /// rest fails the verification naming the drive.
+    pub max_inconsistency_counts: f64,
     /// Fails after this long, s.
     pub timeout_s: f64,
     /// Position PID of every drive.
@@ -804,6 +810,10 @@ impl Config {
         positive(
             "verification.final_tolerance_counts",
             v.final_tolerance_counts,
+        )?;
+        positive(
+            "verification.max_inconsistency_counts",
+            v.max_inconsistency_counts,
         )?;
         positive("verification.timeout_s", v.timeout_s)?;
         position_gains("verification.tracking", &v.tracking, &bad)?;

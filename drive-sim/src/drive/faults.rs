@@ -15,6 +15,7 @@
 //! | `emcy@T`, `emcy=CODE@T` | raises a fault with EMCY CODE (default 0x2310 continuous over-current), manufacturer byte 0 = 0xFE (injected); fault reaction as for any fault |
 //! | `heartbeat-stop@T`      | no more heartbeats; everything else goes on                        |
 //! | `sdo-delay=D`, `sdo-delay=D@T` | every SDO response is sent D late (from T; from the start without @T) |
+//! | `count-loss=N@T`        | the encoder loses N counts (N may be negative): position, touch-probe and homing values are N counts short from then on |
 //!
 //! Does not do: corrupt frames (the hub's injection covers the bus), or the
 //! plant's jam (`drive-sim plant --jam`, [`crate::plant`]).
@@ -36,6 +37,8 @@ pub enum FaultKind {
     HeartbeatStop,
     /// SDO responses are delayed by this much.
     SdoDelay(Duration),
+    /// The encoder loses this many counts.
+    CountLoss(i32),
 }
 
 /// When, in simulated time.
@@ -99,12 +102,21 @@ impl FromStr for FaultSpec {
                 }
                 FaultKind::Emcy(code)
             }
+            ("count-loss", Some(v)) => {
+                let n: i32 = v
+                    .parse()
+                    .map_err(|_| err("count-loss=N: N is a whole number of counts"))?;
+                if n == 0 {
+                    return Err(err("count-loss=0 loses nothing"));
+                }
+                FaultKind::CountLoss(n)
+            }
             ("sdo-delay", Some(v)) => {
                 FaultKind::SdoDelay(parse_duration(v).map_err(|e| err(&e.to_string()))?)
             }
             _ => {
                 return Err(err(
-                    "expected crash@T, freeze@T, emcy[=CODE]@T, heartbeat-stop@T or sdo-delay=D[@T]",
+                    "expected crash@T, freeze@T, emcy[=CODE]@T, heartbeat-stop@T, count-loss=N@T or sdo-delay=D[@T]",
                 ));
             }
         };
@@ -208,6 +220,10 @@ mod tests {
         assert_eq!(p("emcy=0x4310@1s").kind, FaultKind::Emcy(0x4310));
         assert_eq!(p("emcy=4096@1s").kind, FaultKind::Emcy(0x1000));
         assert_eq!(p("heartbeat-stop@2s").kind, FaultKind::HeartbeatStop);
+        assert_eq!(p("count-loss=-40@3s").kind, FaultKind::CountLoss(-40));
+        assert!("count-loss=0@3s".parse::<FaultSpec>().is_err());
+        assert!("count-loss=x@3s".parse::<FaultSpec>().is_err());
+        assert!("count-loss=40".parse::<FaultSpec>().is_err());
         assert_eq!(
             p("freeze@100ms..300ms").time,
             FaultTime::Between(ms(100), ms(300))

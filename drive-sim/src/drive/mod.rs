@@ -194,6 +194,9 @@ pub struct Drive {
     forced_disable: bool,
     /// An injected fault stopped the heartbeat.
     hb_stopped: bool,
+    /// Encoder counts lost by injection (the count is this much short of
+    /// the lines passed), counts.
+    lost_counts: i64,
     /// Sum of the cycle periods of the SYNCs processed.
     sim_time: Duration,
     /// The cycle period of a drive without 0x1006 (quirky profile), µs.
@@ -262,6 +265,7 @@ impl Drive {
             last_rpdo: None,
             forced_disable: false,
             hb_stopped: false,
+            lost_counts: 0,
             sim_time: Duration::ZERO,
             fixed_period_us: cfg.drive.cycle_period_us,
         };
@@ -346,6 +350,14 @@ impl Drive {
     /// Stop producing heartbeats (fault injection); nothing else changes.
     pub fn stop_heartbeat(&mut self) {
         self.hb_stopped = true;
+    }
+
+    /// The encoder loses `counts` counts (fault injection: noise on the A/B
+    /// lines or a count rate above the interface's limit). From now on the
+    /// position, the touch-probe values and the homing captures are that
+    /// many counts short; nothing in the drive notices.
+    pub fn lose_counts(&mut self, counts: i32) {
+        self.lost_counts += i64::from(counts);
     }
 
     /// The plant link is lost: fault, and go on without sensors.
@@ -646,7 +658,8 @@ impl Drive {
             .unwrap_or(0)
             == 1;
         let enc = self.encoder;
-        let counts_at = |a: f64| enc.map_or(0, |e| e.counts(a));
+        let lost = self.lost_counts;
+        let counts_at = |a: f64| enc.map_or(0, |e| e.counts(a) - lost);
         let edges = std::mem::take(&mut self.edges);
         // (switch active above the edge?, final approach direction)
         let switch = |m: i8| match m {
@@ -1006,7 +1019,7 @@ impl Drive {
 
     fn apply_sensors(&mut self, s: &Sensors) {
         let Some(enc) = self.encoder else { return };
-        self.raw_counts = enc.counts(s.motor_angle_rad);
+        self.raw_counts = enc.counts(s.motor_angle_rad) - self.lost_counts;
         self.velocity_cps = enc.counts_per_s(s.motor_velocity_rad_s);
         self.mark = s.mark;
         let inverted = self
@@ -1016,7 +1029,7 @@ impl Drive {
             .unwrap_or(0)
             == 1;
         for e in &s.edges {
-            let pos = wrap_i32(enc.counts(e.angle_rad) + self.offset);
+            let pos = wrap_i32(enc.counts(e.angle_rad) - self.lost_counts + self.offset);
             let kind = match (e.kind, inverted) {
                 (EdgeKind::MarkRising, true) => EdgeKind::MarkFalling,
                 (EdgeKind::MarkFalling, true) => EdgeKind::MarkRising,

@@ -134,6 +134,7 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
                 FaultKind::Emcy(code) => drive.inject_fault(now(), code),
                 FaultKind::HeartbeatStop => drive.stop_heartbeat(),
                 FaultKind::SdoDelay(d) => sdo_delay = Some(d),
+                FaultKind::CountLoss(n) => drive.lose_counts(n),
             }
         }
         if fired {

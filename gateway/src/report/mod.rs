@@ -148,6 +148,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             "reconstructed_start": rs.map(|q| [q.x, q.y, q.z]),
             "true_start": start_true,
             "max_tracking_error_counts": v.max_tracking_error_counts,
+            "inconsistency_counts": v.inconsistency_counts,
             "dk_max_residual_rms_m": recon.as_ref().map(|x| x.max_residual_rms_m),
             "replay_start_cycle": v.replay_start_cycle,
             "done_cycle": v.done_cycle,

@@ -296,7 +296,7 @@ impl Identification {
 /// P = J(JᵀJ)⁻¹Jᵀ, the orthogonal projector onto the leg-length changes a
 /// platform motion can make; `None` at a singular pose.
 #[allow(non_snake_case)]
-fn projector(J: &nalgebra::Matrix4x3<f64>) -> Option<Matrix4<f64>> {
+pub(crate) fn projector(J: &nalgebra::Matrix4x3<f64>) -> Option<Matrix4<f64>> {
     let JtJ = J.transpose() * J;
     JtJ.try_inverse().map(|inv| J * inv * J.transpose())
 }

@@ -160,6 +160,22 @@ pub enum Failure {
         /// `homing.settle_timeout_s`, ms.
         after_ms: u64,
     },
+    /// The backward verification settled at the start, but the recorded
+    /// start counts disagree with the encoders by more than
+    /// `verification.max_inconsistency_counts` in the direction no rigid
+    /// motion can change: the encoders lost or gained counts since homing.
+    /// Which drive did cannot be told from four encoders: a count on any leg
+    /// shows in the same one redundant direction.
+    #[error(
+        "verification: the start cannot be reached in counts: the encoders disagree with the \
+         recorded start by {counts} counts of one drive in the direction no platform motion \
+         can remove (encoder counts lost since homing?)"
+    )]
+    Inconsistent {
+        /// The inconsistency as the count error of one drive that explains it
+        /// (rounded), counts.
+        counts: u32,
+    },
     /// A phase did not finish within its timeout.
     #[error("{phase}: timeout")]
     Timeout {
@@ -507,6 +523,17 @@ impl Sequencer {
                             .as_ref()
                             .map(|h| h.home_counts)
                             .unwrap_or_default();
+                        // The leg Jacobian at the start pose (the nominal
+                        // model at the calibrated start lengths), for the
+                        // consistent part of the final errors.
+                        let projector = self.results.homing_path_counts.first().and_then(|start| {
+                            let model = robot::Mechanism::new(self.cfg.robot.clone()).ok()?;
+                            let l = r.lengths_m(&start.map(f64::from));
+                            let q = model
+                                .direct_kinematics(&l, &model.home(), &robot::DkOptions::default())
+                                .q;
+                            identification::projector(&model.jacobian(&q))
+                        });
                         let v = Verification::new(
                             &self.cfg.verification,
                             self.units,
@@ -516,6 +543,7 @@ impl Sequencer {
                             &self.results.homing_path_counts,
                             &self.results.homing_path_velocity,
                             c.integrators(),
+                            projector,
                         );
                         self.stage = Stage::Verification(Box::new(v));
                         Status::Running
