@@ -55,7 +55,9 @@ for _ in $(seq 300); do [ -f "$job/calibration.toml" ] && break; sleep 0.1; done
 # (seen twice with every drive alive), so this run allows 2 s and 3 s (and
 # the drives' RPDO event timer 5 s, which must exceed the TPDO wait, and 1 s
 # for the other TPDOs of a SYNC once the first came). And the SYNC period is
-# 10 ms instead of 2 ms (Ts stays 20 ms: two SYNCs per control sample):
+# 10 ms instead of 2 ms (Ts stays 20 ms: two SYNCs per control sample; the
+# rows at 2 and 4 ms, which need a multiple of the SYNC period, compute every
+# SYNC, 10 ms):
 # under emulation every cycle costs about the same wall time whatever its
 # period, so the same sequence takes five times fewer cycles (546 s at 2 ms,
 # 240 s at 5 ms). Over the hub on the host, seeds 1-7 at 10 ms all home and
@@ -67,6 +69,7 @@ sed -e 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
     -e 's/^tpdo_grace_ms = .*/tpdo_grace_ms = 1000/' \
     -e 's/^rpdo_event_timer_ms = .*/rpdo_event_timer_ms = 5000/' \
     -e 's/^sync_period_us = .*/sync_period_us = 10000/' \
+    -e 's/^sample_period_us = [24]000$/sample_period_us = 10000/' \
     "$REPO/gateway/config/default.toml" > "$job/gateway.toml"
 grep -q '^tpdo_timeout_ms = 3000' "$job/gateway.toml"
 grep -q '^sync_period_us = 10000' "$job/gateway.toml"

@@ -22,12 +22,17 @@
 //!   the rest of the offsets from friction and model error.
 //! - [`PiController`]: one PI per drive on the leg-length error (paper §4.2),
 //!   projected by u_red = Aᵀ(AAᵀ)⁻¹A u (eq. 9) or raw; bumpless hand-over in
-//!   both directions ([`PiController::align_to`], [`Mpc::set_previous_input`]).
+//!   both directions ([`PiController::align_to`], [`Mpc::set_previous_input`]);
+//!   optionally with the model's inverse dynamics along the path as torque
+//!   feed-forward ([`Feedforward::Model`], [`inverse_dynamics_torques`]).
 //! - [`Path`]: lines and arcs (from a G-code subset, [`gcode`]), grouped into
 //!   tangent-continuous runs with jerk-limited rest-to-rest profiles, sampled
-//!   at Ts; the paper's nine-segment path ships as `paths/nine-segment.ngc`.
-//! - [`metrics`]: RMS/max error, energy ∫Στ²dt, antagonism share, peak
-//!   torque, integrator growth, percentiles.
+//!   at Ts, or at any time ([`Path::sample_at`]); the contour error of a
+//!   point is its distance to the curve ([`Path::contour_distance_m`]); the
+//!   paper's nine-segment path ships as `paths/nine-segment.ngc`.
+//! - [`metrics`]: RMS/max error (to the time-matched reference and to the
+//!   curve), energy ∫Στ²dt, antagonism share, peak torque, integrator
+//!   growth, percentiles.
 //! - [`estimate_state`]: pose by direct kinematics, velocity through J.
 //! - [`sim`]: a closed loop on the robot crate's RK4 plant, for tests and
 //!   reports.
@@ -77,4 +82,7 @@ pub use lsq::SolveStatus;
 pub use metrics::{TrackingMetrics, TrackingSample};
 pub use mpc::{Discrete, Mpc, MpcConfig, MpcConfigError, MpcOutput, discretise};
 pub use path::{Path, PathError, PathSample, ProfileLimits, Segment};
-pub use pi::{PiConfig, PiConfigError, PiController, PiOutput, Projection};
+pub use pi::{
+    Feedforward, PiConfig, PiConfigError, PiController, PiOutput, Projection,
+    inverse_dynamics_torques,
+};

@@ -1,5 +1,8 @@
-//! Metrics of a tracking run from logged samples (issue 5's `summary.json`
-//! fields): tracking error, energy, antagonism, peak torque, integrator growth.
+//! Metrics of a tracking run from logged samples (the report's
+//! `summary.json` fields): tracking error to the time-matched reference and
+//! to the path's curve (contour error), energy, antagonism, peak torque,
+//! integrator growth. The samples may be control periods or every SYNC
+//! (the gateway's report uses every SYNC of the truth log).
 
 use std::time::Duration;
 
@@ -22,6 +25,9 @@ pub struct TrackingSample {
     pub null_space_nm: Vector4<f64>,
     /// Integrator states of a PI, if any, N·m.
     pub integrator_nm: Option<Vector4<f64>>,
+    /// The contour error of `actual`: its distance to the path's curve
+    /// ([`crate::Path::contour_distance_m`]), m; `None` if not evaluated.
+    pub contour_m: Option<f64>,
 }
 
 /// Summary of a run.
@@ -31,6 +37,11 @@ pub struct TrackingMetrics {
     pub rms_error_mm: f64,
     /// Largest planar position error, mm.
     pub max_error_mm: f64,
+    /// RMS of the contour error over the samples that carry one, mm (NaN if
+    /// none does).
+    pub contour_rms_error_mm: f64,
+    /// Largest contour error, mm (NaN if no sample carries one).
+    pub contour_max_error_mm: f64,
     /// RMS of the φ error, mrad.
     pub rms_phi_error_mrad: f64,
     /// Energy measure ∫ Σ τ² dt, N²·m²·s.
@@ -60,7 +71,13 @@ impl TrackingMetrics {
         let mut sum_n2 = 0.0;
         let mut peak: f64 = 0.0;
         let mut zpeak: f64 = 0.0;
+        let (mut sum_c2, mut max_c, mut n_c) = (0.0, 0.0_f64, 0usize);
         for s in samples {
+            if let Some(c) = s.contour_m {
+                sum_c2 += c * c;
+                max_c = max_c.max(c);
+                n_c += 1;
+            }
             let e = (s.actual.x - s.reference.x).hypot(s.actual.y - s.reference.y);
             sum_e2 += e * e;
             max_e = max_e.max(e);
@@ -80,6 +97,12 @@ impl TrackingMetrics {
         Self {
             rms_error_mm: (sum_e2 / n).sqrt() * 1e3,
             max_error_mm: max_e * 1e3,
+            contour_rms_error_mm: if n_c > 0 {
+                (sum_c2 / n_c as f64).sqrt() * 1e3
+            } else {
+                f64::NAN
+            },
+            contour_max_error_mm: if n_c > 0 { max_c * 1e3 } else { f64::NAN },
             rms_phi_error_mrad: (sum_phi2 / n).sqrt() * 1e3,
             energy_nm2s: energy,
             antagonism_share: if sum_u2 > 0.0 {
@@ -125,6 +148,7 @@ mod tests {
             torque_nm: u,
             null_space_nm: n,
             integrator_nm: Some(u),
+            contour_m: Some(e / 2.0),
         }
     }
 
@@ -138,6 +162,8 @@ mod tests {
         let m = TrackingMetrics::from_samples(&s, Duration::from_millis(10));
         assert!((m.rms_error_mm - (5.0_f64).sqrt()).abs() < 1e-9);
         assert!((m.max_error_mm - 3.0).abs() < 1e-9);
+        assert!((m.contour_rms_error_mm - (1.25_f64).sqrt()).abs() < 1e-9);
+        assert!((m.contour_max_error_mm - 1.5).abs() < 1e-9);
         assert!((m.rms_phi_error_mrad - 1.0).abs() < 1e-9);
         assert!((m.energy_nm2s - 0.05).abs() < 1e-12);
         assert!((m.antagonism_share - (4.0_f64 / 5.0).sqrt()).abs() < 1e-12);

@@ -111,6 +111,37 @@ impl Segment {
         }
     }
 
+    /// Distance from the point `p` to the segment (the line between its end
+    /// points; the arc between its end points, not the whole circle), m.
+    pub fn distance_m(&self, p: [f64; 2]) -> f64 {
+        let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        match *self {
+            Segment::Line { from, to } => {
+                let d = [to[0] - from[0], to[1] - from[1]];
+                let len2 = d[0] * d[0] + d[1] * d[1];
+                let u = if len2 > 0.0 {
+                    (((p[0] - from[0]) * d[0] + (p[1] - from[1]) * d[1]) / len2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                dist(p, [from[0] + u * d[0], from[1] + u * d[1]])
+            }
+            Segment::Arc {
+                from, to, center, ..
+            } => {
+                let (r, a0, sweep) = self.arc_params();
+                let a = (p[1] - center[1]).atan2(p[0] - center[0]);
+                // Angle travelled from the start in the arc's direction.
+                let along = if sweep >= 0.0 { a - a0 } else { a0 - a }.rem_euclid(TAU);
+                if along <= sweep.abs() {
+                    (dist(p, center) - r).abs()
+                } else {
+                    dist(p, from).min(dist(p, to))
+                }
+            }
+        }
+    }
+
     /// Unit tangent at the start and at the end.
     pub fn end_tangents(&self) -> ([f64; 2], [f64; 2]) {
         let len = self.length();
@@ -209,6 +240,10 @@ pub struct Path {
     samples: Vec<PathSample>,
     runs: Vec<Run>,
     ts: Duration,
+    /// Where the path starts (and rests before its first run), m.
+    start: [f64; 2],
+    /// From the start to the end of the last dwell, s.
+    total_s: f64,
 }
 
 impl Path {
@@ -327,38 +362,15 @@ impl Path {
             run.duration_s = run.profile.total();
             t += run.duration_s + dwell + run.extra_dwell_s;
         }
-        let total = t;
-        let count = (total / ts_s).ceil() as usize + 1;
-        if count > 10_000_000 {
-            return Err(PathError::TooLong(count));
-        }
-        let mut samples = Vec::with_capacity(count);
-        let mut rest = start_point;
-        let mut run_idx = 0;
-        for k in 0..count {
-            let tk = k as f64 * ts_s;
-            while run_idx < runs.len() && tk >= runs[run_idx].start_s + runs[run_idx].duration_s {
-                rest = runs[run_idx].segments[runs[run_idx].segments.len() - 1]
-                    .1
-                    .end();
-                run_idx += 1;
-            }
-            let at_rest = |p: [f64; 2]| PathSample {
-                t_s: tk,
-                q: Vector3::new(p[0], p[1], 0.0),
-                qd: Vector3::zeros(),
-                qdd: Vector3::zeros(),
-                speed_m_per_s: 0.0,
-                path_accel_m_per_s2: 0.0,
-                segment: 0,
-            };
-            let sample = match runs.get(run_idx) {
-                Some(run) if tk > run.start_s => run.sample(tk),
-                _ => at_rest(rest),
-            };
-            samples.push(sample);
-        }
-        Ok(Self { samples, runs, ts })
+        let mut path = Self {
+            samples: Vec::new(),
+            runs,
+            ts,
+            start: start_point,
+            total_s: t,
+        };
+        path.samples = path.sample_grid(ts_s)?;
+        Ok(path)
     }
 
     /// The samples at t = k·Ts, k = 0, 1, …, from rest at the start to rest at
@@ -380,6 +392,72 @@ impl Path {
     /// Duration from the first to the last sample, s.
     pub fn duration_s(&self) -> f64 {
         self.samples.last().map_or(0.0, |s| s.t_s)
+    }
+
+    /// The reference at any time `t_s` from the start (before the start: the
+    /// start at rest; after the end: the end at rest). The samples of
+    /// [`Self::samples`] are this function at t = k·Ts, bit for bit.
+    pub fn sample_at(&self, t_s: f64) -> PathSample {
+        let mut rest = self.start;
+        for run in &self.runs {
+            if t_s >= run.start_s + run.duration_s {
+                rest = run.segments[run.segments.len() - 1].1.end();
+                continue;
+            }
+            if t_s > run.start_s {
+                return run.sample(t_s);
+            }
+            break;
+        }
+        PathSample {
+            t_s,
+            q: Vector3::new(rest[0], rest[1], 0.0),
+            qd: Vector3::zeros(),
+            qdd: Vector3::zeros(),
+            speed_m_per_s: 0.0,
+            path_accel_m_per_s2: 0.0,
+            segment: 0,
+        }
+    }
+
+    /// The same path sampled at another period `ts` (the same runs, profile
+    /// and timeline; sample k at t = k·ts).
+    pub fn resampled(&self, ts: Duration) -> Result<Self, PathError> {
+        let ts_s = ts.as_secs_f64();
+        if !(ts_s > 0.0 && ts_s.is_finite()) {
+            return Err(PathError::Limit("sample period"));
+        }
+        let mut p = Self {
+            samples: Vec::new(),
+            runs: self.runs.clone(),
+            ts,
+            start: self.start,
+            total_s: self.total_s,
+        };
+        p.samples = p.sample_grid(ts_s)?;
+        Ok(p)
+    }
+
+    /// The contour error of the point `p` (x, y), m: its distance to the
+    /// nearest point of the path's curve (every segment of every run, the
+    /// whole line or arc), independent of time — unlike the distance to the
+    /// time-matched reference, it does not count a lag along the path.
+    pub fn contour_distance_m(&self, p: [f64; 2]) -> f64 {
+        self.runs
+            .iter()
+            .flat_map(|r| r.segments.iter())
+            .map(|(_, s)| s.distance_m(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    fn sample_grid(&self, ts_s: f64) -> Result<Vec<PathSample>, PathError> {
+        let count = (self.total_s / ts_s).ceil() as usize + 1;
+        if count > 10_000_000 {
+            return Err(PathError::TooLong(count));
+        }
+        Ok((0..count)
+            .map(|k| self.sample_at(k as f64 * ts_s))
+            .collect())
     }
 }
 
@@ -648,5 +726,84 @@ mod tests {
             ccw: true,
         };
         assert!((full.length() - TAU).abs() < 1e-12);
+    }
+
+    /// The fixture of the contour tests, byte for byte: out 20 mm along +x,
+    /// a counter-clockwise half circle of radius 10 mm about (20, 10) mm, and
+    /// the diagonal back to the origin.
+    const FIXTURE: &str = "G21 G90 F6000\nG1 X20 Y0\nG3 X20 Y20 I0 J10\nG1 X0 Y0\n";
+
+    #[test]
+    fn contour_distance_is_the_distance_to_the_nearest_segment() {
+        let p = Path::from_gcode(FIXTURE, &ProfileLimits::default(), Duration::from_millis(2))
+            .expect("fixture");
+        let d = |x_mm: f64, y_mm: f64| p.contour_distance_m([x_mm * 1e-3, y_mm * 1e-3]) * 1e3;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        // Beside the first line.
+        assert!(close(d(10.0, 1.0), 1.0), "{}", d(10.0, 1.0));
+        // Outside the half circle, at its apex: 15 − 10 mm.
+        assert!(close(d(35.0, 10.0), 5.0), "{}", d(35.0, 10.0));
+        // Inside it, 3 mm from the rim.
+        assert!(close(d(27.0, 10.0), 3.0), "{}", d(27.0, 10.0));
+        // At the arc's centre the diagonal is nearest: 10/√2 mm.
+        assert!(
+            close(d(20.0, 10.0), 10.0 / 2f64.sqrt()),
+            "{}",
+            d(20.0, 10.0)
+        );
+        // Behind the diagonal: its nearest point (15, 15) mm.
+        assert!(close(d(0.0, 30.0), 15.0 * 2f64.sqrt()), "{}", d(0.0, 30.0));
+        // Left of the arc's circle (not on the arc): the first line is nearest.
+        assert!(close(d(12.0, 4.0), 4.0), "{}", d(12.0, 4.0));
+        // On the curve: zero.
+        assert!(d(30.0, 10.0) < 1e-12 && d(5.0, 5.0) < 1e-12);
+        // A clockwise arc: the right half of a circle about the origin, from
+        // the top to the bottom.
+        let cw = Segment::Arc {
+            from: [0.0, 0.01],
+            to: [0.0, -0.01],
+            center: [0.0, 0.0],
+            ccw: false,
+        };
+        assert!(close(cw.distance_m([0.02, 0.0]), 0.01));
+        // The far side of its circle is not on the arc: the nearest point is
+        // an end point of the arc, not the rim.
+        assert!(close(cw.distance_m([-0.02, 0.0]), 0.02f64.hypot(0.01)));
+        let ccw = Segment::Arc {
+            from: [0.0, -0.01],
+            to: [0.0, 0.01],
+            center: [0.0, 0.0],
+            ccw: true,
+        };
+        assert!(close(ccw.distance_m([0.02, 0.0]), 0.01));
+        assert!(close(ccw.distance_m([-0.02, 0.0]), 0.02f64.hypot(0.01)));
+    }
+
+    #[test]
+    fn sample_at_is_the_sampled_path_and_resampling_keeps_the_timeline() {
+        let p = nine();
+        for s in p.samples() {
+            assert_eq!(p.sample_at(s.t_s), *s);
+        }
+        let fine = p.resampled(Duration::from_millis(2)).expect("2 ms");
+        assert_eq!(fine.ts(), Duration::from_millis(2));
+        assert!((fine.duration_s() - p.duration_s()).abs() < 0.02);
+        for (k, s) in p.samples().iter().enumerate() {
+            let Some(&f) = fine.samples().get(k * 10) else {
+                // The last 20 ms sample may lie past the end of the 2 ms grid
+                // (both end at rest at the same point).
+                assert_eq!(s.speed_m_per_s, 0.0);
+                continue;
+            };
+            assert!((f.t_s - s.t_s).abs() < 1e-12);
+            assert!(
+                (f.q - s.q).norm() < 1e-12 && (f.qd - s.qd).norm() < 1e-9,
+                "k {k}"
+            );
+        }
+        // Before the start and after the end: at rest at the ends.
+        assert_eq!(p.sample_at(-1.0).q, p.samples()[0].q);
+        assert_eq!(p.sample_at(1e3).speed_m_per_s, 0.0);
+        assert!(p.resampled(Duration::ZERO).is_err());
     }
 }

@@ -1,6 +1,7 @@
 //! Decentralised PI per drive on the leg-length error with the reducing
 //! projection of paper eq. (9) (paper §4.2), and its raw (unprojected) variant
-//! that shows the integrator wind-up the projection prevents.
+//! that shows the integrator wind-up the projection prevents; optionally
+//! with the torque feed-forward of an industrial cascade ([`Feedforward`]).
 
 use std::time::Duration;
 
@@ -19,6 +20,21 @@ pub enum Projection {
     /// No projection: the conventional decentralised PI. With inconsistent
     /// geometry its integrators grow in the null space of A (antagonism).
     Raw,
+}
+
+/// The feed-forward added to the PI's output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Feedforward {
+    /// None: the paper's PI (§4.2), feedback only.
+    #[default]
+    None,
+    /// The model's inverse dynamics along the path ([`inverse_dynamics_torques`]):
+    /// acceleration feed-forward M(q)q̈ and velocity feed-forward (the
+    /// velocity-product term and the viscous and smooth Coulomb friction of
+    /// the model at the reference leg velocities), as generalised forces,
+    /// reduced to leg torques with the least-norm redistribution of eq. (9)
+    /// (the one the projection and the MPC use): no antagonism of its own.
+    Model,
 }
 
 /// Gains and limits, the same for all four drives.
@@ -42,6 +58,8 @@ pub struct PiConfig {
     pub integrator_limit_nm: f64,
     /// Projected (default) or raw.
     pub projection: Projection,
+    /// Feed-forward from the path (default none).
+    pub feedforward: Feedforward,
 }
 
 impl Default for PiConfig {
@@ -54,8 +72,29 @@ impl Default for PiConfig {
             torque_limit_nm: 3.0,
             integrator_limit_nm: 3.0,
             projection: Projection::Reduced,
+            feedforward: Feedforward::None,
         }
     }
+}
+
+/// The motor torques that move the model exactly along the reference
+/// (inverse dynamics, design §6 / paper eq. 2–3 solved for the input):
+/// the generalised forces Q = M(q)q̈ + Jᵀ(M_m J̇ q̇ + c_v l̇ + F_c tanh(l̇/v_s)),
+/// l̇ = J q̇, at the reference q, q̇, q̈, reduced to the least-norm torques
+/// u = Aᵀ(AAᵀ)⁻¹Q with A = Jᵀk (eq. 7–9), so that A u = Q and u has no
+/// null-space (antagonistic) part. `None` at a singular pose or if the model
+/// gives no finite answer. No heap allocation.
+#[allow(non_snake_case)]
+pub fn inverse_dynamics_torques(model: &Mechanism, s: &PathSample) -> Option<Vector4<f64>> {
+    let J = model.jacobian(&s.q);
+    let Jd = model.jacobian_dot(&s.q, &s.qd);
+    let ld = J * s.qd;
+    let leg = model.reflected_inertia_kg().component_mul(&(Jd * s.qd)) + model.friction_forces(&ld);
+    let Q = model.mass_matrix(&s.q) * s.qdd + J.transpose() * leg;
+    let A = model.redistribution_matrix(&s.q);
+    let w = (A * A.transpose()).cholesky()?.solve(&Q);
+    let u = A.transpose() * w;
+    u.iter().all(|v| v.is_finite()).then_some(u)
 }
 
 /// A gain or limit that is negative or not finite.
@@ -70,6 +109,9 @@ pub struct PiOutput {
     pub torque_nm: Vector4<f64>,
     /// Integrator states after the step, N·m.
     pub integrator_nm: Vector4<f64>,
+    /// The feed-forward part of the output (before projection and
+    /// saturation), N·m; zero without feed-forward.
+    pub feedforward_nm: Vector4<f64>,
     /// Leg-length errors l_ref − l, m.
     pub leg_error_m: Vector4<f64>,
     /// The output was scaled down to the torque limit (integration held).
@@ -145,8 +187,9 @@ impl PiController {
     /// One step at SYNC k: `q_now` is the estimated pose (for the
     /// redistribution matrix A of the projection), `leg_lengths_m` and
     /// `leg_velocities_m_per_s` the drives' values, `reference` the path sample
-    /// for now. u = Kp e + Kd ė + z, z ← z + Ki Ts e, with e = l_ref − l from
-    /// the model's inverse kinematics of the reference pose; projected by
+    /// for now. u = u_ff + Kp e + Kd ė + z, z ← z + Ki Ts e, with e = l_ref − l
+    /// from the model's inverse kinematics of the reference pose and u_ff the
+    /// configured [`Feedforward`]; projected by
     /// eq. (9) in the [`Projection::Reduced`] variant; conditional integration
     /// as anti-windup. No heap allocation.
     #[allow(non_snake_case)]
@@ -158,9 +201,10 @@ impl PiController {
         reference: &PathSample,
     ) -> PiOutput {
         let (e, ed) = self.errors(leg_lengths_m, leg_velocities_m_per_s, reference);
+        let ff = self.feedforward(reference);
         let c = &self.cfg;
         let mut z = self.integrator + e * (c.ki_nm_per_m_s * self.ts_s);
-        let mut u = e * c.kp_nm_per_m + ed * c.kd_nm_s_per_m + z;
+        let mut u = ff + e * c.kp_nm_per_m + ed * c.kd_nm_s_per_m + z;
         let mut projection_failed = false;
         if c.projection == Projection::Reduced {
             match self.projector(q_now) {
@@ -186,6 +230,7 @@ impl PiController {
         PiOutput {
             torque_nm: u,
             integrator_nm: self.integrator,
+            feedforward_nm: ff,
             leg_error_m: e,
             saturated,
             projection_failed,
@@ -206,9 +251,13 @@ impl PiController {
         reference: &PathSample,
     ) {
         let (e, ed) = self.errors(leg_lengths_m, leg_velocities_m_per_s, reference);
+        let ff = self.feedforward(reference);
         let c = &self.cfg;
-        let mut z =
-            u_last - e * c.kp_nm_per_m - ed * c.kd_nm_s_per_m - e * (c.ki_nm_per_m_s * self.ts_s);
+        let mut z = u_last
+            - ff
+            - e * c.kp_nm_per_m
+            - ed * c.kd_nm_s_per_m
+            - e * (c.ki_nm_per_m_s * self.ts_s);
         if c.projection == Projection::Reduced
             && let Some(P) = self.projector(q_now)
         {
@@ -228,6 +277,17 @@ impl PiController {
         let e = (l_ref - l).map(|v| if v.is_finite() { v } else { 0.0 });
         let ed = (ld_ref - ld).map(|v| if v.is_finite() { v } else { 0.0 });
         (e, ed)
+    }
+
+    /// The feed-forward torques for `reference` (zero without feed-forward
+    /// or where the model gives none).
+    pub fn feedforward(&self, reference: &PathSample) -> Vector4<f64> {
+        match self.cfg.feedforward {
+            Feedforward::None => Vector4::zeros(),
+            Feedforward::Model => {
+                inverse_dynamics_torques(&self.model, reference).unwrap_or_else(Vector4::zeros)
+            }
+        }
     }
 
     fn projector(&self, q: &Vector3<f64>) -> Option<Matrix4<f64>> {
@@ -357,5 +417,84 @@ mod tests {
         assert!(out.saturated);
         assert!((out.torque_nm.amax() - 3.0).abs() < 1e-12);
         assert_eq!(out.integrator_nm, Vector4::zeros());
+    }
+
+    /// The feed-forward is the input that produces the reference
+    /// acceleration in the model (its forward dynamics give q̈ back), and it
+    /// has no null-space part (the least-norm redistribution of eq. 9).
+    #[test]
+    #[allow(non_snake_case)]
+    fn inverse_dynamics_feedforward_reproduces_the_reference_acceleration() {
+        let m = model();
+        let path = crate::Path::nine_segment(Duration::from_millis(20)).expect("path");
+        let mut moving = 0;
+        for s in path.samples() {
+            let u = inverse_dynamics_torques(&m, s).expect("regular pose");
+            let qdd = m.acceleration(&s.q, &s.qd, &u).expect("model");
+            assert!(
+                (qdd - s.qdd).norm() < 1e-9 * (1.0 + s.qdd.norm()),
+                "t {}: {qdd} vs {}",
+                s.t_s,
+                s.qdd
+            );
+            let A = m.redistribution_matrix(&s.q);
+            let split = project_torques(&A, &u).expect("full rank");
+            assert!(split.null_space.norm() < 1e-12 * (1.0 + u.norm()));
+            if s.speed_m_per_s > 0.0 {
+                moving += 1;
+                assert!(u.norm() > 0.0);
+            }
+        }
+        assert!(moving > 100);
+        // At rest the feed-forward is zero.
+        let u0 = inverse_dynamics_torques(&m, &at(Vector3::new(0.01, 0.0, 0.0))).expect("rest");
+        assert!(u0.norm() < 1e-15);
+    }
+
+    /// Against the model itself as the plant, at 2 ms: the feed-forward
+    /// alone (zero gains) follows the path open loop; with the same low
+    /// feedback gains the feed-forward cuts the error several times.
+    #[test]
+    fn feedforward_tracks_the_model_plant() {
+        let m = model();
+        let ts = Duration::from_millis(2);
+        let path = crate::Path::nine_segment(ts).expect("path");
+        let run = |ff: Feedforward, kp: f64, kd: f64| -> f64 {
+            let mut plant = robot::Plant::new(
+                m.clone(),
+                robot::State::at_rest(path.samples()[0].q),
+                std::num::NonZeroU32::new(4).expect("4"),
+            );
+            let mut pi = PiController::new(
+                m.clone(),
+                PiConfig {
+                    kp_nm_per_m: kp,
+                    ki_nm_per_m_s: 0.0,
+                    kd_nm_s_per_m: kd,
+                    ts,
+                    feedforward: ff,
+                    ..PiConfig::default()
+                },
+            )
+            .expect("valid");
+            let mut worst: f64 = 0.0;
+            for s in path.samples() {
+                let st = plant.state();
+                worst = worst.max((st.q - s.q).xy().norm());
+                let l = m.leg_lengths(&st.q);
+                let ld = m.leg_velocities(&st.q, &st.qd);
+                let u = pi.step(&st.q, &l, &ld, s).torque_nm;
+                plant.step(&u, ts);
+            }
+            worst * 1e3
+        };
+        let open = run(Feedforward::Model, 0.0, 0.0);
+        let fb = run(Feedforward::None, 20.0, 1.0);
+        let both = run(Feedforward::Model, 20.0, 1.0);
+        println!(
+            "worst error: feed-forward alone {open:.4} mm, feedback {fb:.4} mm, both {both:.4} mm"
+        );
+        assert!(open < 0.5, "{open}");
+        assert!(both < fb / 5.0, "{both} vs {fb}");
     }
 }

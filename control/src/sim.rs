@@ -206,6 +206,7 @@ pub fn simulate(kind: ControllerKind, path: &Path, cfg: &SimConfig) -> Result<Si
             torque_nm: u_bus,
             null_space_nm: null_true,
             integrator_nm: integrator,
+            contour_m: None,
         });
         believed.push(TrackingSample {
             actual: q_est,

@@ -30,7 +30,7 @@
 //!   period), `transport/scheduling` otherwise; and the control solve times
 //!   of the window (p50/p99/max).
 //!
-//! `--ts-us` sets the controllers' sample time (`tracking.sample_period_us`,
+//! `--ts-us` sets the `mpc` row's sample time (`tracking.rows.mpc.sample_period_us`,
 //! default 20 000) and `--horizon` the MPC's N (default 10, a 200 ms
 //! preview); `--ts-us 2000 --horizon 100` runs the MPC every SYNC (500 Hz)
 //! with the same preview time. The gateway's summary.json (MPC solve time
@@ -194,19 +194,27 @@ fn main() -> anyhow::Result<()> {
 }
 
 /// The gateway configuration of the run: the built-in default with the
-/// sample time and horizon replaced.
+/// sample time and horizon of the `mpc` row replaced.
 fn write_config(args: &Args) -> anyhow::Result<PathBuf> {
-    let mut text = gateway::config::DEFAULT_TOML.to_owned();
+    let text = gateway::config::DEFAULT_TOML.to_owned();
+    let head = "[tracking.rows.mpc]\n";
+    let Some(at) = text.find(head) else {
+        bail!("default.toml: no `[tracking.rows.mpc]` table");
+    };
+    let (before, row) = text.split_at(at + head.len());
+    let end = row.find("\n[").map_or(row.len(), |i| i + 1);
+    let (mut table, after) = (row[..end].to_owned(), &row[end..]);
     if let Some(ts) = args.ts_us {
-        text = replace_line(
-            &text,
+        table = replace_line(
+            &table,
             "sample_period_us = ",
             &format!("sample_period_us = {ts}"),
         )?;
     }
     if let Some(n) = args.horizon {
-        text = replace_line(&text, "horizon = ", &format!("horizon = {n}"))?;
+        table = replace_line(&table, "horizon = ", &format!("horizon = {n}"))?;
     }
+    let text = format!("{before}{table}{after}");
     let path = args.out.join("gateway.toml");
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
     Ok(path)

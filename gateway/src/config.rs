@@ -202,16 +202,13 @@ pub struct VerificationConfig {
     pub tracking: PositionGains,
 }
 
-/// Path tracking (paper §4–5): the move to the path start, the controllers,
-/// the sample time, the fallback budget, the safety bounds.
+/// Path tracking (paper §4–5): the move to the path start, the controller
+/// rows, the fallback budget, the safety bounds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackingConfig {
-    /// Controller sample time Ts, µs; an integer multiple of
-    /// `bus.sync_period_us` (the torque is held between, zero-order hold).
-    /// Default 20 000 (paper §5.3).
-    pub sample_period_us: u32,
-    /// Share of Ts the MPC may take; slower solves fall back to the projected PI.
+    /// Share of each MPC row's Ts its solve may take; slower solves fall back
+    /// to the projected PI ([`TrackingConfig::fallback_pi`]) for that period.
     pub fallback_budget_share: f64,
     /// Platform speed of the move to the path start, m/s.
     pub move_speed_m_per_s: f64,
@@ -232,15 +229,131 @@ pub struct TrackingConfig {
     pub workspace_margin_m: f64,
     /// … and by this much in φ, rad.
     pub workspace_margin_phi_rad: f64,
+    /// A row whose estimated planar error exceeds this, or whose legs exceed
+    /// 3/4 of the tracking speed limit, is ended early (recorded as aborted)
+    /// and the stage goes on with the next row, m; 0 = off (then only the
+    /// safety limits stop, and they stop the whole sequence). `gateway tune`
+    /// turns it on so that an unstable candidate does not end the session.
+    #[serde(default)]
+    pub row_abort_error_m: f64,
     /// Position PID of every drive for the move to the start and the settles.
     pub hold: PositionGains,
     /// The velocity profile of paths read from G-code.
     pub path: PathProfileConfig,
-    /// The MPC (paper §4.3); its torque limits are `limits.torque_limit_nm`.
-    pub mpc: MpcSettings,
-    /// The decentralised PI (paper §4.2); its torque limit is
+    /// The weights of every MPC row (paper §4.3); its torque limits are
     /// `limits.torque_limit_nm`.
-    pub pi: PiSettings,
+    pub mpc: MpcSettings,
+    /// The projected PI that replaces an MPC move whose solve is late or
+    /// unusable (at that MPC row's Ts, kept aligned to the MPC's plan);
+    /// no feed-forward.
+    pub fallback_pi: PiSettings,
+    /// The controller rows by name (`[tracking.rows.NAME]`); `gateway run`
+    /// and `gateway compare` run [`DEFAULT_ROWS`] in that order, `gateway
+    /// track --controller NAME` one of them, `gateway tune` its candidates.
+    pub rows: std::collections::BTreeMap<String, RowConfig>,
+}
+
+/// The rows `gateway run` and `gateway compare` run, in order: the MPC at
+/// the paper's Ts, the MPC at a faster rate, the projected and the raw PI at
+/// the SYNC rate with feed-forward, the paper-literal projected PI.
+pub const DEFAULT_ROWS: [&str; 5] = [
+    "mpc",
+    "mpc_fast",
+    "pi_projected",
+    "pi_raw",
+    "pi_projected_ts20",
+];
+
+/// The control law of a row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Law {
+    /// The square-root MPC with torque limits (paper §4.3).
+    Mpc,
+    /// Decentralised PI with the reducing projection, eq. (9) (paper §4.2).
+    PiProjected,
+    /// Decentralised PI without projection.
+    PiRaw,
+}
+
+/// The feed-forward of a PI row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedforwardSetting {
+    /// None (the paper's PI).
+    #[default]
+    None,
+    /// The nominal model's inverse dynamics along the path, reduced to leg
+    /// torques by eq. (9) ([`control::Feedforward::Model`]).
+    Model,
+}
+
+/// One controller row of the tracking stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RowConfig {
+    /// `mpc`, `pi_projected` or `pi_raw`.
+    pub law: Law,
+    /// The row's sample time Ts, µs: an integer multiple of
+    /// `bus.sync_period_us`; the move is held between (zero-order hold).
+    pub sample_period_us: u32,
+    /// MPC rows: the horizon N, periods (N·Ts is the preview).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<usize>,
+    /// PI rows: proportional gain, N·m per m of leg error.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kp_nm_per_m: Option<f64>,
+    /// PI rows: integral gain, N·m per m·s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ki_nm_per_m_s: Option<f64>,
+    /// PI rows: velocity-error gain, N·m per m/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kd_nm_s_per_m: Option<f64>,
+    /// PI rows: bound of each integrator, N·m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub integrator_limit_nm: Option<f64>,
+    /// PI rows: feed-forward from the path (`none` or `model`).
+    #[serde(default)]
+    pub feedforward: FeedforwardSetting,
+}
+
+impl RowConfig {
+    /// The row's Ts.
+    pub fn sample_period(&self) -> Duration {
+        Duration::from_micros(u64::from(self.sample_period_us))
+    }
+
+    /// SYNC cycles per control period (Ts / SYNC period); 0 if not an integer
+    /// multiple (refused by validation).
+    pub fn cycles_per_period(&self, sync_period_us: u32) -> u32 {
+        if sync_period_us == 0 || !self.sample_period_us.is_multiple_of(sync_period_us) {
+            0
+        } else {
+            self.sample_period_us / sync_period_us
+        }
+    }
+
+    /// A PI row's configuration with torque limit `torque_limit_nm` (absent
+    /// gains as 0: validation refuses a PI row without them).
+    pub fn pi_config(&self, torque_limit_nm: f64) -> control::PiConfig {
+        control::PiConfig {
+            kp_nm_per_m: self.kp_nm_per_m.unwrap_or(0.0),
+            ki_nm_per_m_s: self.ki_nm_per_m_s.unwrap_or(0.0),
+            kd_nm_s_per_m: self.kd_nm_s_per_m.unwrap_or(0.0),
+            ts: self.sample_period(),
+            torque_limit_nm,
+            integrator_limit_nm: self.integrator_limit_nm.unwrap_or(0.0),
+            projection: if self.law == Law::PiRaw {
+                control::Projection::Raw
+            } else {
+                control::Projection::Reduced
+            },
+            feedforward: match self.feedforward {
+                FeedforwardSetting::None => control::Feedforward::None,
+                FeedforwardSetting::Model => control::Feedforward::Model,
+            },
+        }
+    }
 }
 
 /// Velocity profile limits of a path (control::ProfileLimits).
@@ -255,12 +368,11 @@ pub struct PathProfileConfig {
     pub dwell_s: f64,
 }
 
-/// MPC settings (control::MpcConfig without Ts and the torque limits).
+/// MPC weights (control::MpcConfig without Ts, the horizon — both per row —
+/// and the torque limits).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MpcSettings {
-    /// Horizon N, periods (paper: 10).
-    pub horizon: usize,
     /// Qy (eq. 11): x, y in 1/m², φ in 1/rad².
     pub qy: [f64; 3],
     /// Velocity-error weights: ẋ, ẏ in s²/m², φ̇ in s²/rad².
@@ -294,11 +406,6 @@ pub struct PiSettings {
 }
 
 impl TrackingConfig {
-    /// The controller sample time Ts.
-    pub fn sample_period(&self) -> Duration {
-        Duration::from_micros(u64::from(self.sample_period_us))
-    }
-
     /// The velocity profile limits of G-code paths.
     pub fn profile_limits(&self) -> control::ProfileLimits {
         control::ProfileLimits {
@@ -309,12 +416,18 @@ impl TrackingConfig {
         }
     }
 
-    /// The MPC's configuration with torque limit `torque_limit_nm`.
-    pub fn mpc_config(&self, torque_limit_nm: f64) -> control::MpcConfig {
+    /// The MPC's configuration at `ts` with horizon `horizon` and torque
+    /// limit `torque_limit_nm`.
+    pub fn mpc_config(
+        &self,
+        ts: Duration,
+        horizon: usize,
+        torque_limit_nm: f64,
+    ) -> control::MpcConfig {
         let m = &self.mpc;
         control::MpcConfig {
-            horizon: m.horizon,
-            ts: self.sample_period(),
+            horizon,
+            ts,
             qy: m.qy,
             qv: m.qv,
             qu: m.qu,
@@ -327,32 +440,96 @@ impl TrackingConfig {
         }
     }
 
-    /// The PI's configuration with torque limit `torque_limit_nm`.
-    pub fn pi_config(
-        &self,
-        torque_limit_nm: f64,
-        projection: control::Projection,
-    ) -> control::PiConfig {
-        let p = &self.pi;
+    /// The MPC fallback's projected PI at `ts` with torque limit `torque_limit_nm`.
+    pub fn fallback_pi_config(&self, ts: Duration, torque_limit_nm: f64) -> control::PiConfig {
+        let p = &self.fallback_pi;
         control::PiConfig {
             kp_nm_per_m: p.kp_nm_per_m,
             ki_nm_per_m_s: p.ki_nm_per_m_s,
             kd_nm_s_per_m: p.kd_nm_s_per_m,
-            ts: self.sample_period(),
+            ts,
             torque_limit_nm,
             integrator_limit_nm: p.integrator_limit_nm,
-            projection,
+            projection: control::Projection::Reduced,
+            feedforward: control::Feedforward::None,
         }
     }
 
-    /// SYNC cycles per control period (Ts / SYNC period); 0 if not an integer
-    /// multiple (refused by validation).
-    pub fn cycles_per_period(&self, sync_period_us: u32) -> u32 {
-        if sync_period_us == 0 || !self.sample_period_us.is_multiple_of(sync_period_us) {
-            0
-        } else {
-            self.sample_period_us / sync_period_us
+    /// The row called `name`.
+    pub fn row(&self, name: &str) -> Option<&RowConfig> {
+        self.rows.get(name)
+    }
+
+    /// Checks row `name` (errors name `tracking.rows.NAME.FIELD`): Ts a
+    /// positive multiple of the SYNC period; an MPC row has a horizon and no
+    /// PI gains or feed-forward; a PI row has its gains and no horizon; the
+    /// controllers build with the model.
+    fn check_row(
+        &self,
+        name: &str,
+        row: &RowConfig,
+        sync_period_us: u32,
+        model: &robot::Mechanism,
+        torque_limit_nm: f64,
+    ) -> Result<(), (String, String)> {
+        let at = |f: &str| format!("tracking.rows.{name}.{f}");
+        let err = |f: &str, m: String| Err((at(f), m));
+        if row.sample_period_us == 0 || row.cycles_per_period(sync_period_us) == 0 {
+            return err(
+                "sample_period_us",
+                format!(
+                    "expected a positive integer multiple of bus.sync_period_us ({sync_period_us} µs), got {}",
+                    row.sample_period_us
+                ),
+            );
         }
+        let gains = [
+            ("kp_nm_per_m", row.kp_nm_per_m),
+            ("ki_nm_per_m_s", row.ki_nm_per_m_s),
+            ("kd_nm_s_per_m", row.kd_nm_s_per_m),
+            ("integrator_limit_nm", row.integrator_limit_nm),
+        ];
+        match row.law {
+            Law::Mpc => {
+                if let Some((f, _)) = gains.iter().find(|(_, v)| v.is_some()) {
+                    return err(
+                        f,
+                        "only PI rows take gains (the MPC's weights are tracking.mpc)".into(),
+                    );
+                }
+                if row.feedforward != FeedforwardSetting::None {
+                    return err(
+                        "feedforward",
+                        "only PI rows take a feed-forward (the MPC predicts with its model)".into(),
+                    );
+                }
+                let Some(n) = row.horizon else {
+                    return err("horizon", "an MPC row needs its horizon N (periods)".into());
+                };
+                control::Mpc::new(
+                    model.clone(),
+                    self.mpc_config(row.sample_period(), n, torque_limit_nm),
+                )
+                .map_err(|e| (at("horizon"), e.to_string()))?;
+            }
+            Law::PiProjected | Law::PiRaw => {
+                if row.horizon.is_some() {
+                    return err("horizon", "only MPC rows take a horizon".into());
+                }
+                for (f, v) in gains {
+                    match v {
+                        None => return err(f, "a PI row needs it".into()),
+                        Some(v) if !(v.is_finite() && v >= 0.0) => {
+                            return err(f, "expected a finite number ≥ 0".into());
+                        }
+                        _ => {}
+                    }
+                }
+                control::PiController::new(model.clone(), row.pi_config(torque_limit_nm))
+                    .map_err(|e| (at("kp_nm_per_m"), e.to_string()))?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -836,15 +1013,6 @@ impl Config {
         }
         position_gains("identification.tracking", &id.tracking, &bad)?;
         let t = &self.tracking;
-        if t.sample_period_us == 0 || t.cycles_per_period(self.bus.sync_period_us) == 0 {
-            return Err(bad(
-                "tracking.sample_period_us",
-                &format!(
-                    "expected a positive integer multiple of bus.sync_period_us ({} µs), got {}",
-                    self.bus.sync_period_us, t.sample_period_us
-                ),
-            ));
-        }
         if !(t.fallback_budget_share.is_finite()
             && t.fallback_budget_share > 0.0
             && t.fallback_budget_share <= 1.0)
@@ -869,16 +1037,37 @@ impl Config {
         positive("tracking.path.accel_m_per_s2", t.path.accel_m_per_s2)?;
         positive("tracking.path.jerk_m_per_s3", t.path.jerk_m_per_s3)?;
         non_neg("tracking.path.dwell_s", t.path.dwell_s)?;
-        control::Mpc::new(
-            robot::Mechanism::new(self.robot.clone()).map_err(|e| bad("robot", &e.to_string()))?,
-            t.mpc_config(self.limits.torque_limit_nm),
-        )
-        .map_err(|e| bad("tracking.mpc", &e.to_string()))?;
-        control::PiController::new(
-            robot::Mechanism::new(self.robot.clone()).map_err(|e| bad("robot", &e.to_string()))?,
-            t.pi_config(self.limits.torque_limit_nm, control::Projection::Reduced),
-        )
-        .map_err(|e| bad("tracking.pi", &e.to_string()))?;
+        non_neg("tracking.row_abort_error_m", t.row_abort_error_m)?;
+        let model =
+            robot::Mechanism::new(self.robot.clone()).map_err(|e| bad("robot", &e.to_string()))?;
+        let lim = self.limits.torque_limit_nm;
+        let fb = &t.fallback_pi;
+        for (f, v) in [
+            ("tracking.fallback_pi.kp_nm_per_m", fb.kp_nm_per_m),
+            ("tracking.fallback_pi.ki_nm_per_m_s", fb.ki_nm_per_m_s),
+            ("tracking.fallback_pi.kd_nm_s_per_m", fb.kd_nm_s_per_m),
+            (
+                "tracking.fallback_pi.integrator_limit_nm",
+                fb.integrator_limit_nm,
+            ),
+        ] {
+            non_neg(f, v)?;
+        }
+        for name in DEFAULT_ROWS {
+            if !t.rows.contains_key(name) {
+                return Err(bad(
+                    &format!("tracking.rows.{name}"),
+                    &format!(
+                        "missing: the rows {} must be configured",
+                        DEFAULT_ROWS.join(", ")
+                    ),
+                ));
+            }
+        }
+        for (name, row) in &t.rows {
+            t.check_row(name, row, self.bus.sync_period_us, &model, lim)
+                .map_err(|(f, m)| bad(&f, &m))?;
+        }
         if !self.calibration_data.is_empty() {
             self.check_calibration_data(file)?;
         }
@@ -1129,32 +1318,132 @@ mod tests {
     }
 
     #[test]
-    fn tracking_sample_time_must_be_a_multiple_of_the_sync_period() {
+    fn tracking_rows_are_checked_and_errors_name_the_field() {
         let c = parse(DEFAULT_TOML).unwrap();
-        assert_eq!(c.tracking.cycles_per_period(c.bus.sync_period_us), 10);
-        assert_eq!(c.tracking.sample_period(), Duration::from_millis(20));
-        let e =
-            parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 21000"))
-                .unwrap_err();
-        assert_eq!(e.field(), Some("tracking.sample_period_us"), "{e}");
-        assert!(
-            e.to_string().contains("multiple of bus.sync_period_us"),
+        let names: Vec<&str> = c.tracking.rows.keys().map(String::as_str).collect();
+        for r in DEFAULT_ROWS {
+            assert!(names.contains(&r), "{r}");
+        }
+        let row = |n: &str| c.tracking.row(n).unwrap();
+        assert_eq!(row("mpc").cycles_per_period(c.bus.sync_period_us), 10);
+        assert_eq!(row("mpc").sample_period(), Duration::from_millis(20));
+        assert_eq!(row("mpc").horizon, Some(10));
+        assert_eq!(row("mpc_fast").cycles_per_period(c.bus.sync_period_us), 2);
+        assert_eq!(row("mpc_fast").horizon, Some(25));
+        for r in ["pi_projected", "pi_raw"] {
+            assert_eq!(row(r).cycles_per_period(c.bus.sync_period_us), 1, "{r}");
+            assert_eq!(row(r).feedforward, FeedforwardSetting::Model, "{r}");
+        }
+        assert_eq!(row("pi_raw").law, Law::PiRaw);
+        assert_eq!(
+            row("pi_projected_ts20").sample_period(),
+            Duration::from_millis(20)
+        );
+        assert_eq!(
+            row("pi_projected_ts20").feedforward,
+            FeedforwardSetting::None
+        );
+        assert_eq!(
+            row("pi_projected").pi_config(1.0).feedforward,
+            control::Feedforward::Model
+        );
+        // Each row's own table: the error names the row and the field.
+        let in_row = |name: &str, from: &str, to: &str| {
+            let head = format!("[tracking.rows.{name}]");
+            let i = DEFAULT_TOML.find(&head).unwrap();
+            let (a, b) = DEFAULT_TOML.split_at(i);
+            let j = b.find(from).unwrap();
+            parse(&format!("{a}{}{to}{}", &b[..j], &b[j + from.len()..]))
+        };
+        let e = in_row(
+            "mpc_fast",
+            "sample_period_us = 4000",
+            "sample_period_us = 5000",
+        )
+        .unwrap_err();
+        assert_eq!(
+            e.field(),
+            Some("tracking.rows.mpc_fast.sample_period_us"),
             "{e}"
         );
-        let e = parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 0"))
-            .unwrap_err();
-        assert_eq!(e.field(), Some("tracking.sample_period_us"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("multiple of bus.sync_period_us (2000 µs)"),
+            "{e}"
+        );
+        let e = in_row("pi_raw", "sample_period_us = 2000", "sample_period_us = 0").unwrap_err();
+        assert_eq!(
+            e.field(),
+            Some("tracking.rows.pi_raw.sample_period_us"),
+            "{e}"
+        );
+        let e = in_row("mpc", "horizon = 10", "horizon = 0").unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.mpc.horizon"), "{e}");
+        let e = in_row("mpc", "horizon = 10", "").unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.mpc.horizon"), "{e}");
+        let e = in_row("mpc", "horizon = 10", "horizon = 10\nkp_nm_per_m = 1.0").unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.mpc.kp_nm_per_m"), "{e}");
+        let e = in_row(
+            "mpc",
+            "horizon = 10",
+            "horizon = 10\nfeedforward = \"model\"",
+        )
+        .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.mpc.feedforward"), "{e}");
+        let e = in_row("pi_projected", "kd_nm_s_per_m = ", "kd_nm_s_per_m = -").unwrap_err();
+        assert_eq!(
+            e.field(),
+            Some("tracking.rows.pi_projected.kd_nm_s_per_m"),
+            "{e}"
+        );
+        let e = in_row("pi_projected", "ki_nm_per_m_s = ", "# ki_nm_per_m_s = ").unwrap_err();
+        assert_eq!(
+            e.field(),
+            Some("tracking.rows.pi_projected.ki_nm_per_m_s"),
+            "{e}"
+        );
+        let e = in_row("pi_raw", "law = \"pi_raw\"", "law = \"lqr\"").unwrap_err();
+        assert!(
+            e.field().is_some_and(|f| f.starts_with("tracking.rows")),
+            "{e}"
+        );
+        let e = in_row(
+            "pi_raw",
+            "feedforward = \"model\"",
+            "feedforward = \"magic\"",
+        )
+        .unwrap_err();
+        assert!(
+            e.field().is_some_and(|f| f.starts_with("tracking.rows")),
+            "{e}"
+        );
+        let e = in_row(
+            "pi_raw",
+            "law = \"pi_raw\"",
+            "law = \"pi_raw\"\nhorizon = 3",
+        )
+        .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.pi_raw.horizon"), "{e}");
+        // A default row missing.
+        let e =
+            parse(&DEFAULT_TOML.replace("[tracking.rows.mpc_fast]", "[tracking.rows.mpc_quick]"))
+                .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.rows.mpc_fast"), "{e}");
+        // Extra rows are allowed and checked the same way.
+        let c = parse(&format!(
+            "{DEFAULT_TOML}\n[tracking.rows.slow]\nlaw = \"pi_raw\"\nsample_period_us = 10000\n\
+             kp_nm_per_m = 1.0\nki_nm_per_m_s = 0.0\nkd_nm_s_per_m = 0.1\nintegrator_limit_nm = 1.0\n"
+        ))
+        .unwrap();
+        assert_eq!(c.tracking.row("slow").unwrap().cycles_per_period(2000), 5);
         let e = parse(
             &DEFAULT_TOML.replace("fallback_budget_share = 0.5", "fallback_budget_share = 1.5"),
         )
         .unwrap_err();
         assert_eq!(e.field(), Some("tracking.fallback_budget_share"), "{e}");
-        let e = parse(&DEFAULT_TOML.replace("horizon = 10", "horizon = 0")).unwrap_err();
-        assert_eq!(e.field(), Some("tracking.mpc"), "{e}");
-        // Ts = SYNC is allowed (compute every cycle).
-        let c = parse(&DEFAULT_TOML.replace("sample_period_us = 20000", "sample_period_us = 2000"))
-            .unwrap();
-        assert_eq!(c.tracking.cycles_per_period(c.bus.sync_period_us), 1);
+        let e = parse(&DEFAULT_TOML.replace("row_abort_error_m = 0.0", "row_abort_error_m = -1.0"))
+            .unwrap_err();
+        assert_eq!(e.field(), Some("tracking.row_abort_error_m"), "{e}");
     }
 
     #[test]
@@ -1177,9 +1466,13 @@ mod tests {
         // Without the field the default bit rate applies.
         let c = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000\n", "")).unwrap();
         assert_eq!(c.bus.bitrate_bps, DEFAULT_BITRATE_BPS);
-        // 4 ms at 1 Mbit/s: 40 %.
-        let c =
-            parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = 4000")).unwrap();
+        // 4 ms at 1 Mbit/s: 40 % (the rows computing every SYNC follow).
+        let c = parse(
+            &DEFAULT_TOML
+                .replace("sync_period_us = 2000", "sync_period_us = 4000")
+                .replace("sample_period_us = 2000", "sample_period_us = 4000"),
+        )
+        .unwrap();
         assert!(c.bus_load().unwrap().worst_case() < BUS_LOAD_WARN);
     }
 

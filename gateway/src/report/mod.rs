@@ -199,6 +199,10 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             "wall_time_s": ctx.wall_s,
             "frames_sent": ctx.frames.0,
             "frames_received": ctx.frames.1,
+            // The simulated world of the truth log (its metadata's `world`:
+            // "realistic" or "ideal"; "ideal" for logs without the key, which
+            // predate the realistic world); null without a truth log.
+            "world": truth.as_ref().map(|t| t.world_name().to_owned()),
         },
         "drives": ctx.identities,
     });
@@ -254,18 +258,15 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             figures.push((format!("Fig. 8: {name}"), svg.clone()));
         }
     }
-    if ctx.plan.tracks() {
-        let ts_us = f64::from(cfg.tracking.sample_period_us);
-        if let Some(svg) = solve_time::figure(
-            &r.tracking,
-            Some(ts_us * cfg.tracking.fallback_budget_share),
-        ) {
-            write_file("fig9_solve_time.svg", &svg)?;
-            figures.push((
-                "Fig. 9: controller step time per control period (fig9_solve_time.svg)".into(),
-                svg,
-            ));
-        }
+    let budget = Some(cfg.tracking.fallback_budget_share);
+    if ctx.plan.tracks()
+        && let Some(svg) = solve_time::figure(&r.tracking, budget)
+    {
+        write_file("fig9_solve_time.svg", &svg)?;
+        figures.push((
+            "Fig. 9: controller step time per control period (fig9_solve_time.svg)".into(),
+            svg,
+        ));
     }
     write_file("fig10_bus_load.svg", &bus_report.svg)?;
     figures.push((

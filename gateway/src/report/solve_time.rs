@@ -23,9 +23,10 @@ pub fn stats(values: &[f64]) -> Option<(f64, f64, f64)> {
     Some((p50, p99, max))
 }
 
-/// `fig9_solve_time.svg` of `runs`, with the MPC's time budget `budget_us`
-/// marked on its panel (None: not marked); None without runs.
-pub fn figure(runs: &[TrackingRun], budget_us: Option<f64>) -> Option<String> {
+/// `fig9_solve_time.svg` of `runs`, with each MPC row's time budget
+/// (`budget_share` of its Ts) marked on its panel (None: not marked); None
+/// without runs.
+pub fn figure(runs: &[TrackingRun], budget_share: Option<f64>) -> Option<String> {
     if runs.is_empty() {
         return None;
     }
@@ -56,10 +57,10 @@ pub fn figure(runs: &[TrackingRun], budget_us: Option<f64>) -> Option<String> {
                 }
                 None => format!("{name}: no steps"),
             };
-            if name == "mpc"
-                && let Some(b) = budget_us
+            if run.law == crate::config::Law::Mpc
+                && let Some(share) = budget_share
             {
-                markers.push(("budget".to_owned(), b));
+                markers.push(("budget".to_owned(), share * run.ts.as_secs_f64() * 1e6));
             }
             Histogram {
                 title,
@@ -96,8 +97,22 @@ mod tests {
     fn run(controller: crate::sequence::Controller, times_us: &[f64]) -> TrackingRun {
         use crate::sequence::tracking::PeriodRecord;
         use nalgebra::{Vector3, Vector4};
+        let cfg = crate::config::Config::load(None).expect("built-in default");
+        let row = cfg
+            .tracking
+            .row(controller.name())
+            .expect("a default row")
+            .clone();
         TrackingRun {
             controller,
+            law: row.law,
+            syncs: Vec::new(),
+            sync_period: std::time::Duration::from_millis(2),
+            row,
+            aborted: None,
+            path: std::sync::Arc::new(
+                control::Path::nine_segment(std::time::Duration::from_millis(2)).expect("path"),
+            ),
             start_cycle: 0,
             end_cycle: times_us.len() as u64,
             periods: times_us
@@ -130,7 +145,7 @@ mod tests {
             run(Controller::Mpc, &mpc),
             run(Controller::PiRaw, &[0.0, 1.5, 2.5]),
         ];
-        let s = figure(&runs, Some(10_000.0)).unwrap();
+        let s = figure(&runs, Some(0.5)).unwrap();
         assert!(
             s.contains("mpc: 100 steps, p50 69.0 µs, p99 118.0 µs, max 119.0 µs"),
             "{s}"
@@ -150,6 +165,6 @@ mod tests {
 
     #[test]
     fn no_runs_no_figure() {
-        assert!(figure(&[], Some(10_000.0)).is_none());
+        assert!(figure(&[], Some(0.5)).is_none());
     }
 }

@@ -1,20 +1,33 @@
-//! The tracking part of the report (issue 5, paper Fig. 8): per controller
-//! the metrics in `summary.json` (`tracking.mpc`, `tracking.pi_projected`,
-//! `tracking.pi_raw`), `tracking.csv` (every cycle of the tracking stage) and
-//! the figures `fig8a_path_xy.svg` (desired and actual XY), `fig8b_torques.svg`
-//! (drive torques over time) and `fig8c_tracking_error.svg`.
+//! The tracking part of the report (paper Fig. 8): per controller row the
+//! metrics in `summary.json` (`tracking.mpc`, `tracking.mpc_fast`,
+//! `tracking.pi_projected`, `tracking.pi_raw`, `tracking.pi_projected_ts20`,
+//! and any other row run), `tracking.csv` (every cycle of the tracking
+//! stage) and the figures `fig8a_path_xy.svg` (desired and actual XY),
+//! `fig8b_torques.svg` (drive torques over time) and
+//! `fig8c_tracking_error.svg` (position and contour error at every SYNC).
 //!
-//! Guarantees: the true numbers come from the truth log only — the true pose
-//! at the SYNC each move was computed from, time-aligned to the gateway's
-//! cycles by the lag (−3..=3 cycles) at which the calibrated leg lengths
-//! follow the true ones most steadily — never from the estimate; the
-//! estimate-based numbers (what the controller sees) are reported beside them
-//! under `estimate`. The antagonism share of the true numbers uses the true
-//! redistribution matrix at the true pose when the truth's metadata carries
-//! the true parameters, else the model's at the estimate (said in the field
-//! `antagonism_basis`). Energy ∫Σu²dt, peak torque and the antagonism share
-//! are over the moves as computed (each held for Ts), from the first path
-//! sample to the last.
+//! Basis (`error_basis` in each row): every SYNC of the run, not only the
+//! control instants — the true pose from the truth log at each SYNC against
+//! the path evaluated at that SYNC's time from the run's start (position
+//! error |(x, y) − (x, y)_ref(t)|, φ error), and the contour error, the
+//! distance from the true (x, y) to the path's curve
+//! ([`control::Path::contour_distance_m`]), which a lag along the path does
+//! not count. Energy ∫Σu²dt, peak torque and the antagonism share are over
+//! the torques sent at every SYNC (a row with Ts > SYNC holds its move).
+//!
+//! Guarantees: the true numbers come from the truth log only — time-aligned
+//! to the gateway's cycles by the lag (−3..=3 cycles) at which the
+//! calibrated leg lengths follow the true ones most steadily — never from
+//! the estimate; the estimate-based numbers (what the controller sees, on
+//! the same per-SYNC basis) are reported beside them under `estimate`. The
+//! antagonism share of the true numbers uses the true redistribution matrix
+//! at the true pose when the truth's metadata carries the true parameters,
+//! else the model's at the estimate (said in the field `antagonism_basis`).
+//! Oscillation at rest (`rest_ripple_um`, `rest_torque_ripple_nm`): over
+//! the second half of every rest of the path of at least 0.1 s (the
+//! reference at rest), the RMS deviation of the (true) position and of the
+//! torques from their means over that half — a sustained oscillation shows
+//! there, a settled loop does not (`gateway tune` rejects candidates on it).
 //!
 //! Does not do: judge the acceptance bounds (the system test and the note do).
 
@@ -22,15 +35,19 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 
 use control::metrics::{TrackingMetrics, TrackingSample, null_space_part, percentile};
-use nalgebra::Vector3;
+use nalgebra::{Vector3, Vector4};
 use serde_json::{Value, json};
 
 use super::svg::{COLOURS, Panel, Series};
 use super::truth::Truth;
+use crate::config::Law;
 use crate::master::cycle::Row;
 use crate::sequence::DRIVES;
 use crate::sequence::calibration::CalibrationResult;
 use crate::sequence::tracking::TrackingRun;
+
+/// The text of every row's `error_basis`.
+pub const ERROR_BASIS: &str = "every SYNC of the run: the truth log's pose against the path at that SYNC's time (position), and against the path's curve (contour)";
 
 /// The tracking report's pieces.
 #[derive(Debug)]
@@ -75,13 +92,62 @@ pub fn truth_lag(rows: &[Row], cal: &CalibrationResult, truth_legs: &[[f64; 4]])
     best.map(|(_, l)| l)
 }
 
+/// A JSON number, or null when not finite.
+fn num(v: f64) -> Value {
+    if v.is_finite() { json!(v) } else { Value::Null }
+}
+
 fn metrics_json(m: &TrackingMetrics) -> Value {
     json!({
-        "rms_error_mm": m.rms_error_mm,
-        "max_error_mm": m.max_error_mm,
-        "rms_phi_error_mrad": m.rms_phi_error_mrad,
-        "antagonism_share": m.antagonism_share,
+        "rms_error_mm": num(m.rms_error_mm),
+        "max_error_mm": num(m.max_error_mm),
+        "contour_rms_error_mm": num(m.contour_rms_error_mm),
+        "contour_max_error_mm": num(m.contour_max_error_mm),
+        "phi_rms_error_mrad": num(m.rms_phi_error_mrad),
+        "antagonism_share": num(m.antagonism_share),
     })
+}
+
+/// Oscillation at rest of per-SYNC samples: (position ripple µm, torque
+/// ripple N·m), the RMS deviations from their means over the second half of
+/// every rest of the reference of at least `min_len` SYNCs; `None` if the
+/// path has no such rest.
+pub fn rest_ripple(
+    samples: &[TrackingSample],
+    at_rest: &[bool],
+    min_len: usize,
+) -> Option<(f64, f64)> {
+    let mut windows = Vec::new();
+    let mut k = 0;
+    while k < samples.len() {
+        if !at_rest.get(k).copied().unwrap_or(false) {
+            k += 1;
+            continue;
+        }
+        let from = k;
+        while k < samples.len() && at_rest.get(k).copied().unwrap_or(false) {
+            k += 1;
+        }
+        if k - from >= min_len {
+            windows.push((from + (k - from) / 2, k));
+        }
+    }
+    if windows.is_empty() {
+        return None;
+    }
+    let (mut sp, mut su, mut n) = (0.0, 0.0, 0.0);
+    for (a, b) in windows {
+        let w = &samples[a..b];
+        let m = w.len() as f64;
+        let mean_q = w.iter().map(|s| s.actual).sum::<Vector3<f64>>() / m;
+        let mean_u = w.iter().map(|s| s.torque_nm).sum::<Vector4<f64>>() / m;
+        for s in w {
+            sp += (s.actual - mean_q).xy().norm_squared();
+            su += (s.torque_nm - mean_u).norm_squared() / DRIVES as f64;
+            n += 1.0;
+        }
+    }
+    Some(((sp / n).sqrt() * 1e6, (su / n).sqrt()))
 }
 
 /// Builds the tracking report of `runs`.
@@ -115,6 +181,11 @@ pub fn report(
     let mut summary = serde_json::Map::new();
     summary.insert("model".into(), json!(model_source));
     summary.insert("truth_lag_cycles".into(), json!(lag));
+    summary.insert("error_basis".into(), json!(ERROR_BASIS));
+    summary.insert(
+        "rows".into(),
+        json!(runs.iter().map(|r| r.controller.name()).collect::<Vec<_>>()),
+    );
     summary.insert(
         "antagonism_basis".into(),
         json!(if true_mech.is_some() {
@@ -126,48 +197,78 @@ pub fn report(
     let mut xy = Vec::new();
     let mut torque_panels = Vec::new();
     let mut error_series = Vec::new();
+    let mut contour_series = Vec::new();
     for (n, run) in runs.iter().enumerate() {
         let name = run.controller.name();
-        let ts = run.ts;
-        let dt = ts.as_secs_f64();
+        let dt = run.sync_period.as_secs_f64();
+        let t0 = run.start_cycle;
+        let t_of = |cycle: u64| cycle.saturating_sub(t0) as f64 * dt;
+        let contour = |q: &Vector3<f64>| Some(run.path.contour_distance_m([q.x, q.y]));
         let believed: Vec<TrackingSample> = run
+            .syncs
+            .iter()
+            .map(|s| TrackingSample {
+                t_s: t_of(s.cycle),
+                reference: s.reference.q,
+                actual: s.estimate,
+                torque_nm: s.torque_nm,
+                null_space_nm: null_space_part(
+                    &model.redistribution_matrix(&s.estimate),
+                    &s.torque_nm,
+                ),
+                integrator_nm: None,
+                contour_m: contour(&s.estimate),
+            })
+            .collect();
+        let true_samples: Option<Vec<TrackingSample>> = run
+            .syncs
+            .iter()
+            .zip(&believed)
+            .map(|(s, b)| {
+                let q = true_pose(s.cycle)?;
+                let null = match &true_mech {
+                    Some(m) => null_space_part(&m.redistribution_matrix(&q), &s.torque_nm),
+                    None => b.null_space_nm,
+                };
+                Some(TrackingSample {
+                    actual: q,
+                    null_space_nm: null,
+                    contour_m: contour(&q),
+                    ..*b
+                })
+            })
+            .collect::<Option<Vec<_>>>()
+            .filter(|v| !v.is_empty());
+        let bm = TrackingMetrics::from_samples(&believed, run.sync_period);
+        let tm = true_samples
+            .as_ref()
+            .map(|s| TrackingMetrics::from_samples(s, run.sync_period));
+        // Integrators, at the control instants.
+        let periods: Vec<TrackingSample> = run
             .periods
             .iter()
             .map(|p| TrackingSample {
-                t_s: p.sample as f64 * dt,
+                t_s: p.sample as f64 * run.ts.as_secs_f64(),
                 reference: p.reference,
                 actual: p.estimate,
                 torque_nm: p.torque_nm,
                 null_space_nm: p.null_space_nm,
                 integrator_nm: p.integrator_nm,
+                contour_m: None,
             })
             .collect();
-        let true_samples: Option<Vec<TrackingSample>> = run
-            .periods
+        let pm = TrackingMetrics::from_samples(&periods, run.ts);
+        let at_rest: Vec<bool> = run
+            .syncs
             .iter()
-            .map(|p| {
-                let q = true_pose(p.cycle)?;
-                let null = match &true_mech {
-                    Some(m) => null_space_part(&m.redistribution_matrix(&q), &p.torque_nm),
-                    None => {
-                        null_space_part(&model.redistribution_matrix(&p.estimate), &p.torque_nm)
-                    }
-                };
-                Some(TrackingSample {
-                    t_s: p.sample as f64 * dt,
-                    reference: p.reference,
-                    actual: q,
-                    torque_nm: p.torque_nm,
-                    null_space_nm: null,
-                    integrator_nm: p.integrator_nm,
-                })
-            })
-            .collect::<Option<Vec<_>>>()
-            .filter(|v| !v.is_empty());
-        let bm = TrackingMetrics::from_samples(&believed, ts);
-        let tm = true_samples
-            .as_ref()
-            .map(|s| TrackingMetrics::from_samples(s, ts));
+            .map(|s| s.reference.speed_m_per_s == 0.0)
+            .collect();
+        let min_rest = (0.1 / dt).ceil() as usize;
+        let ripple = rest_ripple(
+            true_samples.as_deref().unwrap_or(&believed),
+            &at_rest,
+            min_rest,
+        );
         let mut solve: Vec<f64> = run.periods.iter().map(|p| p.solve_time_us).collect();
         let p50 = percentile(&mut solve, 50.0);
         let p99 = percentile(&mut solve, 99.0);
@@ -185,24 +286,40 @@ pub fn report(
                 *statuses.entry(k).or_default() += 1;
             }
         }
+        let row = &run.row;
+        let t = |f: fn(&TrackingMetrics) -> f64| tm.as_ref().map(|m| num(f(m)));
         summary.insert(
             name.into(),
             json!({
-                "rms_error_mm": tm.map(|m| m.rms_error_mm),
-                "max_error_mm": tm.map(|m| m.max_error_mm),
-                "rms_phi_error_mrad": tm.map(|m| m.rms_phi_error_mrad),
+                "law": match run.law { Law::Mpc => "mpc", Law::PiProjected => "pi_projected", Law::PiRaw => "pi_raw" },
+                "ts_s": run.ts.as_secs_f64(),
+                "horizon": row.horizon,
+                "kp_nm_per_m": row.kp_nm_per_m,
+                "ki_nm_per_m_s": row.ki_nm_per_m_s,
+                "kd_nm_s_per_m": row.kd_nm_s_per_m,
+                "feedforward": match row.feedforward { crate::config::FeedforwardSetting::None => "none", crate::config::FeedforwardSetting::Model => "model" },
+                "error_basis": if tm.is_some() { ERROR_BASIS } else { "estimate only (no truth log): every SYNC of the run" },
+                "rms_error_mm": t(|m| m.rms_error_mm),
+                "max_error_mm": t(|m| m.max_error_mm),
+                "contour_rms_error_mm": t(|m| m.contour_rms_error_mm),
+                "contour_max_error_mm": t(|m| m.contour_max_error_mm),
+                "phi_rms_error_mrad": t(|m| m.rms_phi_error_mrad),
+                "rms_phi_error_mrad": t(|m| m.rms_phi_error_mrad),
                 "energy_nm2s": bm.energy_nm2s,
-                "antagonism_share": tm.map_or(bm.antagonism_share, |m| m.antagonism_share),
+                "antagonism_share": tm.as_ref().map_or(bm.antagonism_share, |m| m.antagonism_share),
                 "peak_torque_nm": bm.peak_torque_nm,
+                "rest_ripple_um": ripple.map(|r| num(r.0)),
+                "rest_torque_ripple_nm": ripple.map(|r| num(r.1)),
+                "aborted": run.aborted,
                 "fallback_cycles": run.fallback_cycles,
                 "solve_time_us_p50": p50,
                 "solve_time_us_p99": p99,
                 "solve_time_us_max": max,
                 "estimate": metrics_json(&bm),
-                "integrator_peak_nm": bm.integrator_peak_nm,
-                "integrator_growth_nm": bm.integrator_growth_nm,
+                "integrator_peak_nm": pm.integrator_peak_nm,
+                "integrator_growth_nm": pm.integrator_growth_nm,
                 "periods": run.periods.len(),
-                "ts_s": dt,
+                "syncs": run.syncs.len(),
                 "start_cycle": run.start_cycle,
                 "end_cycle": run.end_cycle,
                 "mpc_status": if statuses.is_empty() { Value::Null } else { json!(statuses) },
@@ -213,38 +330,31 @@ pub fn report(
             xy.push(Series {
                 label: "desired".into(),
                 points: run
-                    .periods
+                    .path
+                    .samples()
                     .iter()
-                    .map(|p| (p.reference.x * 1e3, p.reference.y * 1e3))
+                    .map(|p| (p.q.x * 1e3, p.q.y * 1e3))
                     .collect(),
                 colour: "#000000",
             });
         }
         let colour = COLOURS[n % COLOURS.len()];
-        let actual: Vec<(f64, f64)> = match &true_samples {
-            Some(s) => s
-                .iter()
-                .map(|s| (s.actual.x * 1e3, s.actual.y * 1e3))
-                .collect(),
-            None => believed
-                .iter()
-                .map(|s| (s.actual.x * 1e3, s.actual.y * 1e3))
-                .collect(),
+        let shown = true_samples.as_deref().unwrap_or(&believed);
+        let basis = if true_samples.is_some() {
+            "true"
+        } else {
+            "estimate"
         };
         xy.push(Series {
-            label: format!(
-                "{name} ({})",
-                if true_samples.is_some() {
-                    "true"
-                } else {
-                    "estimate"
-                }
-            ),
-            points: actual,
+            label: format!("{name} ({basis})"),
+            points: shown
+                .iter()
+                .map(|s| (s.actual.x * 1e3, s.actual.y * 1e3))
+                .collect(),
             colour,
         });
         torque_panels.push(Panel {
-            title: format!("{name}: drive torques"),
+            title: format!("{name}: drive torques sent at every SYNC"),
             x_label: "t [s]".into(),
             y_label: "torque [N·m]".into(),
             series: (0..DRIVES)
@@ -259,17 +369,18 @@ pub fn report(
         let err = |s: &TrackingSample| {
             (s.actual.x - s.reference.x).hypot(s.actual.y - s.reference.y) * 1e3
         };
-        if let Some(s) = &true_samples {
-            error_series.push(Series {
-                label: format!("{name} (true)"),
-                points: s.iter().map(|s| (s.t_s, err(s))).collect(),
-                colour,
-            });
-        }
         error_series.push(Series {
-            label: format!("{name} (estimate)"),
-            points: believed.iter().map(|s| (s.t_s, err(s))).collect(),
-            colour: COLOURS[(n + 4) % COLOURS.len()],
+            label: format!("{name} ({basis})"),
+            points: shown.iter().map(|s| (s.t_s, err(s))).collect(),
+            colour,
+        });
+        contour_series.push(Series {
+            label: format!("{name} ({basis})"),
+            points: shown
+                .iter()
+                .map(|s| (s.t_s, s.contour_m.unwrap_or(f64::NAN) * 1e3))
+                .collect(),
+            colour,
         });
     }
     let mut figures = Vec::new();
@@ -277,7 +388,7 @@ pub fn report(
         figures.push((
             "fig8a_path_xy.svg",
             super::svg::figure(
-                "Fig. 8a — the path: desired and actual XY per controller",
+                "Fig. 8a — the path: desired and actual XY per controller row (every SYNC)",
                 &[Panel {
                     title: "XY".into(),
                     x_label: "x [mm]".into(),
@@ -292,7 +403,7 @@ pub fn report(
         figures.push((
             "fig8b_torques.svg",
             super::svg::figure(
-                "Fig. 8b — drive torques over time per controller",
+                "Fig. 8b — drive torques over time per controller row",
                 &torque_panels,
                 1000.0,
                 260.0,
@@ -301,14 +412,23 @@ pub fn report(
         figures.push((
             "fig8c_tracking_error.svg",
             super::svg::figure(
-                "Tracking error |(x, y) − (x, y)_ref| over time",
-                &[Panel {
-                    title: "planar position error".into(),
-                    x_label: "t [s]".into(),
-                    y_label: "error [mm]".into(),
-                    series: error_series,
-                    equal_axes: false,
-                }],
+                "Fig. 8c — tracking errors at every SYNC (2 ms) of the truth log",
+                &[
+                    Panel {
+                        title: "position error |(x, y) − (x, y)_ref(t)|".into(),
+                        x_label: "t [s]".into(),
+                        y_label: "error [mm]".into(),
+                        series: error_series,
+                        equal_axes: false,
+                    },
+                    Panel {
+                        title: "contour error: distance from (x, y) to the path's curve".into(),
+                        x_label: "t [s]".into(),
+                        y_label: "error [mm]".into(),
+                        series: contour_series,
+                        equal_axes: false,
+                    },
+                ],
                 1000.0,
                 400.0,
             ),

@@ -21,6 +21,19 @@ pub struct Truth {
     /// The true robot parameters from the metadata (`[robot]`), for the
     /// antagonism with the true redistribution matrix at the true pose.
     pub robot: Option<robot::RobotParams>,
+    /// Which simulated world produced the log: the metadata's top-level
+    /// `world` (drive-sim writes `"realistic"` or `"ideal"`); `None` when the
+    /// metadata has no such key (logs from before the key existed, whose
+    /// world was the ideal one) or there is no metadata.
+    pub world: Option<String>,
+}
+
+impl Truth {
+    /// The world for `summary.json`'s `run.world`: the metadata's `world`,
+    /// or `"ideal"` when it is absent (the only world before the key).
+    pub fn world_name(&self) -> &str {
+        self.world.as_deref().unwrap_or("ideal")
+    }
 }
 
 /// Read `csv` (and `csv` with extension `.meta.toml` if present).
@@ -89,6 +102,7 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
             .cloned()
             .and_then(|r| r.try_into::<robot::RobotParams>().ok())
             .filter(|r| r.validate().is_ok());
+        t.world = v.get("world").and_then(|w| w.as_str()).map(str::to_owned);
         if let Some(p) = v.get("initial_pose") {
             let g = |k: &str| p.get(k).and_then(|x| x.as_float()).unwrap_or(f64::NAN);
             t.initial_pose = Some([g("x_m"), g("y_m"), g("phi_rad")]);

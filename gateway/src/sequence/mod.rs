@@ -15,9 +15,10 @@
 //! used: only counts, velocities, marks, touch-probe latches, statuswords.
 //!
 //! After the verification (plan `Run`) or the calibration (plans `Track`,
-//! `Compare`), [`Stage::Tracking`] runs the path with the MPC, the projected
-//! PI and the raw PI in turn ([`tracking`], paper §4–5); the solve-time
-//! budget is measured with an injected [`Clock`] ([`Sequencer::set_clock`]).
+//! `Compare`), [`Stage::Tracking`] runs the path with each controller row in
+//! turn ([`tracking`], paper §4–5: the MPC at two rates, the projected and
+//! the raw PI, the paper-literal PI); the solve-time budget is measured
+//! with an injected [`Clock`] ([`Sequencer::set_clock`]).
 //!
 //! What it does not do: talk CAN, read a clock of its own, or evaluate
 //! against the truth (that is [`crate::report`]).
@@ -33,7 +34,7 @@ use crate::config::{Config, Units};
 use calibration::{Calibration, CalibrationResult};
 use homing::{Homing, HomingResult};
 use identification::{Identification, IdentificationRecord};
-pub use tracking::{Clock, Controller, NoClock, TrackingSetup, TrackingTelemetry};
+pub use tracking::{Clock, Controller, NoClock, SyncRecord, TrackingSetup, TrackingTelemetry};
 use tracking::{Tracking, TrackingError, TrackingRun};
 use verification::{Verification, VerificationResult};
 
@@ -200,12 +201,12 @@ pub enum Plan {
     /// Homing and calibration (`gateway calibrate`).
     Calibrate,
     /// Homing, calibration, backward verification, then the path with the
-    /// MPC, the projected PI and the raw PI (`gateway run`).
+    /// five default controller rows (`gateway run`).
     Run,
     /// Homing, calibration, then the path with one controller (`gateway track`).
     Track,
-    /// Homing, calibration, then the path with the three controllers from the
-    /// same calibrated state (`gateway compare`).
+    /// Homing, calibration, then the path with the controller rows from the
+    /// same calibrated state (`gateway compare`, `gateway tune`).
     Compare,
     /// Homing, calibration, then the excitation run and the geometric
     /// identification (`gateway identify`, paper §3.2).
@@ -277,40 +278,6 @@ pub enum SetupError {
     Tracking(#[from] TrackingError),
 }
 
-impl TrackingSetup {
-    /// The controllers on the path `gcode` (millimetres; `None`: the shipped
-    /// nine-segment path), sampled at the configured Ts with the configured
-    /// profile, with the configuration's robot as the model.
-    pub fn new(
-        cfg: &Config,
-        controllers: &[Controller],
-        gcode: Option<&str>,
-    ) -> Result<Self, TrackingError> {
-        let ts = cfg.tracking.sample_period();
-        let path = match gcode {
-            Some(text) => control::Path::from_gcode(text, &cfg.tracking.profile_limits(), ts)?,
-            None => control::Path::nine_segment(ts)?,
-        };
-        Ok(Self {
-            controllers: controllers.to_vec(),
-            path,
-            model: cfg.robot.clone(),
-        })
-    }
-
-    /// The same with an identified geometry as the model (e.g. from
-    /// `robot::identify`), keeping the configuration's dynamics.
-    pub fn with_geometry(mut self, geometry: robot::Geometry) -> Result<Self, robot::ParamError> {
-        let params = robot::RobotParams {
-            geometry,
-            dynamics: self.model.dynamics.clone(),
-        };
-        params.validate()?;
-        self.model = params;
-        Ok(self)
-    }
-}
-
 /// The whole sequence: homing → calibration → verification → tracking, per [`Plan`].
 #[derive(Debug)]
 pub struct Sequencer {
@@ -330,8 +297,8 @@ pub struct Sequencer {
 
 impl Sequencer {
     /// A sequencer for `plan` with configuration `cfg`; a tracking plan runs
-    /// the shipped nine-segment path with the MPC (`Track`) or all three
-    /// controllers (`Run`, `Compare`).
+    /// the shipped nine-segment path with the MPC (`Track`) or the five
+    /// default rows (`Run`, `Compare`).
     pub fn new(plan: Plan, cfg: Config) -> Result<Self, SetupError> {
         let setup = match plan {
             Plan::Home | Plan::Calibrate | Plan::Identify => None,

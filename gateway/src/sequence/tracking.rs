@@ -1,70 +1,78 @@
-//! Path tracking over the bus (paper §4–5, issue 5): from wherever the
-//! previous phase left the robot, a move to the path start in drive
-//! coordinates, a settle, then the path with each controller of the plan in
-//! turn — the square-root MPC (§4.3), the decentralised PI with the reducing
-//! projection of eq. (9) (§4.2), the raw PI — re-settling at the start
-//! between them.
+//! Path tracking over the bus (paper §4–5): from wherever the previous
+//! phase left the robot, a move to the path start in drive coordinates, a
+//! settle, then the path with each controller row of the plan in turn,
+//! re-settling at the start between them.
 //!
-//! What it is for: the decisions of one SYNC cycle of the tracking stage. The
-//! controllers are the `control` crate's, built once when the stage is
-//! created (no allocation in the control loop). They compute every
-//! Ts / SYNC cycles (Ts = `tracking.sample_period_us`, an integer multiple of
-//! the SYNC period, checked at config load) from the state estimate of that
-//! SYNC: the pose by direct kinematics of the calibrated leg lengths
-//! ([`CalibrationResult::length_m`]) with the model geometry, the velocity
-//! from the drives' velocities through J ([`control::estimate_state`]). The
-//! move computed from the values of period k is released so that it acts over
-//! period k+1 — the one-period transport delay the MPC predicts (eq. 6 with
-//! the torque already sent) — and held between (zero-order hold).
+//! What it is for: the decisions of one SYNC cycle of the tracking stage. A
+//! row ([`crate::config::RowConfig`]) is a control law — the square-root MPC
+//! (§4.3), the decentralised PI with the reducing projection of eq. (9)
+//! (§4.2), or the raw PI — with its own sample time Ts (an integer multiple
+//! of the SYNC period, checked at config load) and its own horizon or gains.
+//! The default rows: `mpc` (Ts = 20 ms, N = 10, the paper's), `mpc_fast`
+//! (4 ms, N = 25), `pi_projected` and `pi_raw` (every SYNC, 2 ms, with the
+//! nominal model's inverse dynamics along the path as torque feed-forward,
+//! [`control::Feedforward::Model`]) and `pi_projected_ts20` (the paper's PI
+//! at 20 ms, no feed-forward). The controllers are built once when the stage
+//! is created (no allocation in the control loop). A row computes every
+//! Ts / SYNC cycles from the state estimate of that SYNC: the pose by direct
+//! kinematics of the calibrated leg lengths ([`CalibrationResult::length_m`])
+//! with the model geometry, the velocity from the drives' velocities through
+//! J ([`control::estimate_state`]). The move computed from the values of
+//! period k is released so that it acts over period k+1 — the one-period
+//! transport delay the MPC predicts (eq. 6 with the torque already sent) —
+//! and held between (zero-order hold); at Ts = the SYNC period that is the
+//! RPDO of the same SYNC, acting from the next.
 //!
-//! Fallback: while the MPC runs, the projected PI is kept aligned to the
+//! Every SYNC of a run is recorded ([`SyncRecord`]: the path at that SYNC's
+//! time, the estimate, the torque sent), so that the report can evaluate
+//! between control instants against the truth log.
+//!
+//! Fallback: while an MPC row runs, its projected PI is kept aligned to the
 //! MPC's plan — its planned move for the next period, u_{k+1|k}, which
 //! carries the path's feed-forward ([`control::PiController::align_to`]);
-//! in a period in which
-//! the MPC's solve takes longer than `fallback_budget_share`·Ts (measured with
-//! the injected [`Clock`]) or returns a status that is not usable, the PI's
-//! move is sent instead and the MPC is told so
-//! ([`control::Mpc::set_previous_input`]): bumpless both ways, every such
-//! period counted.
+//! in a period in which the MPC's solve takes longer than
+//! `fallback_budget_share`·Ts (measured with the injected [`Clock`]) or
+//! returns a status that is not usable, the PI's move is sent instead and
+//! the MPC is told so ([`control::Mpc::set_previous_input`]): bumpless both
+//! ways, every such period counted.
 //!
 //! Guarantees: no I/O and no clock of its own (time comes from the injected
 //! [`Clock`]; [`NoClock`] makes every solve take zero time); the estimated
 //! pose leaving the workspace box plus the configured margin ends the stage
-//! with [`Failure::OutOfWorkspace`]; the move and each settle have a timeout.
-//! The moves to the start use per-leg position PIDs on the part of the leg
-//! errors a rigid motion can remove (the range of J), so that four PIDs on
-//! three degrees of freedom do not wind up against each other when the model
-//! geometry is not the true one.
+//! with [`Failure::OutOfWorkspace`]; the move and each settle have a timeout;
+//! with `tracking.row_abort_error_m` set, a row whose estimated error exceeds
+//! it (or whose legs exceed three quarters of the tracking speed limit) ends early and the
+//! stage goes on (for tuning). The moves to the start use per-leg position
+//! PIDs on the part of the leg errors a rigid motion can remove (the range
+//! of J), so that four PIDs on three degrees of freedom do not wind up
+//! against each other when the model geometry is not the true one.
 //!
 //! What it does not do: evaluate against the truth (the report does, from
 //! the truth log), identify the geometry (it takes a model from outside), or
 //! move φ along the path (the paths are planar).
 //!
-//! Measured over the real processes (`drive-sim up --seed 11` + `gateway run
-//! --pace fast` over the socketcand hub, release, nine-segment path, true
-//! errors from the truth log): with the nominal model at Ts = 20 ms, N = 10
-//! the MPC tracks 0.219 mm rms / 0.505 mm max (its estimate 0.131 / 0.370),
-//! the projected PI 2.02 / 4.50 mm, the raw PI 1.99 / 4.47 mm; energy 0.064,
-//! 0.153, 0.189 N²m²s; antagonism share 0.0003, 0.0012, 0.43; MPC solve
-//! p50 / p99 47 / 183 µs, no fallback. With the true geometry as the model
-//! (`--geometry` = the truth's, an oracle for what identification can give)
-//! 0.128 / 0.371 mm; with it and Ts = 10 ms, N = 20: 0.035 / 0.108 mm. Forced
-//! fallbacks (budget share lowered to 50 µs, 35 of 544 periods) leave the
-//! MPC at 0.220 / 0.505 mm; 162 of 544 (32 µs) give 0.495 / 3.18 mm; all
-//! periods (30 µs) give the projected PI's 2.02 / 4.53 mm. With the PI
-//! aligned to the MPC's current move instead of its plan, a third of the
-//! periods forced made the MPC oscillate after runs of fallbacks while
-//! braking, until the over-speed check stopped the robot.
+//! Measured before the rows existed, at Ts = 20 ms for all three laws
+//! (`drive-sim up --seed 11` + `gateway run --pace fast` over the socketcand
+//! hub, release, nine-segment path, true errors at the control instants):
+//! with the nominal model at N = 10 the MPC tracked 0.219 mm rms / 0.505 mm
+//! max, the projected PI without feed-forward 2.02 / 4.50 mm; MPC solve
+//! p50 / p99 47 / 183 µs, no fallback. Forced fallbacks (budget share
+//! lowered to 50 µs, 35 of 544 periods) left the MPC at 0.220 / 0.505 mm;
+//! 162 of 544 (32 µs) gave 0.495 / 3.18 mm. With the PI aligned to the MPC's
+//! current move instead of its plan, a third of the periods forced made the
+//! MPC oscillate after runs of fallbacks while braking, until the over-speed
+//! check stopped the robot.
 
+use std::sync::Arc;
 use std::time::Duration;
 
-use control::{Mpc, Path, PathSample, PiController, Projection, SolveStatus, estimate_state};
+use control::{Mpc, Path, PathSample, PiController, SolveStatus, estimate_state};
 use nalgebra::{Vector3, Vector4};
 use robot::Mechanism;
 
 use super::calibration::CalibrationResult;
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
-use crate::config::{TrackingConfig, Units};
+use crate::config::{Config, Law, RowConfig, TrackingConfig, Units};
 use crate::control::PositionPid;
 
 /// A monotonic time source, injected so that the sequence stays clock-free:
@@ -85,48 +93,88 @@ impl Clock for NoClock {
     }
 }
 
-/// One of the three controllers compared (paper Fig. 8).
+/// A controller row, by its name in `tracking.rows` (`summary.json`'s
+/// `tracking.<name>`, the telemetry's `controller`). The five default rows
+/// are constants; other names (e.g. `gateway tune`'s candidates) are made
+/// with [`Controller::named`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Controller {
-    /// The square-root MPC with torque limits (paper §4.3).
-    Mpc,
-    /// Decentralised PI with the reducing projection, eq. (9).
-    PiProjected,
-    /// Decentralised PI without projection.
-    PiRaw,
+pub struct Controller {
+    name: &'static str,
+    phase: &'static str,
 }
 
+#[allow(non_upper_case_globals)]
 impl Controller {
-    /// The three, in the order `gateway run` and `gateway compare` run them.
-    pub const ALL: [Controller; 3] = [Controller::Mpc, Controller::PiProjected, Controller::PiRaw];
+    /// The MPC at the paper's Ts (row `mpc`).
+    pub const Mpc: Controller = Controller::fixed("mpc", "tracking-mpc");
+    /// The MPC at a faster rate (row `mpc_fast`).
+    pub const MpcFast: Controller = Controller::fixed("mpc_fast", "tracking-mpc_fast");
+    /// The projected PI at the SYNC rate with feed-forward (row `pi_projected`).
+    pub const PiProjected: Controller = Controller::fixed("pi_projected", "tracking-pi_projected");
+    /// The raw PI at the SYNC rate with feed-forward (row `pi_raw`).
+    pub const PiRaw: Controller = Controller::fixed("pi_raw", "tracking-pi_raw");
+    /// The paper-literal projected PI at 20 ms (row `pi_projected_ts20`).
+    pub const PiProjectedTs20: Controller =
+        Controller::fixed("pi_projected_ts20", "tracking-pi_projected_ts20");
 
-    /// The name in `summary.json` (`tracking.<name>`) and the telemetry.
+    /// The five default rows, in the order `gateway run` and `gateway
+    /// compare` run them ([`crate::config::DEFAULT_ROWS`]).
+    pub const ALL: [Controller; 5] = [
+        Controller::Mpc,
+        Controller::MpcFast,
+        Controller::PiProjected,
+        Controller::PiRaw,
+        Controller::PiProjectedTs20,
+    ];
+
+    const fn fixed(name: &'static str, phase: &'static str) -> Self {
+        Self { name, phase }
+    }
+
+    /// The row called `name`: one of the default rows, or a new handle
+    /// (whose name and phase name are allocated once and kept for the
+    /// process: rows are made at set-up, not per cycle). Whether the row
+    /// exists is checked when the tracking set-up is built.
+    pub fn named(name: &str) -> Self {
+        if let Some(c) = Self::ALL.iter().find(|c| c.name == name) {
+            return *c;
+        }
+        let name: &'static str = Box::leak(name.to_owned().into_boxed_str());
+        let phase: &'static str = Box::leak(format!("tracking-{name}").into_boxed_str());
+        Self { name, phase }
+    }
+
+    /// The row's name in `summary.json` (`tracking.<name>`) and the telemetry.
     pub fn name(self) -> &'static str {
-        match self {
-            Controller::Mpc => "mpc",
-            Controller::PiProjected => "pi_projected",
-            Controller::PiRaw => "pi_raw",
-        }
+        self.name
     }
 
-    /// The phase name while this controller tracks.
+    /// The phase name while this row tracks.
     pub fn phase_name(self) -> &'static str {
-        match self {
-            Controller::Mpc => "tracking-mpc",
-            Controller::PiProjected => "tracking-pi_projected",
-            Controller::PiRaw => "tracking-pi_raw",
-        }
+        self.phase
     }
 
-    /// Parses a command-line name: `mpc`, `pi` (= projected), `pi-projected`,
-    /// `pi_projected`, `pi-raw`, `pi_raw`.
+    /// Parses a command-line name: a row name (`mpc`, `mpc_fast`,
+    /// `pi_projected`, `pi_raw`, `pi_projected_ts20` or another row of the
+    /// configuration: lower-case letters, digits, `_`), or the short forms
+    /// `pi` (= `pi_projected`), `mpc-fast`, `pi-projected`, `pi-raw`,
+    /// `pi-ts20`.
     pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "mpc" => Some(Controller::Mpc),
-            "pi" | "pi-projected" | "pi_projected" => Some(Controller::PiProjected),
-            "pi-raw" | "pi_raw" => Some(Controller::PiRaw),
-            _ => None,
-        }
+        let c = match s {
+            "pi" | "pi-projected" => Controller::PiProjected,
+            "mpc-fast" => Controller::MpcFast,
+            "pi-raw" => Controller::PiRaw,
+            "pi-ts20" | "pi-projected-ts20" => Controller::PiProjectedTs20,
+            _ if !s.is_empty()
+                && s.len() <= 64
+                && s.bytes()
+                    .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_') =>
+            {
+                Controller::named(s)
+            }
+            _ => return None,
+        };
+        Some(c)
     }
 }
 
@@ -178,29 +226,57 @@ pub struct PeriodRecord {
     pub mpc_torque_nm: Option<Vector4<f64>>,
 }
 
-/// One controller's run along the path.
+/// One SYNC of a run: what the report evaluates between control instants.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SyncRecord {
+    /// The SYNC.
+    pub cycle: u64,
+    /// The path at this SYNC's time from the start of the run (not the
+    /// sample of the control period in effect).
+    pub reference: PathSample,
+    /// The estimated pose at this SYNC.
+    pub estimate: Vector3<f64>,
+    /// The torque sent in this SYNC's RPDO, N·m.
+    pub torque_nm: Vector4<f64>,
+}
+
+/// One controller row's run along the path.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackingRun {
-    /// Which controller.
+    /// Which row.
     pub controller: Controller,
+    /// Its law.
+    pub law: Law,
     /// First SYNC of the run (sample 0).
     pub start_cycle: u64,
     /// Last SYNC of the run.
     pub end_cycle: u64,
     /// Every control period.
     pub periods: Vec<PeriodRecord>,
+    /// Every SYNC.
+    pub syncs: Vec<SyncRecord>,
     /// Periods in which the projected PI replaced the MPC.
     pub fallback_cycles: usize,
-    /// Controller sample time.
+    /// The row's sample time.
     pub ts: Duration,
+    /// The SYNC period.
+    pub sync_period: Duration,
+    /// The row's configuration.
+    pub row: RowConfig,
+    /// Ended early by `tracking.row_abort_error_m` (the reason), if it was.
+    pub aborted: Option<&'static str>,
+    /// The path (sampled at the SYNC period; its curve for the contour error).
+    pub path: Arc<Path>,
 }
 
 /// What tracking runs and with which model.
 #[derive(Debug, Clone)]
 pub struct TrackingSetup {
-    /// The controllers, in order.
+    /// The rows, in order.
     pub controllers: Vec<Controller>,
-    /// The path (sampled at Ts).
+    /// Their configurations, in the same order.
+    pub rows: Vec<RowConfig>,
+    /// The path, sampled at the SYNC period (each row resamples it at its Ts).
     pub path: Path,
     /// The controllers' and the estimator's model: the configuration's robot,
     /// or an identified geometry.
@@ -220,12 +296,27 @@ enum Step {
     Settle {
         since: u64,
     },
-    /// Controller `run` tracking; `t` counts the run's SYNCs.
+    /// Row `run` tracking; `t` counts the run's SYNCs.
     Run {
         run: usize,
         t: u64,
     },
     Done,
+}
+
+/// The controllers of one row, built once.
+#[derive(Debug)]
+struct RowRuntime {
+    /// SYNC cycles per control period.
+    ratio: u64,
+    /// The MPC's time budget (MPC rows).
+    budget: Duration,
+    /// The path sampled at the row's Ts.
+    samples: Vec<PathSample>,
+    /// The MPC (MPC rows).
+    mpc: Option<Box<Mpc>>,
+    /// The row's PI, or the MPC's fallback PI.
+    pi: PiController,
 }
 
 /// The tracking stage.
@@ -234,16 +325,11 @@ pub struct Tracking {
     cfg: TrackingConfig,
     units: Units,
     dt_s: f64,
-    ratio: u64,
-    budget: Duration,
     model: Mechanism,
     cal: CalibrationResult,
-    path: Path,
+    path: Arc<Path>,
     controllers: Vec<Controller>,
-    mpc: Mpc,
-    fallback_pi: PiController,
-    pi_projected: PiController,
-    pi_raw: PiController,
+    rows: Vec<RowRuntime>,
     pids: [PositionPid; DRIVES],
     step: Step,
     settle: Settle,
@@ -262,26 +348,85 @@ pub enum TrackingError {
     /// Bad model parameters.
     #[error("model: {0}")]
     Params(#[from] robot::ParamError),
-    /// Bad MPC settings.
-    #[error("tracking.mpc: {0}")]
-    Mpc(#[from] control::MpcConfigError),
-    /// Bad PI settings.
-    #[error("tracking.pi: {0}")]
-    Pi(#[from] control::PiConfigError),
+    /// A row's MPC cannot be built.
+    #[error("tracking.rows.{row}: {error}")]
+    Mpc {
+        /// The row.
+        row: &'static str,
+        /// Why.
+        error: control::MpcConfigError,
+    },
+    /// A row's PI cannot be built.
+    #[error("tracking.rows.{row}: {error}")]
+    Pi {
+        /// The row.
+        row: &'static str,
+        /// Why.
+        error: control::PiConfigError,
+    },
     /// The path cannot be built.
     #[error("path: {0}")]
     Path(#[from] control::PathError),
-    /// The path's sample time differs from Ts, or Ts is not a multiple of the
-    /// SYNC period.
+    /// No row of that name in the configuration.
+    #[error("tracking.rows.{0}: no such row in the configuration")]
+    UnknownRow(String),
+    /// A row's Ts is not a positive multiple of the SYNC period (refused at
+    /// config load; here for configurations built in code).
     #[error(
-        "path sampled at {path:?}, but tracking.sample_period_us gives Ts = {ts:?} (a multiple of the SYNC period)"
+        "tracking.rows.{row}.sample_period_us: {ts:?} is not a positive multiple of the SYNC period {sync:?}"
     )]
     SampleTime {
-        /// The path's period.
-        path: Duration,
-        /// The configured Ts.
+        /// The row.
+        row: &'static str,
+        /// Its Ts.
         ts: Duration,
+        /// The SYNC period.
+        sync: Duration,
     },
+}
+
+impl TrackingSetup {
+    /// The rows `controllers` on the path `gcode` (millimetres; `None`: the
+    /// shipped nine-segment path), sampled at the SYNC period with the
+    /// configured profile, with the configuration's robot as the model.
+    pub fn new(
+        cfg: &Config,
+        controllers: &[Controller],
+        gcode: Option<&str>,
+    ) -> Result<Self, TrackingError> {
+        let ts = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+        let path = match gcode {
+            Some(text) => control::Path::from_gcode(text, &cfg.tracking.profile_limits(), ts)?,
+            None => control::Path::nine_segment(ts)?,
+        };
+        let rows = controllers
+            .iter()
+            .map(|c| {
+                cfg.tracking
+                    .row(c.name())
+                    .cloned()
+                    .ok_or_else(|| TrackingError::UnknownRow(c.name().to_owned()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            controllers: controllers.to_vec(),
+            rows,
+            path,
+            model: cfg.robot.clone(),
+        })
+    }
+
+    /// The same with an identified geometry as the model (e.g. from
+    /// `robot::identify`), keeping the configuration's dynamics.
+    pub fn with_geometry(mut self, geometry: robot::Geometry) -> Result<Self, robot::ParamError> {
+        let params = robot::RobotParams {
+            geometry,
+            dynamics: self.model.dynamics.clone(),
+        };
+        params.validate()?;
+        self.model = params;
+        Ok(self)
+    }
 }
 
 impl Tracking {
@@ -296,48 +441,77 @@ impl Tracking {
         setup: &TrackingSetup,
         last_torque: [f64; DRIVES],
     ) -> Result<Self, TrackingError> {
-        let ts = cfg.sample_period();
-        let sync_us = u32::try_from(sync_period.as_micros()).unwrap_or(0);
-        let ratio = cfg.cycles_per_period(sync_us);
-        if ratio == 0 || setup.path.ts() != ts {
-            return Err(TrackingError::SampleTime {
-                path: setup.path.ts(),
-                ts,
-            });
-        }
         let model = Mechanism::new(setup.model.clone())?;
-        let mpc = Mpc::new(model.clone(), cfg.mpc_config(torque_limit_nm))?;
-        let pi = |p| PiController::new(model.clone(), cfg.pi_config(torque_limit_nm, p));
-        let fallback_pi = pi(Projection::Reduced)?;
-        let pi_projected = pi(Projection::Reduced)?;
-        let pi_raw = pi(Projection::Raw)?;
-        let n = setup.path.samples().len();
-        let runs = setup
-            .controllers
-            .iter()
-            .map(|c| TrackingRun {
+        let sync_us = u32::try_from(sync_period.as_micros()).unwrap_or(0);
+        let path = Arc::new(setup.path.clone());
+        let mut rows = Vec::with_capacity(setup.rows.len());
+        let mut runs = Vec::with_capacity(setup.rows.len());
+        for (c, row) in setup.controllers.iter().zip(&setup.rows) {
+            let ts = row.sample_period();
+            let ratio = row.cycles_per_period(sync_us);
+            if ratio == 0 {
+                return Err(TrackingError::SampleTime {
+                    row: c.name(),
+                    ts,
+                    sync: sync_period,
+                });
+            }
+            let samples = path.resampled(ts)?.samples().to_vec();
+            let (mpc, pi_cfg) = match row.law {
+                Law::Mpc => {
+                    let m = Mpc::new(
+                        model.clone(),
+                        cfg.mpc_config(ts, row.horizon.unwrap_or(0), torque_limit_nm),
+                    )
+                    .map_err(|error| TrackingError::Mpc {
+                        row: c.name(),
+                        error,
+                    })?;
+                    (
+                        Some(Box::new(m)),
+                        cfg.fallback_pi_config(ts, torque_limit_nm),
+                    )
+                }
+                Law::PiProjected | Law::PiRaw => (None, row.pi_config(torque_limit_nm)),
+            };
+            let pi =
+                PiController::new(model.clone(), pi_cfg).map_err(|error| TrackingError::Pi {
+                    row: c.name(),
+                    error,
+                })?;
+            let n = samples.len();
+            let syncs = n * ratio as usize + 1;
+            rows.push(RowRuntime {
+                ratio: u64::from(ratio),
+                budget: ts.mul_f64(cfg.fallback_budget_share),
+                samples,
+                mpc,
+                pi,
+            });
+            runs.push(TrackingRun {
                 controller: *c,
+                law: row.law,
                 start_cycle: 0,
                 end_cycle: 0,
                 periods: Vec::with_capacity(n),
+                syncs: Vec::with_capacity(syncs),
                 fallback_cycles: 0,
                 ts,
-            })
-            .collect();
+                sync_period,
+                row: row.clone(),
+                aborted: None,
+                path: Arc::clone(&path),
+            });
+        }
         let guess = model.home();
         Ok(Self {
             cfg: cfg.clone(),
             units,
             dt_s: sync_period.as_secs_f64(),
-            ratio: u64::from(ratio),
-            budget: ts.mul_f64(cfg.fallback_budget_share),
             cal,
-            path: setup.path.clone(),
+            path,
             controllers: setup.controllers.clone(),
-            mpc,
-            fallback_pi,
-            pi_projected,
-            pi_raw,
+            rows,
             pids: last_torque.map(|t| PositionPid::new(cfg.hold, t)),
             step: Step::Move {
                 t_s: 0.0,
@@ -389,6 +563,19 @@ impl Tracking {
             .samples()
             .first()
             .map_or(Vector3::zeros(), |s| s.q)
+    }
+
+    /// Ends run `run` at `cycle` and starts the move back to the path start.
+    fn end_run(&mut self, run: usize, cycle: u64, q: &Vector3<f64>) {
+        self.runs[run].end_cycle = cycle;
+        let held = self.held;
+        self.pids = std::array::from_fn(|i| PositionPid::new(self.cfg.hold, held[i]));
+        self.step = Step::Move {
+            t_s: 0.0,
+            duration_s: 0.0,
+            from: *q,
+            started: u64::MAX,
+        };
     }
 
     /// One SYNC cycle.
@@ -493,37 +680,43 @@ impl Tracking {
                 }
             }
             Step::Run { run, t } => {
-                let n = self.path.samples().len();
-                let k = (t / self.ratio) as usize;
-                if t % self.ratio == 0 && k >= n {
+                let ratio = self.rows[run].ratio;
+                let n = self.rows[run].samples.len();
+                let k = (t / ratio) as usize;
+                if t % ratio == 0 && k >= n {
                     // Past the last sample: the run is over; back to the start.
-                    self.runs[run].end_cycle = inp.cycle;
-                    let held = self.held;
-                    self.pids = std::array::from_fn(|i| PositionPid::new(self.cfg.hold, held[i]));
-                    self.step = Step::Move {
-                        t_s: 0.0,
-                        duration_s: 0.0,
-                        from: q,
-                        started: u64::MAX,
-                    };
+                    self.end_run(run, inp.cycle, &q);
                     return self.step(inp, out, clock);
                 }
-                if t % self.ratio == 0 {
+                let fine = self.path.samples();
+                let now = fine[(t as usize).min(fine.len() - 1)];
+                if let Some(why) = self.abort_reason(&q, &now.q, &ld) {
+                    self.runs[run].aborted = Some(why);
+                    self.end_run(run, inp.cycle, &q);
+                    return self.step(inp, out, clock);
+                }
+                if t % ratio == 0 {
                     self.control(run, k, inp.cycle, &q, &est.x, &l, &ld, clock);
                 }
-                if (t + 1) % self.ratio == 0 {
+                if (t + 1) % ratio == 0 {
                     self.held = self.pending;
                 }
-                let reference = self.path.samples()[k.min(n - 1)].q;
+                let reference = self.rows[run].samples[k.min(n - 1)].q;
                 let l_ref = self.model.leg_lengths(&reference);
+                let integrator = self.rows[run].pi.integrator();
                 for i in 0..DRIVES {
                     out.torque_nm[i] = self.held[i];
                     out.reference_counts[i] = l_ref[i] / mpc_m - self.cal.drives[i].offset_counts;
-                    out.integrator_nm[i] = match self.controllers[run] {
-                        Controller::Mpc => self.fallback_pi.integrator()[i],
-                        Controller::PiProjected => self.pi_projected.integrator()[i],
-                        Controller::PiRaw => self.pi_raw.integrator()[i],
-                    };
+                    out.integrator_nm[i] = integrator[i];
+                }
+                let r = &mut self.runs[run];
+                if r.syncs.len() < r.syncs.capacity() {
+                    r.syncs.push(SyncRecord {
+                        cycle: inp.cycle,
+                        reference: now,
+                        estimate: q,
+                        torque_nm: self.held,
+                    });
                 }
                 self.telemetry.controller = self.controllers[run].name();
                 self.telemetry.sample = k;
@@ -538,6 +731,28 @@ impl Tracking {
         }
         out.tracking = Some(self.telemetry);
         PhaseStatus::Running
+    }
+
+    /// Why the row should end now (`tracking.row_abort_error_m` set only):
+    /// the estimated planar error above it, or a leg faster than 3/4 of the
+    /// tracking speed limit.
+    fn abort_reason(
+        &self,
+        q: &Vector3<f64>,
+        reference: &Vector3<f64>,
+        ld: &Vector4<f64>,
+    ) -> Option<&'static str> {
+        let limit = self.cfg.row_abort_error_m;
+        if limit <= 0.0 {
+            return None;
+        }
+        if (q - reference).xy().norm() > limit {
+            return Some("estimated error above tracking.row_abort_error_m");
+        }
+        if ld.amax() > 0.75 * self.cfg.speed_limit_m_per_s {
+            return Some("leg speed above 3/4 of tracking.speed_limit_m_per_s");
+        }
+        None
     }
 
     /// Bumpless start of run `run`: every controller starts from the torque
@@ -555,20 +770,18 @@ impl Tracking {
             Some(p) => p * self.held,
             None => self.held,
         };
-        let first = self.path.samples()[0];
-        self.mpc.reset();
-        self.mpc.set_previous_input(self.held);
-        for pi in [
-            &mut self.fallback_pi,
-            &mut self.pi_projected,
-            &mut self.pi_raw,
-        ] {
-            pi.align_to(&u0, q, l, ld, &first);
+        let row = &mut self.rows[run];
+        let first = row.samples[0];
+        if let Some(mpc) = row.mpc.as_mut() {
+            mpc.reset();
+            mpc.set_previous_input(self.held);
         }
+        row.pi.reset();
+        row.pi.align_to(&u0, q, l, ld, &first);
         self.pending = self.held;
     }
 
-    /// One control period of run `run` at path sample `k`.
+    /// One control period of run `run` at its path sample `k`.
     #[allow(clippy::too_many_arguments)]
     fn control(
         &mut self,
@@ -581,47 +794,42 @@ impl Tracking {
         ld: &Vector4<f64>,
         clock: &dyn Clock,
     ) {
-        let samples = self.path.samples();
-        let reference: PathSample = samples[k];
-        let controller = self.controllers[run];
+        let row = &mut self.rows[run];
+        let reference: PathSample = row.samples[k];
         let t0 = clock.now();
-        let (mut u, status, integrator) = match controller {
-            Controller::Mpc => {
-                let o = self.mpc.step(x, &samples[k..]);
+        let (mut u, status, integrator) = match row.mpc.as_mut() {
+            Some(mpc) => {
+                let o = mpc.step(x, &row.samples[k..]);
                 (o.torque_nm, Some(o.status), None)
             }
-            Controller::PiProjected => {
-                let o = self.pi_projected.step(q, l, ld, &reference);
-                (o.torque_nm, None, Some(o.integrator_nm))
-            }
-            Controller::PiRaw => {
-                let o = self.pi_raw.step(q, l, ld, &reference);
+            None => {
+                let o = row.pi.step(q, l, ld, &reference);
                 (o.torque_nm, None, Some(o.integrator_nm))
             }
         };
         let solve = clock.now().saturating_sub(t0);
         let mut fallback = false;
         let mut mpc_torque_nm = None;
-        if controller == Controller::Mpc {
+        if let Some(mpc) = row.mpc.as_mut() {
             let usable = status.is_some_and(SolveStatus::is_usable)
                 && u.iter().all(|v| v.is_finite())
-                && solve <= self.budget;
+                && solve <= row.budget;
             if usable {
                 // Align the PI to the MPC's planned move for the next period
                 // (u_{k+1|k}, which carries the path's feed-forward): should
                 // the next solve be late, the PI continues the plan.
                 let mut plan = [0.0; 8];
-                self.mpc.input_sequence(&mut plan);
-                let next = if self.mpc.config().horizon >= 2 {
+                mpc.input_sequence(&mut plan);
+                let next = if mpc.config().horizon >= 2 {
                     Vector4::new(plan[4], plan[5], plan[6], plan[7])
                 } else {
                     u
                 };
-                self.fallback_pi.align_to(&next, q, l, ld, &reference);
+                row.pi.align_to(&next, q, l, ld, &reference);
             } else {
                 mpc_torque_nm = Some(u);
-                u = self.fallback_pi.step(q, l, ld, &reference).torque_nm;
-                self.mpc.set_previous_input(u);
+                u = row.pi.step(q, l, ld, &reference).torque_nm;
+                mpc.set_previous_input(u);
                 fallback = true;
             }
         }
@@ -828,17 +1036,21 @@ mod tests {
                     torque_nm: p.torque_nm,
                     null_space_nm: null,
                     integrator_nm: p.integrator_nm,
+                    contour_m: None,
                 }
             })
             .collect();
         TrackingMetrics::from_samples(&samples, r.ts)
     }
 
-    /// The three controllers in turn from an off-centre start on the short
-    /// path: every run completes, the MPC tracks its estimate best with the
-    /// least energy and antagonism, the raw PI is the most antagonistic.
+    /// The five default rows in turn from an off-centre start on the short
+    /// path: every run completes with one period per Ts-sample and one
+    /// record per SYNC, the MPC tracks its estimate better than the
+    /// paper-literal PI with less energy and antagonism, the raw PI is the
+    /// most antagonistic, the feed-forward PI at 2 ms beats the
+    /// paper-literal one.
     #[test]
-    fn three_controllers_track_the_path_against_the_plant() {
+    fn five_rows_track_the_path_against_the_plant() {
         let cfg = cfg();
         let setup = TrackingSetup::new(&cfg, &Controller::ALL, Some(SHORT)).expect("path");
         let seed = 3;
@@ -853,11 +1065,15 @@ mod tests {
         let true_m = Mechanism::new(cfg.robot.perturbed(seed, &robot::Perturbation::default()))
             .expect("perturbed");
         assert_eq!(o.status, PhaseStatus::Done);
-        let n = setup.path.samples().len();
         let mut m = Vec::new();
         for r in o.tracking.runs() {
+            let n = setup.path.resampled(r.ts).expect("path").samples().len();
             assert_eq!(r.periods.len(), n, "{:?}", r.controller);
+            let ratio = (r.ts.as_micros() / 2000) as usize;
+            assert_eq!(r.syncs.len(), n * ratio, "{:?}", r.controller);
+            assert!(r.syncs.windows(2).all(|w| w[1].cycle == w[0].cycle + 1));
             assert_eq!(r.fallback_cycles, 0);
+            assert_eq!(r.aborted, None);
             let believed = metrics(r, None);
             let truth = metrics(r, Some((&o.truth, &true_m)));
             println!(
@@ -875,10 +1091,12 @@ mod tests {
             );
             m.push((believed, truth));
         }
-        let (mpc, pi, raw) = (&m[0].0, &m[1].0, &m[2].0);
-        assert!(mpc.rms_error_mm < pi.rms_error_mm);
+        let (mpc, fast, pi, raw, ts20) = (&m[0].0, &m[1].0, &m[2].0, &m[3].0, &m[4].0);
+        assert!(mpc.rms_error_mm < ts20.rms_error_mm);
         assert!(mpc.rms_error_mm < 0.5, "{}", mpc.rms_error_mm);
-        assert!(mpc.energy_nm2s < pi.energy_nm2s);
+        assert!(fast.rms_error_mm < 0.5, "{}", fast.rms_error_mm);
+        assert!(mpc.energy_nm2s < ts20.energy_nm2s);
+        assert!(pi.rms_error_mm < ts20.rms_error_mm);
         assert!(raw.antagonism_share > pi.antagonism_share);
         // The projected PI has none by construction (the same A); the MPC's
         // optimum is free of it up to the solver's accuracy.
@@ -1028,6 +1246,69 @@ mod tests {
         }
         assert_eq!(Controller::parse("pi"), Some(Controller::PiProjected));
         assert_eq!(Controller::parse("pi-raw"), Some(Controller::PiRaw));
-        assert_eq!(Controller::parse("lqr"), None);
+        assert_eq!(
+            Controller::parse("pi-ts20"),
+            Some(Controller::PiProjectedTs20)
+        );
+        assert_eq!(Controller::parse("mpc-fast"), Some(Controller::MpcFast));
+        assert_eq!(
+            Controller::parse("tune_007").map(Controller::name),
+            Some("tune_007")
+        );
+        assert_eq!(
+            Controller::parse("tune_007").map(Controller::phase_name),
+            Some("tracking-tune_007")
+        );
+        assert_eq!(Controller::parse("Bad-Name"), None);
+        assert_eq!(Controller::parse(""), None);
+        // A name the configuration does not have is refused at set-up.
+        let e = TrackingSetup::new(&cfg(), &[Controller::named("lqr")], Some(SHORT)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "tracking.rows.lqr: no such row in the configuration"
+        );
+    }
+
+    /// A row whose estimated error exceeds `tracking.row_abort_error_m` ends
+    /// early, is recorded as aborted, and the stage goes on with the next.
+    #[test]
+    fn an_unstable_row_is_aborted_and_the_next_runs() {
+        let mut cfg = cfg();
+        cfg.tracking.row_abort_error_m = 0.002;
+        // A PI far too stiff for the 20 ms period: it oscillates.
+        let mut wild = cfg.tracking.row("pi_projected_ts20").expect("row").clone();
+        wild.kp_nm_per_m = Some(400.0);
+        wild.kd_nm_s_per_m = Some(0.0);
+        cfg.tracking.rows.insert("wild".into(), wild);
+        let setup = TrackingSetup::new(
+            &cfg,
+            &[Controller::named("wild"), Controller::Mpc],
+            Some(SHORT),
+        )
+        .expect("path");
+        let o = run(&cfg, &setup, 4, Vector3::zeros(), &NoClock, 200_000);
+        assert_eq!(o.status, PhaseStatus::Done);
+        let runs = o.tracking.runs();
+        // Whichever bound the growing oscillation crosses first.
+        assert!(
+            matches!(
+                runs[0].aborted,
+                Some(
+                    "estimated error above tracking.row_abort_error_m"
+                        | "leg speed above 3/4 of tracking.speed_limit_m_per_s"
+                )
+            ),
+            "{:?}",
+            runs[0].aborted
+        );
+        assert!(runs[0].end_cycle > runs[0].start_cycle);
+        assert_eq!(runs[1].aborted, None);
+        let n = setup
+            .path
+            .resampled(runs[1].ts)
+            .expect("path")
+            .samples()
+            .len();
+        assert_eq!(runs[1].periods.len(), n);
     }
 }
