@@ -8,9 +8,12 @@
 # up, otherwise the socketcand hub on a free loopback port, and says which),
 # starts the simulated world (`drive-sim up`: plant and four CiA 402 drives),
 # runs `gateway run --pace fast` (bring-up, homing, calibration, backward
-# verification, then the nine-segment path with the MPC, the projected PI and
-# the raw PI), stops everything, prints a short summary and the path of the
-# report. Exit code 0 only when every phase succeeded.
+# verification, then the nine-segment path with the five controller rows:
+# mpc (Ts 20 ms, N 10), mpc_fast (4 ms, N 25), pi_projected and pi_raw (every
+# 2 ms SYNC, with the model's feed-forward), pi_projected_ts20 (the paper's
+# PI at 20 ms)), stops everything, prints a short summary (the tracking
+# errors on every SYNC of the truth log, position and contour) and the path
+# of the report. Exit code 0 only when every phase succeeded.
 #
 # Output: out/demo/ — summary.json, telemetry.csv, tracking.csv,
 # homing_path.csv, the truth log, the mechanical calibration data, the
@@ -93,19 +96,22 @@ if i.get("run"):
                  f'{i.get("unobservable_directions")} directions unobservable'
                  + (f' — {i["error"]}' if i.get("error") else "")))
 t = s.get("tracking", {})
-for c in ("mpc", "pi_projected", "pi_raw"):
+rows.append(("world", "", str(s.get("run", {}).get("world"))))
+for c in t.get("rows") or ["mpc", "mpc_fast", "pi_projected", "pi_raw", "pi_projected_ts20"]:
     m = t.get(c)
     if not isinstance(m, dict):
         rows.append((f"tracking {c}", "not run", ""))
         continue
     f = lambda k, d=m: d.get(k) if isinstance(d.get(k), (int, float)) else nan
     e = m.get("estimate", {})
-    rows.append((f"tracking {c}", "",
-                 f'true rms {f("rms_error_mm"):.3f} mm max {f("max_error_mm"):.3f} mm '
-                 f'(estimate rms {f("rms_error_mm", e):.3f} max {f("max_error_mm", e):.3f}), '
+    rows.append((f"tracking {c}", f'Ts {f("ts_s") * 1e3:.0f} ms',
+                 f'true rms {f("rms_error_mm"):.3f} max {f("max_error_mm"):.3f} contour rms {f("contour_rms_error_mm"):.3f} '
+                 f'max {f("contour_max_error_mm"):.3f} mm (estimate rms {f("rms_error_mm", e):.3f}), '
                  f'energy {f("energy_nm2s"):.4f} N²m²s, antagonism {f("antagonism_share"):.4f}, '
                  f'peak {f("peak_torque_nm"):.3f} N·m, fallbacks {m.get("fallback_cycles")}, '
-                 f'solve p50/p99 {f("solve_time_us_p50"):.0f}/{f("solve_time_us_p99"):.0f} µs'))
+                 f'step p50/p99 {f("solve_time_us_p50"):.0f}/{f("solve_time_us_p99"):.0f} µs'))
+if t.get("error_basis"):
+    rows.append(("  error basis", "", t["error_basis"]))
 print()
 for name, status, value in rows:
     print(f"  {name:<28} {status:<9} {value}")

@@ -32,6 +32,7 @@ pub mod reconstruct;
 pub mod report;
 pub mod sequence;
 pub mod tools;
+pub mod tune;
 
 #[cfg(test)]
 mod testbed;

@@ -6,7 +6,8 @@
 //! `compare` (homing, calibration, the three controllers on the same path),
 //! `identify` (homing, calibration, the excitation run and the geometric
 //! identification; `--identify` does it inside `run`, `track`, `compare`),
-//! `campaign-report`. Each talks to the four drives over `--bus`, paces SYNC
+//! `campaign-report`, `tune` (the PI rows' gains over tuning seeds, see
+//! [`gateway::tune`]). Each talks to the four drives over `--bus`, paces SYNC
 //! by `--pace`, and writes `summary.json`, telemetry and figures to
 //! `--report-dir`. Logs go to stderr, filtered by `RUST_LOG`.
 
@@ -55,8 +56,9 @@ enum Command {
         #[command(flatten)]
         tracking: TrackingArgs,
     },
-    /// Bring-up, homing, calibration, then the MPC, the projected PI and the
-    /// raw PI on the same path from the same calibrated state (paper Fig. 8).
+    /// Bring-up, homing, calibration, then the controller rows (default: mpc,
+    /// mpc_fast, pi_projected, pi_raw, pi_projected_ts20; or --rows) on the
+    /// same path from the same calibrated state (paper Fig. 8).
     ///
     /// Example: gateway compare --bus vcan0 --pace fast --calibration-data out/cal.toml
     ///   --truth out/truth.csv --report-dir out/compare
@@ -82,6 +84,41 @@ enum Command {
     ///
     /// Example: gateway calibrate --bus vcan0 --calibration-data cal.toml --report-dir out/cal
     Calibrate(CommonArgs),
+    /// Tune a PI row's gains (kp, ki, kd) reproducibly: for each tuning seed
+    /// one simulated world (drive-sim up) and one gateway session (homing and
+    /// calibration once, then every candidate as its own tracking row); a
+    /// coarse grid, then a refinement around its best; the smallest mean
+    /// true RMS error (truth log, every SYNC) among the candidates without
+    /// oscillation at rest, abort or saturation on every seed. Writes
+    /// tune.json and tuned.toml (with this command) to --out.
+    ///
+    /// Example: gateway tune --controller pi --seeds 101-104 --out out/tune
+    Tune {
+        /// The PI row to tune: pi (= pi_projected), pi-raw, or a row name.
+        #[arg(long, value_parser = parse_controller, default_value = "pi")]
+        controller: Controller,
+        /// Tuning seeds (never 1-10, the evaluation seeds): `101-104`, `101,105`.
+        #[arg(long, value_parser = gateway::tune::parse_seeds, default_value = "101-104")]
+        seeds: std::vec::Vec<u64>,
+        /// Base configuration (TOML); the built-in default when absent.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Output directory (tune.json, tuned.toml, one report per session).
+        #[arg(long, value_name = "DIR", default_value = "out/tune")]
+        out: PathBuf,
+        /// The drive-sim binary; default: beside this gateway binary.
+        #[arg(long, value_name = "FILE")]
+        drive_sim: Option<PathBuf>,
+        /// An extra argument of `drive-sim up` (repeatable), e.g. --world-arg=--ideal.
+        #[arg(long = "world-arg", value_name = "ARG", allow_hyphen_values = true)]
+        world_args: Vec<String>,
+        /// Largest position ripple at rest (true, µm) of an acceptable candidate.
+        #[arg(long, default_value_t = 5.0)]
+        max_ripple_um: f64,
+        /// Largest torque ripple at rest (N·m) of an acceptable candidate.
+        #[arg(long, default_value_t = 0.02)]
+        max_torque_ripple_nm: f64,
+    },
     /// Aggregate the report directories of many runs (scripts/homing-campaign.sh):
     /// campaign.json and Fig. 6 with several start poses.
     ///
@@ -156,10 +193,20 @@ struct TrackingArgs {
     /// `gateway identify`, after verification in `run`) and track with it.
     #[arg(long, conflicts_with = "geometry")]
     identify: bool,
+    /// The controller rows to run, in order (names of `[tracking.rows.*]`,
+    /// comma-separated; `run` and `compare` only): default the five rows
+    /// mpc, mpc_fast, pi_projected, pi_raw, pi_projected_ts20.
+    #[arg(long, value_delimiter = ',', value_parser = parse_controller)]
+    rows: Vec<Controller>,
 }
 
 fn parse_controller(s: &str) -> Result<Controller, String> {
-    Controller::parse(s).ok_or_else(|| format!("`{s}`: expected mpc, pi or pi-raw"))
+    Controller::parse(s).ok_or_else(|| {
+        format!(
+            "`{s}`: expected a row name (mpc, mpc_fast, pi_projected, pi_raw, pi_projected_ts20, \
+             or another [tracking.rows.NAME]) or pi, pi-raw, mpc-fast, pi-ts20"
+        )
+    })
 }
 
 fn main() -> ExitCode {
@@ -175,16 +222,64 @@ fn main() -> ExitCode {
         path: None,
         geometry: None,
         identify: false,
+        rows: Vec::new(),
     };
     let (plan, args, tracking, controllers) = match cli.command {
         Command::Tools(t) => return gateway::tools::main(t),
-        Command::Run { common, tracking } => (Plan::Run, common, tracking, vec![]),
+        Command::Run { common, tracking } => {
+            let rows = tracking.rows.clone();
+            (Plan::Run, common, tracking, rows)
+        }
         Command::Track {
             controller,
             common,
             tracking,
         } => (Plan::Track, common, tracking, vec![controller]),
-        Command::Compare { common, tracking } => (Plan::Compare, common, tracking, vec![]),
+        Command::Compare { common, tracking } => {
+            let rows = tracking.rows.clone();
+            (Plan::Compare, common, tracking, rows)
+        }
+        Command::Tune {
+            controller,
+            seeds,
+            config,
+            out,
+            drive_sim,
+            world_args,
+            max_ripple_um,
+            max_torque_ripple_nm,
+        } => {
+            let drive_sim = match drive_sim {
+                Some(p) => p,
+                None => match std::env::current_exe() {
+                    Ok(e) => e.with_file_name("drive-sim"),
+                    Err(e) => {
+                        eprintln!(
+                            "gateway: cannot find the drive-sim binary ({e}): give --drive-sim"
+                        );
+                        return ExitCode::FAILURE;
+                    }
+                },
+            };
+            let opts = gateway::tune::TuneOptions {
+                row: controller.name().to_owned(),
+                seeds,
+                config,
+                out,
+                drive_sim,
+                world_args,
+                max_ripple_um,
+                max_torque_ripple_nm,
+                command: std::env::args().collect::<Vec<_>>().join(" "),
+            };
+            return match gateway::tune::run(&opts) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("gateway: {e:#}");
+                    ExitCode::FAILURE
+                }
+            };
+        }
         Command::Identify(a) => (Plan::Identify, a, none(), vec![]),
         Command::Home(a) => (Plan::Home, a, none(), vec![]),
         Command::Calibrate(a) => (Plan::Calibrate, a, none(), vec![]),

@@ -12,6 +12,62 @@ use std::fmt::Write as _;
 
 use serde_json::Value;
 
+/// The comparison of the tracking rows (`tracking.rows`, in the order run):
+/// one line per row with its errors on the per-SYNC basis, energy,
+/// antagonism, peak torque and step times; nothing without tracking.
+fn rows_table(h: &mut String, summary: &Value) {
+    let t = &summary["tracking"];
+    let Some(rows) = t.get("rows").and_then(Value::as_array) else {
+        return;
+    };
+    let world = summary["run"]["world"].as_str().unwrap_or("no truth log");
+    let _ = writeln!(
+        h,
+        "<h2>tracking rows</h2>\n<p>World: <b>{}</b>. Errors: {}.</p>",
+        esc(world),
+        esc(t["error_basis"].as_str().unwrap_or("?"))
+    );
+    let cols: [(&str, &str, usize); 13] = [
+        ("Ts [ms]", "ts_s", 1000),
+        ("rms [mm]", "rms_error_mm", 1),
+        ("max [mm]", "max_error_mm", 1),
+        ("contour rms [mm]", "contour_rms_error_mm", 1),
+        ("contour max [mm]", "contour_max_error_mm", 1),
+        ("φ rms [mrad]", "phi_rms_error_mrad", 1),
+        ("energy [N²m²s]", "energy_nm2s", 1),
+        ("antagonism", "antagonism_share", 1),
+        ("peak [N·m]", "peak_torque_nm", 1),
+        ("step p50 [µs]", "solve_time_us_p50", 1),
+        ("step p99 [µs]", "solve_time_us_p99", 1),
+        ("step max [µs]", "solve_time_us_max", 1),
+        ("fallbacks", "fallback_cycles", 1),
+    ];
+    h.push_str("<table><tr><th>row</th><th>law</th>");
+    for (head, _, _) in cols {
+        let _ = write!(h, "<th>{}</th>", esc(head));
+    }
+    h.push_str("</tr>\n");
+    for r in rows {
+        let name = r.as_str().unwrap_or("?");
+        let v = &t[name];
+        let _ = write!(
+            h,
+            "<tr><td>{}</td><td>{}</td>",
+            esc(name),
+            esc(v["law"].as_str().unwrap_or("?"))
+        );
+        for (_, key, scale) in cols {
+            let cell = match v[key].as_f64() {
+                Some(x) => format!("{:.4}", x * scale as f64),
+                None => "—".to_owned(),
+            };
+            let _ = write!(h, "<td>{}</td>", esc(&cell));
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table>\n");
+}
+
 /// The page for `summary` with `figures` (title, SVG text) in this order.
 pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
     let mut h = String::with_capacity(64 * 1024);
@@ -49,6 +105,7 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
          read only for this evaluation.</p>",
         esc(env!("CARGO_PKG_VERSION"))
     );
+    rows_table(&mut h, summary);
     if let Value::Object(map) = summary {
         for (section, v) in map {
             match v {

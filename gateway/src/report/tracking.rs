@@ -13,7 +13,9 @@
 //! distance from the true (x, y) to the path's curve
 //! ([`control::Path::contour_distance_m`]), which a lag along the path does
 //! not count. Energy ∫Σu²dt, peak torque and the antagonism share are over
-//! the torques sent at every SYNC (a row with Ts > SYNC holds its move).
+//! the torques sent at every SYNC once the row's own first move is out (a
+//! row with Ts > SYNC holds its move; over its first period the settle's
+//! torque is still held, which belongs to the hold, not to the row).
 //!
 //! Guarantees: the true numbers come from the truth log only — time-aligned
 //! to the gateway's cycles by the lag (−3..=3 cycles) at which the
@@ -239,10 +241,23 @@ pub fn report(
             })
             .collect::<Option<Vec<_>>>()
             .filter(|v| !v.is_empty());
+        let own: Vec<bool> = run.syncs.iter().map(|s| s.own_move).collect();
         let bm = TrackingMetrics::from_samples(&believed, run.sync_period);
         let tm = true_samples
             .as_ref()
             .map(|s| TrackingMetrics::from_samples(s, run.sync_period));
+        // The torque figures over the row's own moves.
+        let owned = |v: &[TrackingSample]| -> Vec<TrackingSample> {
+            v.iter()
+                .zip(&own)
+                .filter(|(_, o)| **o)
+                .map(|(s, _)| *s)
+                .collect()
+        };
+        let bu = TrackingMetrics::from_samples(&owned(&believed), run.sync_period);
+        let tu = true_samples
+            .as_ref()
+            .map(|s| TrackingMetrics::from_samples(&owned(s), run.sync_period));
         // Integrators, at the control instants.
         let periods: Vec<TrackingSample> = run
             .periods
@@ -305,9 +320,9 @@ pub fn report(
                 "contour_max_error_mm": t(|m| m.contour_max_error_mm),
                 "phi_rms_error_mrad": t(|m| m.rms_phi_error_mrad),
                 "rms_phi_error_mrad": t(|m| m.rms_phi_error_mrad),
-                "energy_nm2s": bm.energy_nm2s,
-                "antagonism_share": tm.as_ref().map_or(bm.antagonism_share, |m| m.antagonism_share),
-                "peak_torque_nm": bm.peak_torque_nm,
+                "energy_nm2s": bu.energy_nm2s,
+                "antagonism_share": tu.as_ref().map_or(bu.antagonism_share, |m| m.antagonism_share),
+                "peak_torque_nm": bu.peak_torque_nm,
                 "rest_ripple_um": ripple.map(|r| num(r.0)),
                 "rest_torque_ripple_nm": ripple.map(|r| num(r.1)),
                 "aborted": run.aborted,

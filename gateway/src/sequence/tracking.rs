@@ -238,6 +238,11 @@ pub struct SyncRecord {
     pub estimate: Vector3<f64>,
     /// The torque sent in this SYNC's RPDO, N·m.
     pub torque_nm: Vector4<f64>,
+    /// The torque is the row's own move: false over the first control
+    /// period of a row with Ts > SYNC, while the move of the settle before
+    /// it is still held (the row's first move is released at the end of its
+    /// first period).
+    pub own_move: bool,
 }
 
 /// One controller row's run along the path.
@@ -716,6 +721,7 @@ impl Tracking {
                         reference: now,
                         estimate: q,
                         torque_nm: self.held,
+                        own_move: t + 1 >= ratio,
                     });
                 }
                 self.telemetry.controller = self.controllers[run].name();
