@@ -300,6 +300,16 @@ pub struct RowConfig {
     /// MPC rows: the horizon N, periods (N·Ts is the preview).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<usize>,
+    /// MPC rows: Δu weights replacing `tracking.mpc.qdu`, 1/(N·m)².
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qdu: Option<[f64; 4]>,
+    /// MPC rows: velocity-error weights replacing `tracking.mpc.qv`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qv: Option<[f64; 3]>,
+    /// MPC rows: disturbance estimate gain per period replacing
+    /// `tracking.mpc.disturbance_gain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance_gain: Option<f64>,
     /// PI rows: proportional gain, N·m per m of leg error.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kp_nm_per_m: Option<f64>,
@@ -416,25 +426,20 @@ impl TrackingConfig {
         }
     }
 
-    /// The MPC's configuration at `ts` with horizon `horizon` and torque
-    /// limit `torque_limit_nm`.
-    pub fn mpc_config(
-        &self,
-        ts: Duration,
-        horizon: usize,
-        torque_limit_nm: f64,
-    ) -> control::MpcConfig {
+    /// The MPC's configuration of MPC row `row` (its Ts, horizon and
+    /// overrides over `tracking.mpc`) with torque limit `torque_limit_nm`.
+    pub fn mpc_config(&self, row: &RowConfig, torque_limit_nm: f64) -> control::MpcConfig {
         let m = &self.mpc;
         control::MpcConfig {
-            horizon,
-            ts,
+            horizon: row.horizon.unwrap_or(0),
+            ts: row.sample_period(),
             qy: m.qy,
-            qv: m.qv,
+            qv: row.qv.unwrap_or(m.qv),
             qu: m.qu,
-            qdu: m.qdu,
+            qdu: row.qdu.unwrap_or(m.qdu),
             torque_limit_nm: [torque_limit_nm; DRIVES],
             max_iterations: m.max_iterations,
-            disturbance_gain: m.disturbance_gain,
+            disturbance_gain: row.disturbance_gain.unwrap_or(m.disturbance_gain),
             disturbance_limit: m.disturbance_limit,
             friction_preview: m.friction_preview,
         }
@@ -503,18 +508,25 @@ impl TrackingConfig {
                         "only PI rows take a feed-forward (the MPC predicts with its model)".into(),
                     );
                 }
-                let Some(n) = row.horizon else {
-                    return err("horizon", "an MPC row needs its horizon N (periods)".into());
+                if row.horizon.is_none_or(|n| n == 0) {
+                    return err(
+                        "horizon",
+                        "an MPC row needs its horizon N ≥ 1 (periods)".into(),
+                    );
                 };
-                control::Mpc::new(
-                    model.clone(),
-                    self.mpc_config(row.sample_period(), n, torque_limit_nm),
-                )
-                .map_err(|e| (at("horizon"), e.to_string()))?;
+                control::Mpc::new(model.clone(), self.mpc_config(row, torque_limit_nm))
+                    .map_err(|e| (format!("tracking.rows.{name}"), e.to_string()))?;
             }
             Law::PiProjected | Law::PiRaw => {
-                if row.horizon.is_some() {
-                    return err("horizon", "only MPC rows take a horizon".into());
+                for (f, set) in [
+                    ("horizon", row.horizon.is_some()),
+                    ("qdu", row.qdu.is_some()),
+                    ("qv", row.qv.is_some()),
+                    ("disturbance_gain", row.disturbance_gain.is_some()),
+                ] {
+                    if set {
+                        return err(f, "only MPC rows take it".into());
+                    }
                 }
                 for (f, v) in gains {
                     match v {

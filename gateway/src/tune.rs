@@ -80,12 +80,12 @@ pub struct TuneOptions {
     pub command: String,
 }
 
-/// The coarse grid of stage 1: kp log-spaced over 20–320 N·m/m, kd 1–8
-/// N·m·s/m, ki = kp × {1, 4} /s.
+/// The coarse grid of stage 1: kp log-spaced over 20–320 N·m/m, kd 1–9
+/// N·m·s/m, ki = kp × {1, 4} /s (30 sets).
 pub fn coarse_grid() -> Vec<Gains> {
     let mut v = Vec::new();
     for kp in [20.0, 40.0, 80.0, 160.0, 320.0] {
-        for kd in [1.0, 2.0, 4.0, 8.0] {
+        for kd in [1.0, 3.0, 9.0] {
             for r in [1.0, 4.0] {
                 v.push(Gains { kp, ki: kp * r, kd });
             }
@@ -232,6 +232,28 @@ fn session_config(
         .and_then(toml::Value::as_table_mut)
         .context("the base configuration has no [tracking]")?;
     tracking.insert("row_abort_error_m".into(), toml::Value::Float(0.005));
+    // A loaded machine (tuning takes minutes on both cores) can delay the
+    // simulated drives' TPDOs past the default watchdogs, which would end
+    // the session and lose the candidates after it. In fast pace the cycle
+    // waits for the TPDOs, so longer timeouts change no control decision:
+    // the timeouts scripts/vcan-guest.sh uses under emulation.
+    let bus = v
+        .get_mut("bus")
+        .and_then(toml::Value::as_table_mut)
+        .context("the base configuration has no [bus]")?;
+    for (k, val) in [
+        ("heartbeat_timeout_ms", 2000),
+        ("tpdo_timeout_ms", 3000),
+        ("tpdo_grace_ms", 1000),
+        ("rpdo_event_timer_ms", 5000),
+        ("max_missed_tpdo_cycles", 10),
+    ] {
+        bus.insert(k.into(), toml::Value::Integer(val));
+    }
+    let tracking = v
+        .get_mut("tracking")
+        .and_then(toml::Value::as_table_mut)
+        .context("the base configuration has no [tracking]")?;
     let rows = tracking
         .get_mut("rows")
         .and_then(toml::Value::as_table_mut)
@@ -541,7 +563,7 @@ mod tests {
     #[test]
     fn grids_cover_the_ranges_and_refine_around_the_best() {
         let g = coarse_grid();
-        assert_eq!(g.len(), 40);
+        assert_eq!(g.len(), 30);
         assert!(g.iter().any(|x| x.kp == 20.0) && g.iter().any(|x| x.kp == 320.0));
         let b = Gains {
             kp: 80.0,
@@ -646,6 +668,7 @@ mod tests {
         let text = session_config(DEFAULT_TOML, &t, &names, &gains).unwrap();
         let c = Config::parse(&text, Path::new("tune.toml")).unwrap();
         assert_eq!(c.tracking.row_abort_error_m, 0.005);
+        assert_eq!(c.bus.tpdo_timeout_ms, 3000);
         let r = c.tracking.row("tune_s1_001").unwrap();
         assert_eq!(
             (r.kp_nm_per_m, r.ki_nm_per_m_s, r.kd_nm_s_per_m),

@@ -522,7 +522,17 @@ impl Sequencer {
                 }
             },
             Stage::Tracking(t) => match t.step(inp, out, self.clock.as_ref()) {
-                PhaseStatus::Running => Status::Running,
+                PhaseStatus::Running => {
+                    // Keep the ended rows in the results as they end, so
+                    // that a stop from outside the sequence (a bus alarm, a
+                    // signal: the master reports `results()` as they are)
+                    // keeps them.
+                    let ended = t.ended();
+                    if ended > self.results.tracking.len() {
+                        self.results.tracking = t.runs()[..ended].to_vec();
+                    }
+                    Status::Running
+                }
                 PhaseStatus::Failed(f) => {
                     self.results.tracking = t.take_runs();
                     return self.fail(f, out);
@@ -693,7 +703,8 @@ impl Sequencer {
         // Keep what the interrupted phase recorded (a safety stop ends it
         // from outside its own step).
         match &mut self.stage {
-            Stage::Tracking(t) if self.results.tracking.is_empty() => {
+            // Every row, the ended ones and the interrupted one.
+            Stage::Tracking(t) => {
                 self.results.tracking = t.take_runs();
             }
             Stage::Identification(i) if self.results.identification_records.is_empty() => {

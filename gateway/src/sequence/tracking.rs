@@ -464,14 +464,12 @@ impl Tracking {
             let samples = path.resampled(ts)?.samples().to_vec();
             let (mpc, pi_cfg) = match row.law {
                 Law::Mpc => {
-                    let m = Mpc::new(
-                        model.clone(),
-                        cfg.mpc_config(ts, row.horizon.unwrap_or(0), torque_limit_nm),
-                    )
-                    .map_err(|error| TrackingError::Mpc {
-                        row: c.name(),
-                        error,
-                    })?;
+                    let m = Mpc::new(model.clone(), cfg.mpc_config(row, torque_limit_nm)).map_err(
+                        |error| TrackingError::Mpc {
+                            row: c.name(),
+                            error,
+                        },
+                    )?;
                     (
                         Some(Box::new(m)),
                         cfg.fallback_pi_config(ts, torque_limit_nm),
@@ -555,6 +553,20 @@ impl Tracking {
     /// The runs so far (complete once [`Tracking::step`] returned Done).
     pub fn runs(&self) -> &[TrackingRun] {
         &self.runs
+    }
+
+    /// How many runs have ended (they end in order: the first this many of
+    /// [`Tracking::runs`]).
+    pub fn ended(&self) -> usize {
+        let current = match self.step {
+            Step::Run { run, .. } => Some(run),
+            _ => None,
+        };
+        self.runs
+            .iter()
+            .enumerate()
+            .take_while(|(i, r)| !r.periods.is_empty() && Some(*i) != current)
+            .count()
     }
 
     /// Takes the runs out (at the end of the stage).
