@@ -152,6 +152,55 @@ pub fn rest_ripple(
     Some(((sp / n).sqrt() * 1e6, (su / n).sqrt()))
 }
 
+/// The samples of every SYNC of `run`: against the estimate (antagonism
+/// with the model's A at the estimate), and against the truth when
+/// `true_pose` knows every SYNC of the run (antagonism with the true A at
+/// the true pose when `true_mech` is given, else the model's). Each carries
+/// its contour error; time from the run's start.
+pub fn per_sync_samples(
+    run: &TrackingRun,
+    true_pose: &dyn Fn(u64) -> Option<Vector3<f64>>,
+    true_mech: Option<&robot::Mechanism>,
+    model: &robot::Mechanism,
+) -> (Vec<TrackingSample>, Option<Vec<TrackingSample>>) {
+    let dt = run.sync_period.as_secs_f64();
+    let t0 = run.start_cycle;
+    let contour = |q: &Vector3<f64>| Some(run.path.contour_distance_m([q.x, q.y]));
+    let believed: Vec<TrackingSample> = run
+        .syncs
+        .iter()
+        .map(|s| TrackingSample {
+            t_s: s.cycle.saturating_sub(t0) as f64 * dt,
+            reference: s.reference.q,
+            actual: s.estimate,
+            torque_nm: s.torque_nm,
+            null_space_nm: null_space_part(&model.redistribution_matrix(&s.estimate), &s.torque_nm),
+            integrator_nm: None,
+            contour_m: contour(&s.estimate),
+        })
+        .collect();
+    let truth: Option<Vec<TrackingSample>> = run
+        .syncs
+        .iter()
+        .zip(&believed)
+        .map(|(s, b)| {
+            let q = true_pose(s.cycle)?;
+            let null = match true_mech {
+                Some(m) => null_space_part(&m.redistribution_matrix(&q), &s.torque_nm),
+                None => b.null_space_nm,
+            };
+            Some(TrackingSample {
+                actual: q,
+                null_space_nm: null,
+                contour_m: contour(&q),
+                ..*b
+            })
+        })
+        .collect::<Option<Vec<_>>>()
+        .filter(|v| !v.is_empty());
+    (believed, truth)
+}
+
 /// Builds the tracking report of `runs`.
 pub fn report(
     runs: &[TrackingRun],
@@ -203,44 +252,7 @@ pub fn report(
     for (n, run) in runs.iter().enumerate() {
         let name = run.controller.name();
         let dt = run.sync_period.as_secs_f64();
-        let t0 = run.start_cycle;
-        let t_of = |cycle: u64| cycle.saturating_sub(t0) as f64 * dt;
-        let contour = |q: &Vector3<f64>| Some(run.path.contour_distance_m([q.x, q.y]));
-        let believed: Vec<TrackingSample> = run
-            .syncs
-            .iter()
-            .map(|s| TrackingSample {
-                t_s: t_of(s.cycle),
-                reference: s.reference.q,
-                actual: s.estimate,
-                torque_nm: s.torque_nm,
-                null_space_nm: null_space_part(
-                    &model.redistribution_matrix(&s.estimate),
-                    &s.torque_nm,
-                ),
-                integrator_nm: None,
-                contour_m: contour(&s.estimate),
-            })
-            .collect();
-        let true_samples: Option<Vec<TrackingSample>> = run
-            .syncs
-            .iter()
-            .zip(&believed)
-            .map(|(s, b)| {
-                let q = true_pose(s.cycle)?;
-                let null = match &true_mech {
-                    Some(m) => null_space_part(&m.redistribution_matrix(&q), &s.torque_nm),
-                    None => b.null_space_nm,
-                };
-                Some(TrackingSample {
-                    actual: q,
-                    null_space_nm: null,
-                    contour_m: contour(&q),
-                    ..*b
-                })
-            })
-            .collect::<Option<Vec<_>>>()
-            .filter(|v| !v.is_empty());
+        let (believed, true_samples) = per_sync_samples(run, &true_pose, true_mech.as_ref(), model);
         let own: Vec<bool> = run.syncs.iter().map(|s| s.own_move).collect();
         let bm = TrackingMetrics::from_samples(&believed, run.sync_period);
         let tm = true_samples
@@ -494,4 +506,142 @@ fn csv(rows: &[&Row], true_pose: &dyn Fn(u64) -> Option<Vector3<f64>>) -> String
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sequence::tracking::{Controller, SyncRecord};
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    /// A hand-made truth on a 50 mm line, a row at Ts = 20 ms (10 SYNCs):
+    /// the true pose 1 mm beside the line and lagging along it, and one
+    /// 5 mm excursion at a SYNC between two control instants. The metrics
+    /// see every SYNC: the excursion is the max, the contour error is the
+    /// 1 mm beside the line (the lag along it does not count) except there.
+    #[test]
+    fn metrics_are_on_every_sync_and_contour_ignores_the_lag() {
+        let sync = Duration::from_millis(2);
+        let path = control::Path::from_gcode(
+            "G21 G90 F3000\nG1 X50 Y0\n",
+            &control::ProfileLimits::default(),
+            sync,
+        )
+        .expect("line");
+        let cfg = crate::config::Config::load(None).expect("default");
+        let model = robot::Mechanism::new(cfg.robot.clone()).expect("model");
+        let n = path.samples().len();
+        let start = 1000;
+        let spike = start + 505; // not a multiple of 10 from the start
+        let syncs: Vec<SyncRecord> = path
+            .samples()
+            .iter()
+            .enumerate()
+            .map(|(k, r)| SyncRecord {
+                cycle: start + k as u64,
+                reference: *r,
+                estimate: r.q,
+                torque_nm: Vector4::new(0.1, -0.1, 0.1, -0.1),
+                own_move: true,
+            })
+            .collect();
+        let run = TrackingRun {
+            controller: Controller::Mpc,
+            law: Law::Mpc,
+            start_cycle: start,
+            end_cycle: start + n as u64,
+            periods: Vec::new(),
+            syncs,
+            fallback_cycles: 0,
+            ts: Duration::from_millis(20),
+            sync_period: sync,
+            row: cfg.tracking.row("mpc").expect("row").clone(),
+            aborted: None,
+            path: Arc::new(path.clone()),
+        };
+        let truth_of = |cycle: u64| -> Option<Vector3<f64>> {
+            let k = usize::try_from(cycle.checked_sub(start)?).ok()?;
+            let r = path.samples().get(k)?.q;
+            let y = if cycle == spike { 0.005 } else { 0.001 };
+            Some(Vector3::new(0.9 * r.x + 0.001, y, 0.0))
+        };
+        let (believed, truth) = per_sync_samples(&run, &truth_of, None, &model);
+        let truth = truth.expect("every SYNC known");
+        assert_eq!(truth.len(), n);
+        assert_eq!(believed.len(), n);
+        let m = TrackingMetrics::from_samples(&truth, sync);
+        // Expected, by hand: every SYNC.
+        let (mut se, mut max, mut sc) = (0.0, 0.0_f64, 0.0);
+        for (k, r) in path.samples().iter().enumerate() {
+            let y = if start + k as u64 == spike {
+                0.005
+            } else {
+                0.001
+            };
+            let e = (0.9 * r.q.x + 0.001 - r.q.x).hypot(y);
+            se += e * e;
+            max = max.max(e);
+            sc += y * y;
+        }
+        let nf = n as f64;
+        assert!(
+            (m.rms_error_mm - (se / nf).sqrt() * 1e3).abs() < 1e-9,
+            "{}",
+            m.rms_error_mm
+        );
+        assert!((m.max_error_mm - max * 1e3).abs() < 1e-9);
+        assert!(
+            m.max_error_mm > 5.0,
+            "the excursion between control instants is seen"
+        );
+        assert!((m.contour_rms_error_mm - (sc / nf).sqrt() * 1e3).abs() < 1e-9);
+        assert!((m.contour_max_error_mm - 5.0).abs() < 1e-9);
+        // The lag along the line makes the position error larger than the
+        // contour error.
+        assert!(m.rms_error_mm > m.contour_rms_error_mm);
+        // Against the estimate (on the reference): zero.
+        let b = TrackingMetrics::from_samples(&believed, sync);
+        assert!(b.rms_error_mm < 1e-12 && b.contour_max_error_mm < 1e-9);
+        // A truth that misses a SYNC gives no true numbers.
+        let (_, none) = per_sync_samples(
+            &run,
+            &|c| if c == spike { None } else { truth_of(c) },
+            None,
+            &model,
+        );
+        assert!(none.is_none());
+    }
+
+    #[test]
+    fn rest_ripple_is_zero_when_settled_and_seen_when_oscillating() {
+        let s = |y: f64, u: f64| TrackingSample {
+            t_s: 0.0,
+            reference: Vector3::zeros(),
+            actual: Vector3::new(0.0, y, 0.0),
+            torque_nm: Vector4::new(u, 0.0, 0.0, 0.0),
+            null_space_nm: Vector4::zeros(),
+            integrator_nm: None,
+            contour_m: None,
+        };
+        let still: Vec<TrackingSample> = (0..200).map(|_| s(1e-6, 0.2)).collect();
+        let rest = vec![true; 200];
+        let (p, u) = rest_ripple(&still, &rest, 50).expect("a rest");
+        assert!(p < 1e-9 && u < 1e-12);
+        // ±2 µm and ±0.01 N·m alternating: RMS 2 µm, 0.01/2 N·m over 4 drives.
+        let osc: Vec<TrackingSample> = (0..200)
+            .map(|k| {
+                if k % 2 == 0 {
+                    s(2e-6, 0.01)
+                } else {
+                    s(-2e-6, -0.01)
+                }
+            })
+            .collect();
+        let (p, u) = rest_ripple(&osc, &rest, 50).expect("a rest");
+        assert!((p - 2.0).abs() < 1e-9, "{p}");
+        assert!((u - 0.005).abs() < 1e-12, "{u}");
+        // Rests shorter than the minimum do not count.
+        assert!(rest_ripple(&osc, &[true; 40], 50).is_none());
+    }
 }
