@@ -101,13 +101,19 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             i + 1
         );
     }
+    // Bounds about twice what seed 7 measures on the realistic world
+    // (release, over the hub): return error 0.0018 mm, the start pose
+    // reconstructed over the nominal geometry 0.85 mm off (anchors σ 1 mm,
+    // marks σ 0.5 mm: the geometry, not the calibration, dominates it).
     let ret = num(&s, &["verification", "return_error_mm"]);
-    assert!(ret <= 0.2, "return error {ret} mm");
-    // The reconstructed start pose: bound of what the simulated errors allow
-    // (anchors σ = 1 mm, marks σ = 0.5 mm, see the issue note); the 0.5 mm of
-    // the issue is reported by the campaign, not asserted here.
+    println!("return error {ret:.4} mm");
+    assert!(ret <= 0.005, "return error {ret} mm");
     let start = num(&s, &["verification", "start_pose_error_mm"]);
-    assert!(start <= 2.5, "reconstructed start pose error {start} mm");
+    println!("reconstructed start pose error {start:.3} mm");
+    assert!(start <= 1.7, "reconstructed start pose error {start} mm");
+    let inconsistency = num(&s, &["verification", "inconsistency_counts"]);
+    println!("inconsistency at the start {inconsistency:.2} counts");
+    assert!(inconsistency <= 12.0);
     assert!(
         report.join("fig6_homing_xy.svg").exists()
             && report.join("fig7_homing_calibration.svg").exists()

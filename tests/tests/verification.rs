@@ -1,0 +1,203 @@
+//! System tests of what the backward verification proves (paper §3.2, §5.2;
+//! `gateway/src/sequence/verification.rs`): the real `drive-sim up` on the
+//! realistic world (seed 7, a random start pose) and the real `gateway run
+//! --pace fast` over the hub, with one injected error each:
+//!
+//! - a wrong mechanical calibration datum for drive 1 (+50 µm): the
+//!   verification replays raw counts, so the datum cancels out of it and it
+//!   passes; only the evaluation against the truth shows the error (drive 1's
+//!   origin error in the report is its datum error plus about 41 counts);
+//! - 40 encoder counts lost on drive 1 while drive 3 calibrates (after drive
+//!   1's origin was set): the recorded start counts no longer fit the four
+//!   encoders in the one redundant direction, and the verification fails as
+//!   inconsistent instead of four PIDs fighting until its timeout.
+//!
+//! Binaries: `target/<profile>/{drive-sim,gateway}` of this test's profile.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::Duration;
+
+mod common;
+use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
+
+const SEED: &str = "7";
+
+/// A two-segment path (20 mm out and back): the tracking stage after the
+/// verification stays short.
+const SHORT_PATH: &str = "G21 G90 G17\nF6000\nG1 X20 Y0\nG1 X0 Y0\nM2\n";
+
+struct Run {
+    dir: PathBuf,
+    status: ExitStatus,
+    summary: serde_json::Value,
+}
+
+/// `drive-sim up` with `sim_args`, the calibration data edited by `edit`,
+/// then `gateway run` on the short path.
+fn run(name: &str, sim_args: &[&str], edit: impl Fn(&str) -> String) -> Run {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!(
+        "moving-slide-verification-{name}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+    let truth = dir.join("truth.csv");
+    let cal = dir.join("calibration.toml");
+    let sim = Command::new(bins.join("drive-sim"))
+        .args([
+            "up",
+            "--bus",
+            &bus,
+            "--seed",
+            SEED,
+            "--initial-pose",
+            "random",
+        ])
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--calibration")
+        .arg(&cal)
+        .args(sim_args)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let _sim = Guard(sim);
+    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
+    std::thread::sleep(Duration::from_millis(300));
+    let used = dir.join("calibration.used.toml");
+    let text = std::fs::read_to_string(&cal).expect("calibration data");
+    std::fs::write(&used, edit(&text)).expect("calibration data written");
+    let path = dir.join("short.ngc");
+    std::fs::write(&path, SHORT_PATH).expect("path written");
+    let report = dir.join("report");
+    let gw = Command::new(bins.join("gateway"))
+        .args(["run", "--bus", &bus, "--pace", "fast"])
+        .arg("--calibration-data")
+        .arg(&used)
+        .arg("--path")
+        .arg(&path)
+        .arg("--truth")
+        .arg(&truth)
+        .arg("--report-dir")
+        .arg(&report)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("gateway.log")).expect("log file"))
+        .spawn()
+        .expect("gateway starts");
+    let mut gw = Guard(gw);
+    let status = wait_exit(&mut gw, Duration::from_secs(900), &dir);
+    Run {
+        summary: summary(&report),
+        dir,
+        status,
+    }
+}
+
+/// The calibration data with drive 1's reference length moved by `delta_m`.
+fn shift_drive_1(text: &str, delta_m: f64) -> String {
+    let (head, rest) = text.split_once("[[drives]]").expect("a [[drives]] table");
+    let key = "reference_index_length_m = ";
+    let at = rest.find(key).expect("drive 1's reference length") + key.len();
+    let end = rest[at..].find('\n').map_or(rest.len(), |e| at + e);
+    let value: f64 = rest[at..end].trim().parse().expect("a number");
+    format!(
+        "{head}[[drives]]{}{:?}{}",
+        &rest[..at],
+        value + delta_m,
+        &rest[end..]
+    )
+}
+
+fn num(s: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = s;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
+}
+
+fn counts(s: &serde_json::Value, key: &str) -> Vec<f64> {
+    s["calibration"][key]
+        .as_array()
+        .unwrap_or_else(|| panic!("calibration.{key}"))
+        .iter()
+        .map(|v| v.as_f64().expect("a number"))
+        .collect()
+}
+
+#[test]
+fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_truth() {
+    // 50 µm = 40.96 counts of 1.22 µm
+    let r = run("datum", &[], |t| shift_drive_1(t, 50e-6));
+    let s = &r.summary;
+    assert!(
+        r.status.success(),
+        "gateway failed: {} ({})",
+        s["failure"],
+        r.dir.display()
+    );
+    assert_eq!(s["verification"]["success"], true);
+    let ret = num(s, &["verification", "return_error_mm"]);
+    let inconsistency = num(s, &["verification", "inconsistency_counts"]);
+    let origin = counts(s, "origin_error_counts");
+    let reference = counts(s, "reference_error_counts");
+    println!(
+        "datum +50 µm: return error {ret:.4} mm, inconsistency {inconsistency:.1} counts, \
+         drive 1 origin error {:.2} counts against its datum error {:.2}",
+        origin[0], reference[0]
+    );
+    // raw counts replayed: back at the start to a few µm, nothing inconsistent
+    assert!(ret < 0.01, "return error {ret} mm");
+    assert!(inconsistency < 12.0, "{inconsistency}");
+    // the truth shows it: drive 1's origin is off by its datum error + 41 counts
+    let excess = origin[0] - reference[0];
+    assert!((excess - 40.96).abs() < 1.5, "excess {excess} counts");
+    for i in 1..4 {
+        assert!(
+            origin[i].abs() <= reference[i].abs() + 1.0,
+            "drive {}",
+            i + 1
+        );
+    }
+}
+
+#[test]
+fn encoder_counts_lost_after_calibrating_fail_the_verification_as_inconsistent() {
+    // drive 1's origin is set by about 10 s of simulated time on seed 7;
+    // drive 3 calibrates from about 16 s to 22 s
+    let r = run(
+        "countloss",
+        &["--fault", "1:count-loss=40@17s"],
+        str::to_owned,
+    );
+    let s = &r.summary;
+    assert!(
+        !r.status.success(),
+        "the verification passed ({})",
+        r.dir.display()
+    );
+    let failure = s["failure"].as_str().unwrap_or_default();
+    println!("40 counts lost on drive 1: {failure}");
+    assert!(
+        failure.contains("cannot be reached in counts"),
+        "{failure} ({})",
+        r.dir.display()
+    );
+    // reported as the count error of one drive: 40 counts, within the
+    // backlash and deflections of the realistic world
+    let n: f64 = failure
+        .split("recorded start by ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no count in {failure}"));
+    assert!((30.0..=50.0).contains(&n), "{n} counts");
+    assert_eq!(s["calibration"]["success"], true);
+    assert!(Path::new(&r.dir).join("report/summary.json").exists());
+}
