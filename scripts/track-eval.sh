@@ -15,7 +15,7 @@
 # binaries (cargo build --release -p drive-sim -p gateway --bins).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bin=${CARGO_TARGET_DIR:-target}/release
+bin=${EVAL_BIN:-${CARGO_TARGET_DIR:-target}/release}
 out=${TRACK_EVAL_OUT:-out/track-eval}
 mkdir -p "$out"
 read -r -a world <<< "${WORLD_ARGS:-}"

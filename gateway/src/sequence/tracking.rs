@@ -51,6 +51,16 @@
 //! the truth log), identify the geometry (it takes a model from outside), or
 //! move φ along the path (the paths are planar).
 //!
+//! Measured on the realistic world with the rows (scripts/track-eval.sh
+//! with GATEWAY_ARGS="--identify --rows mpc,mpc_fast,pi_projected_ts20":
+//! `drive-sim up --seed S` + `gateway compare --identify --pace fast` over
+//! the hub, release; true errors at every SYNC), evaluation seeds 1–5, rms /
+//! max mm: `mpc` 0.138–0.222 / 0.356–0.678, `mpc_fast` 0.071–0.087 /
+//! 0.212–0.398, `pi_projected_ts20` 3.32–3.83 / 8.6–10.4; `mpc` step p50
+//! 27–41 µs, `mpc_fast` 60–70 µs (p99 0.44–1.04 ms on the loaded 2-core
+//! machine). At rest the 20 ms MPC keeps a 13–23 µm rms limit cycle against
+//! the world's stiction, the 4 ms one 1–2 µm.
+//!
 //! Measured before the rows existed, at Ts = 20 ms for all three laws
 //! (`drive-sim up --seed 11` + `gateway run --pace fast` over the socketcand
 //! hub, release, nine-segment path, true errors at the control instants):
