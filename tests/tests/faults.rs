@@ -845,9 +845,16 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
 /// holds cannot settle the robot, homing fails naming drive 1 5 s after the
 /// last mark (`homing.settle_timeout_s`) instead of the 120 s timeout, and
 /// every drive is stopped.
+///
+/// In the ideal world (`--ideal`): there the model's smooth friction lets the
+/// seized leg slide under the holds, which is what the settle timeout is for.
+/// In the realistic world the break-away friction stops the seized leg at
+/// its mark instead, the robot is still and homing ends; the seized leg is
+/// then found in the calibration at the latest, by its step timeout (the
+/// calibration has no stall check: docs/RELIABILITY.md, gap 2).
 #[test]
 fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
-    let mut w = World::start_with("jam", &[], &["--jam", "1@300ms,1000"]);
+    let mut w = World::start_with("jam", &[], &["--ideal", "--jam", "1@300ms,1000"]);
     let (status, s, stderr) = w.gateway_home();
     let (frames, _hub) = w.stop_hub();
     assert!(

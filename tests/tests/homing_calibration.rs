@@ -45,8 +45,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     let seed: u64 = std::env::var("SYSTEM_TEST_SEED")
         .ok()
         .and_then(|s| s.parse().ok())
-        // 77: seed 7 no longer homes on the realistic world (homing timeout
-        // at 120 s simulated, drive-sim at d9e6b87); 77 does.
+        // 77, the demo's seed (the bounds below are measured on it)
         .unwrap_or(77);
     let dir = std::env::temp_dir().join(format!(
         "moving-slide-systest-{}-{seed}",
@@ -118,16 +117,17 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             i + 1
         );
     }
-    // Bounds about twice what seed 7 measures on the realistic world
-    // (release, over the hub): return error 0.0018 mm, the start pose
-    // reconstructed over the nominal geometry 0.85 mm off (anchors σ 1 mm,
-    // marks σ 0.5 mm: the geometry, not the calibration, dominates it).
+    // Bounds about twice what seed 77 measures on the realistic world over
+    // the hub (this test, debug build): return error 0.0024 mm, the start
+    // pose reconstructed over the nominal geometry 0.37 mm off (anchors σ 1 mm,
+    // marks σ 0.5 mm: the geometry, not the calibration, dominates it), the
+    // inconsistency at the start 6.4 counts (backlash and deflections).
     let ret = num(&s, &["verification", "return_error_mm"]);
     println!("return error {ret:.4} mm");
     assert!(ret <= 0.005, "return error {ret} mm");
     let start = num(&s, &["verification", "start_pose_error_mm"]);
     println!("reconstructed start pose error {start:.3} mm");
-    assert!(start <= 1.7, "reconstructed start pose error {start} mm");
+    assert!(start <= 0.75, "reconstructed start pose error {start} mm");
     let inconsistency = num(&s, &["verification", "inconsistency_counts"]);
     println!("inconsistency at the start {inconsistency:.2} counts");
     assert!(inconsistency <= 12.0);
