@@ -498,14 +498,7 @@ pub fn run(opts: &TuneOptions) -> anyhow::Result<()> {
     });
     write_log(opts, &log, Some(&result))?;
     let row = candidate_row(&template, chosen);
-    let mut table = toml::Table::new();
-    table.insert(opts.row.clone(), toml::Value::try_from(&row)?);
-    let toml_text = format!(
-        "# Tuned by: {}\n# mean true RMS {rms:.4} mm over seeds {:?} (truth log, every SYNC); see tune.json\n[tracking.rows]\n{}",
-        opts.command,
-        opts.seeds,
-        toml::to_string(&table)?
-    );
+    let toml_text = tuned_toml(&opts.command, rms, &opts.seeds, &opts.row, &row)?;
     std::fs::write(opts.out.join("tuned.toml"), &toml_text)?;
     println!("{toml_text}");
     println!(
@@ -523,6 +516,27 @@ pub fn run(opts: &TuneOptions) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// `tuned.toml`: the chosen row as `[tracking.rows.NAME]`, with the command
+/// and the result in comments.
+fn tuned_toml(
+    command: &str,
+    rms: f64,
+    seeds: &[u64],
+    name: &str,
+    row: &RowConfig,
+) -> anyhow::Result<String> {
+    let mut rows = toml::Table::new();
+    rows.insert(name.to_owned(), toml::Value::try_from(row)?);
+    let mut tracking = toml::Table::new();
+    tracking.insert("rows".into(), toml::Value::Table(rows));
+    let mut top = toml::Table::new();
+    top.insert("tracking".into(), toml::Value::Table(tracking));
+    Ok(format!(
+        "# Tuned by: {command}\n# mean true RMS {rms:.4} mm over seeds {seeds:?} (truth log, every SYNC); see tune.json\n{}",
+        toml::to_string(&top)?
+    ))
 }
 
 fn write_log(opts: &TuneOptions, log: &[Value], result: Option<&Value>) -> anyhow::Result<()> {
@@ -677,5 +691,14 @@ mod tests {
         assert_eq!(r.law, t.law);
         assert_eq!(r.feedforward, t.feedforward);
         assert_eq!(c.tracking.row("mpc"), cfg.tracking.row("mpc"));
+        // tuned.toml names the row's table in full.
+        let text = tuned_toml("gateway tune", 0.1, &[101], "pi_projected", &t).unwrap();
+        assert!(text.starts_with("# Tuned by: gateway tune\n"), "{text}");
+        let v: toml::Table = toml::from_str(&text).unwrap();
+        let back: RowConfig = v["tracking"]["rows"]["pi_projected"]
+            .clone()
+            .try_into()
+            .unwrap();
+        assert_eq!(back, t);
     }
 }
