@@ -18,15 +18,17 @@ use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
 /// truth log) of `gateway run` without --identify (the nominal model: its
 /// ~1 mm anchor errors dominate every row) on the realistic world, about 2x
-/// of the values measured with this test's command on seed 77 (release,
-/// hub; rms / max): mpc 0.989 / 1.386, mpc_fast 0.982 / 1.106, pi_projected
-/// 0.965 / 1.160, pi_raw 1.178 / 2.112, pi_projected_ts20 3.753 / 9.792.
+/// of the values measured with this test's command on seed 77 with the
+/// tuned PI gains (release, hub; rms / max): mpc 0.988 / 1.351, mpc_fast
+/// 0.979 / 1.115, pi_projected 0.982 / 1.135, pi_raw 0.985 / 1.225 (its
+/// integrators wind up against the nominal geometry: antagonism share 0.998,
+/// peak at the 1 N·m limit), pi_projected_ts20 3.646 / 9.751.
 const SYSTEM_BOUNDS: [(&str, f64, f64); 5] = [
-    ("mpc", 2.0, 2.8),
+    ("mpc", 2.0, 2.7),
     ("mpc_fast", 2.0, 2.3),
-    ("pi_projected", 2.0, 2.4),
-    ("pi_raw", 2.4, 4.3),
-    ("pi_projected_ts20", 7.5, 19.6),
+    ("pi_projected", 2.0, 2.3),
+    ("pi_raw", 2.0, 2.5),
+    ("pi_projected_ts20", 7.3, 19.5),
 ];
 
 fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
