@@ -59,7 +59,17 @@
 //! 0.212–0.398, `pi_projected_ts20` 3.32–3.83 / 8.6–10.4; `mpc` step p50
 //! 27–41 µs, `mpc_fast` 60–70 µs (p99 0.44–1.04 ms on the loaded 2-core
 //! machine). At rest the 20 ms MPC keeps a 13–23 µm rms limit cycle against
-//! the world's stiction, the 4 ms one 1–2 µm.
+//! the world's stiction, the 4 ms one 1–2 µm. The PI rows with the tuned
+//! gains (kp 448, ki 1280, kd 9, feed-forward; GATEWAY_ARGS="--identify
+//! --rows pi_projected,pi_raw", a separate session per seed on the same
+//! worlds): `pi_projected` 0.040–0.072 / 0.131–0.183 mm, energy
+//! 0.063–0.078 N²m²s (the MPC rows 0.065–0.082), `pi_raw` 0.035–0.067 /
+//! 0.078–0.146 mm with antagonism share 0.12–0.25. So the fairly tuned PI
+//! at the SYNC rate with the model's feed-forward tracks better than both
+//! MPC rows on these seeds, at no more energy. On the ideal world
+//! (WORLD_ARGS=--ideal, seeds 1–3): `mpc` 0.086–0.149 / 0.300–0.371,
+//! `mpc_fast` 0.031–0.076 / 0.066–0.161, `pi_projected` (seeds 1–2)
+//! 0.032–0.071 / 0.136–0.162.
 //!
 //! Measured before the rows existed, at Ts = 20 ms for all three laws
 //! (`drive-sim up --seed 11` + `gateway run --pace fast` over the socketcand
