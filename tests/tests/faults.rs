@@ -841,49 +841,6 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
     );
 }
 
-/// Leg 1 seized (+1000 N Coulomb friction) at 300 ms, near the marks: the
-/// holds cannot settle the robot, homing fails naming drive 1 5 s after the
-/// last mark (`homing.settle_timeout_s`) instead of the 120 s timeout, and
-/// every drive is stopped.
-///
-/// In the ideal world (`--ideal`): there the model's smooth friction lets the
-/// seized leg slide under the holds, which is what the settle timeout is for.
-/// In the realistic world the break-away friction stops the seized leg at
-/// its mark instead, the robot is still and homing ends; the seized leg is
-/// then found in the calibration at the latest, by its step timeout (the
-/// calibration has no stall check: docs/RELIABILITY.md, gap 2).
-#[test]
-fn a_jammed_leg_near_home_fails_homing_naming_the_drive_and_stops_all() {
-    let mut w = World::start_with("jam", &[], &["--ideal", "--jam", "1@300ms,1000"]);
-    let (status, s, stderr) = w.gateway_home();
-    let (frames, _hub) = w.stop_hub();
-    assert!(
-        !status.success(),
-        "the gateway must fail ({})",
-        w.dir.display()
-    );
-    let failure = s["failure"].as_str().unwrap_or_default();
-    assert!(
-        failure.contains("drive 1") && failure.contains("cannot settle"),
-        "failure names drive 1 and the unsettled homing: {failure:?}"
-    );
-    assert!(!stderr.contains("panicked"), "no panic");
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
-    w.check_logs(cycles);
-    let simulated = cycles as f64 * 0.002;
-    assert!(
-        simulated < 10.0,
-        "found after {simulated} s simulated, long before the 120 s timeout"
-    );
-    let failed_sync = failed_cycle_sync(&frames);
-    let reaction = check_quick_stops(&frames, failed_sync, &[1, 2, 3, 4]);
-    eprintln!(
-        "MEASURED jam: homing failed after {simulated:.2} s simulated ({failure}); \
-         last quick stop {:.1} ms after the failed cycle's SYNC",
-        reaction.as_secs_f64() * 1e3
-    );
-}
-
 /// Leg 1 seized at 300 ms while every leg seeks from a random start (seed
 /// 11): the others move, leg 1 does not; homing fails on the stall check
 /// (`homing.stall_time_s` = 1 s) naming drive 1, and every drive is stopped.

@@ -160,11 +160,15 @@ fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_
     // world (1.2 counts on drive 1 of seed 7 without the injected error)
     let excess = origin[0] - reference[0];
     assert!((excess - 40.96).abs() < 3.0, "excess {excess} counts");
+    // the others calibrate while drive 1 holds a target off by 50 µm: a
+    // count or two more than without it (drive 3 of seed 7: +0.75 without)
     for i in 1..4 {
         assert!(
-            origin[i].abs() <= reference[i].abs() + 1.0,
-            "drive {}",
-            i + 1
+            origin[i].abs() <= reference[i].abs() + 3.0,
+            "drive {}: origin error {} against {}",
+            i + 1,
+            origin[i],
+            reference[i]
         );
     }
 }
