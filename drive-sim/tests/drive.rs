@@ -1283,6 +1283,14 @@ async fn injected_emcy_fault_and_heartbeat_stop_at_their_simulated_times() {
             .filter(|(_, f)| f.standard_id() == Some(0x701))
             .count()
     };
+    // the heartbeat runs on the drive's clock, not on SYNCs: the cycles above
+    // may take less than one 10 ms period, so wait for one (simulated time is
+    // still before the stop at 300 ms)
+    let until = tokio::time::Instant::now() + Duration::from_millis(50);
+    while let Ok(r) = tokio::time::timeout_at(until, b.rx.recv()).await {
+        let f = r.unwrap().frame;
+        b.other.push((b.cycle, f));
+    }
     assert!(hb(&b) > 0, "heartbeats before the stop");
     if b.cycle < 152 {
         b.cycles(152 - b.cycle).await;

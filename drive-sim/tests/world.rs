@@ -174,7 +174,9 @@ async fn same_seed_gives_byte_identical_truth_logs() {
     let moved = (5..9)
         .map(|i| (last[i] - first[i]).abs())
         .fold(0.0, f64::max);
-    assert!(moved > 1e-4, "legs moved {moved} m");
+    // 30 µm on the realistic world: its break-away friction holds most of
+    // these small torques after the first moves
+    assert!(moved > 1e-5, "legs moved {moved} m");
     let mid: Vec<f64> = rows[100].split(',').map(|v| v.parse().unwrap()).collect();
     assert_eq!(
         &mid[9..13],
