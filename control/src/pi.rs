@@ -78,7 +78,7 @@ impl Default for PiConfig {
 }
 
 /// The motor torques that move the model exactly along the reference
-/// (inverse dynamics, design §6 / paper eq. 2–3 solved for the input):
+/// (inverse dynamics: paper eq. 2–3 solved for the input):
 /// the generalised forces Q = M(q)q̈ + Jᵀ(M_m J̇ q̇ + c_v l̇ + F_c tanh(l̇/v_s)),
 /// l̇ = J q̇, at the reference q, q̇, q̈, reduced to the least-norm torques
 /// u = Aᵀ(AAᵀ)⁻¹Q with A = Jᵀk (eq. 7–9), so that A u = Q and u has no

@@ -156,6 +156,14 @@ pub struct DriveTruth {
     pub tpdo_sample_lead_ns: u64,
 }
 
+impl DriveTruth {
+    /// The instant of this drive's sample inside a cycle of `total_ns`, ns
+    /// from its start (never 0: the sample follows some integration).
+    pub fn sample_at_ns(&self, total_ns: u64) -> u64 {
+        total_ns.saturating_sub(self.tpdo_sample_lead_ns).max(1)
+    }
+}
+
 /// The mechanism the world integrates.
 #[derive(Debug, Clone)]
 enum Mech {
@@ -759,7 +767,7 @@ impl Flex {
             if d.rpdo_apply_delay_ns > 0 && d.rpdo_apply_delay_ns < total_ns {
                 events.push(d.rpdo_apply_delay_ns);
             }
-            events.push(total_ns.saturating_sub(d.tpdo_sample_lead_ns).max(1));
+            events.push(d.sample_at_ns(total_ns));
         }
         events.push(total_ns);
         events.sort_unstable();
@@ -784,9 +792,7 @@ impl Flex {
             let l1 = self.plant.leg_lengths();
             let th1 = self.plant.state().theta;
             for i in 0..4 {
-                let sample_at = total_ns
-                    .saturating_sub(self.drives[i].tpdo_sample_lead_ns)
-                    .max(1);
+                let sample_at = self.drives[i].sample_at_ns(total_ns);
                 let rate = if h > 0.0 { (th1[i] - th0[i]) / h } else { 0.0 };
                 let noise = &mut self.noise;
                 let mut found: Vec<(u64, Edge)> = Vec::new();
@@ -836,9 +842,7 @@ impl Flex {
                 }
             }
             for i in 0..4 {
-                let sample_at = total_ns
-                    .saturating_sub(self.drives[i].tpdo_sample_lead_ns)
-                    .max(1);
+                let sample_at = self.drives[i].sample_at_ns(total_ns);
                 if t1 == sample_at {
                     self.last[i] = Sensors {
                         cycle: 0,

@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
+use common::{Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_file};
 
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
 /// truth log) of `gateway run` without --identify (the nominal model: its
@@ -30,15 +30,6 @@ const SYSTEM_BOUNDS: [(&str, f64, f64); 5] = [
     ("pi_raw", 2.0, 2.5),
     ("pi_projected_ts20", 7.3, 19.5),
 ];
-
-fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut x = v;
-    for p in path {
-        x = &x[*p];
-    }
-    x.as_f64()
-        .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
-}
 
 #[test]
 fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {

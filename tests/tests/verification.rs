@@ -19,7 +19,7 @@ use std::process::{Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
+use common::{Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_file};
 
 const SEED: &str = "7";
 
@@ -111,15 +111,6 @@ fn shift_drive_1(text: &str, delta_m: f64) -> String {
         value + delta_m,
         &rest[end..]
     )
-}
-
-fn num(s: &serde_json::Value, path: &[&str]) -> f64 {
-    let mut x = s;
-    for p in path {
-        x = &x[*p];
-    }
-    x.as_f64()
-        .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
 }
 
 fn counts(s: &serde_json::Value, key: &str) -> Vec<f64> {

@@ -85,3 +85,13 @@ pub fn summary(report: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
     serde_json::from_str(&text).expect("summary.json is JSON")
 }
+
+/// The number at `path` in a summary; panics naming the path otherwise.
+pub fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
+}
