@@ -309,6 +309,9 @@ pub struct RowConfig {
     /// MPC rows: Δu weights replacing `tracking.mpc.qdu`, 1/(N·m)².
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub qdu: Option<[f64; 4]>,
+    /// MPC rows: position-error weights replacing `tracking.mpc.qy`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qy: Option<[f64; 3]>,
     /// MPC rows: velocity-error weights replacing `tracking.mpc.qv`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub qv: Option<[f64; 3]>,
@@ -439,7 +442,7 @@ impl TrackingConfig {
         control::MpcConfig {
             horizon: row.horizon.unwrap_or(0),
             ts: row.sample_period(),
-            qy: m.qy,
+            qy: row.qy.unwrap_or(m.qy),
             qv: row.qv.unwrap_or(m.qv),
             qu: m.qu,
             qdu: row.qdu.unwrap_or(m.qdu),
@@ -527,6 +530,7 @@ impl TrackingConfig {
                 for (f, set) in [
                     ("horizon", row.horizon.is_some()),
                     ("qdu", row.qdu.is_some()),
+                    ("qy", row.qy.is_some()),
                     ("qv", row.qv.is_some()),
                     ("disturbance_gain", row.disturbance_gain.is_some()),
                 ] {
@@ -649,6 +653,7 @@ impl Config {
     /// Parse and validate TOML text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
         let cfg: Config = parse_toml(text, file)?;
+        exact_arrays(text, &cfg, file)?;
         cfg.validate(file)?;
         Ok(cfg)
     }
@@ -824,16 +829,28 @@ impl Config {
             let (field, msg) = s.split_once(": ").unwrap_or(("robot", &s));
             bad(&format!("robot.{field}"), msg)
         })?;
+        // A duration (a field in seconds, `_s`) must also be one the clocks
+        // can hold: at most MAX_SECONDS.
+        let seconds = |field: &str, v: f64| {
+            if field.ends_with("_s") && v > MAX_SECONDS {
+                Err(bad(
+                    field,
+                    &format!("expected at most {MAX_SECONDS:e} s (a day)"),
+                ))
+            } else {
+                Ok(())
+            }
+        };
         let positive = |field: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
-                Ok(())
+                seconds(field, v)
             } else {
                 Err(bad(field, "expected a finite number > 0"))
             }
         };
         let non_neg = |field: &str, v: f64| {
             if v.is_finite() && v >= 0.0 {
-                Ok(())
+                seconds(field, v)
             } else {
                 Err(bad(field, "expected a finite number ≥ 0"))
             }
@@ -922,6 +939,19 @@ impl Config {
                 return Err(bad(f, "expected at least 1"));
             }
         }
+        for (f, v) in [
+            ("bus.boot_timeout_ms", self.bus.boot_timeout_ms),
+            ("bus.sdo_timeout_ms", self.bus.sdo_timeout_ms),
+            ("bus.enable_timeout_ms", self.bus.enable_timeout_ms),
+            ("bus.tpdo_timeout_ms", self.bus.tpdo_timeout_ms),
+        ] {
+            if v == 0 || v as f64 > MAX_SECONDS * 1e3 {
+                return Err(bad(
+                    f,
+                    &format!("expected 1 ms to {:e} ms", MAX_SECONDS * 1e3),
+                ));
+            }
+        }
         positive("limits.torque_limit_nm", self.limits.torque_limit_nm)?;
         if self.limits.torque_limit_nm > self.robot.dynamics.peak_torque_nm {
             return Err(bad(
@@ -941,12 +971,14 @@ impl Config {
                 "expected a finite number of seconds, 0 or more (0: off)",
             ));
         }
+        seconds("homing.stall_time_s", h.stall_time_s)?;
         if !(h.settle_timeout_s.is_finite() && h.settle_timeout_s >= 0.0) {
             return Err(bad(
                 "homing.settle_timeout_s",
                 "expected a finite number of seconds, 0 or more (0: off)",
             ));
         }
+        seconds("homing.settle_timeout_s", h.settle_timeout_s)?;
         if h.settle_timeout_s > 0.0 && h.settle_timeout_s <= h.settle_time_s {
             return Err(bad(
                 "homing.settle_timeout_s",
@@ -969,6 +1001,12 @@ impl Config {
         positive("homing.acceleration_m_per_s2", h.acceleration_m_per_s2)?;
         velocity_gains("homing.velocity", &h.velocity, &bad)?;
         non_neg("homing.friction_feedforward_nm", h.friction_feedforward_nm)?;
+        if h.friction_feedforward_nm > h.velocity.torque_cap_nm {
+            return Err(bad(
+                "homing.friction_feedforward_nm",
+                "expected at most homing.velocity.torque_cap_nm (the seekers' limited effort)",
+            ));
+        }
         position_gains("homing.hold", &h.hold, &bad)?;
         if h.hold.integrator_limit_nm >= h.velocity.torque_cap_nm {
             return Err(bad(
@@ -1118,6 +1156,57 @@ impl Config {
                 .map_err(|(f, m)| bad(&f, &m))?;
         }
         Ok(())
+    }
+}
+
+/// The longest duration a configuration may give, s: one day. Longer ones
+/// are typing errors (and `1e300` s fits no clock).
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+/// Fixed-length arrays must have exactly their length: serde fills an
+/// `[f64; 3]` from the first three elements of a longer TOML array and
+/// drops the rest without a word. Compares every array of the file with the
+/// same array of the parsed configuration serialised back (where the file
+/// has a key the serialised form lacks, e.g. an alias, nothing is compared).
+fn exact_arrays(text: &str, cfg: &Config, file: &Path) -> Result<(), ConfigError> {
+    let (Ok(input), Ok(back)) = (
+        toml::from_str::<toml::Value>(text),
+        toml::Value::try_from(cfg),
+    ) else {
+        return Ok(());
+    };
+    fn walk(a: &toml::Value, b: &toml::Value, at: &str) -> Option<(String, String)> {
+        match (a, b) {
+            (toml::Value::Table(x), toml::Value::Table(y)) => x.iter().find_map(|(k, v)| {
+                let here = if at.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{at}.{k}")
+                };
+                y.get(k).and_then(|w| walk(v, w, &here))
+            }),
+            (toml::Value::Array(x), toml::Value::Array(y)) => {
+                if x.len() != y.len() {
+                    return Some((
+                        at.to_owned(),
+                        format!("expected exactly {} elements, got {}", y.len(), x.len()),
+                    ));
+                }
+                x.iter()
+                    .zip(y)
+                    .enumerate()
+                    .find_map(|(i, (v, w))| walk(v, w, &format!("{at}[{i}]")))
+            }
+            _ => None,
+        }
+    }
+    match walk(&input, &back, "") {
+        Some((field, message)) => Err(ConfigError::Field {
+            file: file.to_owned(),
+            field,
+            message,
+        }),
+        None => Ok(()),
     }
 }
 
@@ -1311,6 +1400,68 @@ mod tests {
         assert!(with("settle_timeout_s = 5.0", "settle_timeout_s = 0.0").is_ok());
         let c = with("max_missed_tpdo_cycles = 3", "max_missed_tpdo_cycles = 0").unwrap();
         assert_eq!(c.bus.max_missed_tpdo_cycles, 0);
+    }
+
+    #[test]
+    fn what_config_check_accepts_every_command_can_use() {
+        let field = |from: &str, to: &str| {
+            assert!(DEFAULT_TOML.contains(from), "{from}");
+            parse(&DEFAULT_TOML.replacen(from, to, 1))
+                .unwrap_err()
+                .field()
+                .map(str::to_owned)
+        };
+        // Fixed-length arrays are exact (serde would drop the extra ones).
+        assert_eq!(
+            field("node_ids = [1, 2, 3, 4]", "node_ids = [1, 2, 3, 4, 5]"),
+            Some("bus.node_ids".into())
+        );
+        assert_eq!(
+            field(
+                "qu = [1.0, 1.0, 1.0, 1.0]",
+                "qu = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]"
+            ),
+            Some("tracking.mpc.qu".into())
+        );
+        assert_eq!(
+            field("[[0.5, 0.5], [-0.5, 0.5]", "[[0.5, 0.5, 0.1], [-0.5, 0.5]"),
+            Some("robot.geometry.base_anchors_m[0]".into())
+        );
+        // Four coincident base anchors.
+        assert_eq!(
+            field(
+                "base_anchors_m = [[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]]",
+                "base_anchors_m = [[0.5, 0.5], [0.5, 0.5], [0.5, 0.5], [0.5, 0.5]]"
+            ),
+            Some("robot.geometry.base_anchors_m".into())
+        );
+        // Durations a clock can hold (1e300 s panicked in the path profile).
+        assert_eq!(
+            field("dwell_s = 0.2", "dwell_s = 1e300"),
+            Some("tracking.path.dwell_s".into())
+        );
+        assert_eq!(
+            field("observe_s = 2.0", "observe_s = 1e300"),
+            Some("homing.observe_s".into())
+        );
+        for t in [
+            "boot_timeout_ms = 3000",
+            "sdo_timeout_ms = 300",
+            "enable_timeout_ms = 2000",
+        ] {
+            let f = t.split(' ').next().unwrap();
+            assert_eq!(field(t, &format!("{f} = 0")), Some(format!("bus.{f}")));
+        }
+        assert_eq!(
+            field(
+                "friction_feedforward_nm = 0.035",
+                "friction_feedforward_nm = 50.0"
+            ),
+            Some("homing.friction_feedforward_nm".into())
+        );
+        // The path profile of the accepted default builds.
+        let c = parse(DEFAULT_TOML).unwrap();
+        let _ = c.tracking.profile_limits();
     }
 
     #[test]

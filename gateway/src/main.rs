@@ -84,17 +84,18 @@ enum Command {
     ///
     /// Example: gateway calibrate --bus vcan0 --calibration-data cal.toml --report-dir out/cal
     Calibrate(CommonArgs),
-    /// Tune a PI row's gains (kp, ki, kd) reproducibly: for each tuning seed
-    /// one simulated world (drive-sim up) and one gateway session (homing and
-    /// calibration once, then every candidate as its own tracking row); a
-    /// coarse grid, then a refinement around its best; the smallest mean
-    /// true RMS error (truth log, every SYNC) among the candidates without
-    /// oscillation at rest, abort or saturation on every seed. Writes
-    /// tune.json and tuned.toml (with this command) to --out.
+    /// Tune a row reproducibly: a PI row's gains (kp, ki, kd) or an MPC row's
+    /// weights (Qy, Qv, disturbance gain). For each tuning seed one simulated
+    /// world (drive-sim up) and one gateway session (homing and calibration
+    /// once, then every candidate as its own tracking row); a coarse grid,
+    /// then a refinement around its best; the smallest mean true RMS error
+    /// (truth log, every SYNC) among the candidates without oscillation at
+    /// rest, abort or saturation on every seed. Writes tune.json and
+    /// tuned.toml (with this command) to --out.
     ///
     /// Example: gateway tune --controller pi --seeds 101-104 --out out/tune
     Tune {
-        /// The PI row to tune: pi (= pi_projected), pi-raw, or a row name.
+        /// The row to tune: pi (= pi_projected), pi-raw, mpc, mpc-fast, or a row name.
         #[arg(long, value_parser = parse_controller, default_value = "pi")]
         controller: Controller,
         /// Tuning seeds (never 1-10, the evaluation seeds): `101-104`, `101,105`.

@@ -1,5 +1,8 @@
-//! `gateway tune --controller pi`: the reproducible tuning of the PI rows'
-//! gains (kp, ki, kd) on the simulated world, against the truth.
+//! `gateway tune --controller ROW`: the reproducible tuning of a tracking
+//! row on the simulated world, against the truth: a PI row's gains (kp, ki,
+//! kd) or an MPC row's weights (Qy, Qv and the disturbance estimate's gain),
+//! with the same seeds, the same sessions and the same criteria, so that
+//! neither controller of the comparison is tuned harder than the other.
 //!
 //! What it does: for each tuning seed (default 101–104, never an evaluation
 //! seed: those are 1–10) it starts the simulated world (`drive-sim up
@@ -9,19 +12,23 @@
 //! calibration and the on-line geometric identification once (as the demo
 //! tracks: with the nominal geometry a ~1 mm anchor error would dominate
 //! every candidate's error and hide the gains' effect), then every
-//! candidate gain set as its own tracking row, one after the
-//! other, re-settling at the path start between them (the tracking stage's
-//! rows, [`crate::sequence::tracking`]). A candidate that goes unstable is
-//! ended early by `tracking.row_abort_error_m` (set to 5 mm here) so that
-//! the session goes on. Each candidate is judged from the session's
+//! candidate as its own tracking row, one after the other, re-settling at
+//! the path start between them (the tracking stage's rows,
+//! [`crate::sequence::tracking`]). A candidate that goes unstable is ended
+//! early by `tracking.row_abort_error_m` (set to 5 mm here) so that the
+//! session goes on. Each candidate is judged from the session's
 //! `summary.json`, i.e. from the truth log at every SYNC
 //! ([`crate::report::tracking`]).
 //!
-//! The search: stage 1 a coarse grid (kp × kd × ki/kp, log-spaced), stage 2
-//! a refinement grid around stage 1's best (each gain × {0.7, 1, 1.4}; ki
-//! × {0.5, 1, 2}); each stage on every tuning seed. The choice: the
-//! smallest mean true RMS position error over the seeds among the
-//! candidates that on every seed (a) finished the path (not aborted),
+//! The search: stage 1 a coarse grid, stage 2 a refinement grid around
+//! stage 1's best, each stage on every tuning seed. PI rows: kp × kd ×
+//! ki/kp, log-spaced, then each gain × {0.7, 1, 1.4} (ki × {0.5, 1, 2}).
+//! MPC rows (paper eq. 11–12; Qu stays, so Qy/Qu sets how hard the MPC
+//! pulls, Qv damps, the disturbance gain sets how fast the estimate
+//! follows what the model lacks): the row's Qy × {0.25, 1, 4}, Qv × {0.1,
+//! 1, 10}, disturbance gain × {0.5, 1, 2.5}, then each × {0.5, 1, 2}. The
+//! choice: the smallest mean true RMS position error over the seeds among
+//! the candidates that on every seed (a) finished the path (not aborted),
 //! (b) show no sustained oscillation at rest (`rest_ripple_um` ≤
 //! `--max-ripple-um` and `rest_torque_ripple_nm` ≤ `--max-torque-ripple-nm`)
 //! and (c) kept their peak torque below 95 % of `limits.torque_limit_nm`
@@ -31,11 +38,12 @@
 //! metrics, feasibility and the reason when not), `tuned.toml` (the chosen
 //! row table with the command that produced it in a comment, to paste into
 //! `gateway/config/default.toml`), each session's report directory; the
-//! chosen gains and the command on stdout.
+//! chosen values and the command on stdout.
 //!
-//! What it does not do: tune the MPC (its weights are a design, not a
-//! loop tuning), run in parallel (one world at a time: the machine has two
-//! cores), or look at the truth during a run (only the report does).
+//! What it does not do: change an MPC row's Ts or horizon (they are the
+//! row: the paper's Ts = 20 ms, N = 10, or the faster rate's), run in
+//! parallel (one world at a time: the machine has two cores), or look at
+//! the truth during a run (only the report does).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -57,10 +65,74 @@ pub struct Gains {
     pub kd: f64,
 }
 
+/// An MPC candidate: the weights of paper eq. 11–12 that are tuned (Qu
+/// stays fixed: only the ratios matter) and the disturbance estimate's gain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcKnobs {
+    /// Qy: x, y in 1/m², φ in 1/rad².
+    pub qy: [f64; 3],
+    /// Qv: ẋ, ẏ in s²/m², φ̇ in s²/rad².
+    pub qv: [f64; 3],
+    /// Disturbance estimate gain per period, (0, 1].
+    pub disturbance_gain: f64,
+}
+
+/// One candidate of a tuning stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Candidate {
+    /// A PI row's gains.
+    Pi(Gains),
+    /// An MPC row's weights.
+    Mpc(MpcKnobs),
+}
+
+impl Candidate {
+    /// The row table the candidate runs as: the template with its values.
+    pub fn row(&self, template: &RowConfig) -> RowConfig {
+        match *self {
+            Candidate::Pi(g) => RowConfig {
+                kp_nm_per_m: Some(g.kp),
+                ki_nm_per_m_s: Some(g.ki),
+                kd_nm_s_per_m: Some(g.kd),
+                ..template.clone()
+            },
+            Candidate::Mpc(k) => RowConfig {
+                qy: Some(k.qy),
+                qv: Some(k.qv),
+                disturbance_gain: Some(k.disturbance_gain),
+                ..template.clone()
+            },
+        }
+    }
+
+    /// The candidate's values for tune.json.
+    fn values(&self) -> Value {
+        match *self {
+            Candidate::Pi(g) => {
+                json!({"kp_nm_per_m": g.kp, "ki_nm_per_m_s": g.ki, "kd_nm_s_per_m": g.kd})
+            }
+            Candidate::Mpc(k) => {
+                json!({"qy": k.qy, "qv": k.qv, "disturbance_gain": k.disturbance_gain})
+            }
+        }
+    }
+
+    /// One line for the console.
+    fn describe(&self) -> String {
+        match *self {
+            Candidate::Pi(g) => format!("kp {} ki {} kd {}", g.kp, g.ki, g.kd),
+            Candidate::Mpc(k) => format!(
+                "qy {:?} qv {:?} disturbance gain {}",
+                k.qy, k.qv, k.disturbance_gain
+            ),
+        }
+    }
+}
+
 /// What `gateway tune` was asked to do.
 #[derive(Debug, Clone)]
 pub struct TuneOptions {
-    /// The row whose law and template are tuned (`pi_projected` or `pi_raw`).
+    /// The row whose law and template are tuned (a PI or an MPC row).
     pub row: String,
     /// Tuning seeds.
     pub seeds: Vec<u64>,
@@ -105,6 +177,36 @@ pub fn refine_grid(g: Gains) -> Vec<Gains> {
                     kp: round3(g.kp * fp),
                     ki: round3(g.ki * fi),
                     kd: round3(g.kd * fd),
+                });
+            }
+        }
+    }
+    v
+}
+
+/// The coarse grid of stage 1 of an MPC row whose weights are `k`: Qy ×
+/// {0.25, 1, 4}, Qv × {0.1, 1, 10}, disturbance gain × {0.5, 1, 2.5} (27
+/// sets, `k` among them).
+pub fn mpc_coarse_grid(k: MpcKnobs) -> Vec<MpcKnobs> {
+    mpc_grid(k, [0.25, 1.0, 4.0], [0.1, 1.0, 10.0], [0.5, 1.0, 2.5])
+}
+
+/// The refinement grid of stage 2 around `k`: each × {0.5, 1, 2} (27 sets).
+pub fn mpc_refine_grid(k: MpcKnobs) -> Vec<MpcKnobs> {
+    mpc_grid(k, [0.5, 1.0, 2.0], [0.5, 1.0, 2.0], [0.5, 1.0, 2.0])
+}
+
+fn mpc_grid(k: MpcKnobs, fy: [f64; 3], fv: [f64; 3], fg: [f64; 3]) -> Vec<MpcKnobs> {
+    let scale = |w: [f64; 3], f: f64| w.map(|x| round3(x * f));
+    let mut v = Vec::new();
+    for y in fy {
+        for vv in fv {
+            for g in fg {
+                v.push(MpcKnobs {
+                    qy: scale(k.qy, y),
+                    qv: scale(k.qv, vv),
+                    // The estimate's gain is a share per period: at most 1.
+                    disturbance_gain: round3((k.disturbance_gain * g).min(1.0)),
                 });
             }
         }
@@ -208,23 +310,13 @@ pub fn judge(
     }
 }
 
-/// The row table of a candidate.
-fn candidate_row(template: &RowConfig, g: Gains) -> RowConfig {
-    RowConfig {
-        kp_nm_per_m: Some(g.kp),
-        ki_nm_per_m_s: Some(g.ki),
-        kd_nm_s_per_m: Some(g.kd),
-        ..template.clone()
-    }
-}
-
 /// The session's configuration: the base with the candidates as rows and the
 /// row abort on.
 fn session_config(
     base: &str,
     template: &RowConfig,
     names: &[String],
-    gains: &[Gains],
+    candidates: &[Candidate],
 ) -> anyhow::Result<String> {
     let mut v: toml::Table = toml::from_str(base).context("the base configuration is not TOML")?;
     let tracking = v
@@ -258,8 +350,8 @@ fn session_config(
         .get_mut("rows")
         .and_then(toml::Value::as_table_mut)
         .context("the base configuration has no [tracking.rows]")?;
-    for (n, g) in names.iter().zip(gains) {
-        let row = toml::Value::try_from(candidate_row(template, *g))?;
+    for (n, c) in names.iter().zip(candidates) {
+        let row = toml::Value::try_from(c.row(template))?;
         rows.insert(n.clone(), row);
     }
     Ok(toml::to_string(&v)?)
@@ -379,30 +471,30 @@ fn stage(
     template: &RowConfig,
     limit: f64,
     tag: &str,
-    gains: &[Gains],
+    candidates: &[Candidate],
     log: &mut Vec<Value>,
 ) -> anyhow::Result<Vec<Vec<Verdict>>> {
-    let names: Vec<String> = (0..gains.len())
+    let names: Vec<String> = (0..candidates.len())
         .map(|i| format!("tune_{tag}_{i:03}"))
         .collect();
-    let config = session_config(base, template, &names, gains)?;
-    let mut out = vec![Vec::new(); gains.len()];
+    let config = session_config(base, template, &names, candidates)?;
+    let mut out = vec![Vec::new(); candidates.len()];
     for &seed in &opts.seeds {
         let dir = opts.out.join(format!("{tag}-seed-{seed}"));
         let started = Instant::now();
         eprintln!(
             "tune: stage {tag}, seed {seed}: {} candidates in one session ({})",
-            gains.len(),
+            candidates.len(),
             dir.display()
         );
         let s = session(opts, &dir, seed, &config, &names)?;
         let world = s["run"]["world"].clone();
-        for (i, (n, g)) in names.iter().zip(gains).enumerate() {
+        for (i, (n, c)) in names.iter().zip(candidates).enumerate() {
             let row = &s["tracking"][n.as_str()];
             let v = judge(row, limit, opts.max_ripple_um, opts.max_torque_ripple_nm);
             log.push(json!({
                 "stage": tag, "seed": seed, "world": world, "row": n,
-                "kp_nm_per_m": g.kp, "ki_nm_per_m_s": g.ki, "kd_nm_s_per_m": g.kd,
+                "values": c.values(),
                 "rms_error_mm": row.get("rms_error_mm"), "max_error_mm": row.get("max_error_mm"),
                 "contour_rms_error_mm": row.get("contour_rms_error_mm"),
                 "peak_torque_nm": row.get("peak_torque_nm"), "energy_nm2s": row.get("energy_nm2s"),
@@ -422,12 +514,12 @@ fn stage(
 
 /// The best candidate: smallest mean true RMS among those acceptable on
 /// every seed.
-fn best(gains: &[Gains], verdicts: &[Vec<Verdict>]) -> Option<(Gains, f64)> {
-    gains
+fn best<C: Copy>(candidates: &[C], verdicts: &[Vec<Verdict>]) -> Option<(C, f64)> {
+    candidates
         .iter()
         .zip(verdicts)
         .filter(|(_, v)| !v.is_empty() && v.iter().all(|x| x.reject.is_none()))
-        .map(|(g, v)| (*g, v.iter().map(|x| x.rms_mm).sum::<f64>() / v.len() as f64))
+        .map(|(c, v)| (*c, v.iter().map(|x| x.rms_mm).sum::<f64>() / v.len() as f64))
         .min_by(|a, b| a.1.total_cmp(&b.1))
 }
 
@@ -451,20 +543,29 @@ pub fn run(opts: &TuneOptions) -> anyhow::Result<()> {
         .row(&opts.row)
         .with_context(|| format!("tracking.rows.{}: no such row", opts.row))?
         .clone();
-    if template.law == Law::Mpc {
-        bail!(
-            "tracking.rows.{}: an MPC row; gateway tune tunes PI rows",
-            opts.row
-        );
-    }
+    let coarse: Vec<Candidate> = match template.law {
+        Law::Mpc => {
+            let m = cfg
+                .tracking
+                .mpc_config(&template, cfg.limits.torque_limit_nm);
+            mpc_coarse_grid(MpcKnobs {
+                qy: m.qy,
+                qv: m.qv,
+                disturbance_gain: m.disturbance_gain,
+            })
+            .into_iter()
+            .map(Candidate::Mpc)
+            .collect()
+        }
+        Law::PiProjected | Law::PiRaw => coarse_grid().into_iter().map(Candidate::Pi).collect(),
+    };
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("{}: cannot create", opts.out.display()))?;
     let limit = cfg.limits.torque_limit_nm;
     let mut log = Vec::new();
     let started = Instant::now();
-    let g1 = coarse_grid();
-    let v1 = stage(opts, &base, &template, limit, "s1", &g1, &mut log)?;
-    let Some((b1, r1)) = best(&g1, &v1) else {
+    let v1 = stage(opts, &base, &template, limit, "s1", &coarse, &mut log)?;
+    let Some((b1, r1)) = best(&coarse, &v1) else {
         write_log(opts, &log, None)?;
         bail!(
             "no candidate of the coarse grid is acceptable on every seed; see {}",
@@ -472,18 +573,22 @@ pub fn run(opts: &TuneOptions) -> anyhow::Result<()> {
         );
     };
     eprintln!(
-        "tune: stage 1 best kp {} ki {} kd {}: mean true rms {r1:.4} mm",
-        b1.kp, b1.ki, b1.kd
+        "tune: stage 1 best {}: mean true rms {r1:.4} mm",
+        b1.describe()
     );
-    let g2 = refine_grid(b1);
-    let v2 = stage(opts, &base, &template, limit, "s2", &g2, &mut log)?;
-    let (chosen, rms) = match best(&g2, &v2) {
+    let refine: Vec<Candidate> = match b1 {
+        Candidate::Pi(g) => refine_grid(g).into_iter().map(Candidate::Pi).collect(),
+        Candidate::Mpc(k) => mpc_refine_grid(k).into_iter().map(Candidate::Mpc).collect(),
+    };
+    let v2 = stage(opts, &base, &template, limit, "s2", &refine, &mut log)?;
+    let (chosen, rms) = match best(&refine, &v2) {
         Some((b2, r2)) if r2 < r1 => (b2, r2),
         _ => (b1, r1),
     };
     let result = json!({
         "row": opts.row,
-        "kp_nm_per_m": chosen.kp, "ki_nm_per_m_s": chosen.ki, "kd_nm_s_per_m": chosen.kd,
+        "law": template.law,
+        "values": chosen.values(),
         "mean_true_rms_error_mm": rms,
         "seeds": opts.seeds,
         "command": opts.command,
@@ -497,21 +602,19 @@ pub fn run(opts: &TuneOptions) -> anyhow::Result<()> {
         },
     });
     write_log(opts, &log, Some(&result))?;
-    let row = candidate_row(&template, chosen);
+    let row = chosen.row(&template);
     let toml_text = tuned_toml(&opts.command, rms, &opts.seeds, &opts.row, &row)?;
     std::fs::write(opts.out.join("tuned.toml"), &toml_text)?;
     println!("{toml_text}");
+    let feedforward = match (template.law, template.feedforward) {
+        (Law::Mpc, _) => "",
+        (_, FeedforwardSetting::Model) => " (feed-forward model)",
+        (_, FeedforwardSetting::None) => " (feed-forward none)",
+    };
     println!(
-        "tune: {} kp {} ki {} kd {} (feed-forward {}), mean true rms {rms:.4} mm over seeds {:?}, in {:.0} s",
+        "tune: {} {}{feedforward}, mean true rms {rms:.4} mm over seeds {:?}, in {:.0} s",
         opts.row,
-        chosen.kp,
-        chosen.ki,
-        chosen.kd,
-        if template.feedforward == FeedforwardSetting::Model {
-            "model"
-        } else {
-            "none"
-        },
+        chosen.describe(),
         opts.seeds,
         started.elapsed().as_secs_f64()
     );
@@ -592,6 +695,45 @@ mod tests {
             ki: 160.0,
             kd: 5.6
         }));
+    }
+
+    #[test]
+    fn the_mpc_grids_scale_the_rows_weights_and_load() {
+        let cfg = Config::load(None).unwrap();
+        let t = cfg.tracking.row("mpc_fast").unwrap().clone();
+        let m = cfg.tracking.mpc_config(&t, 1.0);
+        let k = MpcKnobs {
+            qy: m.qy,
+            qv: m.qv,
+            disturbance_gain: m.disturbance_gain,
+        };
+        let g = mpc_coarse_grid(k);
+        assert_eq!(g.len(), 27);
+        assert!(g.contains(&k));
+        assert!(g.iter().any(|c| c.qy[0] == 4.0 * k.qy[0]
+            && c.qv[2] == 0.1 * k.qv[2]
+            && c.disturbance_gain == 2.5 * k.disturbance_gain));
+        let r = mpc_refine_grid(k);
+        assert_eq!(r.len(), 27);
+        assert!(r.iter().all(|c| c.disturbance_gain <= 1.0));
+        // Every candidate is a valid row of the session's configuration and
+        // runs with its own weights.
+        let names: Vec<String> = (0..g.len()).map(|i| format!("tune_s1_{i:03}")).collect();
+        let cands: Vec<Candidate> = g.iter().copied().map(Candidate::Mpc).collect();
+        let text = session_config(DEFAULT_TOML, &t, &names, &cands).unwrap();
+        let c = Config::parse(&text, Path::new("tune.toml")).unwrap();
+        for (n, k) in names.iter().zip(&g) {
+            let row = c.tracking.row(n).unwrap();
+            assert_eq!(
+                (row.sample_period_us, row.horizon),
+                (t.sample_period_us, t.horizon)
+            );
+            let m = c.tracking.mpc_config(row, 1.0);
+            assert_eq!(
+                (m.qy, m.qv, m.disturbance_gain),
+                (k.qy, k.qv, k.disturbance_gain)
+            );
+        }
     }
 
     #[test]
@@ -679,7 +821,8 @@ mod tests {
                 kd: 2.0,
             },
         ];
-        let text = session_config(DEFAULT_TOML, &t, &names, &gains).unwrap();
+        let cands = gains.map(Candidate::Pi);
+        let text = session_config(DEFAULT_TOML, &t, &names, &cands).unwrap();
         let c = Config::parse(&text, Path::new("tune.toml")).unwrap();
         assert_eq!(c.tracking.row_abort_error_m, 0.005);
         assert_eq!(c.bus.tpdo_timeout_ms, 3000);

@@ -382,8 +382,26 @@ impl RobotParams {
                 expected: "at least 1",
             });
         }
-        // Legs at home inside their strokes, and no leg of zero length there.
+        // Four distinct base anchors: two legs from one point is a different
+        // mechanism (and four from one point cannot hold the platform).
+        let scale = g.characteristic_length_m();
+        for i in 0..4 {
+            for j in 0..i {
+                let [ax, ay] = g.base_anchors_m[i];
+                let [bx, by] = g.base_anchors_m[j];
+                if (ax - bx).hypot(ay - by) < 1e-3 * scale {
+                    return Err(ParamError::Inconsistent {
+                        field: "geometry.base_anchors_m",
+                        reason: format!("legs {j} and {i} start at the same base anchor"),
+                    });
+                }
+            }
+        }
+        // Legs at home inside their strokes, and no leg of zero length there;
+        // and the legs determine the pose there (the Jacobian of eq. 1 has
+        // rank 3: otherwise no controller can hold it, paper §2).
         let (c, s) = (g.home_pose.phi_rad.cos(), g.home_pose.phi_rad.sin());
+        let mut jac = nalgebra::Matrix4x3::<f64>::zeros();
         for i in 0..4 {
             let [bx, by] = g.platform_anchors_m[i];
             let [ax, ay] = g.base_anchors_m[i];
@@ -399,6 +417,22 @@ impl RobotParams {
                     ),
                 });
             }
+            // Row i: ∂l_i/∂(x, y, φ) = (u, (R b) × u) with u the leg direction.
+            let (ux, uy) = (dx / l, dy / l);
+            let (rbx, rby) = (c * bx - s * by, s * bx + c * by);
+            jac.set_row(
+                i,
+                &nalgebra::RowVector3::new(ux, uy, (rbx * uy - rby * ux) / scale),
+            );
+        }
+        let sv = jac.singular_values();
+        if sv.min().is_nan() || sv.min() <= 1e-6 * sv.max() {
+            return Err(ParamError::Inconsistent {
+                field: "geometry.base_anchors_m",
+                reason: "the legs do not determine the platform's pose at the home pose \
+                         (the leg Jacobian has rank below 3)"
+                    .to_owned(),
+            });
         }
         Ok(())
     }
@@ -530,6 +564,33 @@ mod tests {
         p.geometry.stroke_max_m[2] = 0.6;
         let e = p.validate().unwrap_err();
         assert!(e.to_string().contains("leg 2"), "{e}");
+    }
+
+    #[test]
+    fn degenerate_anchors_are_refused() {
+        let mut p = RobotParams::default();
+        p.geometry.base_anchors_m = [p.geometry.base_anchors_m[0]; 4];
+        let e = p.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("geometry.base_anchors_m") && e.contains("same base anchor"),
+            "{e}"
+        );
+        // Every leg along the line through the platform's centre (radial):
+        // the legs' lengths cannot see a rotation, the Jacobian has rank 2.
+        let mut p = RobotParams::default();
+        let g = p.geometry.clone();
+        let (c, s) = (g.home_pose.phi_rad.cos(), g.home_pose.phi_rad.sin());
+        for i in 0..4 {
+            let [bx, by] = g.platform_anchors_m[i];
+            let (rx, ry) = (c * bx - s * by, s * bx + c * by);
+            let (px, py) = (g.home_pose.x_m + rx, g.home_pose.y_m + ry);
+            let [ax, ay] = g.base_anchors_m[i];
+            let l = (px - ax).hypot(py - ay);
+            let r = rx.hypot(ry);
+            p.geometry.base_anchors_m[i] = [px + rx / r * l, py + ry / r * l];
+        }
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains("rank below 3"), "{e}");
     }
 
     #[test]

@@ -395,8 +395,13 @@ pub fn parse_duration(text: &str) -> Result<Duration, String> {
         .trim()
         .parse()
         .map_err(|_| format!("{text:?} is not a duration like 10s, 500ms, 2m"))?;
-    Duration::try_from_secs_f64(v * scale)
-        .map_err(|_| format!("{text:?} is not a non-negative duration"))
+    let d = Duration::try_from_secs_f64(v * scale)
+        .map_err(|_| format!("{text:?} is not a non-negative duration"))?;
+    // Deadlines are `now + d`: a bound keeps them representable.
+    if d.as_secs_f64() > crate::config::MAX_SECONDS {
+        return Err(format!("{text:?}: at most a day (86400s)"));
+    }
+    Ok(d)
 }
 
 /// A node-ID 1..=127, decimal or 0x hex.
@@ -645,6 +650,8 @@ mod tests {
         assert_eq!(parse_duration("1.5"), Ok(Duration::from_millis(1500)));
         assert!(parse_duration("-1s").is_err());
         assert!(parse_duration("soon").is_err());
+        assert!(parse_duration("1e300s").is_err());
+        assert!(parse_duration("25h").is_err() && parse_duration("86400s").is_ok());
         assert_eq!(parse_nodes("1-4,10,3"), Ok(NodeSet(vec![1, 2, 3, 4, 10])));
         assert!(parse_nodes("0-4").is_err());
         assert!(parse_nodes("1-128").is_err());
