@@ -220,6 +220,7 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
             }
             children.spawn("hub", &a)?;
             wait_for(
+                &mut children,
                 || TcpStream::connect_timeout(&addr, Duration::from_millis(100)).is_ok(),
                 "the hub",
             )
@@ -257,7 +258,7 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
     }
     children.spawn("plant", &plant)?;
     let l = link.clone();
-    wait_for(move || l.exists(), "the plant's socket").await?;
+    wait_for(&mut children, move || l.exists(), "the plant's socket").await?;
     for n in 1..=4u8 {
         let mut a = vec![
             "drive".to_owned(),
@@ -318,10 +319,22 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
     }
 }
 
-async fn wait_for(mut ready: impl FnMut() -> bool, what: &str) -> anyhow::Result<()> {
+/// Waits up to 5 s for `ready`; a child that exits meanwhile (a bad
+/// argument it refuses, with its own message on stderr) ends the wait at
+/// once with its name and status.
+async fn wait_for(
+    children: &mut Children,
+    mut ready: impl FnMut() -> bool,
+    what: &str,
+) -> anyhow::Result<()> {
     for _ in 0..200 {
         if ready() {
             return Ok(());
+        }
+        for (name, c) in &mut children.list {
+            if let Ok(Some(status)) = c.try_wait() {
+                bail!("{name} exited ({status}) before {what} was ready: see its message above");
+            }
         }
         tokio::time::sleep(Duration::from_millis(25)).await;
     }

@@ -531,14 +531,32 @@ impl World {
          ld1_m_per_s,ld2_m_per_s,ld3_m_per_s,ld4_m_per_s,\
          mark1,mark2,mark3,mark4,\
          stroke1,stroke2,stroke3,stroke4,\
-         powered1,powered2,powered3,powered4"
+         powered1,powered2,powered3,powered4,\
+         s1_m,s2_m,s3_m,s4_m"
+    }
+
+    /// The screw-implied leg lengths of the motor angles, m: what an exact
+    /// encoder measures (leg offset + lead·θ/2π), the quantity the
+    /// mechanical calibration data and the calibration refer to. In the
+    /// realistic world they differ from the leg lengths by the
+    /// transmission's lost motion and compliance; in the ideal world they
+    /// are the leg lengths.
+    fn screw_lengths(&self) -> Vector4<f64> {
+        match &self.mech {
+            Mech::Rigid(p) => p.outputs().leg_lengths_m,
+            Mech::Flex(f) => {
+                let th = f.plant.state().theta;
+                Vector4::from_fn(|i, _| f.plant.legs()[i].screw_length_m(th[i]))
+            }
+        }
     }
 
     /// One truth-log row for the current state and the torques that act over
     /// [cycle, cycle+1]: cycle, simulated time (s), true pose (m, m, rad), true
     /// leg lengths (m), applied torques (N·m), true leg velocities (m/s), marks
     /// (0/1), stroke status (−1 below the stroke, 0 inside, 1 above) and whether
-    /// each drive was powered (connected to the plant). Numbers are printed in
+    /// each drive was powered (connected to the plant), and the screw-implied
+    /// lengths of the motor angles (m, [`World::screw_lengths`]). Numbers are printed in
     /// Rust's shortest round-trip form, so the log is exact and deterministic.
     pub fn truth_row(&self, torques_nm: [f64; 4], powered: [bool; 4]) -> String {
         let s = self.state();
@@ -582,6 +600,9 @@ impl World {
         }
         for p in powered {
             let _ = write!(r, ",{}", u8::from(p));
+        }
+        for v in self.screw_lengths().iter() {
+            let _ = write!(r, ",{v}");
         }
         r
     }
@@ -1169,6 +1190,41 @@ mod tests {
         assert!(
             w.truth_row([0.0; 4], [true; 4]).split(',').count()
                 == World::truth_header().split(',').count()
+        );
+    }
+
+    /// The truth log's screw-implied lengths (what an exact encoder
+    /// measures) are the leg lengths in the ideal world, and differ from
+    /// them by the lost motion in the realistic one: after a push one way
+    /// and then the other, by about the backlash.
+    #[test]
+    fn the_truth_log_has_the_motor_side_lengths() {
+        let col = |row: &str, name: &str| -> f64 {
+            let i = World::truth_header()
+                .split(',')
+                .position(|h| h == name)
+                .unwrap();
+            row.split(',').nth(i).unwrap().parse().unwrap()
+        };
+        let mut ideal = World::new(&Config::default_config().ideal(), 7, centre()).unwrap();
+        let mut real = World::new(&Config::default_config(), 7, centre()).unwrap();
+        let mut gap = [0.0f64; 2];
+        for (k, t) in [0.3, -0.3].into_iter().enumerate() {
+            for _ in 0..100 {
+                ideal.step([t, 0.0, 0.0, 0.0], Duration::from_millis(2));
+                real.step([t, 0.0, 0.0, 0.0], Duration::from_millis(2));
+            }
+            let r = ideal.truth_row([0.0; 4], [true; 4]);
+            assert!((col(&r, "s1_m") - col(&r, "l1_m")).abs() < 1e-12, "{r}");
+            let r = real.truth_row([0.0; 4], [true; 4]);
+            gap[k] = col(&r, "s1_m") - col(&r, "l1_m");
+        }
+        let backlash = real.drive_truth().unwrap()[0].physics.backlash_m;
+        let swing = (gap[0] - gap[1]).abs();
+        println!("s - l after +/- pushes: {gap:?} m, backlash {backlash} m");
+        assert!(
+            swing > 0.5 * backlash && swing < 3.0 * backlash,
+            "{swing} vs {backlash}"
         );
     }
 }

@@ -104,3 +104,27 @@ fn a_dying_child_stops_the_rest_and_fails() {
     std::thread::sleep(Duration::from_millis(300));
     assert!(kids.iter().all(|k| !alive(*k)), "orphans left");
 }
+
+#[test]
+fn a_child_refusing_its_arguments_is_reported_at_once_with_its_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_drive-sim"))
+        .args([
+            "up",
+            "--bus",
+            &format!("socketcand://127.0.0.1:{}/can0", free_port()),
+            "--initial-pose",
+            "nan,0,0",
+        ])
+        .arg("--link")
+        .arg(dir.path().join("p.sock"))
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    // The plant's own error, then up naming the plant; not a timeout.
+    assert!(stderr.contains("initial"), "{stderr}");
+    assert!(stderr.contains("plant exited"), "{stderr}");
+    assert!(!stderr.contains("timed out"), "{stderr}");
+}

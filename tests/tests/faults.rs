@@ -1,4 +1,4 @@
-//! System tests of issue 8 (faults): the real `drive-sim hub` (with a candump
+//! System tests of the fault reactions (docs/RELIABILITY.md): the real `drive-sim hub` (with a candump
 //! log), the real `drive-sim up` (plant + four CiA 402 drives, with injected
 //! drive faults) and the real `gateway home --pace fast` over the hub, from a
 //! pose near home so that the homing is short and the fault comes early.
@@ -26,6 +26,10 @@
 //!   exit non-zero.
 //! - A drive answering SDOs 1 s late: bring-up fails with "node 1: SDO
 //!   0x1000:0 timed out" and writes summary.json (phase bring-up).
+//! - A `--truth` file that cannot be opened: refused before the bus is
+//!   opened; one garbled after its header: the run goes on, the report is
+//!   written without its truth-based part (`run.truth_error` says why) and
+//!   the exit status is non-zero.
 //! - An EMCY fault with `--recover 1`: fault reset, re-enable, homing again,
 //!   success, the recovery recorded in summary.json.
 //!
@@ -408,7 +412,7 @@ fn drive_crash_during_homing_stops_all_drives_and_names_the_node() {
         "MEASURED crash: last frame of node 2 → last quick-stop command {:.1} ms",
         reaction.as_secs_f64() * 1e3
     );
-    // issue 8: two heartbeat periods (200 ms). The world goes on without
+    // Two heartbeat periods (200 ms). The world goes on without
     // the crashed drive, so its TPDOs are missing from the next SYNC on: the
     // gateway stops after bus.max_missed_tpdo_cycles + 1 of them, before its
     // heartbeat timeout; the quick stops go to all nodes at once.
@@ -603,7 +607,7 @@ fn lost_heartbeat_during_homing_stops_all_drives_and_names_the_node() {
         reaction.as_secs_f64() * 1e3,
         period.as_secs_f64() * 1e3
     );
-    // issue 8: two heartbeat periods; the consumer time is 2.5 periods
+    // Two heartbeat periods; the consumer time is 2.5 periods
     // from the last heartbeat, 1.5 from the one that did not come
     assert!(
         reaction <= 2 * period,
@@ -942,4 +946,63 @@ fn check_rpdo_event_timers(frames: &[LogLine]) {
             .any(|l| id(l) == 0x580 + n && l.frame.data()[..4] == [0x60, 0x00, 0x14, 0x05]);
         assert!(acked, "node {n}: 0x1400:5 write confirmed");
     }
+}
+
+#[test]
+fn a_bad_truth_log_is_refused_before_motion_and_a_garbled_one_keeps_the_report() {
+    let w = World::start("truth", &[], &[]);
+    // A missing file: refused before the bus is opened, no report directory.
+    let report = w.dir.join("refused");
+    let out = Command::new(w.bins.join("gateway"))
+        .args(["home", "--bus", &w.bus, "--pace", "fast", "--truth"])
+        .arg(w.dir.join("nonexistent/truth.csv"))
+        .arg("--report-dir")
+        .arg(&report)
+        .output()
+        .expect("gateway runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--truth") && stderr.contains("nonexistent/truth.csv"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("opening the bus") && !report.exists(),
+        "refused before the bus and the report directory: {stderr}"
+    );
+    // A log whose header is right but whose rows are garbled: the run goes
+    // on, the report keeps everything but the truth-based part, says why,
+    // and the exit status says the evaluation failed.
+    let real = std::fs::read_to_string(w.dir.join("truth.csv")).expect("truth log");
+    let header = real.lines().next().expect("header");
+    let bad = w.dir.join("garbled.csv");
+    std::fs::write(&bad, format!("{header}\n1,2,not-a-number\n")).unwrap();
+    let (status, s, stderr) =
+        w.gateway_home_with(&["--truth", bad.to_str().unwrap()], |_, _| false);
+    assert!(!status.success(), "{stderr}");
+    assert_eq!(s["homing"]["success"], true, "the run itself succeeded");
+    let why = s["run"]["truth_error"].as_str().unwrap_or_default();
+    assert!(
+        why.contains("garbled.csv") && why.contains("row 2"),
+        "{why}"
+    );
+    assert!(s["run"]["world"].is_null(), "no truth-based part");
+    assert!(
+        stderr.contains("evaluation against the truth log failed"),
+        "{stderr}"
+    );
+    assert!(
+        w.dir.join("report/report.html").exists(),
+        "the whole report is written"
+    );
+    // Log files are plain text: no ANSI colour codes off a terminal.
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "colour codes in the gateway's log"
+    );
+    let sim_log = std::fs::read_to_string(w.dir.join("drive-sim.log")).unwrap_or_default();
+    assert!(
+        !sim_log.contains('\u{1b}'),
+        "colour codes in drive-sim's log"
+    );
 }

@@ -322,6 +322,11 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         )
         .context("calibration needs the mechanical calibration data (--calibration-data FILE)")?;
     }
+    // Every input file is checked before the bus is opened: the truth log is
+    // read only after the run, when a bad one would cost the evaluation.
+    if let (Some(t), false) = (&opts.truth, opts.dry_run) {
+        crate::report::truth::check_header(t).context("--truth")?;
+    }
     if !opts.dry_run {
         std::fs::create_dir_all(&opts.report_dir).with_context(|| {
             format!(
@@ -474,9 +479,15 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         "{}",
         serde_json::to_string_pretty(&summary).unwrap_or_default()
     );
-    match outcome {
-        None => Ok(()),
-        Some(why) => Err(anyhow::anyhow!("{why}: all drives stopped")),
+    let truth_error = summary["run"]["truth_error"].as_str().map(str::to_owned);
+    match (outcome, truth_error) {
+        (None, None) => Ok(()),
+        (Some(why), _) => Err(anyhow::anyhow!("{why}: all drives stopped")),
+        (None, Some(e)) => Err(anyhow::anyhow!(
+            "the run finished, but the evaluation against the truth log failed ({e}): \
+             the report in {} has no truth-based part",
+            opts.report_dir.display()
+        )),
     }
 }
 

@@ -66,9 +66,17 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     let mpc = units.m_per_count;
     let dt = cfg.cycle_period_s();
     let r = ctx.results;
-    let truth = match ctx.truth {
-        Some(p) => Some(truth::read(p)?),
-        None => None,
+    // A truth log that cannot be read loses the evaluation, not the report:
+    // everything the gateway measured is still written, with the reason.
+    let (truth, truth_error) = match ctx.truth.map(truth::read) {
+        Some(Ok(t)) => (Some(t), None),
+        Some(Err(e)) => {
+            tracing::error!(
+                "evaluation against the truth log failed: {e:#}; the report has no truth-based part"
+            );
+            (None, Some(format!("{e:#}")))
+        }
+        None => (None, None),
     };
     let mech = robot::Mechanism::new(cfg.robot.clone())?;
     let recon: Option<Reconstruction> = match (&r.calibration, &r.homing) {
@@ -97,20 +105,36 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         .last()
         .map(|row| row.inputs.drives.map(|d| f64::from(d.position_counts)));
     let calibration = r.calibration.as_ref().map(|c| {
-        let origin_error: Option<Vec<f64>> = match &truth {
-            Some(t) => origin_errors(c, ctx.rows, &t.legs, mpc).or_else(|| {
+        let against = |legs: &[[f64; 4]]| -> Option<Vec<f64>> {
+            origin_errors(c, ctx.rows, legs, mpc).or_else(|| {
                 let counts = last_counts?;
-                t.legs.last().map(|l| {
+                legs.last().map(|l| {
                     (0..DRIVES)
                         .map(|i| (c.length_m(i, counts[i]) - l[i]) / mpc)
                         .collect()
                 })
-            }),
-            None => None,
+            })
+        };
+        // The origin error against the motor side (the screw-implied
+        // lengths of the true motor angles, where the calibration data's
+        // reference index lengths are defined), and against the legs
+        // themselves, which adds the transmission's lost motion and
+        // compliance (docs/ARCHITECTURE.md, "The simulated world"). Logs
+        // without the motor side: the legs for both.
+        let leg_error = truth.as_ref().and_then(|t| against(&t.legs));
+        let origin_error = match &truth {
+            Some(t) if !t.screw_legs.is_empty() => against(&t.screw_legs),
+            _ => leg_error.clone(),
         };
         json!({
             "success": true,
             "origin_error_counts": origin_error,
+            "origin_error_basis": truth.as_ref().map(|t| if t.screw_legs.is_empty() {
+                "the true leg lengths (the truth log has no motor-side lengths)"
+            } else {
+                "the screw-implied lengths of the true motor angles (the calibration data's side)"
+            }),
+            "origin_error_leg_counts": leg_error,
             "reference_error_counts": truth.as_ref().and_then(|t| t.reference_error_counts),
             "offset_counts": c.drives.map(|d| d.offset_counts),
             "reference_index_counts": c.drives.map(|d| d.reference_index_counts),
@@ -204,6 +228,8 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             // "realistic" or "ideal"; "ideal" for logs without the key, which
             // predate the realistic world); null without a truth log.
             "world": truth.as_ref().map(|t| t.world_name().to_owned()),
+            // Why the truth-based part is missing when a truth log was given.
+            "truth_error": truth_error,
         },
         "drives": ctx.identities,
     });

@@ -12,6 +12,10 @@ pub struct Truth {
     pub pose: Vec<[f64; 3]>,
     /// Per cycle: true leg lengths, m.
     pub legs: Vec<[f64; 4]>,
+    /// Per cycle: the screw-implied lengths of the true motor angles, m
+    /// (columns `s1_m`..`s4_m`: what an exact encoder measures, the side
+    /// the calibration data refers to); empty in logs without them.
+    pub screw_legs: Vec<[f64; 4]>,
     /// Any stroke column nonzero in any row (a limit switch was hit).
     pub limit_hit: bool,
     /// Per leg: the error the simulator put into the calibration data, counts.
@@ -36,6 +40,38 @@ impl Truth {
     }
 }
 
+/// The columns the evaluation needs.
+const REQUIRED: [&str; 7] = ["x_m", "y_m", "phi_rad", "l1_m", "l2_m", "l3_m", "l4_m"];
+
+/// Checks, before any drive moves, that `csv` can serve the evaluation
+/// after the run: it can be opened and its header (the first line, which
+/// drive-sim writes when it starts) has the columns [`read`] needs. Reads at
+/// most 64 KiB.
+pub fn check_header(csv: &Path) -> anyhow::Result<()> {
+    use std::io::Read;
+    let f = std::fs::File::open(csv)
+        .with_context(|| format!("{}: cannot open the truth log", csv.display()))?;
+    let mut head = Vec::new();
+    f.take(64 * 1024)
+        .read_to_end(&mut head)
+        .with_context(|| format!("{}: cannot read the truth log", csv.display()))?;
+    let text = String::from_utf8_lossy(&head);
+    let Some(first) = text.lines().next().filter(|_| text.contains('\n')) else {
+        anyhow::bail!(
+            "{}: no header line (is it drive-sim's --truth file, and has the simulator started?)",
+            csv.display()
+        );
+    };
+    let header: Vec<&str> = first.split(',').collect();
+    if let Some(missing) = REQUIRED.iter().find(|c| !header.contains(c)) {
+        anyhow::bail!(
+            "{}: not a truth log: no column `{missing}` in its header",
+            csv.display()
+        );
+    }
+    Ok(())
+}
+
 /// Read `csv` (and `csv` with extension `.meta.toml` if present).
 pub fn read(csv: &Path) -> anyhow::Result<Truth> {
     let text = std::fs::read_to_string(csv)
@@ -50,6 +86,7 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
     };
     let pose_cols = [col("x_m")?, col("y_m")?, col("phi_rad")?];
     let leg_cols = [col("l1_m")?, col("l2_m")?, col("l3_m")?, col("l4_m")?];
+    let screw_cols: Option<Vec<usize>> = (1..=4).map(|i| col(&format!("s{i}_m")).ok()).collect();
     let stroke_cols: Vec<usize> = (1..=4)
         .filter_map(|i| col(&format!("stroke{i}")).ok())
         .collect();
@@ -75,6 +112,10 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
             num(leg_cols[2])?,
             num(leg_cols[3])?,
         ]);
+        if let Some(c) = &screw_cols {
+            t.screw_legs
+                .push([num(c[0])?, num(c[1])?, num(c[2])?, num(c[3])?]);
+        }
         if stroke_cols
             .iter()
             .any(|c| num(*c).map(|v| v != 0.0).unwrap_or(false))

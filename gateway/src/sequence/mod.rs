@@ -664,7 +664,7 @@ impl Sequencer {
                         Ok(s) => self.setup = Some(s),
                         Err(e) => {
                             self.results.identification_error =
-                                Some(format!("the identified geometry is invalid: {e}"));
+                                Some(format!("the identified geometry cannot be used: {e}"));
                             return self.fail(Failure::Identification, out);
                         }
                     }

@@ -395,6 +395,22 @@ pub enum TrackingError {
     /// No row of that name in the configuration.
     #[error("tracking.rows.{0}: no such row in the configuration")]
     UnknownRow(String),
+    /// A sample of the path leaves the workspace or a leg's stroke.
+    #[error(
+        "the path leaves the robot's reach at t = {t_s:.3} s, pose ({x_m:.4} m, {y_m:.4} m, {phi_rad:.4} rad): {why}"
+    )]
+    Unreachable {
+        /// Time of the first such sample from the path's start, s.
+        t_s: f64,
+        /// Its pose.
+        x_m: f64,
+        /// Its pose.
+        y_m: f64,
+        /// Its pose.
+        phi_rad: f64,
+        /// Which limit (workspace axis or leg stroke).
+        why: String,
+    },
     /// A row's Ts is not a positive multiple of the SYNC period (refused at
     /// config load; here for configurations built in code).
     #[error(
@@ -433,23 +449,76 @@ impl TrackingSetup {
                     .ok_or_else(|| TrackingError::UnknownRow(c.name().to_owned()))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self {
+        let setup = Self {
             controllers: controllers.to_vec(),
             rows,
             path,
             model: cfg.robot.clone(),
-        })
+        };
+        setup.check_reach()?;
+        Ok(setup)
+    }
+
+    /// Every sample of the path inside the workspace (robot.geometry.
+    /// workspace) and, by the inverse kinematics (paper eq. 1) of the
+    /// model, every leg inside its stroke: checked before bring-up, so that
+    /// a path the robot cannot follow is refused before anything moves
+    /// rather than stopped by the workspace check during tracking.
+    pub fn check_reach(&self) -> Result<(), TrackingError> {
+        let mech = Mechanism::new(self.model.clone())?;
+        let g = &self.model.geometry;
+        let w = &g.workspace;
+        for p in self.path.samples() {
+            let q = p.q;
+            let axis = [
+                ("x", q.x, w.x_range_m),
+                ("y", q.y, w.y_range_m),
+                ("phi", q.z, w.phi_range_rad),
+            ]
+            .into_iter()
+            .find(|(_, v, r)| !(r[0]..=r[1]).contains(v));
+            let why = if let Some((name, v, r)) = axis {
+                Some(format!(
+                    "{name} = {v:.4} outside the workspace [{}, {}]",
+                    r[0], r[1]
+                ))
+            } else {
+                let l = mech.leg_lengths(&q);
+                (0..DRIVES)
+                    .find(|&i| !(g.stroke_min_m[i]..=g.stroke_max_m[i]).contains(&l[i]))
+                    .map(|i| {
+                        format!(
+                            "leg {} length {:.4} m outside its stroke [{}, {}] m",
+                            i + 1,
+                            l[i],
+                            g.stroke_min_m[i],
+                            g.stroke_max_m[i]
+                        )
+                    })
+            };
+            if let Some(why) = why {
+                return Err(TrackingError::Unreachable {
+                    t_s: p.t_s,
+                    x_m: q.x,
+                    y_m: q.y,
+                    phi_rad: q.z,
+                    why,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The same with an identified geometry as the model (e.g. from
     /// `robot::identify`), keeping the configuration's dynamics.
-    pub fn with_geometry(mut self, geometry: robot::Geometry) -> Result<Self, robot::ParamError> {
+    pub fn with_geometry(mut self, geometry: robot::Geometry) -> Result<Self, TrackingError> {
         let params = robot::RobotParams {
             geometry,
             dynamics: self.model.dynamics.clone(),
         };
         params.validate()?;
         self.model = params;
+        self.check_reach()?;
         Ok(self)
     }
 }
@@ -1351,5 +1420,35 @@ mod tests {
             .samples()
             .len();
         assert_eq!(runs[1].periods.len(), n);
+    }
+
+    #[test]
+    fn a_path_out_of_reach_is_refused_before_anything_moves() {
+        let e = TrackingSetup::new(
+            &cfg(),
+            &[Controller::Mpc],
+            Some("G21 G90 F6000\nG1 X100000 Y0\n"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("leaves the robot's reach") && e.contains("x = "),
+            "{e}"
+        );
+        // Inside the workspace's x, y but with a leg beyond its stroke: a
+        // geometry whose strokes are shorter than the path needs.
+        let mut c = cfg();
+        let home = c.robot.geometry.home_pose;
+        let mech = Mechanism::new(c.robot.clone()).unwrap();
+        let l = mech.leg_lengths(&Vector3::new(home.x_m, home.y_m, home.phi_rad));
+        c.robot.geometry.stroke_min_m[0] = l[0] - 0.005;
+        c.robot.geometry.stroke_max_m[0] = l[0] + 0.005;
+        let e = TrackingSetup::new(&c, &[Controller::Mpc], Some(SHORT))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("leg 1 length") && e.contains("stroke"), "{e}");
+        // The built-in path and the short one are inside.
+        TrackingSetup::new(&cfg(), &Controller::ALL, None).expect("nine-segment path");
+        TrackingSetup::new(&cfg(), &Controller::ALL, Some(SHORT)).expect("short path");
     }
 }
