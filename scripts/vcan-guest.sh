@@ -47,7 +47,11 @@ dump=$!
 # SocketCAN, and at its 10 ms SYNC period (below) the homing seekers' gain
 # tuned for the realistic world at 2 ms (homing.velocity kp 6) oscillates
 # (seen: "drive 3: speed 49500 counts/s above the limit" 0.23 s into homing),
-# so the job keeps kp 3, with which the ideal world homes at 10 ms.
+# so the job keeps kp 3, with which the ideal world homes at 10 ms; and the
+# verification's final hold keeps kp 40, ki 200, kd 2: the tuned PI's gains
+# it has by default (for the realistic world's stick-slip at 2 ms) are
+# unstable at 10 ms (seen: "drive 1: speed -62213 counts/s above the limit"
+# 0.25 s into the verification).
 "$BIN/drive-sim" up --bus vcan0 --seed "${VCAN_SEED:-7}" --initial-pose random --ideal \
     --truth "$job/truth.csv" --calibration "$job/calibration.toml" > "$job/drive-sim.log" 2>&1 &
 sim=$!
@@ -76,12 +80,14 @@ sed -e 's/^heartbeat_timeout_ms = .*/heartbeat_timeout_ms = 2000/' \
     -e 's/^sync_period_us = .*/sync_period_us = 10000/' \
     -e 's/^sample_period_us = [24]000$/sample_period_us = 10000/' \
     -e '/^\[homing.velocity\]$/,/^kp_nm_per_m_per_s/s/^kp_nm_per_m_per_s = .*/kp_nm_per_m_per_s = 3.0/' \
+    -e '/^\[verification.tracking\]$/,/^torque_cap_nm/{s/^kp_nm_per_m = .*/kp_nm_per_m = 40.0/;s/^ki_nm_per_m_s = .*/ki_nm_per_m_s = 200.0/;s/^kd_nm_per_m_per_s = .*/kd_nm_per_m_per_s = 2.0/}' \
     "$REPO/gateway/config/default.toml" > "$job/gateway.toml"
 grep -q '^tpdo_timeout_ms = 3000' "$job/gateway.toml"
 grep -q '^sync_period_us = 10000' "$job/gateway.toml"
 grep -q '^tpdo_grace_ms = 1000' "$job/gateway.toml"
 grep -A1 '^\[homing.velocity\]$' "$job/gateway.toml" | grep -q '^kp_nm_per_m_per_s = 3.0'
 grep -A1 '^\[calibration.approach_velocity\]$' "$job/gateway.toml" | grep -q '^kp_nm_per_m_per_s = 3.0'
+grep -A1 '^\[verification.tracking\]$' "$job/gateway.toml" | grep -q '^kp_nm_per_m = 40.0'
 
 started=$(date +%s)
 # The path: scripts/vcan-path.ngc, a short one (software emulation is slow);

@@ -277,3 +277,28 @@ fn config_print_default_and_check() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn decode_fails_when_no_line_decodes_and_keeps_bad_lines_short() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-decode-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let junk = dir.join("junk.log");
+    std::fs::write(&junk, format!("not a log\n{}\n", "z".repeat(100_000))).expect("write");
+    let o = gateway(&bins, &["decode", junk.to_str().expect("UTF-8")]);
+    assert!(!o.status.success(), "nothing decoded is a failure");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no candump -L frame line decoded"), "{err}");
+    let out = stdout(&o);
+    assert!(
+        out.len() < 2_000,
+        "bad lines echoed short: {} bytes",
+        out.len()
+    );
+    let good = dir.join("good.log");
+    std::fs::write(&good, "(1700000000.000000) vcan0 080#\n").expect("write");
+    let o = gateway(&bins, &["decode", good.to_str().expect("UTF-8")]);
+    assert!(o.status.success(), "{}", stdout(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}

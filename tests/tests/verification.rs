@@ -6,7 +6,9 @@
 //! - a wrong mechanical calibration datum for drive 1 (+50 µm): the
 //!   verification replays raw counts, so the datum cancels out of it and it
 //!   passes; only the evaluation against the truth shows the error (drive 1's
-//!   origin error in the report is its datum error plus about 41 counts);
+//!   origin error in the report is its datum error plus about 41 counts),
+//!   and the on-line identification after it (`--identify`) fits it with a
+//!   residual that correct runs also reach;
 //! - 40 encoder counts lost on drive 1 while drive 3 calibrates (after drive
 //!   1's origin was set): the recorded start counts no longer fit the four
 //!   encoders in the one redundant direction, and the verification fails as
@@ -35,7 +37,7 @@ struct Run {
 
 /// `drive-sim up` with `sim_args`, the calibration data edited by `edit`,
 /// then `gateway run` on the short path.
-fn run(name: &str, sim_args: &[&str], edit: impl Fn(&str) -> String) -> Run {
+fn run(name: &str, sim_args: &[&str], gw_args: &[&str], edit: impl Fn(&str) -> String) -> Run {
     let bins = bin_dir();
     build_binaries(&bins);
     let dir = std::env::temp_dir().join(format!(
@@ -85,6 +87,7 @@ fn run(name: &str, sim_args: &[&str], edit: impl Fn(&str) -> String) -> Run {
         .arg(&truth)
         .arg("--report-dir")
         .arg(&report)
+        .args(gw_args)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(dir.join("gateway.log")).expect("log file"))
         .spawn()
@@ -125,7 +128,7 @@ fn counts(s: &serde_json::Value, key: &str) -> Vec<f64> {
 #[test]
 fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_truth() {
     // 50 µm = 40.96 counts of 1.22 µm
-    let r = run("datum", &[], |t| shift_drive_1(t, 50e-6));
+    let r = run("datum", &[], &["--identify"], |t| shift_drive_1(t, 50e-6));
     let s = &r.summary;
     assert!(
         r.status.success(),
@@ -143,6 +146,15 @@ fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_
          drive 1 origin error {:.2} counts against its datum error {:.2}",
         origin[0], reference[0]
     );
+    // The on-line identification (after the verification) fits it: a
+    // leg-length offset is mostly absorbed by the anchors. Its residual
+    // grows (1.86 µm here against 0.055 µm for seed 7 without the error),
+    // but correct runs of the realistic world reach 1.35 µm (seeds 1–10,
+    // docs/results/evidence), so no threshold on it is a check.
+    let residual = num(s, &["identification", "residual_rms_um"]);
+    println!("datum +50 µm: identification residual {residual:.2} µm");
+    assert_eq!(s["identification"]["success"], true);
+    assert!(residual < 4.0, "identification residual {residual} µm");
     // raw counts replayed: back at the start to a few µm, nothing inconsistent
     assert!(ret < 0.01, "return error {ret} mm");
     assert!(inconsistency < 12.0, "{inconsistency}");
@@ -171,6 +183,7 @@ fn encoder_counts_lost_after_calibrating_fail_the_verification_as_inconsistent()
     let r = run(
         "countloss",
         &["--fault", "1:count-loss=40@17s"],
+        &[],
         str::to_owned,
     );
     let s = &r.summary;

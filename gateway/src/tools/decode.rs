@@ -516,20 +516,77 @@ impl Stats {
     }
 }
 
+/// The longest line kept, bytes: a candump `-L` line of a classic frame is
+/// under 60 bytes, of a CAN FD frame under 200. Longer ones are skipped
+/// (counted as bad) without being held in memory.
+pub const MAX_LINE_BYTES: usize = 4096;
+
+/// The most of a bad line echoed in its report, characters.
+const ECHO_CHARS: usize = 120;
+
+/// Reads the next line of `input` into `buf` (without the newline), keeping
+/// at most [`MAX_LINE_BYTES`]; returns `None` at the end, else whether the
+/// line was longer (and cut).
+fn next_line(
+    input: &mut impl std::io::BufRead,
+    buf: &mut Vec<u8>,
+) -> std::io::Result<Option<bool>> {
+    buf.clear();
+    let (mut any, mut long) = (false, false);
+    loop {
+        let chunk = input.fill_buf()?;
+        if chunk.is_empty() {
+            return Ok(any.then_some(long));
+        }
+        any = true;
+        let (part, done) = match chunk.iter().position(|&b| b == b'\n') {
+            Some(i) => (&chunk[..i], Some(i + 1)),
+            None => (chunk, None),
+        };
+        let room = MAX_LINE_BYTES.saturating_sub(buf.len());
+        long |= part.len() > room;
+        buf.extend_from_slice(&part[..part.len().min(room)]);
+        let used = done.unwrap_or(chunk.len());
+        input.consume(used);
+        if done.is_some() {
+            return Ok(Some(long));
+        }
+    }
+}
+
+/// At most [`ECHO_CHARS`] of `text`, with an ellipsis when cut.
+fn echo(text: &str) -> String {
+    match text.char_indices().nth(ECHO_CHARS) {
+        Some((at, _)) => format!("{:?}…", &text[..at]),
+        None => format!("{text:?}"),
+    }
+}
+
 /// Decode a whole candump `-L` log: the decoded lines go to `out`, one per
-/// frame line, bad lines reported there with their number; returns the
-/// statistics. Never panics on any text.
+/// frame line, bad lines reported there with their number (and at most
+/// 120 characters of them); returns the statistics. Never panics on any
+/// text, and holds at most [`MAX_LINE_BYTES`] of a line.
 pub fn decode_log(
-    input: impl std::io::BufRead,
+    mut input: impl std::io::BufRead,
     out: &mut impl std::io::Write,
     decoder: &mut Decoder,
 ) -> std::io::Result<Stats> {
     let mut stats = Stats::default();
-    for (i, line) in input.split(b'\n').enumerate() {
-        let line = line?;
-        let number = i + 1;
-        let text = String::from_utf8_lossy(&line);
+    let mut buf = Vec::with_capacity(256);
+    let mut number = 0usize;
+    while let Some(long) = next_line(&mut input, &mut buf)? {
+        number += 1;
+        let text = String::from_utf8_lossy(&buf);
         let text = text.trim();
+        if long {
+            stats.bad_lines += 1;
+            writeln!(
+                out,
+                "line {number}: longer than {MAX_LINE_BYTES} bytes, skipped: {}",
+                echo(text)
+            )?;
+            continue;
+        }
         if text.is_empty() {
             continue;
         }
@@ -548,7 +605,11 @@ pub fn decode_log(
             }
             Err(e) => {
                 stats.bad_lines += 1;
-                writeln!(out, "line {number}: not a candump -L line ({e}): {text:?}")?;
+                writeln!(
+                    out,
+                    "line {number}: not a candump -L line ({e}): {}",
+                    echo(text)
+                )?;
             }
         }
     }
@@ -1035,6 +1096,28 @@ mod tests {
         let s = stats.summary(1_000_000);
         assert!(s.contains("3 frames, 2 bad lines"), "{s}");
         assert!(s.contains("1.000 s"), "{s}");
+    }
+
+    #[test]
+    fn long_lines_are_skipped_and_bad_ones_echoed_short() {
+        let long = "x".repeat(3 * MAX_LINE_BYTES);
+        let bad = "y".repeat(500);
+        let log = format!("{long}\n{bad}\n(1700000000.000000) vcan0 080#\n{long}");
+        let mut out = Vec::new();
+        // A reader that hands out 7 bytes at a time: lines cross chunks.
+        let reader = std::io::BufReader::with_capacity(7, log.as_bytes());
+        let stats = decode_log(reader, &mut out, &mut Decoder::new()).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        assert_eq!((stats.total, stats.bad_lines), (1, 3), "{out}");
+        assert!(
+            out.contains("line 1: longer than 4096 bytes, skipped"),
+            "{out}"
+        );
+        assert!(out.contains("line 4: longer than 4096 bytes"), "{out}");
+        assert!(out.contains("line 2: not a candump -L line"), "{out}");
+        assert!(out.lines().all(|l| l.chars().count() < 300), "{out}");
+        // A decoded frame.
+        assert!(out.contains("080#"), "{out}");
     }
 
     /// Nothing read off the bus or from a file panics: random frames (every

@@ -309,6 +309,15 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     let stats = decode::decode_log(input, &mut out, &mut Decoder::new())?;
     write!(out, "{}", stats.summary(a.bitrate))?;
     out.flush()?;
+    // Nothing decoded is a failure (a wrong file, a log in another format).
+    if stats.total == 0 {
+        eprintln!(
+            "gateway decode: {}: no candump -L frame line decoded ({} bad lines)",
+            a.file.display(),
+            stats.bad_lines
+        );
+        return Ok(ExitCode::FAILURE);
+    }
     Ok(ExitCode::SUCCESS)
 }
 
