@@ -84,8 +84,12 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
             .position(|h| *h == name)
             .with_context(|| format!("{}: no column `{name}`", csv.display()))
     };
-    let pose_cols = [col("x_m")?, col("y_m")?, col("phi_rad")?];
-    let leg_cols = [col("l1_m")?, col("l2_m")?, col("l3_m")?, col("l4_m")?];
+    // REQUIRED's order: x, y, φ, then the four legs.
+    let mut required = [0usize; REQUIRED.len()];
+    for (c, name) in required.iter_mut().zip(REQUIRED) {
+        *c = col(name)?;
+    }
+    let (pose_cols, leg_cols) = required.split_at(3);
     let screw_cols: Option<Vec<usize>> = (1..=4).map(|i| col(&format!("s{i}_m")).ok()).collect();
     let stroke_cols: Vec<usize> = (1..=4)
         .filter_map(|i| col(&format!("stroke{i}")).ok())
@@ -150,4 +154,41 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
         }
     }
     Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_check_and_the_reader_agree_on_the_columns() {
+        let dir = std::env::temp_dir().join(format!("gw-truth-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.csv");
+        std::fs::write(
+            &good,
+            "cycle,x_m,y_m,phi_rad,l1_m,l2_m,l3_m,l4_m,stroke1,s1_m,s2_m,s3_m,s4_m\n\
+             0,0.1,0.2,0.3,1,2,3,4,0,1.5,2.5,3.5,4.5\n\
+             1,0.1,0.2,0.3,1,2,3,4,1,1.5,2.5,3.5,4.5\n",
+        )
+        .unwrap();
+        check_header(&good).unwrap();
+        let t = read(&good).unwrap();
+        assert_eq!(t.pose, vec![[0.1, 0.2, 0.3]; 2]);
+        assert_eq!(t.legs, vec![[1.0, 2.0, 3.0, 4.0]; 2]);
+        assert_eq!(t.screw_legs, vec![[1.5, 2.5, 3.5, 4.5]; 2]);
+        assert!(t.limit_hit);
+        // A header without a leg: refused by both, naming the column.
+        let bad = dir.join("bad.csv");
+        std::fs::write(&bad, "x_m,y_m,phi_rad,l1_m,l2_m,l3_m\n0,0,0,1,2,3\n").unwrap();
+        let e = check_header(&bad).unwrap_err().to_string();
+        assert!(e.contains("`l4_m`"), "{e}");
+        let e = read(&bad).unwrap_err().to_string();
+        assert!(e.contains("`l4_m`"), "{e}");
+        // No newline yet: no header.
+        let empty = dir.join("empty.csv");
+        std::fs::write(&empty, "x_m,y_m").unwrap();
+        assert!(check_header(&empty).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
