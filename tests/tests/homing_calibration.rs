@@ -110,14 +110,17 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             i + 1
         );
     }
-    // Bounds about twice what seed 77 measures on the realistic world over
-    // the hub (this test, debug build): return error 0.0024 mm, the start
+    // Bounds about twice what the realistic world measures over the hub:
+    // return error 0.0024 mm on seed 77 in this test's debug build, up to
+    // 0.0052 mm in CI and 0.0055 mm over seeds 1-10 (docs/results/evidence/
+    // homing-real-campaign.json; the legs' backlash, 4 um +- 25 %, sets it, and
+    // where the hold stops within it depends on the host's timing), the start
     // pose reconstructed over the nominal geometry 0.37 mm off (anchors σ 1 mm,
     // marks σ 0.5 mm: the geometry, not the calibration, dominates it), the
     // inconsistency at the start 6.4 counts (backlash and deflections).
     let ret = num(&s, &["verification", "return_error_mm"]);
     println!("return error {ret:.4} mm");
-    assert!(ret <= 0.005, "return error {ret} mm");
+    assert!(ret <= 0.011, "return error {ret} mm");
     let start = num(&s, &["verification", "start_pose_error_mm"]);
     println!("reconstructed start pose error {start:.3} mm");
     assert!(start <= 0.75, "reconstructed start pose error {start} mm");
