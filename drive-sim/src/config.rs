@@ -184,9 +184,19 @@ pub struct PlantConfig {
     pub stall_timeout_ms: u64,
     /// Before the first step the plant waits this long for all four drives, ms.
     pub startup_timeout_ms: u64,
+    /// No cycle for this long while no drive follows a master and one is
+    /// stopping: the plant clocks the world itself, one tick a period in
+    /// real time, until the stops end (docs/ARCHITECTURE.md, "Time model"),
+    /// ms (0 ..= 60 000). Optional, default 300.
+    #[serde(default = "default_free_run_after_ms")]
+    pub free_run_after_ms: u64,
     /// A random initial pose is drawn uniformly from the workspace shrunk by
     /// this factor about its centre, 1 (0 < f ≤ 1).
     pub initial_pose_fraction: f64,
+}
+
+fn default_free_run_after_ms() -> u64 {
+    300
 }
 
 /// Defaults of every drive's object dictionary and its control loops.
@@ -384,6 +394,12 @@ impl Config {
             "sensors.ideal_calibration_sigma_m",
             self.sensors.ideal_calibration_sigma_m,
         )?;
+        if self.plant.free_run_after_ms > 60_000 {
+            return Err(bad(
+                "plant.free_run_after_ms",
+                "expected at most 60 000 ms (a minute of a silent master)",
+            ));
+        }
         if self.plant.substep_us == 0 {
             return Err(bad("plant.substep_us", "expected at least 1 µs"));
         }
@@ -434,6 +450,7 @@ impl Config {
                 substep_us: 250,
                 stall_timeout_ms: 2000,
                 startup_timeout_ms: 20_000,
+                free_run_after_ms: default_free_run_after_ms(),
                 initial_pose_fraction: 0.9,
             },
             drive: DriveConfig {

@@ -9,6 +9,15 @@
 //!    applies over [k, k+1]; when every connected drive has reported k the
 //!    plant integrates one period and answers each with
 //!    [`ToDrive::Sensors`] for k+1.
+//! 4. the drive says on which clock it can run ([`ToPlant::Clock`], after
+//!    Welcome and whenever it changes). When no drive follows a master
+//!    ([`OwnClock::Following`]), at least one is executing a stop
+//!    ([`OwnClock::Stopping`]) and no SYNC has come for the plant's
+//!    free-run delay, the plant clocks the world itself: it sends
+//!    [`ToDrive::Tick`] for its cycle k every period, and each drive runs
+//!    one cycle of its own (no PDOs) and reports k as in 3. So a stop ramp
+//!    finishes in bounded simulated time after the master went silent
+//!    (docs/ARCHITECTURE.md, "Time model").
 //!
 //! Guarantees: a frame longer than [`MAX_FRAME`] or one that does not decode
 //! is an error value, never a panic. Does not do: any timing (see
@@ -19,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
 /// Version of this message set; a Hello with another version is refused.
-pub const LINK_VERSION: u16 = 1;
+pub const LINK_VERSION: u16 = 2;
 
 /// Largest encoded message accepted, bytes.
 pub const MAX_FRAME: usize = 64 * 1024;
@@ -43,6 +52,24 @@ pub enum ToPlant {
         /// The drive's 0x1006 communication cycle period, µs (0 = unset).
         period_us: u32,
     },
+    /// The clock this drive can run on now (sent after Welcome and on every
+    /// change).
+    Clock(OwnClock),
+}
+
+/// Whether a drive needs the master's SYNC, or can run on the world's own
+/// clock when the master is silent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum OwnClock {
+    /// Operation enabled: the drive follows the master's set-points, and
+    /// simulated time passes only with its SYNC (a stalled master stalls the
+    /// world, it does not move the robot on stale set-points).
+    Following,
+    /// The drive function is off, or its stop has ended: nothing to do.
+    Idle,
+    /// Quick stop active or Fault reaction active with the motion not yet
+    /// stopped: the drive's own stop ramp needs simulated time to finish.
+    Stopping,
 }
 
 /// Plant → drive.
@@ -62,6 +89,12 @@ pub enum ToDrive {
     },
     /// The sensors at `cycle` after integrating the interval before it.
     Sensors(Sensors),
+    /// No master clocks the world: run one cycle on the drive's own clock
+    /// and report `cycle` (the plant's cycle, the one the drive is at).
+    Tick {
+        /// The plant's cycle.
+        cycle: u64,
+    },
 }
 
 /// What a drive senses at one SYNC, plus what happened since the last one.
@@ -185,6 +218,26 @@ mod tests {
         let bytes = encode(&s).unwrap();
         let back: ToDrive = decode(&bytes[4..]).unwrap();
         assert_eq!(back, s);
+    }
+
+    #[test]
+    fn clock_and_tick_fixtures() {
+        assert_eq!(
+            encode(&ToPlant::Clock(OwnClock::Stopping)).unwrap(),
+            [
+                0x02, 0x00, 0x00, 0x00, // length 2
+                0x02, // variant 2 = Clock
+                0x02, // OwnClock::Stopping
+            ]
+        );
+        assert_eq!(
+            encode(&ToDrive::Tick { cycle: 300 }).unwrap(),
+            [
+                0x03, 0x00, 0x00, 0x00, // length 3
+                0x03, // variant 3 = Tick
+                0xAC, 0x02, // 300 as a varint
+            ]
+        );
     }
 
     #[test]

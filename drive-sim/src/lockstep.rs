@@ -14,9 +14,19 @@
 //!   declared stalled: it is dropped ([`Lockstep::poll_dropped`]) and counts as
 //!   unpowered, the others go on.
 //!
+//! - Own clock (docs/ARCHITECTURE.md, "Time model"): each drive says whether
+//!   it follows a master, is idle or is stopping ([`Lockstep::set_clock`]; a
+//!   drive counts as following until it says otherwise). When none follows,
+//!   one is stopping, nobody has reported the current cycle and no step came
+//!   for `free_run_after` (after a ticked step: one period), a tick is due
+//!   ([`Lockstep::poll_tick`]): the plant asks every drive to run a cycle of
+//!   its own. A report of a cycle that was not ticked (a SYNC) ends the
+//!   ticking.
+//!
 //! Guarantees: deterministic for a given order of calls; time is an argument.
 //! Does not do: sockets, integration, the wire format.
 
+use crate::link::OwnClock;
 use protocol::Timestamp;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
@@ -32,6 +42,16 @@ pub struct Lockstep {
     stall_timeout: Duration,
     startup_timeout: Duration,
     dropped: Vec<u8>,
+    clocks: BTreeMap<u8, OwnClock>,
+    free_run_after: Duration,
+    /// When the last step was taken.
+    last_step_at: Option<Timestamp>,
+    /// The cycle the last tick was sent for.
+    ticked: Option<u64>,
+    /// The last step was a ticked one (no SYNC report in it).
+    ticking: bool,
+    /// A report of the current cycle came without a tick (from a SYNC).
+    synced: bool,
 }
 
 /// One drive's report for the current cycle.
@@ -95,7 +115,65 @@ impl Lockstep {
             stall_timeout,
             startup_timeout,
             dropped: Vec::new(),
+            clocks: BTreeMap::new(),
+            free_run_after: Duration::from_millis(300),
+            last_step_at: None,
+            ticked: None,
+            ticking: false,
+            synced: false,
         }
+    }
+
+    /// How long no cycle must complete before the plant clocks the world
+    /// (default 300 ms).
+    pub fn with_free_run_after(mut self, d: Duration) -> Self {
+        self.free_run_after = d;
+        self
+    }
+
+    /// A drive says which clock it can run on.
+    pub fn set_clock(&mut self, node: u8, clock: OwnClock) {
+        if self.slots.contains_key(&node) {
+            self.clocks.insert(node, clock);
+        }
+    }
+
+    /// True while the world runs on ticks (the last step was ticked).
+    pub fn ticking(&self) -> bool {
+        self.ticking
+    }
+
+    /// When a tick would be due, if the drives' clocks allow one now.
+    fn tick_due(&self, period: Duration) -> Option<Timestamp> {
+        if !self.started || self.slots.is_empty() || self.ticked == Some(self.cycle) {
+            return None;
+        }
+        if self.slots.values().any(Option::is_some) {
+            return None;
+        }
+        let clock = |n: &u8| self.clocks.get(n).copied().unwrap_or(OwnClock::Following);
+        if self.slots.keys().any(|n| clock(n) == OwnClock::Following)
+            || !self.slots.keys().any(|n| clock(n) == OwnClock::Stopping)
+        {
+            return None;
+        }
+        let wait = if self.ticking {
+            period
+        } else {
+            self.free_run_after
+        };
+        Some(self.last_step_at? + wait)
+    }
+
+    /// The cycle to tick now, if a tick is due (see the module's rules);
+    /// `period` is the world's cycle period. Each cycle is ticked once.
+    pub fn poll_tick(&mut self, now: Timestamp, period: Duration) -> Option<u64> {
+        let due = self.tick_due(period)?;
+        if now < due {
+            return None;
+        }
+        self.ticked = Some(self.cycle);
+        Some(self.cycle)
     }
 
     /// The cycle the plant is at.
@@ -123,6 +201,7 @@ impl Lockstep {
     /// A drive disconnected (or was dropped by the plant).
     pub fn disconnect(&mut self, node: u8) {
         self.slots.remove(&node);
+        self.clocks.remove(&node);
     }
 
     /// A drive reported SYNC `cycle`.
@@ -149,6 +228,9 @@ impl Lockstep {
             return Err(Violation::Twice(node));
         }
         *slot = Some(report);
+        if self.ticked != Some(at) {
+            self.synced = true;
+        }
         self.first_report_at.get_or_insert(now);
         Ok(())
     }
@@ -181,6 +263,7 @@ impl Lockstep {
                 .collect();
             for n in stalled {
                 self.slots.remove(&n);
+                self.clocks.remove(&n);
                 self.dropped.push(n);
             }
         }
@@ -197,9 +280,12 @@ impl Lockstep {
             cycle: self.cycle,
             reports,
         };
+        self.ticking = self.ticked == Some(self.cycle) && !self.synced;
+        self.synced = false;
         self.cycle += 1;
         self.started = true;
         self.first_report_at = None;
+        self.last_step_at = Some(now);
         Some(step)
     }
 
@@ -212,15 +298,18 @@ impl Lockstep {
         }
     }
 
-    /// When [`Lockstep::poll_step`] should be called again at the latest.
-    pub fn poll_timeout(&self) -> Option<Timestamp> {
-        let first = self.first_report_at?;
-        let limit = if self.started {
-            self.stall_timeout
-        } else {
-            self.startup_timeout.max(self.stall_timeout)
-        };
-        Some(first + limit)
+    /// When [`Lockstep::poll_step`] (or, with the world's cycle `period`,
+    /// [`Lockstep::poll_tick`]) should be called again at the latest.
+    pub fn poll_timeout(&self, period: Duration) -> Option<Timestamp> {
+        let stall = self.first_report_at.map(|first| {
+            let limit = if self.started {
+                self.stall_timeout
+            } else {
+                self.startup_timeout.max(self.stall_timeout)
+            };
+            first + limit
+        });
+        [stall, self.tick_due(period)].into_iter().flatten().min()
     }
 }
 
@@ -243,6 +332,92 @@ mod tests {
 
     fn t(ms: u64) -> Timestamp {
         Timestamp::from_micros(ms * 1000)
+    }
+
+    const P: Duration = Duration::from_millis(2);
+
+    /// Four drives connected and one step taken at `t(0)`.
+    fn started() -> Lockstep {
+        let mut l = ls();
+        for n in 1..=4 {
+            l.connect(n).unwrap();
+            l.report(t(0), n, 0, R).unwrap();
+        }
+        l.poll_step(t(0)).unwrap();
+        l
+    }
+
+    #[test]
+    fn no_tick_while_a_drive_follows_a_master_or_nothing_stops() {
+        let mut l = started();
+        // nobody said anything: every drive counts as following
+        assert_eq!(l.poll_tick(t(10_000), P), None);
+        for n in 1..=3 {
+            l.set_clock(n, OwnClock::Stopping);
+        }
+        // node 4 follows a master: a stalled master stalls the world
+        assert_eq!(l.poll_tick(t(10_000), P), None);
+        assert_eq!(l.poll_timeout(P), None);
+        l.set_clock(4, OwnClock::Idle);
+        for n in 1..=3 {
+            l.set_clock(n, OwnClock::Idle);
+        }
+        // all idle: nothing needs time, the world rests
+        assert_eq!(l.poll_tick(t(10_000), P), None);
+    }
+
+    #[test]
+    fn ticks_after_the_free_run_delay_then_every_period_until_a_sync() {
+        let mut l = started().with_free_run_after(Duration::from_millis(300));
+        for n in 1..=4 {
+            l.set_clock(
+                n,
+                if n == 2 {
+                    OwnClock::Stopping
+                } else {
+                    OwnClock::Idle
+                },
+            );
+        }
+        assert_eq!(l.poll_timeout(P), Some(t(300)));
+        assert_eq!(l.poll_tick(t(299), P), None);
+        assert_eq!(l.poll_tick(t(300), P), Some(1));
+        assert_eq!(l.poll_tick(t(301), P), None, "each cycle is ticked once");
+        for n in 1..=4 {
+            l.report(t(301), n, 1, R).unwrap();
+        }
+        assert_eq!(l.poll_step(t(301)).unwrap().cycle, 1);
+        assert!(l.ticking());
+        // the next tick one period after the ticked step
+        assert_eq!(l.poll_timeout(P), Some(t(303)));
+        // a SYNC comes before the tick: cycle 2 is reported without a
+        // tick, and the ticking ends
+        for n in 1..=4 {
+            l.report(t(302), n, 2, R).unwrap();
+        }
+        assert_eq!(l.poll_tick(t(302), P), None);
+        l.poll_step(t(302)).unwrap();
+        assert!(!l.ticking());
+        assert_eq!(l.poll_timeout(P), Some(t(602)));
+        // a drive enabled again stops the ticks
+        l.set_clock(3, OwnClock::Following);
+        assert_eq!(l.poll_tick(t(10_000), P), None);
+    }
+
+    #[test]
+    fn no_tick_before_the_first_step_or_while_a_cycle_is_being_reported() {
+        let mut l = ls();
+        for n in 1..=4 {
+            l.connect(n).unwrap();
+            l.set_clock(n, OwnClock::Stopping);
+        }
+        assert_eq!(l.poll_tick(t(10_000), P), None, "not started");
+        let mut l = started();
+        for n in 1..=4 {
+            l.set_clock(n, OwnClock::Stopping);
+        }
+        l.report(t(1), 1, 1, R).unwrap();
+        assert_eq!(l.poll_tick(t(10_000), P), None, "a SYNC is under way");
     }
 
     #[test]
@@ -281,7 +456,7 @@ mod tests {
         let mut l = ls();
         l.connect(1).unwrap();
         l.report(t(0), 1, 0, R).unwrap();
-        assert_eq!(l.poll_timeout(), Some(t(5000)));
+        assert_eq!(l.poll_timeout(P), Some(t(5000)));
         let s = l.poll_step(t(5000)).unwrap();
         assert_eq!(s.reports.keys().copied().collect::<Vec<_>>(), vec![1]);
     }
@@ -316,7 +491,7 @@ mod tests {
             l.report(t(10), n, 1, R).unwrap();
         }
         assert_eq!(l.poll_step(t(400)), None);
-        assert_eq!(l.poll_timeout(), Some(t(510)));
+        assert_eq!(l.poll_timeout(P), Some(t(510)));
         let s = l.poll_step(t(510)).unwrap();
         assert_eq!(s.reports.len(), 3);
         assert_eq!(l.poll_dropped(), Some(3));

@@ -78,7 +78,8 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
         opts.drives.iter().copied(),
         Duration::from_millis(opts.config.plant.stall_timeout_ms),
         Duration::from_millis(opts.config.plant.startup_timeout_ms),
-    );
+    )
+    .with_free_run_after(Duration::from_millis(opts.config.plant.free_run_after_ms));
     let mut truth = match &opts.truth {
         Some(p) => {
             let f =
@@ -109,8 +110,23 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
     let mut jam = opts.jam;
     tracing::info!(seed = opts.seed, pose = ?world.initial_pose(), link = %opts.link.display(), "plant ready");
 
+    // the world's cycle period: the drives' 0x1006 of the last step
+    let mut period = default_period;
     loop {
-        let deadline = lockstep.poll_timeout().map(|t| epoch + t.since_epoch());
+        if let Some(cycle) = lockstep.poll_tick(now(), period) {
+            if !lockstep.ticking() {
+                tracing::info!(
+                    cycle,
+                    "no master clocks the world and a drive is stopping: the plant ticks it"
+                );
+            }
+            for (_, tx) in conns.values() {
+                let _ = tx.send(ToDrive::Tick { cycle });
+            }
+        }
+        let deadline = lockstep
+            .poll_timeout(period)
+            .map(|t| epoch + t.since_epoch());
         tokio::select! {
             acc = listener.accept() => {
                 match acc {
@@ -150,6 +166,7 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
                                 drop_conn(&mut conns, &mut by_node, &mut lockstep, id);
                             }
                         }
+                        ToPlant::Clock(clock) => lockstep.set_clock(node, clock),
                         ToPlant::Hello { .. } => {
                             tracing::warn!(node, "dropping drive: second Hello");
                             drop_conn(&mut conns, &mut by_node, &mut lockstep, id);
@@ -199,7 +216,7 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
                     }
                 }
             }
-            let period = period_us.map_or(default_period, |p| Duration::from_micros(u64::from(p)));
+            period = period_us.map_or(default_period, |p| Duration::from_micros(u64::from(p)));
             if let Some(w) = truth.as_mut() {
                 writeln!(w, "{}", world.truth_row(torques, powered))
                     .context("writing the truth log")?;

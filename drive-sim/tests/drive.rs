@@ -1012,6 +1012,76 @@ async fn nmt_stop_while_enabled_is_a_quick_stop() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_quick_stop_without_sync_finishes_on_the_plants_own_clock() {
+    let mut b = Bench::start("ownclock", cfg(), home_pose_offset(0.0)).await;
+    b.enable(9).await;
+    b.cmd.target = 8192;
+    let t = b.cycles(100).await;
+    assert!(t.velocity > 7000, "{}", t.velocity);
+    let synced = b.truth_until(b.cycle - 1).await.len();
+    // NMT stop: quick stop (0x6007 = 3); the master falls silent, no SYNC
+    b.nmt(0x02).await;
+    let started = Instant::now();
+    let rows = loop {
+        let rows = b.truth();
+        // brought to rest on the plant's ticks
+        if rows.len() > synced + 10 && rows.last().is_some_and(|r| r[13].abs() < 1e-4) {
+            break rows;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "the stop ramp did not finish without SYNC: {} rows, leg velocity {:?}",
+            rows.len(),
+            rows.last().map(|r| r[13])
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert!(rows[synced - 1][13] > 0.009, "moving at the stop");
+    // the ticks end with the stop: the world rests again
+    let n = b.truth().len();
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let rested = b.truth().len();
+    assert!(
+        rested < n + 20,
+        "ticks went on at rest: {n} -> {rested} rows"
+    );
+    b.nmt(0x80).await;
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(
+        sw & SW_STATE_4F,
+        SWITCH_ON_DISABLED,
+        "statusword 0x{sw:04X}"
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn disable_voltage_ends_a_forced_quick_stop_that_stays() {
+    let mut b = Bench::start("qsstay", cfg(), home_pose_offset(0.0)).await;
+    // 0x605A = 6: stop on the quick-stop ramp and stay in Quick stop active
+    b.write(0x605A, 0, &6i16.to_le_bytes()).await.unwrap();
+    b.enable(9).await;
+    b.cmd.target = 4096;
+    b.cycles(50).await;
+    b.nmt(0x80).await; // pre-operational: quick stop by 0x6007
+    b.cmd.send = false;
+    for _ in 0..300 {
+        b.cycle_with(false).await;
+    }
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(sw & 0x6F, 0x07, "quick stop active, statusword 0x{sw:04X}");
+    // the master's Disable voltage (transition 12) ends it, no SYNC needed
+    b.write(0x6040, 0, &0u16.to_le_bytes()).await.unwrap();
+    let sw = b.read_u16(0x6041).await;
+    assert_eq!(
+        sw & SW_STATE_4F,
+        SWITCH_ON_DISABLED,
+        "statusword 0x{sw:04X}"
+    );
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nmt_reset_node_while_enabled_is_a_quick_stop() {
     let mut b = Bench::start("nmtreset", cfg(), home_pose_offset(0.0)).await;
     b.enable(10).await;

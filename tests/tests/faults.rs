@@ -822,6 +822,69 @@ fn sigterm_during_homing_stops_all_drives_and_writes_the_report() {
 }
 
 #[test]
+fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() {
+    let mut w = World::start("sigkill", &[], &[]);
+    // the first gateway, SIGKILLed while homing: the drives are left enabled,
+    // their RPDO event timers (1000 ms) fault them, and the fault reactions'
+    // stop ramps must finish with no SYNC on the bus
+    let log = w.dir.join("gateway-killed.log");
+    let gw = Command::new(w.bins.join("gateway"))
+        .args(["home", "--bus", &w.bus, "--pace", "fast"])
+        .arg("--report-dir")
+        .arg(w.dir.join("report-killed"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("log file"))
+        .spawn()
+        .expect("gateway starts");
+    let mut gw = Guard(gw);
+    let t0 = Instant::now();
+    loop {
+        let so_far = std::fs::read_to_string(&log).unwrap_or_default();
+        if so_far.contains("phase") && so_far.contains("homing") {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "homing did not start ({})",
+            w.dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let st = Command::new("kill")
+        .args(["-KILL", &gw.0.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(st.success(), "SIGKILL sent");
+    let _ = gw.0.wait();
+    // past the event timer: every drive faults (0x8250) and executes its
+    // fault reaction; with no SYNC the plant ticks the world until the
+    // ramps end and the drives are in Fault
+    std::thread::sleep(Duration::from_millis(2000));
+    // the second run: bring-up walks the drives from Fault (fault reset)
+    // to Operation enabled
+    let (status, s, stderr) = w.gateway_home();
+    let _ = w.stop_hub();
+    assert!(
+        status.success(),
+        "the second run homes: {} ({})",
+        s["failure"],
+        w.dir.display()
+    );
+    assert!(!stderr.contains("panicked"), "no panic");
+    assert_eq!(s["homing"]["success"], true);
+    let sim = std::fs::read_to_string(w.dir.join("drive-sim.log")).unwrap_or_default();
+    assert!(
+        sim.contains("the plant ticks it"),
+        "the stops finished on the plant's own clock ({})",
+        w.dir.display()
+    );
+    eprintln!(
+        "MEASURED sigkill: the next run homed after the stop ramps ended on the plant's ticks"
+    );
+}
+
+#[test]
 fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_with_a_report() {
     // every SDO answer of drive 1 comes 1 s late: three attempts of 300 ms
     // at its first object, 0x1000, time out

@@ -41,7 +41,12 @@
 //!   the drive function is enabled: the reaction of 0x6007 abort connection
 //!   option code (CiA 402): 0 none, 1 fault (EMCY 0x8100, then the fault
 //!   reaction), 2 disable voltage (torque off at once), 3 quick stop
-//!   (default; then 0x605A decides where it ends).
+//!   (default; then 0x605A decides where it ends, or the master's next
+//!   controlword written by SDO: Disable voltage ends it at once).
+//! - Own clock: without SYNC the world stands still, except while a stop
+//!   is under way ([`Drive::own_clock`]): then the plant ticks the drive
+//!   ([`Drive::handle_tick`]) until the stop has ended (docs/ARCHITECTURE.md,
+//!   "Time model").
 //! - Torque: every demand, in every mode, is clamped to 0x6072 max torque
 //!   (and the power stage's peak torque); statusword bit 11 shows it.
 //! - Injected faults ([`faults`]): [`Drive::inject_fault`] is a fault like any
@@ -55,7 +60,7 @@ pub mod profile;
 pub mod run;
 
 use crate::config::Config;
-use crate::link::Sensors;
+use crate::link::{OwnClock, Sensors};
 use crate::sensor::{Edge, EdgeKind, Encoder, TouchProbe};
 use od::idx;
 use profile::DriveProfile;
@@ -486,18 +491,7 @@ impl Drive {
             self.missed_rpdo = 0;
         }
         self.rpdo_seen = false;
-        self.evaluate(now);
-        let period = self.period();
-        let before = self.faults;
-        self.torque_nm = self.control(now, period);
-        if self.faults != before {
-            // a fault found by the control loop (following error) reacts in
-            // this cycle, not one cycle later
-            self.evaluate(now);
-            self.torque_nm = self.control(now, period);
-        }
-        self.edges.clear();
-        self.publish();
+        self.run_cycle(now);
         if nmt_op {
             for k in 0..2 {
                 if let Some(t) = self.tpdo[k].as_mut()
@@ -516,6 +510,66 @@ impl Drive {
             torque_nm: self.torque_nm,
             period_us: self.period_us(),
         }
+    }
+
+    /// One cycle of the drive's application: the state machine, the motion
+    /// control (the torque over [k, k+1]), the published objects.
+    fn run_cycle(&mut self, now: Timestamp) {
+        self.evaluate(now);
+        let period = self.period();
+        let before = self.faults;
+        self.torque_nm = self.control(now, period);
+        if self.faults != before {
+            // a fault found by the control loop (following error) reacts in
+            // this cycle, not one cycle later
+            self.evaluate(now);
+            self.torque_nm = self.control(now, period);
+        }
+        self.edges.clear();
+        self.publish();
+    }
+
+    /// One cycle on the world's own clock, when no master sends SYNC
+    /// (docs/ARCHITECTURE.md, "Time model"): the application runs as on a
+    /// SYNC, but no PDO is sent or applied and the RPDO watchdog does not
+    /// count it. Returns the torque to report for the plant's cycle.
+    pub fn handle_tick(&mut self, now: Timestamp) -> SyncReport {
+        self.sim_time += Duration::from_micros(u64::from(self.period_us()));
+        self.run_cycle(now);
+        SyncReport {
+            torque_nm: self.torque_nm,
+            period_us: self.period_us(),
+        }
+    }
+
+    /// Which clock the drive can run on now: following the master's SYNC
+    /// in Operation enabled; stopping in Fault reaction active and in Quick
+    /// stop active until the state machine leaves them by itself (or, for
+    /// 0x605A codes 5–8, which stay, until the motion has stopped); idle
+    /// otherwise.
+    pub fn own_clock(&self) -> OwnClock {
+        let stays = || {
+            let code = self
+                .sdo
+                .od()
+                .get_i16(Index(idx::QUICK_STOP_OPTION), SubIndex(0))
+                .unwrap_or(2);
+            QuickStopOption::from_code(code) == QuickStopOption::StopAndStay
+        };
+        match self.power {
+            PowerState::OperationEnabled => OwnClock::Following,
+            PowerState::FaultReactionActive => OwnClock::Stopping,
+            PowerState::QuickStopActive if !(stays() && self.motion_stopped()) => {
+                OwnClock::Stopping
+            }
+            _ => OwnClock::Idle,
+        }
+    }
+
+    /// The stop ramp is done and the motor is at rest (or has been held at
+    /// the end of the ramp for 250 cycles, against a load that creeps).
+    fn motion_stopped(&self) -> bool {
+        self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250)
     }
 
     fn period_us(&self) -> u32 {
@@ -844,8 +898,7 @@ impl Drive {
                 self.forced_disable = false;
             }
         }
-        let motion_stopped =
-            self.stop_ramp_v == 0.0 && (self.velocity_cps.abs() < 50.0 || self.stopped_for > 250);
+        let motion_stopped = self.motion_stopped();
         // Limit, following error and watchdog are events, latched until a
         // fault reset; a lost plant is a condition that stays: only it keeps
         // the drive in Fault against a reset.
@@ -1219,7 +1272,16 @@ impl Drive {
                     self.emcy
                         .set_inhibit_100us(self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0));
                 }
-                idx::CONTROLWORD | idx::MODES => cw_written = true,
+                idx::CONTROLWORD => {
+                    cw_written = true;
+                    // a quick stop forced by 0x6007 has done its part once the
+                    // drive is in Quick stop active: the master's next command
+                    // decides from there (transition 12 or 16)
+                    if self.power == PowerState::QuickStopActive {
+                        self.forced_quick_stop = false;
+                    }
+                }
+                idx::MODES => cw_written = true,
                 0x1400..=0x1BFF => self.reload_pdos(),
                 _ => {}
             }

@@ -2,7 +2,10 @@
 //! the sans-IO [`Drive`], link messages between the plant and the drive, and
 //! time. Lockstep (design §4): after a SYNC the drive reports its torque to
 //! the plant and processes no further frame until the plant's answer for the
-//! next cycle has arrived; frames arriving meanwhile wait in order.
+//! next cycle has arrived; frames arriving meanwhile wait in order. The
+//! drive's [`super::Drive::own_clock`] goes to the plant whenever it changes;
+//! a plant's tick for the drive's cycle runs [`super::Drive::handle_tick`]
+//! and is reported like a SYNC (docs/ARCHITECTURE.md, "Time model").
 //!
 //! Fault injection ([`super::faults`]): the plan is checked after every
 //! frame and link message against the drive's simulated time; crash returns
@@ -12,7 +15,7 @@
 use super::Drive;
 use super::faults::{FaultKind, FaultPlan, FaultSpec};
 use crate::config::Config;
-use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
+use crate::link::{self, LINK_VERSION, OwnClock, ToDrive, ToPlant};
 use anyhow::{Context as _, bail};
 use bus::Bus;
 use protocol::{Frame, NodeId, Timestamp};
@@ -108,8 +111,21 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     let mut delayed: VecDeque<(Instant, Frame)> = VecDeque::new();
     let sdo_tx = protocol::CobId::sdo_tx(node).raw();
     tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
+    let mut told_clock: Option<OwnClock> = None;
 
     loop {
+        let clock = drive.own_clock();
+        if told_clock != Some(clock)
+            && let Some(w) = plant.as_mut()
+        {
+            if link::write_msg(w, &ToPlant::Clock(clock)).await.is_ok() {
+                told_clock = Some(clock);
+            } else {
+                plant = None;
+                drive.plant_lost(now());
+                continue;
+            }
+        }
         while let Some(f) = drive.poll_transmit() {
             match sdo_delay {
                 Some(d) if f.standard_id() == Some(sdo_tx) => {
@@ -170,6 +186,14 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
                             process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
                         }
                     }
+                    Some(ToDrive::Tick { cycle: c }) => {
+                        // a tick for a cycle the drive has already reported
+                        // (a SYNC came first) is answered by that report
+                        if c == cycle && awaiting.is_none() {
+                            let report = drive.handle_tick(now());
+                            send_report(&mut drive, &mut plant, &mut awaiting, cycle, report, plant_timeout, now()).await;
+                        }
+                    }
                     Some(other) => {
                         tracing::warn!(node = node.get(), "unexpected message from the plant: {other:?}");
                     }
@@ -216,6 +240,19 @@ async fn process(
     let Some(report) = drive.handle_frame(now, &frame) else {
         return;
     };
+    send_report(drive, plant, awaiting, cycle, report, plant_timeout, now).await;
+}
+
+/// Report the torque of `cycle` to the plant and wait for its answer.
+async fn send_report(
+    drive: &mut Drive,
+    plant: &mut Option<OwnedWriteHalf>,
+    awaiting: &mut Option<Instant>,
+    cycle: u64,
+    report: super::SyncReport,
+    plant_timeout: Duration,
+    now: Timestamp,
+) {
     if let Some(w) = plant.as_mut() {
         let msg = ToPlant::Report {
             cycle,

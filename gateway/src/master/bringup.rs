@@ -975,9 +975,20 @@ async fn enable(link: &mut Link, cfg: &Config, n: NodeId) -> Result<(), MasterEr
             return Ok(());
         }
         if Instant::now() > deadline {
+            // what keeps a drive in Fault: 0x603F (optional; absent → None)
+            let error_code = if state == Some(PowerState::Fault) {
+                link.sdo_read(n, 0x603F, 0, a)
+                    .await
+                    .ok()
+                    .and_then(|b| u16::try_from(u32_of(&b) & 0xFFFF).ok())
+            } else {
+                None
+            };
             return Err(MasterError::NotEnabled {
                 node: n.get(),
                 statusword: sw.0,
+                timeout_ms: cfg.bus.enable_timeout_ms,
+                error_code,
             });
         }
         let Some(state) = state else {

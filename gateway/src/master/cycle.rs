@@ -302,6 +302,8 @@ pub async fn reenable(
             return Err(MasterError::NotEnabled {
                 node: nodes[k].get(),
                 statusword: samples[k].statusword,
+                timeout_ms: cfg.bus.enable_timeout_ms,
+                error_code: None,
             });
         }
         for k in 0..DRIVES {

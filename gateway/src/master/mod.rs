@@ -242,12 +242,20 @@ pub enum MasterError {
         modes: u32,
     },
     /// The CiA 402 walk did not reach Operation enabled.
-    #[error("node {node}: not Operation enabled in time (statusword {statusword:#06x})")]
+    #[error(
+        "node {node}: not Operation enabled within {timeout_ms} ms: {}",
+        not_enabled_reason(*statusword, *error_code)
+    )]
     NotEnabled {
         /// Node-ID.
         node: u8,
         /// Last statusword.
         statusword: u16,
+        /// `bus.enable_timeout_ms`.
+        timeout_ms: u64,
+        /// 0x603F error code, read when the drive stayed in Fault (None when
+        /// not read or absent).
+        error_code: Option<u16>,
     },
     /// TPDOs of a node did not come in more than `bus.max_missed_tpdo_cycles`
     /// SYNCs in a row.
@@ -289,6 +297,43 @@ pub enum MasterError {
         /// Node-ID.
         node: u8,
     },
+}
+
+/// Where a drive stopped on the walk to Operation enabled and what that
+/// means (CiA 402-2 §6.3.2), for [`MasterError::NotEnabled`].
+fn not_enabled_reason(statusword: u16, error_code: Option<u16>) -> String {
+    use protocol::cia402::{PowerState as S, Statusword};
+    let Some(state) = Statusword(statusword).power_state() else {
+        return format!("statusword {statusword:#06x} is no CiA 402 state");
+    };
+    let why = match state {
+        S::NotReadyToSwitchOn => "the drive has not finished its start-up".to_owned(),
+        S::SwitchOnDisabled | S::ReadyToSwitchOn | S::SwitchedOn => {
+            "the drive did not take the walk's next command (Shutdown, Switch on, \
+             Enable operation): another master, or the drive's local control?"
+                .to_owned()
+        }
+        S::OperationEnabled => "it is enabled now, too late".to_owned(),
+        S::QuickStopActive => {
+            "the drive stayed in its quick stop: it did not take Disable voltage \
+             (transition 12)"
+                .to_owned()
+        }
+        S::FaultReactionActive => {
+            "the drive is still executing its fault reaction (the stop ramp); it \
+             enters Fault once the motion has stopped"
+                .to_owned()
+        }
+        S::Fault => match error_code {
+            Some(c) => format!(
+                "the fault reset was not accepted, the fault is still present \
+             (0x603F error code {c:#06x}: {})",
+                protocol::emcy::ErrorCode(c).description()
+            ),
+            None => "the fault reset was not accepted, the fault is still present".to_owned(),
+        },
+    };
+    format!("{state} (statusword {statusword:#06x}): {why}")
 }
 
 /// `gateway home|calibrate|run`.
@@ -628,5 +673,36 @@ async fn quick_stop_rpdos(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
         .await
     {
         tracing::warn!("SYNC after the quick-stop RPDOs: {e}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn not_enabled_names_the_state_and_why() {
+        let e = |statusword, error_code| {
+            MasterError::NotEnabled {
+                node: 3,
+                statusword,
+                timeout_ms: 2000,
+                error_code,
+            }
+            .to_string()
+        };
+        let qs = e(0x0217, None);
+        assert!(qs.starts_with("node 3: not Operation enabled within 2000 ms: quick stop active (statusword 0x0217)"), "{qs}");
+        assert!(qs.contains("Disable voltage"), "{qs}");
+        for sw in [0x0217, 0x021F, 0x0218, 0x0030, 0x0050, 0x0021, 0x0023] {
+            let m = e(sw, Some(0x8250));
+            assert!(!m.contains("  ") && !m.contains('\n'), "one line: {m:?}");
+        }
+        assert!(e(0x021F, None).contains("fault reaction active"));
+        let fault = e(0x0218, Some(0x5000));
+        assert!(fault.contains("fault (statusword 0x0218)"), "{fault}");
+        assert!(fault.contains("0x603F error code 0x5000"), "{fault}");
+        assert!(e(0x0030, None).contains("not ready to switch on"));
+        assert!(e(0x0050, None).contains("switch on disabled"));
     }
 }

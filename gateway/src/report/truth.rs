@@ -76,7 +76,14 @@ pub fn check_header(csv: &Path) -> anyhow::Result<()> {
 pub fn read(csv: &Path) -> anyhow::Result<Truth> {
     let text = std::fs::read_to_string(csv)
         .with_context(|| format!("{}: cannot read the truth log", csv.display()))?;
-    let mut lines = text.lines();
+    // a last line without its newline is a row the plant is writing now
+    // (the world goes on after a run while the drives finish a stop:
+    // docs/ARCHITECTURE.md, "Time model"): left out, not an error
+    let complete = match text.rfind('\n') {
+        Some(end) => &text[..=end],
+        None => text.as_str(),
+    };
+    let mut lines = complete.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
     let col = |name: &str| {
         header
@@ -178,6 +185,21 @@ mod tests {
         assert_eq!(t.legs, vec![[1.0, 2.0, 3.0, 4.0]; 2]);
         assert_eq!(t.screw_legs, vec![[1.5, 2.5, 3.5, 4.5]; 2]);
         assert!(t.limit_hit);
+        // A row being written (no newline yet) is left out; a garbled
+        // complete row is still an error.
+        let growing = dir.join("growing.csv");
+        std::fs::write(
+            &growing,
+            "cycle,x_m,y_m,phi_rad,l1_m,l2_m,l3_m,l4_m\n0,0.1,0.2,0.3,1,2,3,4\n1,0.1,0.",
+        )
+        .unwrap();
+        assert_eq!(read(&growing).unwrap().pose.len(), 1);
+        std::fs::write(
+            &growing,
+            "cycle,x_m,y_m,phi_rad,l1_m,l2_m,l3_m,l4_m\n0,0.1,0.2,0.3,1,2,3,4\n1,0.1,0.\n",
+        )
+        .unwrap();
+        assert!(read(&growing).is_err());
         // A header without a leg: refused by both, naming the column.
         let bad = dir.join("bad.csv");
         std::fs::write(&bad, "x_m,y_m,phi_rad,l1_m,l2_m,l3_m\n0,0,0,1,2,3\n").unwrap();
