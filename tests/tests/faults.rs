@@ -885,6 +885,39 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
 }
 
 #[test]
+fn a_stalled_gateway_in_fast_pace_is_not_a_lost_heartbeat() {
+    let mut w = World::start("stall", &[], &[]);
+    let mut stalled = false;
+    let (status, s, stderr) = w.gateway_home_with(&[], |pid, log| {
+        if !log.contains("phase") || !log.contains("homing") {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        // the host stalls the gateway for 400 ms: longer than the 250 ms
+        // heartbeat consumer time, while the drives' heartbeats go on
+        let pid = pid.to_string();
+        let stop = Command::new("kill").args(["-STOP", &pid]).status();
+        std::thread::sleep(Duration::from_millis(400));
+        let cont = Command::new("kill").args(["-CONT", &pid]).status();
+        stalled = stop.is_ok_and(|s| s.success()) && cont.is_ok_and(|s| s.success());
+        true
+    });
+    let _ = w.stop_hub();
+    assert!(stalled, "the gateway was stopped and continued");
+    assert!(
+        status.success(),
+        "the run goes on after the stall: {} ({})",
+        s["failure"],
+        w.dir.display()
+    );
+    assert!(
+        !stderr.contains("heartbeat lost"),
+        "no false heartbeat loss"
+    );
+    assert_eq!(s["homing"]["success"], true);
+}
+
+#[test]
 fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_with_a_report() {
     // every SDO answer of drive 1 comes 1 s late: three attempts of 300 ms
     // at its first object, 0x1000, time out

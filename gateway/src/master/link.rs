@@ -50,6 +50,9 @@ pub struct Link {
     sdo_timeout: Duration,
     shutdown: Option<tokio::sync::watch::Receiver<Option<&'static str>>>,
     heartbeat: HeartbeatConsumer,
+    /// Turns the consumer's overdue heartbeats into losses (at once, or in
+    /// lockstep once SYNCs have gone on without the heartbeat).
+    losses: LossWatch,
     /// Alarms not yet taken.
     pub alarms: Vec<Alarm>,
     /// Boot-ups seen (for the bring-up).
@@ -84,6 +87,7 @@ impl Link {
             sdo_timeout,
             shutdown: None,
             heartbeat: HeartbeatConsumer::new(),
+            losses: LossWatch::default(),
             alarms: Vec::new(),
             booted: Vec::new(),
             frames_sent: 0,
@@ -110,6 +114,16 @@ impl Link {
         self.heartbeat.state_of(node)
     }
 
+    /// Heartbeat supervision for a lockstepped world (`--pace fast`): an
+    /// overdue heartbeat is a loss only once [`LOCKSTEP_CONFIRM_SYNCS`] more
+    /// SYNCs have gone out without it (or [`LOCKSTEP_FALLBACK`] has passed
+    /// with no SYNC), so that a stalled host, whose late frames come in
+    /// order before the next cycle can complete, is not a dead drive. Off
+    /// (the default, `--pace realtime`): the consumer time alone decides.
+    pub fn set_lockstep_supervision(&mut self, on: bool) {
+        self.losses.lockstep = on;
+    }
+
     /// Start monitoring each node's heartbeat with `timeout_ms`.
     pub fn monitor_heartbeats(&mut self, timeout_ms: u16) {
         for n in &self.nodes {
@@ -126,6 +140,8 @@ impl Link {
         self.frames_sent += 1;
         if !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw()) {
             self.syncs_sent += 1;
+            let now = self.now();
+            self.confirm_losses(now);
         }
         self.meter.record(&frame);
         Ok(())
@@ -413,6 +429,13 @@ impl Link {
             self.heartbeat.handle_timeout(now);
         }
         self.drain_heartbeat_events();
+        self.confirm_losses(now);
+    }
+
+    fn confirm_losses(&mut self, now: Timestamp) {
+        while let Some(n) = self.losses.poll_confirmed(now, self.syncs_sent) {
+            self.alarms.push(Alarm::HeartbeatLost(n));
+        }
     }
 
     fn collect_sdo(&mut self, k: usize) {
@@ -422,13 +445,23 @@ impl Link {
     }
 
     fn drain_heartbeat_events(&mut self) {
+        let now = self.now();
         while let Some(e) = self.heartbeat.poll_event() {
             match e {
-                HeartbeatEvent::HeartbeatLost(n) => self.alarms.push(Alarm::HeartbeatLost(n)),
-                HeartbeatEvent::BootUp(n) => self.alarms.push(Alarm::BootUp(n)),
-                _ => {}
+                HeartbeatEvent::HeartbeatLost(n) => {
+                    self.losses.overdue(n, now, self.syncs_sent);
+                }
+                HeartbeatEvent::BootUp(n) => {
+                    self.losses.seen(n);
+                    self.alarms.push(Alarm::BootUp(n));
+                }
+                HeartbeatEvent::HeartbeatResumed(n)
+                | HeartbeatEvent::StateChanged { node: n, .. } => {
+                    self.losses.seen(n);
+                }
             }
         }
+        self.confirm_losses(now);
     }
 
     async fn flush_sdo(&mut self) -> Result<(), MasterError> {
@@ -457,15 +490,71 @@ impl Link {
     /// the tokio clock, a little after it is due.
     fn next_timer(&self) -> Option<Instant> {
         let sdo = self.sdo.iter().filter_map(SdoClient::poll_timeout).min();
-        let t = match (sdo, self.heartbeat.poll_timeout()) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        }?;
+        let t = [
+            sdo,
+            self.heartbeat.poll_timeout(),
+            self.losses.poll_timeout(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()?;
         Some(self.epoch + t.since_epoch() + Duration::from_micros(100))
     }
 
     fn index_of(&self, node: NodeId) -> Option<usize> {
         self.nodes.iter().position(|n| *n == node)
+    }
+}
+
+/// In lockstep supervision, SYNCs that must go out after a heartbeat's
+/// deadline without the heartbeat before the node counts as lost: at 2 ms,
+/// 20 ms of simulated time. A host stall delays every process alike, and
+/// the late heartbeat is read before the cycle after the stall completes.
+pub const LOCKSTEP_CONFIRM_SYNCS: u64 = 10;
+
+/// In lockstep supervision with no SYNC going out (bring-up, stop), an
+/// overdue heartbeat is a loss after this much more wall time.
+pub const LOCKSTEP_FALLBACK: Duration = Duration::from_secs(1);
+
+/// Overdue heartbeats waiting to be confirmed as losses (sans-I/O: time
+/// and the SYNC count are arguments).
+#[derive(Debug, Default)]
+struct LossWatch {
+    lockstep: bool,
+    /// (node, SYNCs sent when it became overdue, when).
+    pending: Vec<(NodeId, u64, Timestamp)>,
+    confirmed: Vec<NodeId>,
+}
+
+impl LossWatch {
+    /// The consumer found `node`'s heartbeat overdue.
+    fn overdue(&mut self, node: NodeId, now: Timestamp, syncs: u64) {
+        if !self.lockstep {
+            self.confirmed.push(node);
+        } else if !self.pending.iter().any(|p| p.0 == node) {
+            self.pending.push((node, syncs, now));
+        }
+    }
+
+    /// A heartbeat (or boot-up) of `node` came: not lost.
+    fn seen(&mut self, node: NodeId) {
+        self.pending.retain(|p| p.0 != node);
+    }
+
+    /// The next node confirmed lost at `now` with `syncs` SYNCs sent.
+    fn poll_confirmed(&mut self, now: Timestamp, syncs: u64) -> Option<NodeId> {
+        if let Some(i) = self.pending.iter().position(|&(_, at_syncs, at)| {
+            syncs >= at_syncs + LOCKSTEP_CONFIRM_SYNCS || now >= at + LOCKSTEP_FALLBACK
+        }) {
+            let (n, ..) = self.pending.remove(i);
+            self.confirmed.push(n);
+        }
+        (!self.confirmed.is_empty()).then(|| self.confirmed.remove(0))
+    }
+
+    /// When the wall-clock fallback of a pending loss is due.
+    fn poll_timeout(&self) -> Option<Timestamp> {
+        self.pending.iter().map(|p| p.2 + LOCKSTEP_FALLBACK).min()
     }
 }
 
@@ -497,5 +586,65 @@ fn sdo_result(
             sub,
             error: format!("{t:?}"),
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn n(k: u8) -> NodeId {
+        NodeId::new(k).unwrap()
+    }
+
+    fn ms(t: u64) -> Timestamp {
+        Timestamp::from_micros(t * 1000)
+    }
+
+    #[test]
+    fn realtime_an_overdue_heartbeat_is_a_loss_at_once() {
+        let mut w = LossWatch::default();
+        w.overdue(n(2), ms(250), 100);
+        assert_eq!(w.poll_confirmed(ms(250), 100), Some(n(2)));
+        assert_eq!(w.poll_confirmed(ms(250), 100), None);
+    }
+
+    #[test]
+    fn lockstep_a_stalled_host_is_not_a_dead_drive() {
+        let mut w = LossWatch {
+            lockstep: true,
+            ..LossWatch::default()
+        };
+        // a 240 ms stall: the deadline passes, then the late heartbeat is
+        // read before the next SYNCs go out
+        w.overdue(n(4), ms(350), 1000);
+        assert_eq!(w.poll_confirmed(ms(350), 1001), None);
+        w.seen(n(4));
+        assert_eq!(w.poll_confirmed(ms(5000), 5000), None);
+        assert_eq!(w.poll_timeout(), None);
+    }
+
+    #[test]
+    fn lockstep_a_dead_drive_is_lost_after_the_confirming_syncs_or_the_fallback() {
+        let mut w = LossWatch {
+            lockstep: true,
+            ..LossWatch::default()
+        };
+        w.overdue(n(1), ms(250), 500);
+        w.overdue(n(1), ms(260), 505);
+        assert_eq!(
+            w.poll_confirmed(ms(260), 500 + LOCKSTEP_CONFIRM_SYNCS - 1),
+            None
+        );
+        assert_eq!(
+            w.poll_confirmed(ms(261), 500 + LOCKSTEP_CONFIRM_SYNCS),
+            Some(n(1))
+        );
+        assert_eq!(w.poll_confirmed(ms(262), 600), None, "once");
+        // no SYNC at all (bring-up): the wall-clock fallback
+        w.overdue(n(3), ms(1000), 600);
+        assert_eq!(w.poll_timeout(), Some(ms(1000) + LOCKSTEP_FALLBACK));
+        assert_eq!(w.poll_confirmed(ms(1999), 600), None);
+        assert_eq!(w.poll_confirmed(ms(2000), 600), Some(n(3)));
     }
 }

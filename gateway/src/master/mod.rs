@@ -395,6 +395,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     seq.set_identify(opts.identify || opts.plan == Plan::Identify);
     seq.set_clock(Box::new(MonotonicClock::new()));
     link.set_shutdown(catch_signals());
+    link.set_lockstep_supervision(opts.pace == Pace::Fast);
     let started = std::time::Instant::now();
     let bopts = bringup::BringupOptions {
         dry_run: opts.dry_run,
