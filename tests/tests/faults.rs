@@ -837,26 +837,62 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
         .spawn()
         .expect("gateway starts");
     let mut gw = Guard(gw);
+    // kill once the streamed telemetry shows its first flush (every 500
+    // rows: one simulated second) while homing goes on
+    let tel_path = w.dir.join("report-killed").join("telemetry.csv");
     let t0 = Instant::now();
-    loop {
-        let so_far = std::fs::read_to_string(&log).unwrap_or_default();
-        if so_far.contains("phase") && so_far.contains("homing") {
-            break;
+    let seen = loop {
+        let n = std::fs::read_to_string(&tel_path)
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if n > 500 {
+            break n;
         }
         assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "homing did not start ({})",
+            gw.0.try_wait().expect("wait for gateway").is_none(),
+            "the gateway ended before its first telemetry flush ({})",
             w.dir.display()
         );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(500));
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no telemetry flush ({})",
+            w.dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
     let st = Command::new("kill")
         .args(["-KILL", &gw.0.id().to_string()])
         .status()
         .expect("kill runs");
     assert!(st.success(), "SIGKILL sent");
     let _ = gw.0.wait();
+    // what the killed gateway left: a summary saying the run did not
+    // finish, and the telemetry streamed up to its last flush
+    let killed = w.dir.join("report-killed");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(killed.join("summary.json")).expect("summary.json left"),
+    )
+    .expect("summary.json is JSON");
+    assert_eq!(summary["finished"], false, "{summary}");
+    let tel = std::fs::read_to_string(killed.join("telemetry.csv")).expect("telemetry.csv left");
+    let complete: Vec<&str> = tel
+        .split_inclusive('\n')
+        .filter(|l| l.ends_with('\n'))
+        .collect();
+    assert!(complete[0].starts_with("cycle,phase"), "the header");
+    for (k, l) in complete[1..].iter().enumerate() {
+        assert_eq!(
+            l.split(',').next().and_then(|c| c.parse::<u64>().ok()),
+            Some(k as u64),
+            "telemetry row {k}: {l}"
+        );
+    }
+    assert!(
+        complete.len() >= seen,
+        "telemetry of the killed run: {} lines, {seen} seen before the kill",
+        complete.len()
+    );
+    let kept_rows = complete.len() - 1;
     // past the event timer: every drive faults (0x8250) and executes its
     // fault reaction; with no SYNC the plant ticks the world until the
     // ramps end and the drives are in Fault
@@ -880,7 +916,8 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
         w.dir.display()
     );
     eprintln!(
-        "MEASURED sigkill: the next run homed after the stop ramps ended on the plant's ticks"
+        "MEASURED sigkill: the killed run left {kept_rows} telemetry rows and finished = false; \
+         the next run homed after the stop ramps ended on the plant's ticks"
     );
 }
 

@@ -40,6 +40,47 @@ pub struct Row {
     pub tpdo_missing: u8,
 }
 
+/// The rows of a run: kept for the report, and streamed to telemetry.csv
+/// as they are recorded ([`crate::report::TelemetryStream`]).
+#[derive(Debug)]
+pub struct Recorder {
+    rows: Vec<Row>,
+    stream: Option<crate::report::TelemetryStream>,
+}
+
+impl Recorder {
+    /// The most rows kept in memory (the stream gets every row).
+    pub const MAX_ROWS: usize = 4_000_000;
+
+    /// Room for `capacity` rows (at most 1 000 000 reserved up front).
+    pub fn new(capacity: usize, stream: Option<crate::report::TelemetryStream>) -> Self {
+        Recorder {
+            rows: Vec::with_capacity(capacity.min(1_000_000)),
+            stream,
+        }
+    }
+
+    /// Record one row.
+    pub fn push(&mut self, row: Row) {
+        if let Some(s) = self.stream.as_mut() {
+            s.write(&row);
+        }
+        if self.rows.len() < Self::MAX_ROWS {
+            self.rows.push(row);
+        }
+    }
+
+    /// The rows kept.
+    pub fn rows(&self) -> &[Row] {
+        &self.rows
+    }
+
+    /// Flush and close the stream (before the report writes the file anew).
+    pub fn close_stream(&mut self) {
+        self.stream = None;
+    }
+}
+
 /// How the loop ended.
 #[derive(Debug)]
 pub enum LoopEnd {
@@ -76,7 +117,7 @@ pub async fn run(
     nodes: &[NodeId; DRIVES],
     seq: &mut Sequencer,
     pace: Pace,
-    rows: &mut Vec<Row>,
+    rows: &mut Recorder,
     tpdo: &mut TpdoStats,
 ) -> LoopEnd {
     let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
@@ -239,15 +280,13 @@ pub async fn run(
                 return LoopEnd::Alarm(e);
             }
         }
-        if rows.len() < rows.capacity() || rows.len() < 4_000_000 {
-            rows.push(Row {
-                cycle,
-                phase: seq.phase_name(),
-                inputs,
-                outputs: out,
-                tpdo_missing: missing_now,
-            });
-        }
+        rows.push(Row {
+            cycle,
+            phase: seq.phase_name(),
+            inputs,
+            outputs: out,
+            tpdo_missing: missing_now,
+        });
         match status {
             Status::Running => {}
             Status::Done => return LoopEnd::Done,

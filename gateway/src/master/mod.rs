@@ -379,6 +379,8 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
                 opts.report_dir.display()
             )
         })?;
+        // replaced by the report; what stays if the gateway dies first
+        crate::report::write_unfinished(&opts.report_dir, opts.plan)?;
     }
     let mut nodes = [NodeId::MIN; DRIVES];
     for (i, n) in cfg.bus.node_ids.iter().enumerate() {
@@ -435,7 +437,17 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     let capacity = ((cfg.homing.timeout_s + 4.0 * 3.0 * cfg.calibration.step_timeout_s)
         / cfg.cycle_period_s())
     .min(4.0e6) as usize;
-    let mut rows = Vec::with_capacity(capacity.min(1_000_000));
+    // telemetry.csv streams from the first row, flushed every simulated
+    // second, so that a killed gateway leaves what it recorded
+    let per_second = (1.0 / cfg.cycle_period_s()).round().max(1.0) as u64;
+    let stream = match crate::report::TelemetryStream::create(&opts.report_dir, per_second) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            tracing::warn!("telemetry is not streamed (only written at the end): {e:#}");
+            None
+        }
+    };
+    let mut rows = cycle::Recorder::new(capacity, stream);
     let mut tpdo = cycle::TpdoStats::default();
     let mut recoveries: Vec<serde_json::Value> = Vec::new();
     let end = loop {
@@ -451,7 +463,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         // homing, with the drives as they are (not restarted).
         let fault = loop_end_text(&end);
         let phase = seq.phase_name();
-        let cycle = rows.last().map_or(0, |r| r.cycle);
+        let cycle = rows.rows().last().map_or(0, |r| r.cycle);
         tracing::warn!(%fault, phase, cycle, "recovering: fault reset, re-enable, re-home");
         // The new sequencer first: nothing slow once the drives are enabled.
         let fresh = tracking_setup(&opts, &cfg)
@@ -494,6 +506,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         protocol::busload::SyncMeter::new(CobId::SYNC, 0),
     );
     link.close().await;
+    rows.close_stream();
     let outcome = match &end {
         cycle::LoopEnd::Done => None,
         e => Some(loop_end_text(e)),
@@ -502,7 +515,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         cfg: &cfg,
         plan: opts.plan,
         results: seq.results(),
-        rows: &rows,
+        rows: rows.rows(),
         identities: &identities,
         failure: outcome.clone(),
         truth: opts.truth.as_deref(),
@@ -619,6 +632,7 @@ fn write_bringup_failure(
     wall: Duration,
 ) -> anyhow::Result<()> {
     let summary = serde_json::json!({
+        "finished": true,
         "plan": format!("{:?}", opts.plan).to_lowercase(),
         "success": false,
         "failure": why,

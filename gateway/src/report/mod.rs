@@ -197,6 +197,9 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     let bus_report = bus_load::report(cfg, ctx.bus_meter);
     let success = ctx.failure.is_none();
     let summary = json!({
+        // The report was written at the end of the run (a summary.json with
+        // `finished: false` is what a killed gateway leaves).
+        "finished": true,
         "plan": format!("{:?}", ctx.plan).to_lowercase(),
         "success": success,
         "failure": ctx.failure,
@@ -429,7 +432,16 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
 
 fn telemetry_csv(rows: &[Row]) -> String {
     let mut s = String::with_capacity(rows.len() * 200 + 256);
-    s.push_str("cycle,phase");
+    s.push_str(&telemetry_header());
+    for r in rows {
+        telemetry_row(&mut s, r);
+    }
+    s
+}
+
+/// The header line of telemetry.csv (with its newline).
+fn telemetry_header() -> String {
+    let mut s = String::from("cycle,phase");
     for i in 1..=DRIVES {
         let _ = write!(
             s,
@@ -437,25 +449,151 @@ fn telemetry_csv(rows: &[Row]) -> String {
         );
     }
     s.push_str(",tpdo_missing\n");
-    for r in rows {
-        let _ = write!(s, "{},{}", r.cycle, r.phase);
-        for i in 0..DRIVES {
-            let d = &r.inputs.drives[i];
-            let _ = write!(
-                s,
-                ",{},{},{},{:#06x},{:#06x},{:.5},{:.5},{:.1},{:#06x}",
-                d.position_counts,
-                d.velocity_counts_per_s,
-                u8::from(d.mark()),
-                d.statusword,
-                d.probe_status,
-                r.outputs.torque_nm[i],
-                r.outputs.integrator_nm[i],
-                r.outputs.reference_counts[i],
-                r.outputs.probe_function[i]
-            );
-        }
-        let _ = writeln!(s, ",{}", r.tpdo_missing);
-    }
     s
+}
+
+/// One telemetry.csv line (with its newline) appended to `s`.
+fn telemetry_row(s: &mut String, r: &Row) {
+    let _ = write!(s, "{},{}", r.cycle, r.phase);
+    for i in 0..DRIVES {
+        let d = &r.inputs.drives[i];
+        let _ = write!(
+            s,
+            ",{},{},{},{:#06x},{:#06x},{:.5},{:.5},{:.1},{:#06x}",
+            d.position_counts,
+            d.velocity_counts_per_s,
+            u8::from(d.mark()),
+            d.statusword,
+            d.probe_status,
+            r.outputs.torque_nm[i],
+            r.outputs.integrator_nm[i],
+            r.outputs.reference_counts[i],
+            r.outputs.probe_function[i]
+        );
+    }
+    let _ = writeln!(s, ",{}", r.tpdo_missing);
+}
+
+/// telemetry.csv written while the run goes on, so that a gateway killed
+/// (or crashed, or out of memory) leaves every row up to its last flush:
+/// a buffer of at most [`TelemetryStream::BUFFER`] bytes, flushed at least
+/// once every `flush_cycles` rows (one simulated second). The report at the
+/// end writes the file again from the rows it holds. A write error is
+/// logged once and ends the streaming, never the run.
+#[derive(Debug)]
+pub struct TelemetryStream {
+    out: Option<std::io::BufWriter<std::fs::File>>,
+    line: String,
+    flush_cycles: u64,
+    since_flush: u64,
+    path: std::path::PathBuf,
+}
+
+impl TelemetryStream {
+    /// The most bytes held before they are written.
+    pub const BUFFER: usize = 64 * 1024;
+
+    /// Create `dir/telemetry.csv` with its header, flushing every
+    /// `flush_cycles` rows (at least 1).
+    pub fn create(dir: &Path, flush_cycles: u64) -> anyhow::Result<TelemetryStream> {
+        use std::io::Write as _;
+        let path = dir.join("telemetry.csv");
+        let f = std::fs::File::create(&path)
+            .with_context(|| format!("{}: cannot create", path.display()))?;
+        let mut out = std::io::BufWriter::with_capacity(Self::BUFFER, f);
+        out.write_all(telemetry_header().as_bytes())
+            .and_then(|()| out.flush())
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        Ok(TelemetryStream {
+            out: Some(out),
+            line: String::with_capacity(256),
+            flush_cycles: flush_cycles.max(1),
+            since_flush: 0,
+            path,
+        })
+    }
+
+    /// Append one row.
+    pub fn write(&mut self, row: &Row) {
+        use std::io::Write as _;
+        let Some(out) = self.out.as_mut() else {
+            return;
+        };
+        self.line.clear();
+        telemetry_row(&mut self.line, row);
+        self.since_flush += 1;
+        let mut r = out.write_all(self.line.as_bytes());
+        if r.is_ok() && self.since_flush >= self.flush_cycles {
+            self.since_flush = 0;
+            r = out.flush();
+        }
+        if let Err(e) = r {
+            tracing::warn!(path = %self.path.display(), "telemetry streaming stopped: {e}");
+            self.out = None;
+        }
+    }
+}
+
+/// The summary.json a run leaves while it goes on: replaced by the report
+/// at its end, it stays when the gateway is killed, crashes or runs out of
+/// memory before, and says so (`finished: false`).
+pub fn write_unfinished(dir: &Path, plan: Plan) -> anyhow::Result<()> {
+    let summary = json!({
+        "finished": false,
+        "success": false,
+        "plan": format!("{plan:?}").to_lowercase(),
+        "failure": "the run did not finish: the gateway stopped before writing its report \
+                    (killed, crashed or out of memory); telemetry.csv holds the cycles \
+                    recorded up to its last flush (at most one simulated second before)",
+    });
+    let p = dir.join("summary.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("{}: cannot write", p.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(cycle: u64) -> Row {
+        Row {
+            cycle,
+            phase: "homing",
+            inputs: Default::default(),
+            outputs: Default::default(),
+            tpdo_missing: 0,
+        }
+    }
+
+    #[test]
+    fn telemetry_streams_with_a_flush_every_period_and_matches_the_final_file() {
+        let dir = std::env::temp_dir().join(format!("gw-stream-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("telemetry.csv");
+        let lines = || std::fs::read_to_string(&path).unwrap().lines().count();
+        let mut s = TelemetryStream::create(&dir, 3).unwrap();
+        assert_eq!(lines(), 1, "the header at once");
+        for k in 0..3 {
+            s.write(&row(k));
+        }
+        assert_eq!(lines(), 4, "flushed after 3 rows");
+        s.write(&row(3));
+        assert_eq!(lines(), 4, "the fourth row is buffered");
+        drop(s);
+        let streamed = std::fs::read_to_string(&path).unwrap();
+        let rows: Vec<Row> = (0..4).map(row).collect();
+        assert_eq!(
+            streamed,
+            telemetry_csv(&rows),
+            "the same file as at the end"
+        );
+        write_unfinished(&dir, Plan::Home).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(v["finished"], false);
+        assert_eq!(v["plan"], "home");
+        assert!(!v["failure"].as_str().unwrap().contains("  "));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
