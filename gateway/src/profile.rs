@@ -138,7 +138,9 @@ fn cst_only() -> Vec<OperatingMode> {
     vec![OperatingMode::Cst]
 }
 
-/// drive-sim's default 0x1018:1 vendor-ID (0: not a registered vendor).
+/// drive-sim's 0x1018:1 vendor-ID, of every simulated drive (0: no vendor
+/// CiA has registered, so no real drive's): on a virtual bus without
+/// `--enable-motion` every node must show it.
 pub const SIM_VENDOR_ID: u32 = 0;
 /// drive-sim's default 0x1018:2 product code.
 pub const SIM_PRODUCT_CODE: u32 = 0x0402;
@@ -290,6 +292,23 @@ pub enum ProfileRefusal {
         profile: String,
         /// `vendor_id` or `product_code`.
         field: &'static str,
+    },
+    /// On a virtual bus without `--enable-motion`, a node whose 0x1018 is
+    /// not the simulator's: a real drive behind a bus that looks virtual (a
+    /// socketcand port forwarded from another machine, an interface named
+    /// `vcan*`).
+    #[error(
+        "node {node}: 0x1018 vendor-ID {vendor:#x}, product code {product:#x} is not the \
+         simulator's (vendor-ID {SIM_VENDOR_ID:#x}): a real drive on a bus that looks virtual \
+         is enabled only with --enable-motion (docs/REAL-DRIVES.md, section 6)"
+    )]
+    NotSimulator {
+        /// Node-ID.
+        node: u8,
+        /// 0x1018:1 read.
+        vendor: u32,
+        /// 0x1018:2 read.
+        product: u32,
     },
     /// No allowed mode the gateway can run.
     #[error("node {node}: {why}")]

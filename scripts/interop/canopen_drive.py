@@ -85,9 +85,15 @@ def main():
     check(node.sdo[0x1A00][0].raw == 2 and node.sdo[0x1A00][1].raw == 0x60410010, "TPDO1 remapped by SDO")
     node.nmt.state = "OPERATIONAL"
     time.sleep(0.1)
+    # the TPDO can come before wait_for_reception starts waiting (it then
+    # waits for the next one): watch the map's reception timestamp instead
+    before = t.timestamp
     net.sync.transmit()
-    got = t.wait_for_reception(timeout=2.0)
-    check(got is not None and len(t.data) == 6, f"TPDO1 received on SYNC ({bytes(t.data).hex() if t.data else None})")
+    deadline = time.time() + 2.0
+    while t.timestamp == before and time.time() < deadline:
+        t.wait_for_reception(timeout=0.1)
+    got = t.timestamp != before
+    check(got and len(t.data) == 6, f"TPDO1 received on SYNC ({bytes(t.data).hex() if t.data else None})")
 
     # CiA 402: CST, walk to Operation enabled by SDO
     node.sdo[0x6060].raw = 10

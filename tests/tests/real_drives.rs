@@ -365,3 +365,98 @@ fn nothing_is_enabled_on_a_real_bus_without_enable_motion() {
         );
     }
 }
+
+#[test]
+fn a_real_drive_behind_a_bus_that_looks_virtual_is_not_enabled_without_enable_motion() {
+    // Drives with a registered vendor-ID (0x9A) on the loopback hub: what a
+    // socketcand port forwarded from a machine with real drives looks like.
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-notsim-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let sim_cfg = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../drive-sim/config/default.toml"),
+    )
+    .expect("drive-sim's default configuration");
+    assert!(sim_cfg.contains("\nvendor_id = 0\n"), "the key to change");
+    let cfg = dir.join("vendor.toml");
+    std::fs::write(
+        &cfg,
+        sim_cfg.replace("\nvendor_id = 0\n", "\nvendor_id = 0x9A\n"),
+    )
+    .expect("config written");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let cal = dir.join("calibration.toml");
+    let dump = dir.join("bus.candump");
+    let sim = Command::new(bins.join("drive-sim"))
+        .args(["up", "--bus", &bus, "--seed", "4", "--config"])
+        .arg(&cfg)
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--candump")
+        .arg(&dump)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let _sim = Guard(sim);
+    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
+    let t0 = Instant::now();
+    loop {
+        let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
+        if text(&o).contains("4 node(s) found") {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(15), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let before = frames(&std::fs::read_to_string(&dump).unwrap_or_default()).len();
+    let report = dir.join("report");
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--pace",
+            "fast",
+            "--report-dir",
+            &report.display().to_string(),
+        ],
+    );
+    let out = text(&o);
+    assert!(!o.status.success(), "refused: {out}");
+    assert!(
+        out.contains("0x1018 vendor-ID 0x9a, product code 0x402 is not the simulator's")
+            && out.contains("--enable-motion"),
+        "{out}"
+    );
+    // nothing configured, nothing enabled: after the NMT reset only SDO
+    // uploads, and the stop every failed bring-up sends (RPDO1 with
+    // controlword 0x0002 and zero torque, SYNC, 0x6040 := 0x0002 by SDO)
+    std::thread::sleep(Duration::from_millis(300));
+    let after = frames(&std::fs::read_to_string(&dump).unwrap_or_default());
+    let quick_stop = [0x02u8, 0x00];
+    for (id, data) in &after[before..] {
+        match id & 0x780 {
+            // RPDO1 of a node: the quick stop only
+            0x200 => assert!(
+                data.get(..2) == Some(&quick_stop[..]) && data[2..].iter().all(|b| *b == 0),
+                "RPDO1 other than the quick stop: {id:#x} {data:02x?}"
+            ),
+            0x300 | 0x400 | 0x500 => panic!("a PDO was sent: {id:#x} {data:02x?}"),
+            // SDO requests: uploads (client command specifier 2, 3; CiA 301
+            // §7.2.4.3), or the quick stop's download of 0x6040
+            0x600 => assert!(
+                data.first()
+                    .is_some_and(|c| matches!(c & 0xE0, 0x40 | 0x60))
+                    || data.get(1..6) == Some(&[0x40, 0x60, 0x00, 0x02, 0x00][..]),
+                "an SDO write other than the quick stop: {id:#x} {data:02x?}"
+            ),
+            _ => {}
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -302,3 +302,69 @@ fn decode_fails_when_no_line_decodes_and_keeps_bad_lines_short() {
     assert!(o.status.success(), "{}", stdout(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn monitor_prints_its_summary_when_the_hub_goes_away() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-monhub-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let hub = Command::new(bins.join("drive-sim"))
+        .args(["hub", "--listen", &format!("127.0.0.1:{port}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("hub starts");
+    let mut hub = Guard(hub);
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "hub not listening");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out_path = dir.join("monitor.out");
+    let err_path = dir.join("monitor.err");
+    let mon = Command::new(bins.join("gateway"))
+        .args(["monitor", "--bus", &bus])
+        .stdout(std::fs::File::create(&out_path).expect("out file"))
+        .stderr(std::fs::File::create(&err_path).expect("err file"))
+        .spawn()
+        .expect("monitor starts");
+    let mut mon = Guard(mon);
+    wait_for_file(&err_path, Duration::from_secs(10), "monitor");
+    // an NMT frame on the bus until the monitor has printed it
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&out_path)
+        .unwrap_or_default()
+        .contains("NMT")
+    {
+        let o = gateway(&bins, &["nmt", "--bus", &bus, "start", "5"]);
+        assert!(o.status.success(), "{o:?}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the monitor saw no frame"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = hub.0.kill();
+    let _ = hub.0.wait();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = mon.0.try_wait().expect("wait") {
+            break st;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the monitor did not notice the hub gone"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = std::fs::read_to_string(&out_path).unwrap_or_default();
+    let err = std::fs::read_to_string(&err_path).unwrap_or_default();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(out.contains("summary: "), "the summary printed: {out}");
+    assert!(err.contains("the bus failed"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -124,6 +124,10 @@ pub struct BringupOptions {
     /// The bus is real (not virtual, [`crate::profile::motion_needs_consent`]):
     /// every profile must name the identity it expects.
     pub real_bus: bool,
+    /// A virtual bus without `--enable-motion`: every node's 0x1018 must be
+    /// the simulator's ([`crate::profile::SIM_VENDOR_ID`]), or bring-up
+    /// stops before any SDO write.
+    pub simulator_only: bool,
 }
 
 /// TPDO1: position and velocity actual value.
@@ -357,6 +361,14 @@ async fn identify(
             read_optional(link, n, 0x1018, s, a).await?
         };
         identity[usize::from(s - 1)] = v.as_deref().map_or(0, u32_of);
+    }
+    if opts.simulator_only && identity[0] != crate::profile::SIM_VENDOR_ID {
+        return Err(ProfileRefusal::NotSimulator {
+            node,
+            vendor: identity[0],
+            product: identity[1],
+        }
+        .into());
     }
     for (sub, what, field, expected) in [
         (1u8, "vendor-ID", "vendor_id", profile.vendor_id),

@@ -402,6 +402,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     let bopts = bringup::BringupOptions {
         dry_run: opts.dry_run,
         real_bus,
+        simulator_only: !real_bus && !opts.enable_motion,
     };
     let identities = match bringup::bring_up(&mut link, &cfg, &nodes, bopts).await {
         Ok(ids) => ids,

@@ -351,6 +351,9 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     let stdout = std::io::stdout();
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
+    // a bus that fails (the hub gone, the interface down) ends the listening;
+    // the summary of what was seen is printed all the same
+    let mut failed: Option<anyhow::Error> = None;
     loop {
         if a.count.is_some_and(|n| stats.total >= n) {
             break;
@@ -362,9 +365,16 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
             }
         };
         let ev = tokio::select! {
-            ev = bus.recv_event() => ev?,
+            ev = bus.recv_event() => ev,
             _ = sleep => break,
             _ = &mut ctrl_c => break,
+        };
+        let ev = match ev {
+            Ok(ev) => ev,
+            Err(e) => {
+                failed = Some(anyhow::Error::new(e).context(format!("listening on {}", a.bus)));
+                break;
+            }
         };
         let mut out = stdout.lock();
         match ev {
@@ -383,7 +393,13 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     }
     print!("{}", stats.summary(a.bitrate));
     let _ = bus.close().await;
-    Ok(ExitCode::SUCCESS)
+    match failed {
+        None => Ok(ExitCode::SUCCESS),
+        Some(e) => {
+            eprintln!("monitor: the bus failed, the summary above is up to then: {e:#}");
+            Ok(ExitCode::FAILURE)
+        }
+    }
 }
 
 /// `10s`, `500ms`, `2m`, `1.5` (seconds).
