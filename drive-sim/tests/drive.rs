@@ -283,6 +283,16 @@ impl Bench {
         assert!(at.is_some(), "operation enabled: {:?}", self.tpdos.last());
     }
 
+    /// The drive is in Switch on disabled (0x6041 read by SDO).
+    async fn assert_switch_on_disabled(&mut self) {
+        let sw = self.read_u16(0x6041).await;
+        assert_eq!(
+            sw & SW_STATE_4F,
+            SWITCH_ON_DISABLED,
+            "statusword 0x{sw:04X}"
+        );
+    }
+
     /// EMCYs of the node with the cycle they arrived in.
     fn emcys(&self) -> Vec<(u64, Emcy)> {
         self.other
@@ -1002,12 +1012,7 @@ async fn nmt_stop_while_enabled_is_a_quick_stop() {
     assert!(rows[k_stop - 1][13] > 0.009, "{}", rows[k_stop - 1][13]);
     // back to pre-operational: the drive went to Switch on disabled
     b.nmt(0x80).await;
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     b.stop().await;
 }
 
@@ -1046,12 +1051,7 @@ async fn a_quick_stop_without_sync_finishes_on_the_plants_own_clock() {
         "ticks went on at rest: {n} -> {rested} rows"
     );
     b.nmt(0x80).await;
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     b.stop().await;
 }
 
@@ -1072,12 +1072,7 @@ async fn disable_voltage_ends_a_forced_quick_stop_that_stays() {
     assert_eq!(sw & 0x6F, 0x07, "quick stop active, statusword 0x{sw:04X}");
     // the master's Disable voltage (transition 12) ends it, no SYNC needed
     b.write(0x6040, 0, &0u16.to_le_bytes()).await.unwrap();
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     b.stop().await;
 }
 
@@ -1105,12 +1100,7 @@ async fn nmt_reset_node_while_enabled_is_a_quick_stop() {
         b.cycle_with(false).await;
     }
     let rows = b.truth_until(b.cycle - 1).await;
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     // torque right after the reset brakes (not the 0.2 N·m still commanded)
     let after = rows[k as usize][9];
     assert!(rows[k as usize - 1][13] > 0.0, "moving when reset");
@@ -1204,12 +1194,7 @@ async fn nmt_pre_operational_while_enabled_is_a_quick_stop() {
         &v_after[..3]
     );
     // 0x605A = 2: the quick stop ends in Switch on disabled
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     b.stop().await;
 }
 
@@ -1256,12 +1241,7 @@ async fn abort_connection_option_1_is_a_fault_and_2_disables_voltage_at_once() {
     b.nmt(0x80).await;
     b.cycle_with(false).await;
     assert_eq!(b.truth_torque(k + 1).await, 0.0, "torque off at once");
-    let sw = b.read_u16(0x6041).await;
-    assert_eq!(
-        sw & SW_STATE_4F,
-        SWITCH_ON_DISABLED,
-        "statusword 0x{sw:04X}"
-    );
+    b.assert_switch_on_disabled().await;
     b.stop().await;
 }
 

@@ -287,6 +287,14 @@ impl Drop for World {
     }
 }
 
+/// Send `sig` (`-TERM`, `-KILL`, …) to `pid` with kill(1); true when sent.
+fn signal(sig: &str, pid: u32) -> bool {
+    Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
 fn id(l: &LogLine) -> u16 {
     l.frame.standard_id().unwrap_or(0xFFFF)
 }
@@ -785,11 +793,7 @@ fn sigterm_during_homing_stops_all_drives_and_writes_the_report() {
             return false;
         }
         std::thread::sleep(Duration::from_millis(300));
-        let st = Command::new("kill")
-            .args(["-TERM", &pid.to_string()])
-            .status()
-            .expect("kill runs");
-        assert!(st.success(), "SIGTERM sent");
+        assert!(signal("-TERM", pid), "SIGTERM sent");
         sent_at = Some(Instant::now());
         true
     });
@@ -860,11 +864,7 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
         );
         std::thread::sleep(Duration::from_millis(20));
     };
-    let st = Command::new("kill")
-        .args(["-KILL", &gw.0.id().to_string()])
-        .status()
-        .expect("kill runs");
-    assert!(st.success(), "SIGKILL sent");
+    assert!(signal("-KILL", gw.0.id()), "SIGKILL sent");
     let _ = gw.0.wait();
     // what the killed gateway left: a summary saying the run did not
     // finish, and the telemetry streamed up to its last flush
@@ -932,11 +932,9 @@ fn a_stalled_gateway_in_fast_pace_is_not_a_lost_heartbeat() {
         std::thread::sleep(Duration::from_millis(300));
         // the host stalls the gateway for 400 ms: longer than the 250 ms
         // heartbeat consumer time, while the drives' heartbeats go on
-        let pid = pid.to_string();
-        let stop = Command::new("kill").args(["-STOP", &pid]).status();
+        let stop = signal("-STOP", pid);
         std::thread::sleep(Duration::from_millis(400));
-        let cont = Command::new("kill").args(["-CONT", &pid]).status();
-        stalled = stop.is_ok_and(|s| s.success()) && cont.is_ok_and(|s| s.success());
+        stalled = signal("-CONT", pid) && stop;
         true
     });
     let _ = w.stop_hub();

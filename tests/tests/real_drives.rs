@@ -67,6 +67,35 @@ fn frames(log: &str) -> Vec<(u32, Vec<u8>)> {
         .collect()
 }
 
+/// Start `up` (the `drive-sim up …` command given) on `bus`, with the
+/// calibration data and the hub's candump log in `dir` (`calibration.toml`,
+/// `bus.candump`) and its log in `dir/drive-sim.log`; returns once the four
+/// drives answer SDO (they boot after the plant).
+fn sim_up(bins: &Path, dir: &Path, bus: &str, up: &mut Command) -> Guard {
+    let cal = dir.join("calibration.toml");
+    let sim = up
+        .args(["--bus", bus])
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--candump")
+        .arg(dir.join("bus.candump"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let sim = Guard(sim);
+    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
+    let t0 = Instant::now();
+    loop {
+        let o = gateway(bins, &["scan", "--bus", bus, "--nodes", "1-4"]);
+        if text(&o).contains("4 node(s) found") {
+            return sim;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(15), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
 #[test]
 fn a_mixed_set_of_default_and_quirky_drives() {
     let bins = bin_dir();
@@ -79,31 +108,16 @@ fn a_mixed_set_of_default_and_quirky_drives() {
     let cal = dir.join("calibration.toml");
     let truth = dir.join("truth.csv");
     let dump = dir.join("bus.candump");
-    let sim = Command::new(bins.join("drive-sim"))
-        .args(["up", "--bus", &bus, "--seed", "11", "--quirky", "2,4"])
-        .args(["--initial-pose", "random"])
-        .arg("--calibration")
-        .arg(&cal)
-        .arg("--truth")
-        .arg(&truth)
-        .arg("--candump")
-        .arg(&dump)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-        .spawn()
-        .expect("drive-sim up starts");
-    let _sim = Guard(sim);
-    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    // Wait until the four drives answer SDO (they boot after the plant).
-    let t0 = Instant::now();
-    loop {
-        let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
-        if text(&o).contains("4 node(s) found") {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(15), "{}", text(&o));
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    let _sim = sim_up(
+        &bins,
+        &dir,
+        &bus,
+        Command::new(bins.join("drive-sim"))
+            .args(["up", "--seed", "11", "--quirky", "2,4"])
+            .args(["--initial-pose", "random"])
+            .arg("--truth")
+            .arg(&truth),
+    );
     let default_cfg = gateway(&bins, &["config", "--print-default"]);
     assert!(default_cfg.status.success());
     let default_cfg = String::from_utf8_lossy(&default_cfg.stdout).into_owned();
@@ -388,30 +402,15 @@ fn a_real_drive_behind_a_bus_that_looks_virtual_is_not_enabled_without_enable_mo
     .expect("config written");
     let port = free_port();
     let bus = format!("socketcand://127.0.0.1:{port}/can0");
-    let cal = dir.join("calibration.toml");
     let dump = dir.join("bus.candump");
-    let sim = Command::new(bins.join("drive-sim"))
-        .args(["up", "--bus", &bus, "--seed", "4", "--config"])
-        .arg(&cfg)
-        .arg("--calibration")
-        .arg(&cal)
-        .arg("--candump")
-        .arg(&dump)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-        .spawn()
-        .expect("drive-sim up starts");
-    let _sim = Guard(sim);
-    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    let t0 = Instant::now();
-    loop {
-        let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
-        if text(&o).contains("4 node(s) found") {
-            break;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(15), "{}", text(&o));
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    let _sim = sim_up(
+        &bins,
+        &dir,
+        &bus,
+        Command::new(bins.join("drive-sim"))
+            .args(["up", "--seed", "4", "--config"])
+            .arg(&cfg),
+    );
     let before = frames(&std::fs::read_to_string(&dump).unwrap_or_default()).len();
     let report = dir.join("report");
     let o = gateway(

@@ -75,9 +75,12 @@ impl Recorder {
         &self.rows
     }
 
-    /// Flush and close the stream (before the report writes the file anew).
-    pub fn close_stream(&mut self) {
-        self.stream = None;
+    /// Flush and close the stream; true when telemetry.csv holds every row
+    /// (so the report need not write it again).
+    pub fn close_stream(&mut self) -> bool {
+        self.stream
+            .take()
+            .is_some_and(crate::report::TelemetryStream::finish)
     }
 }
 

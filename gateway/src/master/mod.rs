@@ -507,7 +507,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         protocol::busload::SyncMeter::new(CobId::SYNC, 0),
     );
     link.close().await;
-    rows.close_stream();
+    let telemetry_streamed = rows.close_stream();
     let outcome = match &end {
         cycle::LoopEnd::Done => None,
         e => Some(loop_end_text(e)),
@@ -529,6 +529,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
             "recoveries": recoveries,
         }),
         bus_meter: &meter,
+        telemetry_streamed,
         tracking_model: seq
             .tracking_setup()
             .map(|s| (s.model.clone(), model_source)),
@@ -634,7 +635,7 @@ fn write_bringup_failure(
 ) -> anyhow::Result<()> {
     let summary = serde_json::json!({
         "finished": true,
-        "plan": format!("{:?}", opts.plan).to_lowercase(),
+        "plan": opts.plan.name(),
         "success": false,
         "failure": why,
         "failed_phase": "bring-up",

@@ -57,6 +57,9 @@ pub struct Context<'a> {
     pub bus_meter: &'a protocol::busload::SyncMeter,
     /// The controllers' model and where it came from (tracking plans only).
     pub tracking_model: Option<(robot::RobotParams, String)>,
+    /// telemetry.csv was streamed whole during the run
+    /// ([`TelemetryStream::finish`]): not written again.
+    pub telemetry_streamed: bool,
 }
 
 /// Write every file of the report into `dir`; returns the summary.
@@ -200,7 +203,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         // The report was written at the end of the run (a summary.json with
         // `finished: false` is what a killed gateway leaves).
         "finished": true,
-        "plan": format!("{:?}", ctx.plan).to_lowercase(),
+        "plan": ctx.plan.name(),
         "success": success,
         "failure": ctx.failure,
         "failed_phase": r.failed_phase,
@@ -242,7 +245,9 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     };
     write_file("summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let mut figures: Vec<(String, String)> = Vec::new();
-    write_file("telemetry.csv", &telemetry_csv(ctx.rows))?;
+    if !ctx.telemetry_streamed {
+        write_file("telemetry.csv", &telemetry_csv(ctx.rows))?;
+    }
     if let Some(rec) = &recon {
         let mut s = String::from("cycle,x_m,y_m,phi_rad,abs_x_m,abs_y_m,abs_phi_rad\n");
         for (k, (q, a)) in rec.path.iter().zip(&rec.absolute_path).enumerate() {
@@ -477,9 +482,10 @@ fn telemetry_row(s: &mut String, r: &Row) {
 /// telemetry.csv written while the run goes on, so that a gateway killed
 /// (or crashed, or out of memory) leaves every row up to its last flush:
 /// a buffer of at most [`TelemetryStream::BUFFER`] bytes, flushed at least
-/// once every `flush_cycles` rows (one simulated second). The report at the
-/// end writes the file again from the rows it holds. A write error is
-/// logged once and ends the streaming, never the run.
+/// once every `flush_cycles` rows (one simulated second). Only when the
+/// stream failed does the report at the end write the file from the rows it
+/// holds. A write error is logged once and ends the streaming, never the
+/// run.
 #[derive(Debug)]
 pub struct TelemetryStream {
     out: Option<std::io::BufWriter<std::fs::File>>,
@@ -513,6 +519,19 @@ impl TelemetryStream {
         })
     }
 
+    /// Flush and close; true when every row written reached the file.
+    pub fn finish(mut self) -> bool {
+        use std::io::Write as _;
+        match self.out.take().map(|mut out| out.flush()) {
+            Some(Ok(())) => true,
+            Some(Err(e)) => {
+                tracing::warn!(path = %self.path.display(), "telemetry streaming stopped: {e}");
+                false
+            }
+            None => false,
+        }
+    }
+
     /// Append one row.
     pub fn write(&mut self, row: &Row) {
         use std::io::Write as _;
@@ -541,7 +560,7 @@ pub fn write_unfinished(dir: &Path, plan: Plan) -> anyhow::Result<()> {
     let summary = json!({
         "finished": false,
         "success": false,
-        "plan": format!("{plan:?}").to_lowercase(),
+        "plan": plan.name(),
         "failure": "the run did not finish: the gateway stopped before writing its report \
                     (killed, crashed or out of memory); telemetry.csv holds the cycles \
                     recorded up to its last flush (at most one simulated second before)",
@@ -579,7 +598,7 @@ mod tests {
         assert_eq!(lines(), 4, "flushed after 3 rows");
         s.write(&row(3));
         assert_eq!(lines(), 4, "the fourth row is buffered");
-        drop(s);
+        assert!(s.finish(), "every row reached the file");
         let streamed = std::fs::read_to_string(&path).unwrap();
         let rows: Vec<Row> = (0..4).map(row).collect();
         assert_eq!(

@@ -230,6 +230,18 @@ pub enum Plan {
 }
 
 impl Plan {
+    /// The plan's name in `summary.json` (`plan`): the command's, lower case.
+    pub fn name(self) -> &'static str {
+        match self {
+            Plan::Home => "home",
+            Plan::Calibrate => "calibrate",
+            Plan::Run => "run",
+            Plan::Track => "track",
+            Plan::Compare => "compare",
+            Plan::Identify => "identify",
+        }
+    }
+
     /// Whether the plan ends with path tracking.
     pub fn tracks(self) -> bool {
         matches!(self, Plan::Run | Plan::Track | Plan::Compare)
