@@ -20,7 +20,7 @@
 //!   for that client only and counted ([`HubStats::frames_dropped`]).
 //! - With [`HubConfig::candump`], every forwarded frame is written to a
 //!   candump `-L` log (interface field = the sender's channel name), flushed
-//!   whenever the hub is idle and at shutdown.
+//!   every 20 ms ([`LOG_FLUSH_EVERY`]) and at shutdown.
 //! - With [`HubConfig::faults`] the hub drops, delays, duplicates or reorders
 //!   a seeded share of the frames, or cuts one client off
 //!   ([`crate::hub_faults`]); without it no injector exists and each frame
@@ -221,7 +221,8 @@ impl Hub {
         tracing::info!(addr = %listener.local_addr().unwrap_or(config.listen), "hub listening");
         let (log_tx, log_thread) = match (log, &config.candump) {
             (Some(file), Some(path)) => {
-                let (tx, rx) = mpsc::channel::<String>(8192);
+                // 20 ms of lines at well over 100 000 frames a second.
+                let (tx, rx) = mpsc::channel::<String>(1 << 16);
                 let path = path.clone();
                 let counters = counters.clone();
                 let thread = std::thread::Builder::new()
@@ -562,24 +563,40 @@ impl Table {
     }
 }
 
-/// The log thread: write lines as they come, flush whenever the queue is empty.
+/// How often the log thread writes and flushes what has come.
+const LOG_FLUSH_EVERY: Duration = Duration::from_millis(20);
+
+/// The log thread: every [`LOG_FLUSH_EVERY`], write the lines that have come
+/// and flush; at the end (every sender gone) the rest, then sync. It never
+/// waits on the channel: a thread blocked there would be woken for each
+/// frame, tens of thousands of times a second in a fast-pace run.
 fn write_log(
     file: std::fs::File,
     mut rx: mpsc::Receiver<String>,
     counters: &Counters,
 ) -> io::Result<()> {
     let mut out = io::BufWriter::with_capacity(64 * 1024, file);
-    while let Some(line) = rx.blocking_recv() {
-        writeln!(out, "{line}")?;
-        counters.frames_logged.fetch_add(1, Ordering::Relaxed);
-        while let Ok(line) = rx.try_recv() {
-            writeln!(out, "{line}")?;
-            counters.frames_logged.fetch_add(1, Ordering::Relaxed);
+    loop {
+        let mut wrote = false;
+        loop {
+            match rx.try_recv() {
+                Ok(line) => {
+                    writeln!(out, "{line}")?;
+                    counters.frames_logged.fetch_add(1, Ordering::Relaxed);
+                    wrote = true;
+                }
+                Err(mpsc::error::TryRecvError::Empty) => break,
+                Err(mpsc::error::TryRecvError::Disconnected) => {
+                    out.flush()?;
+                    return out.get_ref().sync_data();
+                }
+            }
         }
-        out.flush()?;
+        if wrote {
+            out.flush()?;
+        }
+        std::thread::sleep(LOG_FLUSH_EVERY);
     }
-    out.flush()?;
-    out.get_ref().sync_data()
 }
 
 struct Client {

@@ -255,6 +255,12 @@ impl Bus {
         self.tx.send(frame).await
     }
 
+    /// [`BusSender::send_all`]: several frames, in order, in one write
+    /// where the transport allows.
+    pub async fn send_all(&self, frames: &[Frame]) -> Result<(), BusError> {
+        self.tx.send_all(frames).await
+    }
+
     /// The next data or remote frame; error frames are counted, logged and
     /// skipped (use [`Bus::recv_event`] to see them). Cancel safe.
     pub async fn recv(&mut self) -> Result<Received, BusError> {
@@ -311,6 +317,29 @@ impl BusSender {
             TxInner::SocketCan(link) => link.send(&frame).await?,
         }
         self.stats.frames_sent.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Send `frames` in order. socketcand: one write, so that the server
+    /// reads them together (a cycle's frames cost one wake-up at the hub, not
+    /// one each). In-process and SocketCAN: one send per frame (a CAN socket
+    /// takes one frame a write). On an error: in-process and SocketCAN, the
+    /// frames before it were sent (and are counted); socketcand, none is
+    /// counted.
+    pub async fn send_all(&self, frames: &[Frame]) -> Result<(), BusError> {
+        match &self.inner {
+            TxInner::Socketcand(tx) => {
+                tx.send_all(frames).await?;
+                self.stats
+                    .frames_sent
+                    .fetch_add(frames.len() as u64, Ordering::Relaxed);
+            }
+            _ => {
+                for frame in frames {
+                    self.send(*frame).await?;
+                }
+            }
+        }
         Ok(())
     }
 

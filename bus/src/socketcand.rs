@@ -35,8 +35,16 @@ pub const ECHO_WAIT: Duration = Duration::from_millis(500);
 /// Sending half: the write side of the connection, shared by clones.
 #[derive(Debug, Clone)]
 pub(crate) struct SocketcandTx {
-    writer: Arc<Mutex<OwnedWriteHalf>>,
+    writer: Arc<Mutex<Writer>>,
     addr: Arc<str>,
+}
+
+/// The socket and the buffer messages are spelled into (kept, so that a
+/// send allocates nothing once the buffer has grown to a batch).
+#[derive(Debug)]
+struct Writer {
+    half: OwnedWriteHalf,
+    buf: Vec<u8>,
 }
 
 /// Receiving half: the read side and the decoder.
@@ -72,7 +80,10 @@ pub(crate) async fn connect(
     stream.set_nodelay(true).map_err(connect_err)?;
     let (reader, writer) = stream.into_split();
     let tx = SocketcandTx {
-        writer: Arc::new(Mutex::new(writer)),
+        writer: Arc::new(Mutex::new(Writer {
+            half: writer,
+            buf: Vec::with_capacity(512),
+        })),
         addr: addr.clone(),
     };
     let mut rx = SocketcandRx {
@@ -101,18 +112,33 @@ pub(crate) async fn connect(
 
 impl SocketcandTx {
     pub(crate) async fn send(&self, frame: &Frame) -> Result<(), BusError> {
-        self.write(&Message::Send { frame: *frame }).await
+        self.send_all(std::slice::from_ref(frame)).await
+    }
+
+    /// Every frame of `frames` in one write: several `< send … >` in one
+    /// TCP segment, which the server reads in one go (the protocol has no
+    /// message boundaries but the brackets).
+    pub(crate) async fn send_all(&self, frames: &[Frame]) -> Result<(), BusError> {
+        let mut w = self.writer.lock().await;
+        let Writer { half, buf } = &mut *w;
+        buf.clear();
+        for frame in frames {
+            Message::Send { frame: *frame }.emit(buf);
+        }
+        half.write_all(buf).await.map_err(|e| self.io_error(e))
     }
 
     async fn write(&self, message: &Message) -> Result<(), BusError> {
-        let bytes = message.to_bytes();
         let mut w = self.writer.lock().await;
-        w.write_all(&bytes).await.map_err(|e| self.io_error(e))
+        let Writer { half, buf } = &mut *w;
+        buf.clear();
+        message.emit(buf);
+        half.write_all(buf).await.map_err(|e| self.io_error(e))
     }
 
     pub(crate) async fn close(&self) -> Result<(), BusError> {
         let mut w = self.writer.lock().await;
-        match w.shutdown().await {
+        match w.half.shutdown().await {
             Ok(()) => Ok(()),
             // Already gone: closing is done.
             Err(e) if e.kind() == io::ErrorKind::NotConnected => Ok(()),

@@ -154,6 +154,40 @@ async fn read_messages(s: &mut TcpStream, n: usize) -> Vec<String> {
 }
 
 #[tokio::test]
+async fn a_batch_sent_in_one_write_arrives_in_order_as_separate_frames() {
+    let hub = start_hub(HubConfig::default()).await;
+    let a = client(hub.local_addr(), "can0").await;
+    let mut b = client(hub.local_addr(), "can1").await;
+    let mut py = python_like(hub.local_addr(), "vcan0").await;
+    // the raw client has spoken: it is in the forwarding table now
+    py.write_all(b"< echo >").await.unwrap();
+    assert_eq!(read_messages(&mut py, 1).await, vec!["< echo >".to_owned()]);
+    a.send_all(&frames()).await.unwrap();
+    assert_eq!(a.stats().frames_sent, frames().len() as u64);
+    for f in frames() {
+        assert_eq!(recv(&mut b).await, f);
+    }
+    let text = read_messages(&mut py, frames().len()).await;
+    assert_eq!(text.len(), frames().len(), "{text:?}");
+    for (m, f) in text.iter().zip(frames()) {
+        let id = match f.id() {
+            CanId::Standard(id) => format!("{id:03X}"),
+            CanId::Extended(id) => format!("{id:08X}"),
+        };
+        let kind = if f.is_remote() { "rtr" } else { "frame" };
+        assert!(m.starts_with(&format!("< {kind} {id} ")), "{m} for {f}");
+    }
+    a.send_all(&[]).await.unwrap();
+    assert_eq!(
+        b.recv_timeout(Duration::from_millis(50)).await.unwrap(),
+        None,
+        "an empty batch sends nothing"
+    );
+    let stats = hub.shutdown().await.unwrap();
+    assert_eq!(stats.frames_forwarded, frames().len() as u64);
+}
+
+#[tokio::test]
 async fn python_can_spelling_both_ways() {
     let hub = start_hub(HubConfig::default()).await;
     let mut ours = client(hub.local_addr(), "can0").await;

@@ -111,17 +111,31 @@ pub struct EdsArgs {
 pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
     let mut config = Config::load(args.config.as_deref())?;
     config.world.ideal |= args.ideal;
-    plant::run(PlantOptions {
-        link: args.link,
-        config,
-        seed: args.seed,
-        initial_pose: args.initial_pose,
-        truth: args.truth,
-        calibration: args.calibration,
-        drives: args.drives,
-        max_cycles: args.max_cycles,
-        jam: args.jam,
-    })
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut term = signal(SignalKind::terminate()).context("installing a SIGTERM handler")?;
+    let mut int = signal(SignalKind::interrupt()).context("installing a SIGINT handler")?;
+    // A stopped plant flushes the truth log first (`drive-sim up` stops its
+    // children with SIGTERM).
+    let stopped = async move {
+        tokio::select! {
+            _ = term.recv() => {}
+            _ = int.recv() => {}
+        }
+    };
+    plant::run_until(
+        PlantOptions {
+            link: args.link,
+            config,
+            seed: args.seed,
+            initial_pose: args.initial_pose,
+            truth: args.truth,
+            calibration: args.calibration,
+            drives: args.drives,
+            max_cycles: args.max_cycles,
+            jam: args.jam,
+        },
+        stopped,
+    )
     .await
 }
 

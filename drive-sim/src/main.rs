@@ -48,7 +48,12 @@ fn main() -> anyhow::Result<()> {
         // Colour only on a terminal: log files get plain text.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    // One thread per process: the hub's, the plant's and a drive's tasks
+    // hand frames to each other many times a cycle, and on one thread those
+    // hand-overs are function calls, not cross-thread wake-ups (futex
+    // system calls). The world already has seven processes for two cores
+    // (BENCHMARKS.md, "Where a cycle's time goes").
+    let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
     runtime.block_on(async {

@@ -2,7 +2,10 @@
 //! driver around [`crate::world::World`] and [`crate::lockstep::Lockstep`]:
 //! it accepts drives on a Unix socket, collects their SYNC reports, steps the
 //! world, answers with sensors and appends one truth-log row per cycle
-//! (flushed, so the log is complete up to any fault).
+//! (buffered: flushed at least every 100 ms while the world runs and once
+//! the plant has had no report for 2 ms, so the log is complete whenever a
+//! master has finished or stalls, and a killed plant loses at most its last
+//! 100 ms).
 //!
 //! Fault injection: with [`PlantOptions::jam`] one leg gets a friction spike
 //! at a simulated time ([`crate::world::Jam`]), logged and in the truth log
@@ -24,6 +27,17 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::mpsc;
+
+/// The truth log's write buffer (a row is about 400 bytes).
+const TRUTH_BUFFER: usize = 256 * 1024;
+/// The longest a written row waits for its flush while the world runs: what
+/// a killed plant can lose of the truth log.
+const TRUTH_FLUSH_EVERY: Duration = Duration::from_millis(100);
+/// A plant without a report for this long flushes the truth log: the run
+/// that drove the world has finished (or stalls) and its report reads the
+/// log now (the report waits for the row of its last cycle: `gateway`'s
+/// report::truth).
+const TRUTH_IDLE_FLUSH: Duration = Duration::from_millis(2);
 
 /// What the plant is told on its command line.
 #[derive(Debug, Clone)]
@@ -56,12 +70,21 @@ enum Event {
 
 /// Run the plant until `max_cycles` or until the future is dropped.
 pub async fn run(opts: PlantOptions) -> anyhow::Result<()> {
+    run_until(opts, std::future::pending()).await
+}
+
+/// [`run`] until `shutdown` completes too; then the truth log is flushed
+/// and the plant returns `Ok` (`drive-sim plant` on SIGTERM or SIGINT).
+pub async fn run_until(
+    opts: PlantOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<()> {
     let world =
         World::new(&opts.config, opts.seed, opts.initial_pose).context("building the world")?;
     let _ = std::fs::remove_file(&opts.link);
     let listener = UnixListener::bind(&opts.link)
         .with_context(|| format!("binding {}", opts.link.display()))?;
-    serve(listener, world, opts).await
+    serve(listener, world, opts, shutdown).await
 }
 
 /// Write the mechanical calibration data of a seed's world.
@@ -71,7 +94,13 @@ pub fn write_calibration_data(cfg: &Config, seed: u64, out: &Path) -> anyhow::Re
         .with_context(|| format!("writing {}", out.display()))
 }
 
-async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> anyhow::Result<()> {
+async fn serve(
+    listener: UnixListener,
+    mut world: World,
+    opts: PlantOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<()> {
+    tokio::pin!(shutdown);
     let epoch = tokio::time::Instant::now();
     let now = || Timestamp::from_duration(epoch.elapsed());
     let mut lockstep = Lockstep::new(
@@ -84,7 +113,7 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
         Some(p) => {
             let f =
                 std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-            let mut w = std::io::BufWriter::new(f);
+            let mut w = std::io::BufWriter::with_capacity(TRUTH_BUFFER, f);
             writeln!(w, "{}", World::truth_header())?;
             w.flush()?;
             let meta = p.with_extension("meta.toml");
@@ -112,6 +141,11 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
 
     // the world's cycle period: the drives' 0x1006 of the last step
     let mut period = default_period;
+    // Rows written but not flushed: flushed when the plant is idle
+    // (TRUTH_IDLE_FLUSH) and at least every TRUTH_FLUSH_EVERY, not every
+    // cycle (a write system call on the critical path of each step).
+    let mut truth_dirty = false;
+    let mut truth_flushed = std::time::Instant::now();
     loop {
         if let Some(cycle) = lockstep.poll_tick(now(), period) {
             if !lockstep.ticking() {
@@ -181,6 +215,23 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
                 }
             },
             _ = async { match deadline { Some(d) => tokio::time::sleep_until(d).await, None => std::future::pending().await } } => {}
+            () = &mut shutdown => {
+                if let Some(w) = truth.as_mut() {
+                    w.flush().context("flushing the truth log")?;
+                }
+                tracing::info!(cycle = lockstep.cycle(), "plant stopped");
+                return Ok(());
+            }
+            // Idle (no drive reported for a while: the master is done or
+            // stalled): what the truth log holds goes to the file, so that a
+            // report read now sees every row.
+            _ = tokio::time::sleep(TRUTH_IDLE_FLUSH), if truth_dirty => {
+                if let Some(w) = truth.as_mut() {
+                    w.flush().context("flushing the truth log")?;
+                }
+                truth_flushed = std::time::Instant::now();
+                truth_dirty = false;
+            }
         }
         while let Some(step) = lockstep.poll_step(now()) {
             while let Some(node) = lockstep.poll_dropped() {
@@ -220,7 +271,12 @@ async fn serve(listener: UnixListener, mut world: World, opts: PlantOptions) -> 
             if let Some(w) = truth.as_mut() {
                 writeln!(w, "{}", world.truth_row(torques, powered))
                     .context("writing the truth log")?;
-                w.flush().context("flushing the truth log")?;
+                truth_dirty = true;
+                if truth_flushed.elapsed() >= TRUTH_FLUSH_EVERY {
+                    w.flush().context("flushing the truth log")?;
+                    truth_flushed = std::time::Instant::now();
+                    truth_dirty = false;
+                }
             }
             if let Some(j) = jam.filter(|j| u128::from(world.time_ns()) >= j.at.as_nanos()) {
                 jam = None;

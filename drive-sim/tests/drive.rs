@@ -861,9 +861,10 @@ async fn home(name: &str, method: i8, dl_m: f64, inverted: bool, offset: i32) ->
     b
 }
 
-/// The raw count the drive stands at now, from the truth log's leg length.
-fn raw_now(b: &Bench) -> f64 {
-    let rows = b.truth();
+/// The raw count the drive stands at now, from the truth log's leg length
+/// (its row of the last SYNC: the plant writes the log buffered).
+async fn raw_now(b: &Bench) -> f64 {
+    let rows = b.truth_until(b.cycle - 1).await;
     let l1 = rows.last().unwrap()[5];
     let leg = b.world.leg(0);
     let enc = b.encoder();
@@ -874,7 +875,7 @@ fn raw_now(b: &Bench) -> f64 {
 async fn assert_homed_at(b: &mut Bench, home_raw: i64, offset: i32) {
     b.cycles(5).await;
     let pos = b.tpdos.last().unwrap().position;
-    let expected = f64::from(offset) + raw_now(b) - home_raw as f64;
+    let expected = f64::from(offset) + raw_now(b).await - home_raw as f64;
     // one SYNC of lag between the TPDO and the truth log's last row at most
     let v = f64::from(b.tpdos.last().unwrap().velocity) * 0.002;
     assert!(

@@ -112,6 +112,7 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     let sdo_tx = protocol::CobId::sdo_tx(node).raw();
     tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
     let mut told_clock: Option<OwnClock> = None;
+    let mut outgoing: Vec<Frame> = Vec::with_capacity(8);
 
     loop {
         let clock = drive.own_clock();
@@ -126,13 +127,19 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
                 continue;
             }
         }
+        // What the drive has to send goes out in one write (TPDO1 and TPDO2
+        // of a cycle together: one wake-up at the hub and its readers).
+        outgoing.clear();
         while let Some(f) = drive.poll_transmit() {
             match sdo_delay {
                 Some(d) if f.standard_id() == Some(sdo_tx) => {
                     delayed.push_back((Instant::now() + d, f));
                 }
-                _ => tx.send(f).await.context("sending on the bus")?,
+                _ => outgoing.push(f),
             }
+        }
+        if !outgoing.is_empty() {
+            tx.send_all(&outgoing).await.context("sending on the bus")?;
         }
         let due = plan.due(drive.sim_time());
         let fired = !due.is_empty();

@@ -123,6 +123,34 @@ pub async fn run(
     rows: &mut Recorder,
     tpdo: &mut TpdoStats,
 ) -> LoopEnd {
+    let mut held = Vec::with_capacity(DRIVES + 1);
+    let end = cycles(link, cfg, nodes, seq, pace, rows, tpdo, &mut held).await;
+    // The last cycle's RPDOs, held for a SYNC that does not come.
+    if !held.is_empty()
+        && let Err(e) = link.send_all(&held).await
+        && !matches!(end, LoopEnd::Alarm(_))
+    {
+        return LoopEnd::Alarm(e);
+    }
+    end
+}
+
+/// The cycle loop of [`run`]. In fast pace a cycle's RPDO1s wait in `held`
+/// and go out in one write with the next SYNC, in the same order as before
+/// (RPDOs, then SYNC): one wake-up of the hub and of every drive a cycle
+/// instead of two (BENCHMARKS.md, "Where a cycle's time goes"). In realtime
+/// pace they go out at once, in one write.
+#[allow(clippy::too_many_arguments)]
+async fn cycles(
+    link: &mut Link,
+    cfg: &Config,
+    nodes: &[NodeId; DRIVES],
+    seq: &mut Sequencer,
+    pace: Pace,
+    rows: &mut Recorder,
+    tpdo: &mut TpdoStats,
+    held: &mut Vec<Frame>,
+) -> LoopEnd {
     let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
     // The deadline for the TPDOs of a SYNC. Realtime: three quarters of the
     // SYNC period (at most bus.tpdo_timeout_ms) from the SYNC, the rest is
@@ -177,7 +205,10 @@ pub async fn run(
         // (also those of a quick stop and a recovery), so the numbers stay
         // those of the truth log's rows.
         cycle = link.syncs_sent;
-        if let Err(e) = link.send(SyncMessage::without_counter().emit()).await {
+        held.push(SyncMessage::without_counter().emit());
+        let sent = link.send_all(held).await;
+        held.clear();
+        if let Err(e) = sent {
             return LoopEnd::Alarm(e);
         }
         // Collect TPDO1 and TPDO2 of every node until the cycle's deadline;
@@ -276,10 +307,14 @@ pub async fn run(
             b[0..2].copy_from_slice(&0x000Fu16.to_le_bytes());
             b[2..4].copy_from_slice(&torque.to_le_bytes());
             b[4..6].copy_from_slice(&out.probe_function[k].to_le_bytes());
-            let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) else {
-                continue;
-            };
-            if let Err(e) = link.send(f).await {
+            if let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) {
+                held.push(f);
+            }
+        }
+        if pace == Pace::Realtime {
+            let sent = link.send_all(held).await;
+            held.clear();
+            if let Err(e) = sent {
                 return LoopEnd::Alarm(e);
             }
         }

@@ -136,14 +136,25 @@ impl Link {
 
     /// Send one frame.
     pub async fn send(&mut self, frame: Frame) -> Result<(), MasterError> {
-        self.bus.send(frame).await.map_err(MasterError::Bus)?;
-        self.frames_sent += 1;
-        if !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw()) {
-            self.syncs_sent += 1;
-            let now = self.now();
-            self.confirm_losses(now);
+        self.send_all(std::slice::from_ref(&frame)).await
+    }
+
+    /// Send `frames` in order, in one write where the bus allows
+    /// ([`bus::BusSender::send_all`]).
+    pub async fn send_all(&mut self, frames: &[Frame]) -> Result<(), MasterError> {
+        if frames.is_empty() {
+            return Ok(());
         }
-        self.meter.record(&frame);
+        self.bus.send_all(frames).await.map_err(MasterError::Bus)?;
+        for frame in frames {
+            self.frames_sent += 1;
+            if !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw()) {
+                self.syncs_sent += 1;
+                let now = self.now();
+                self.confirm_losses(now);
+            }
+            self.meter.record(frame);
+        }
         Ok(())
     }
 

@@ -71,6 +71,18 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     let r = ctx.results;
     // A truth log that cannot be read loses the evaluation, not the report:
     // everything the gateway measured is still written, with the reason.
+    // The simulator flushes the truth log when it goes idle: wait (briefly)
+    // for the row of the run's last cycle before reading.
+    if let (Some(csv), Some(last)) = (ctx.truth, ctx.rows.last()) {
+        let limit = std::time::Duration::from_secs(2);
+        if !truth::wait_for_cycle(csv, last.cycle, limit) {
+            tracing::warn!(
+                cycle = last.cycle,
+                "the truth log has no row for the run's last cycle after {limit:?}; \
+                 evaluating what it has"
+            );
+        }
+    }
     let (truth, truth_error) = match ctx.truth.map(truth::read) {
         Some(Ok(t)) => (Some(t), None),
         Some(Err(e)) => {

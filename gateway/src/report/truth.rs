@@ -72,6 +72,46 @@ pub fn check_header(csv: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Wait until the truth log has a complete row for cycle `cycle` (its
+/// first column), at most `limit`; true when it has. The simulator's plant
+/// writes the log buffered and flushes it once no drive has reported for
+/// 2 ms, so the rows of a run's last cycles reach the file a few
+/// milliseconds after the run. Reads only the end of the file; a log
+/// without a numeric first column is not waited for.
+pub fn wait_for_cycle(csv: &Path, cycle: u64, limit: std::time::Duration) -> bool {
+    let start = std::time::Instant::now();
+    loop {
+        match last_cycle(csv) {
+            Some(c) if c >= cycle => return true,
+            None => return false,
+            Some(_) if start.elapsed() >= limit => return false,
+            Some(_) => std::thread::sleep(std::time::Duration::from_millis(5)),
+        }
+    }
+}
+
+/// The first column of the log's last complete line as a cycle number:
+/// `Some(0)` for a log with only its header (no row yet), `None` when the
+/// file cannot be read or its last row has no cycle number.
+fn last_cycle(csv: &Path) -> Option<u64> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = std::fs::File::open(csv).ok()?;
+    let len = f.metadata().ok()?.len();
+    let from = len.saturating_sub(4096);
+    f.seek(SeekFrom::Start(from)).ok()?;
+    let mut tail = Vec::new();
+    f.read_to_end(&mut tail).ok()?;
+    let text = String::from_utf8_lossy(&tail);
+    let complete = &text[..text.rfind('\n')?];
+    let last = complete.rsplit('\n').next()?;
+    match last.split(',').next()?.trim().parse::<u64>() {
+        Ok(c) => Some(c),
+        // the header: no row yet
+        Err(_) if from == 0 && !complete.contains('\n') => Some(0),
+        Err(_) => None,
+    }
+}
+
 /// Read `csv` (and `csv` with extension `.meta.toml` if present).
 pub fn read(csv: &Path) -> anyhow::Result<Truth> {
     let text = std::fs::read_to_string(csv)
@@ -166,6 +206,46 @@ pub fn read(csv: &Path) -> anyhow::Result<Truth> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_report_waits_for_the_row_of_its_last_cycle() {
+        use std::io::Write as _;
+        use std::time::Duration;
+        let dir = std::env::temp_dir().join(format!("gw-truth-wait-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("truth.csv");
+        std::fs::write(&csv, "cycle,x_m\n").unwrap();
+        // only the header: cycle 0 is not there yet, and is not waited for long
+        assert_eq!(last_cycle(&csv), Some(0));
+        std::fs::write(&csv, "cycle,x_m\n0,0.1\n1,0.1\n2,0.").unwrap();
+        assert_eq!(
+            last_cycle(&csv),
+            Some(1),
+            "a partial last line is not a row"
+        );
+        let t0 = std::time::Instant::now();
+        assert!(!wait_for_cycle(&csv, 2, Duration::from_millis(50)));
+        assert!(t0.elapsed() >= Duration::from_millis(50));
+        // the row arrives while the report waits
+        let writer = {
+            let csv = csv.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(30));
+                let mut f = std::fs::OpenOptions::new().append(true).open(&csv).unwrap();
+                f.write_all(b"1\n3,0.1\n").unwrap();
+            })
+        };
+        assert!(wait_for_cycle(&csv, 3, Duration::from_secs(10)));
+        writer.join().unwrap();
+        // no cycle column: not waited for
+        std::fs::write(&csv, "x_m,y_m\n0.1,0.2\nx,y\n").unwrap();
+        assert!(!wait_for_cycle(&csv, 5, Duration::from_secs(10)));
+        assert!(!wait_for_cycle(
+            &dir.join("absent.csv"),
+            5,
+            Duration::from_secs(10)
+        ));
+    }
 
     #[test]
     fn the_header_check_and_the_reader_agree_on_the_columns() {
