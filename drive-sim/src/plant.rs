@@ -321,7 +321,9 @@ fn drop_conn(
 }
 
 async fn connection(id: u64, stream: UnixStream, events: mpsc::UnboundedSender<Event>) {
-    let (mut rd, mut wr) = stream.into_split();
+    let (rd, mut wr) = stream.into_split();
+    // Buffered: a message (length prefix and body) is one read, not two.
+    let mut rd = tokio::io::BufReader::new(rd);
     let hello: Option<ToPlant> = match link::read_msg(&mut rd).await {
         Ok(m) => m,
         Err(e) => {

@@ -56,7 +56,9 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
 
     // 1. The plant: connect, identify, receive the power-on sensors.
     let stream = connect(&opts.link, opts.connect_timeout).await?;
-    let (mut rd, mut wr) = stream.into_split();
+    let (rd, mut wr) = stream.into_split();
+    // Buffered: a message (length prefix and body) is one read, not two.
+    let mut rd = tokio::io::BufReader::new(rd);
     link::write_msg(
         &mut wr,
         &ToPlant::Hello {
