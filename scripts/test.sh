@@ -9,13 +9,33 @@
 #   4. fuzz:    a short run of every fuzz target (scripts/fuzz.sh)
 #   5. vcan:    real kernel SocketCAN (vcan0), natively or in a virtme-ng VM
 #
+# Ends (also on a failure) with a table of the stages and their wall times.
+# The nextest profile `ci` is in .config/nextest.toml (a time limit per test,
+# at most two simulated worlds at once, failures repeated at the end).
+#
 # Set-up it does itself: Python packages into .venv (scripts/python-env.sh).
 # Nothing is skipped silently: a stage that cannot run fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 started=$(date +%s)
-stage() { printf '\n=== %s (at %d s) ===\n' "$*" "$(( $(date +%s) - started ))"; }
+# Each stage's name and start; the table at the end gives their wall times.
+names=(); starts=()
+stage() {
+    names+=("$*"); starts+=("$(date +%s)")
+    printf '\n=== %s (at %d s) ===\n' "$*" "$(( $(date +%s) - started ))"
+}
+table() {
+    local i end
+    printf '\n%-72s %8s\n' "stage" "wall s"
+    for i in "${!names[@]}"; do
+        end=${starts[$((i + 1))]:-$(date +%s)}
+        printf '%-72s %8d\n' "${names[$i]:0:72}" "$(( end - starts[i] ))"
+    done
+    printf '%-72s %8d\n' "total" "$(( $(date +%s) - started ))"
+}
+# On failure too: the table says how far it got.
+trap table EXIT
 
 stage "lint: cargo fmt --check"
 cargo fmt --all --check
@@ -28,7 +48,7 @@ cargo build --workspace --release --locked --bins --examples
 
 stage "tests: workspace"
 if command -v cargo-nextest >/dev/null 2>&1; then
-    cargo nextest run --workspace --locked --no-fail-fast
+    cargo nextest run --workspace --locked --no-fail-fast --profile ci
     cargo test --workspace --locked --doc
 else
     cargo test --workspace --locked --no-fail-fast
@@ -45,4 +65,4 @@ bash scripts/fuzz.sh "${FUZZ_SECONDS:-10}"
 stage "vcan: real SocketCAN (scripts/vcan-tests.sh)"
 bash scripts/vcan-tests.sh
 
-stage "all stages passed in $(( $(date +%s) - started )) s"
+printf '\n=== all stages passed in %d s ===\n' "$(( $(date +%s) - started ))"

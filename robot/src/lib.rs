@@ -42,6 +42,24 @@
 //!   (the MPC does that).
 //! - Motor angles and leg lengths are related by the ideal screw lᵢ = l₀ᵢ + hθᵢ/2π;
 //!   the screw efficiency acts on force in both power directions.
+//!
+//! # Example: inverse, then direct kinematics on the nominal robot
+//!
+//! ```
+//! use nalgebra::Vector3;
+//! use robot::{DkOptions, DkStatus, Mechanism, RobotParams};
+//!
+//! let mech = Mechanism::new(RobotParams::default()).unwrap();
+//! let q = Vector3::new(0.05, -0.03, 0.1); // x, y in m, φ in rad
+//! // inverse kinematics: the four leg lengths at q
+//! let l = mech.leg_lengths(&q);
+//! // direct kinematics: back from the lengths, starting at home
+//! let dk = mech.direct_kinematics(&l, &Vector3::zeros(), &DkOptions::default());
+//! assert_eq!(dk.status, DkStatus::Converged);
+//! assert!((dk.q - q).norm() < 1e-9);
+//! // four consistent lengths: the least-squares residual vanishes
+//! assert!(dk.residual_m.norm() < 1e-9);
+//! ```
 
 mod dynamics;
 mod identify;
