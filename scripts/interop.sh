@@ -15,11 +15,20 @@ cd "$ROOT"
 
 PY="$(bash scripts/python-env.sh)"
 
-echo "interop: building drive-sim and the interop peer" >&2
-cargo build --quiet -p drive-sim -p bus --example interop_peer
-TARGET_DIR="$(cargo metadata --format-version 1 --no-deps | "$PY" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
-HUB_BIN="$TARGET_DIR/debug/drive-sim"
-PEER_BIN="$TARGET_DIR/debug/examples/interop_peer"
+if [ -n "${MOVING_SLIDE_BINS:-}" ]; then
+    # prebuilt (scripts/test.sh): the debug binaries and examples of one build
+    HUB_BIN="$MOVING_SLIDE_BINS/drive-sim"
+    PEER_BIN="$MOVING_SLIDE_BINS/examples/interop_peer"
+    for b in "$HUB_BIN" "$PEER_BIN"; do
+        [ -x "$b" ] || { echo "interop: MOVING_SLIDE_BINS=$MOVING_SLIDE_BINS: no $b" >&2; exit 1; }
+    done
+else
+    echo "interop: building drive-sim and the interop peer" >&2
+    cargo build --quiet -p drive-sim -p bus --example interop_peer
+    TARGET_DIR="$(cargo metadata --format-version 1 --no-deps | "$PY" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
+    HUB_BIN="$TARGET_DIR/debug/drive-sim"
+    PEER_BIN="$TARGET_DIR/debug/examples/interop_peer"
+fi
 
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/interop.XXXXXX")"
 HUB_PID=""

@@ -43,8 +43,14 @@ cargo fmt --all --check
 stage "lint: cargo clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-stage "build: release binaries for the system and interop tests"
-cargo build --workspace --release --locked --bins --examples
+stage "build: the binaries the system tests and the interop stages run"
+# One debug build; no test or script builds again (the vcan stage builds
+# the release binaries it boots with).
+cargo build --workspace --locked --bins --examples
+target_dir=${CARGO_TARGET_DIR:-target}
+[[ $target_dir == /* ]] || target_dir="$PWD/$target_dir"
+export MOVING_SLIDE_BINS="$target_dir/debug"
+export DRIVE_SIM_BIN="$MOVING_SLIDE_BINS/drive-sim"
 
 stage "tests: workspace"
 if command -v cargo-nextest >/dev/null 2>&1; then

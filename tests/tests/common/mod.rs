@@ -2,9 +2,11 @@
 //! a free loopback port for a hub, and child processes that cannot outlive
 //! a failing test.
 //!
-//! Binaries: `target/<profile>/{drive-sim,gateway}` next to the test's
-//! executable (`target/<profile>/deps/<test>`), built with `cargo build
-//! --bins` of the same profile.
+//! Binaries: the directory `MOVING_SLIDE_BINS` names, built beforehand
+//! (`scripts/test.sh` builds them once and sets it: no cargo runs inside a
+//! test then); without it, `target/<profile>/{drive-sim,gateway}` next to
+//! the test's executable (`target/<profile>/deps/<test>`), built with
+//! `cargo build --bins` of the same profile.
 
 // Each test crate includes this module and uses a part of it.
 #![allow(dead_code)]
@@ -23,8 +25,15 @@ impl Drop for Guard {
     }
 }
 
-/// `target/<profile>`, where the binaries of this build are.
+/// The environment variable naming a directory of prebuilt binaries.
+pub const BINS_VAR: &str = "MOVING_SLIDE_BINS";
+
+/// Where the binaries are: `MOVING_SLIDE_BINS`, or `target/<profile>` of
+/// this build.
 pub fn bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os(BINS_VAR) {
+        return PathBuf::from(dir);
+    }
     let exe = std::env::current_exe().expect("test executable path");
     exe.parent()
         .and_then(Path::parent)
@@ -32,8 +41,19 @@ pub fn bin_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// Build `drive-sim` and `gateway` in the profile of `dir`.
+/// Build `drive-sim` and `gateway` in the profile of `dir`; with
+/// `MOVING_SLIDE_BINS` set, only check that they are there.
 pub fn build_binaries(dir: &Path) {
+    if std::env::var_os(BINS_VAR).is_some() {
+        for b in ["drive-sim", "gateway"] {
+            assert!(
+                dir.join(b).is_file(),
+                "{BINS_VAR}={}: no {b} there (build it first: cargo build --workspace --bins)",
+                dir.display()
+            );
+        }
+        return;
+    }
     let release = dir.file_name().is_some_and(|n| n == "release");
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
