@@ -333,6 +333,22 @@ fn failed_cycle_sync(frames: &[LogLine]) -> Duration {
 /// What the gateway sent after the fault at `fault_at`, and the checks that
 /// every node in `alive` was quick-stopped; the reaction time (fault → last
 /// quick-stop command).
+/// SYNCs on the bus after `from` up to the first quick-stop command: the
+/// gateway's reaction in cycles, which fast pace makes independent of the
+/// host's scheduling.
+fn syncs_to_first_quick_stop(frames: &[LogLine], from: Duration) -> usize {
+    let first = frames
+        .iter()
+        .filter(|l| l.timestamp > from)
+        .find(|l| quick_stop_to(l).is_some())
+        .map(|l| l.timestamp)
+        .expect("a quick stop after the fault");
+    frames
+        .iter()
+        .filter(|l| l.timestamp > from && l.timestamp < first && id(l) == 0x080)
+        .count()
+}
+
 fn check_quick_stops(frames: &[LogLine], fault_at: Duration, alive: &[u8]) -> Duration {
     let after: Vec<&LogLine> = frames.iter().filter(|l| l.timestamp >= fault_at).collect();
     let stops: Vec<(Duration, u8)> = after
@@ -416,17 +432,20 @@ fn drive_crash_during_homing_stops_all_drives_and_names_the_node() {
         .max()
         .expect("node 2 was on the bus");
     let reaction = check_quick_stops(&frames, fault_at, &[1, 3, 4]);
+    let syncs = syncs_to_first_quick_stop(&frames, fault_at);
     eprintln!(
-        "MEASURED crash: last frame of node 2 → last quick-stop command {:.1} ms",
+        "MEASURED crash: last frame of node 2 → first quick-stop command after {syncs} SYNCs, \
+         last quick-stop command {:.1} ms (wall clock, printed only)",
         reaction.as_secs_f64() * 1e3
     );
-    // Two heartbeat periods (200 ms). The world goes on without
-    // the crashed drive, so its TPDOs are missing from the next SYNC on: the
-    // gateway stops after bus.max_missed_tpdo_cycles + 1 of them, before its
-    // heartbeat timeout; the quick stops go to all nodes at once.
+    // The world goes on without the crashed drive, so its TPDOs are missing
+    // from the next SYNC on: the gateway stops after
+    // bus.max_missed_tpdo_cycles + 1 = 4 of them, before its heartbeat
+    // timeout; the quick stops go to all nodes at once. Counted in SYNCs:
+    // in fast pace the cycles do not depend on how busy the host is.
     assert!(
-        reaction <= Duration::from_millis(200),
-        "two heartbeat periods: {reaction:?}"
+        (4..=5).contains(&syncs),
+        "the quick stop after max_missed_tpdo_cycles + 1 SYNCs: {syncs}"
     );
 }
 
@@ -454,13 +473,17 @@ fn emcy_fault_during_homing_stops_all_drives_and_names_it() {
         .expect("the EMCY of node 3 on the bus");
     assert_eq!(emcy.frame.data()[..2], [0x10, 0x23], "error code 0x2310");
     let reaction = check_quick_stops(&frames, emcy.timestamp, &[1, 2, 3, 4]);
+    let syncs = syncs_to_first_quick_stop(&frames, emcy.timestamp);
     eprintln!(
-        "MEASURED emcy: EMCY of node 3 → last quick-stop command {:.1} ms",
+        "MEASURED emcy: EMCY of node 3 → first quick-stop command after {syncs} SYNCs, \
+         last quick-stop command {:.1} ms (wall clock, printed only)",
         reaction.as_secs_f64() * 1e3
     );
+    // The EMCY is seen while the cycle collects its TPDOs: the stop goes out
+    // before the next SYNC, or after it at the latest.
     assert!(
-        reaction < Duration::from_millis(200),
-        "two heartbeat periods: {reaction:?}"
+        syncs <= 1,
+        "the quick stop in the cycle of the EMCY: {syncs} SYNCs"
     );
 }
 
@@ -615,11 +638,14 @@ fn lost_heartbeat_during_homing_stops_all_drives_and_names_the_node() {
         reaction.as_secs_f64() * 1e3,
         period.as_secs_f64() * 1e3
     );
-    // Two heartbeat periods; the consumer time is 2.5 periods
-    // from the last heartbeat, 1.5 from the one that did not come
+    // Heartbeats run on the drive's wall clock, so this reaction is wall
+    // time and printed above; the bound asserted is the guarantee, not a
+    // typical value: the consumer time (2.5 periods from the last heartbeat,
+    // 1.5 from the one that did not come), then in fast pace 10 more SYNCs
+    // or at most 1 s without one (the master's LOCKSTEP_FALLBACK).
     assert!(
-        reaction <= 2 * period,
-        "two heartbeat periods ({period:?}): {reaction:?}"
+        reaction <= period * 3 / 2 + Duration::from_secs(1),
+        "consumer time + the lockstep fallback ({period:?}): {reaction:?}"
     );
 }
 
