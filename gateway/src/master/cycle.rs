@@ -97,12 +97,16 @@ pub enum LoopEnd {
 
 const ALL_LATCHES: [Latch; 4] = [Latch::P1Pos, Latch::P1Neg, Latch::P2Pos, Latch::P2Neg];
 
-/// TPDOs that did not come by their cycle's deadline (issue 8: held,
-/// counted, a stop only after more than `max_missed_in_row` cycles in a row).
+/// TPDOs that did not come by their cycle's deadline: held, counted, a stop
+/// only after more than `max_missed_in_row` cycles in a row.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TpdoStats {
     /// TPDO frames missing, per leg.
     pub missing_frames: [u64; DRIVES],
+    /// Of those, frames that came later, before the next SYNC, per leg. In
+    /// fast pace such a node is not missing: the lockstep world waits for
+    /// it, so a late TPDO is the host being slow, not a lost drive.
+    pub late_frames: [u64; DRIVES],
     /// Cycles in which at least one TPDO was missing.
     pub cycles_with_missing: u64,
     /// The longest run of cycles in a row with a TPDO of one node missing.
@@ -192,7 +196,18 @@ async fn cycles(
         loop {
             match link.recv_until(Instant::now()).await {
                 Ok(Some(msg)) => {
-                    let _ = take_tpdo(&msg, nodes, &mut samples);
+                    if let Some((k, _)) = take_tpdo(&msg, nodes, &mut samples) {
+                        tpdo.late_frames[k] += 1;
+                        // Fast pace (lockstep): the drive is alive and the
+                        // world waited for it (docs/ARCHITECTURE.md, "Time
+                        // model"), so its run of missing cycles ends here;
+                        // one that never comes (crashed, its frames lost)
+                        // still stops the run after max_missed_in_row.
+                        // Realtime: a late value is as good as none.
+                        if pace == Pace::Fast {
+                            in_row[k] = 0;
+                        }
+                    }
                 }
                 Ok(None) => break,
                 Err(e) => return LoopEnd::Alarm(e),
