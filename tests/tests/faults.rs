@@ -131,7 +131,7 @@ impl World {
             std::thread::sleep(Duration::from_millis(100));
         }
         // the drives' boot-ups go out before the gateway listens; it resets them
-        std::thread::sleep(Duration::from_millis(300));
+        common::wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
         World {
             dir,
             bins,

@@ -13,7 +13,10 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_file};
+use common::{
+    Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_drives,
+    wait_for_file,
+};
 
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
 /// truth log) of `gateway run` without --identify (the nominal model: its
@@ -70,7 +73,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         .expect("drive-sim up starts");
     let _sim = Guard(sim);
     wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    std::thread::sleep(Duration::from_millis(300));
+    wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
     let report = dir.join("report");
     let gw = Command::new(bins.join("gateway"))
         .args(["run", "--bus", &bus, "--pace", "fast"])

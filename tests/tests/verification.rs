@@ -21,7 +21,10 @@ use std::process::{Command, ExitStatus, Stdio};
 use std::time::Duration;
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_file};
+use common::{
+    Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_drives,
+    wait_for_file,
+};
 
 const SEED: &str = "7";
 
@@ -70,7 +73,7 @@ fn run(name: &str, sim_args: &[&str], gw_args: &[&str], edit: impl Fn(&str) -> S
         .expect("drive-sim up starts");
     let _sim = Guard(sim);
     wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    std::thread::sleep(Duration::from_millis(300));
+    wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
     let used = dir.join("calibration.used.toml");
     let text = std::fs::read_to_string(&cal).expect("calibration data");
     std::fs::write(&used, edit(&text)).expect("calibration data written");

@@ -27,6 +27,10 @@ use tokio::net::unix::OwnedWriteHalf;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
+/// What a drive logs once its boot-up message (CiA 301 §7.2.8.3.2.2) is on
+/// the bus: the drive is ready for a master.
+pub const READY_LINE: &str = "on the bus: boot-up sent";
+
 /// What a drive process is told on its command line.
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
@@ -115,6 +119,7 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     tracing::info!(node = node.get(), bus = %opts.bus, "drive up");
     let mut told_clock: Option<OwnClock> = None;
     let mut outgoing: Vec<Frame> = Vec::with_capacity(8);
+    let mut announced = false;
 
     loop {
         let clock = drive.own_clock();
@@ -142,6 +147,12 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
         }
         if !outgoing.is_empty() {
             tx.send_all(&outgoing).await.context("sending on the bus")?;
+            if !announced {
+                // The readiness line: tests and scripts wait for it (four
+                // of them in `drive-sim up`'s log) instead of sleeping.
+                tracing::info!(node = node.get(), "{READY_LINE}");
+                announced = true;
+            }
         }
         let due = plan.due(drive.sim_time());
         let fired = !due.is_empty();

@@ -84,6 +84,31 @@ pub fn wait_for_file(path: &Path, limit: std::time::Duration, what: &str) {
     }
 }
 
+/// Wait until `drive-sim up`'s log (its stderr, which its children share)
+/// has the readiness line of `drives` drives ("on the bus: boot-up sent",
+/// drive-sim's `drive::run::READY_LINE`): their boot-ups are on the bus, so
+/// a master started now does not see them during its own bring-up.
+pub fn wait_for_drives(log: &Path, drives: usize, limit: std::time::Duration) {
+    let t0 = std::time::Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        let ready = text
+            .lines()
+            .filter(|l| l.contains("on the bus: boot-up sent"))
+            .count();
+        if ready >= drives {
+            return;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "{} of {drives} drives reported their boot-up within {limit:?}; see {}",
+            ready,
+            log.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// Wait for a child to exit, at most `limit`; `logs` is named on a timeout.
 pub fn wait_exit(child: &mut Guard, limit: std::time::Duration, logs: &Path) -> ExitStatus {
     let deadline = std::time::Instant::now() + limit;
