@@ -9,7 +9,7 @@ use std::time::Duration;
 use nalgebra::{Matrix3, Matrix3x4, Matrix6, Matrix6x4, Vector3, Vector4, Vector6};
 use robot::{CoulombForm, Mechanism, StateSpace};
 
-use crate::lsq::{BoxLsq, ProfileQr, SolveStatus};
+use crate::lsq::{Bound, ProfileQr, SolveStatus};
 use crate::path::PathSample;
 use crate::riccati::{RiccatiProblem, SqrtRiccati};
 
@@ -212,7 +212,8 @@ pub struct MpcOutput {
     pub torque_nm: Vector4<f64>,
     /// Solve status.
     pub status: SolveStatus,
-    /// Active-set iterations (0 when the unconstrained solution was feasible).
+    /// Active-set iterations: sub-problem solves after the first (0 when the
+    /// unconstrained optimum, or the warm-started active set, was optimal).
     pub iterations: u32,
     /// Bounds active over the whole horizon at the solution.
     pub active_bounds: usize,
@@ -240,13 +241,16 @@ pub struct Mpc {
     /// Leg force per motor torque, 2πη/h.
     force_per_torque: f64,
     qr: ProfileQr,
-    boxlsq: BoxLsq,
     u: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
     markov: Vec<Matrix6x4<f64>>,
     free: Vec<Vector6<f64>>,
     riccati: SqrtRiccati,
+    /// The active set of the torque limits at the last solution (the inputs'
+    /// layout of `u`), the start of the next step's active set when `warm`.
+    bounds: Vec<Bound>,
+    warm: bool,
     /// The model of the current step (set by [`Self::prepare`]).
     disc_a: Matrix6<f64>,
     disc_b: Matrix6x4<f64>,
@@ -334,13 +338,14 @@ impl Mpc {
             sqrt_qdu: cfg.qdu.map(f64::sqrt),
             force_per_torque,
             qr,
-            boxlsq: BoxLsq::new(cols),
             u: vec![0.0; cols],
             lo,
             hi,
             markov: vec![Matrix6x4::zeros(); n],
             free: vec![Vector6::zeros(); n],
             riccati: SqrtRiccati::new(n, out_rows, with_du),
+            bounds: vec![Bound::Free; cols],
+            warm: false,
             disc_a: Matrix6::zeros(),
             disc_b: Matrix6x4::zeros(),
             affine: vec![Vector6::zeros(); n],
@@ -390,12 +395,13 @@ impl Mpc {
         }
     }
 
-    /// Forgets the previous input, the disturbance estimate and the last
-    /// prediction.
+    /// Forgets the previous input, the disturbance estimate, the last
+    /// prediction and the last active set of the torque limits.
     pub fn reset(&mut self) {
         self.u_prev = Vector4::zeros();
         self.disturbance = Vector3::zeros();
         self.x_pred = None;
+        self.warm = false;
     }
 
     /// One control step at SYNC k (paper §4.3): `x` is the state estimate
@@ -408,14 +414,15 @@ impl Mpc {
     /// predicts x(k+1) with the torque already sent (the bus's one-period
     /// delay), and minimises eq. (11) over the predictions of eq. (10) (free
     /// response with friction and the disturbance estimate) in square-root
-    /// form: first unconstrained, by the square-root Riccati recursion
-    /// ([`crate::riccati`]: per stage a small Householder QR, cost linear in
-    /// N), which gives the same optimum as the QR of the stacked eq. (12)
-    /// system (tested to 1e-9); if that optimum violates a torque limit, the
-    /// stacked [Qy^½G; Qv^½G_v; Qu^½; Qdu^½D] system (pose rows, velocity
-    /// rows, torque rows, optional increment rows) is factorised by
-    /// Householder QR and a bounded-variable least-squares active set on its
-    /// triangular factor finds the constrained optimum. No heap allocation.
+    /// form by the square-root Riccati recursion ([`crate::riccati`]: per
+    /// stage a small Householder QR, cost linear in N), which gives the same
+    /// optimum as the QR of the stacked eq. (12) system (tested to 1e-9). If
+    /// that optimum violates a torque limit, an active set whose sub-problems
+    /// (some moves fixed at a bound) are again Riccati recursions finds the
+    /// constrained optimum, the same as the bounded least squares on the
+    /// condensed triangular factor (tested to 1e-9), without forming that
+    /// factor. The active set starts from the last step's, shifted by one
+    /// period, when that had a bound active. No heap allocation.
     #[allow(non_snake_case)]
     pub fn step(&mut self, x: &Vector6<f64>, reference: &[PathSample]) -> MpcOutput {
         let failed = MpcOutput {
@@ -452,32 +459,33 @@ impl Mpc {
             z0: &x1,
             u_prev: &self.u_prev,
         };
-        if !self.riccati.solve(&problem, &mut self.u) {
-            return failed;
-        }
-        let feasible = self
-            .u
-            .iter()
-            .zip(self.lo.iter().zip(&self.hi))
-            .all(|(u, (lo, hi))| *u >= *lo && *u <= *hi);
-        let (status, iterations, active_bounds) = if feasible {
-            (SolveStatus::Solved, 0, 0)
-        } else {
-            // The box needs the triangular factor of the condensed problem;
-            // the active set starts from the Riccati optimum (clipped).
-            self.fill_condensed(&x1);
-            if !self.qr.factor() {
-                return failed;
+        // Warm start: the last step's active set shifted by one period (its
+        // bounds on u_{k+1} … u_{k+N−1} are the guess for u_k … u_{k+N−2}, the
+        // last move keeps its own), when it had a bound active. It only
+        // chooses where the active-set iteration starts: the solution is the
+        // unique optimum of the strictly convex QP either way.
+        let warm = self.warm && self.bounds.iter().any(|b| *b != Bound::Free);
+        self.warm = false;
+        if warm {
+            for j in (NU..self.bounds.len()).rev() {
+                self.bounds[j] = self.bounds[j - NU];
             }
-            self.qr.triangle(&mut self.boxlsq.r, &mut self.boxlsq.c);
-            let rep = self
-                .boxlsq
-                .solve(&self.lo, &self.hi, &mut self.u, self.cfg.max_iterations);
-            (rep.status, rep.iterations, rep.active)
-        };
+        } else {
+            self.bounds.fill(Bound::Free);
+        }
+        let rep = self.riccati.solve_box(
+            &problem,
+            &self.lo,
+            &self.hi,
+            &mut self.bounds,
+            &mut self.u,
+            self.cfg.max_iterations,
+        );
+        let (status, iterations, active_bounds) = (rep.status, rep.iterations, rep.active);
         if !status.is_usable() {
             return failed;
         }
+        self.warm = true;
         let first = NU * (self.n - 1);
         let u0 = Vector4::from_fn(|i, _| self.u[first + i]);
         self.u_prev = u0;

@@ -1,67 +1,112 @@
-//! The unconstrained MPC problem solved by a square-root backward Riccati
-//! recursion: the same optimum as the condensed least-squares problem of
-//! paper eq. (12), found stage by stage with small Householder QRs instead of
-//! one QR of the stacked (N·rows)×(4N) matrix, so the cost grows with N, not
-//! N³ (the horizon of 100 periods that keeps the paper's preview time at
-//! Ts = 2 ms is then affordable).
+//! The MPC problem solved by a square-root backward Riccati recursion: the
+//! same optimum as the condensed least-squares problem of paper eq. (12),
+//! found stage by stage with small Householder QRs instead of one QR of the
+//! stacked (N·rows)×(4N) matrix, so the cost grows with N, not N³ (the
+//! horizons that keep the paper's preview time at Ts = 2 ms are then
+//! affordable). The torque limits are handled by an active set whose
+//! sub-problems (some inputs fixed at a bound) are solved by the same
+//! recursion, so the constrained solve stays linear in N as well.
 //!
 //! The problem (with z₀ = x̂(k+1) given):
 //!
 //! min Σₜ₌₁ᴺ |W_y (zₜ − rₜ)|² + Σₜ₌₀ᴺ⁻¹ |W_u uₜ|² + |W_Δu (uₜ − uₜ₋₁)|²
-//! subject to zₜ₊₁ = A zₜ + B uₜ + cₜ, u₋₁ given.
+//! subject to zₜ₊₁ = A zₜ + B uₜ + cₜ, u₋₁ given, lo ≤ u ≤ hi.
 //!
 //! With Δu weights the state is augmented by the previous input,
 //! z̃ = [z; uₜ₋₁], so the recursion carries a 10×10 factor instead of 6×6. The
 //! cost-to-go is kept as |Sₜ z̃ − sₜ|² (plus a constant) with Sₜ upper
-//! triangular. Stage t stacks
+//! triangular. Stage t stacks, for the free inputs u_F of the stage (an input
+//! fixed at a bound moves to the right-hand side, and its W_u row, then
+//! constant, is dropped):
 //!
 //! ```text
-//! [ S_{t+1}·(∂z̃'/∂u)  S_{t+1}·(∂z̃'/∂z̃) | s_{t+1} − S_{t+1}·c̃ₜ ]
-//! [ W_u               0                 | 0                     ]
-//! [ W_Δu              [0, −W_Δu]        | 0                     ]   (with Δu)
-//! [ 0                 [W_y, 0]          | W_y rₜ                ]   (t ≥ 1)
+//! [ W_u,F              0                 | 0                       ]  head rows
+//! [ S_{t+1}·(∂z̃'/∂u_F) S_{t+1}·(∂z̃'/∂z̃) | s_{t+1} − S_{t+1}·c̃ₜ   ]
+//! [ W_Δu,F             [0, −W_Δu]        | −W_Δu,B u_B             ]  (with Δu)
+//! [ 0                  [W_y, 0]          | W_y rₜ                  ]  (t ≥ 1)
 //! ```
 //!
-//! and triangularises it (u columns first): the first four rows give the
-//! feedback uₜ = R_uu⁻¹(ρ_u − R_uz z̃ₜ), the next rows the new factor Sₜ. A
-//! forward pass from z̃₀ yields the moves. No normal equations are formed, and
-//! nothing allocates after [`SqrtRiccati::new`].
+//! (c̃ₜ includes the fixed inputs' contribution) and triangularises it, input
+//! columns first: the head rows give the feedback
+//! u_F = R_uu⁻¹(ρ_u − R_uz z̃ₜ), the next rows the new factor Sₜ. The row
+//! order makes each reflection touch only the rows that can be nonzero: the
+//! reflection of input column k mixes its own head row (W_u diagonal, the
+//! other head rows are zero in that column) with the S and Δu rows; the
+//! reflection of state column j mixes the remaining S and Δu rows with the
+//! first j + 1 W_y rows (W_y row a is zero left of column a until the
+//! reflection of column a fills it). A forward pass from z̃₀ yields the moves.
+//! No normal equations are formed, and nothing allocates after
+//! [`SqrtRiccati::new`]; the stage matrix is a fixed-size array on the stack.
+//!
+//! Every stage's factor depends on A and B, which the MPC re-linearises at
+//! the measured state every period (paper §4.3), so nothing is carried from
+//! one step to the next except the active set of the torque limits, which
+//! only chooses the starting point of the active-set iteration, not its
+//! result.
+
+// Index loops mirror the matrix formulas and index several arrays at once.
+#![allow(clippy::needless_range_loop)]
 
 use nalgebra::{Matrix6, Matrix6x4, Vector4, Vector6};
 
-use crate::lsq::{apply_reflector, axpy, dot_slices, make_reflector};
+use crate::lsq::{Bound, BoxLsqReport, SolveStatus};
 
 /// Inputs per stage.
 const NU: usize = 4;
 /// States of the model (pose and velocity).
 const NX: usize = 6;
+/// Largest augmented state (with Δu weights).
+const NZ_MAX: usize = NX + NU;
+/// Largest number of weighted outputs (pose and velocity).
+const NY_MAX: usize = 6;
+/// Rows of the stage buffer: NU head rows, NZ rows of S·[∂u ∂z], NU Δu rows,
+/// NY W_y rows.
+const ROWS: usize = NU + NZ_MAX + NU + NY_MAX;
+/// Columns of the stage buffer: NU input columns, the state columns from
+/// column NU, the right-hand side at column NU + NZ.
+const COLS: usize = NU + NZ_MAX + 1;
+/// Primal-dual active-set iterations before falling back to the primal
+/// active set (which cannot cycle).
+const PDAS_ITERATIONS: u32 = 12;
+
+/// The first rows of one triangularised stage: [R_uu R_uz | ρ_u], by column
+/// in the stage buffer's layout (R_uu in columns 0..nf, R_uz in NU..NU+nz,
+/// ρ_u in column NU + nz), rows 0..nf.
+#[derive(Debug, Clone, Copy)]
+struct Gain {
+    r: [[f64; NU]; COLS],
+    /// Free inputs of the stage.
+    nf: usize,
+    /// The input component of each free column.
+    free: [usize; NU],
+    /// The fixed inputs' values (unused for free components).
+    fixed: [f64; NU],
+}
+
+impl Gain {
+    const ZERO: Self = Self {
+        r: [[0.0; NU]; COLS],
+        nf: 0,
+        free: [0; NU],
+        fixed: [0.0; NU],
+    };
+}
 
 /// Workspace of the square-root Riccati solver for one horizon and weight
 /// layout.
 #[derive(Debug, Clone)]
 pub struct SqrtRiccati {
     n: usize,
-    /// Augmented state size: 6, or 10 with Δu weights.
-    nz: usize,
     /// Output rows of W_y (3: pose only, 6: pose and velocity).
     ny: usize,
     with_du: bool,
-    /// Rows of a stage matrix.
-    m: usize,
-    /// Columns of a stage matrix without the right-hand side: NU + nz.
-    cols: usize,
-    /// The stage matrix, column-major m × (cols + 1), the last column the
-    /// right-hand side.
-    stage: Vec<f64>,
-    /// S_{t+1}, column-major nz × nz (upper triangular).
-    s: Vec<f64>,
-    /// s_{t+1}.
-    sv: Vec<f64>,
-    /// Per stage t: the first NU rows of the triangular stage matrix,
-    /// column-major NU × (cols + 1): [R_uu R_uz | ρ_u].
-    gains: Vec<f64>,
-    /// The augmented state of the forward pass.
-    z: Vec<f64>,
+    gains: Vec<Gain>,
+    /// States z₀ … z_N of the last forward simulation (for the gradient).
+    traj: Vec<Vector6<f64>>,
+    /// Sub-problem solution of the active set (reversed-time layout).
+    trial: Vec<f64>,
+    /// Gradient of the criterion (reversed-time layout).
+    grad: Vec<f64>,
 }
 
 /// The data of one solve.
@@ -88,205 +133,633 @@ pub struct RiccatiProblem<'a> {
     pub u_prev: &'a Vector4<f64>,
 }
 
-impl SqrtRiccati {
-    /// Storage for horizon `n`, `ny` weighted outputs (3 or 6) and with or
-    /// without Δu weights.
-    pub fn new(n: usize, ny: usize, with_du: bool) -> Self {
-        let nz = if with_du { NX + NU } else { NX };
-        let m = nz + NU + if with_du { NU } else { 0 } + ny;
-        let cols = NU + nz;
-        Self {
-            n,
-            nz,
-            ny,
-            with_du,
-            m,
-            cols,
-            stage: vec![0.0; m * (cols + 1)],
-            s: vec![0.0; nz * nz],
-            sv: vec![0.0; nz],
-            gains: vec![0.0; n * NU * (cols + 1)],
-            z: vec![0.0; nz],
-        }
-    }
+/// Which inputs are fixed, and at which value: variable j (reversed-time
+/// layout, u_t at `NU·(N−1−t)..`) is fixed at `lo[j]` or `hi[j]` when its
+/// state is a bound.
+#[derive(Debug, Clone, Copy)]
+struct Fixed<'a> {
+    state: &'a [Bound],
+    lo: &'a [f64],
+    hi: &'a [f64],
+}
 
-    /// Solves the problem; the moves go to `u` in the MPC's reversed-time
-    /// layout (u_t at `NU·(N−1−t)..`), length ≥ NU·N. Returns false on
-    /// non-finite data or a singular input block (impossible with W_u > 0 and
-    /// finite data).
-    pub fn solve(&mut self, p: &RiccatiProblem<'_>, u: &mut [f64]) -> bool {
-        let (n, nz, m, cols) = (self.n, self.nz, self.m, self.cols);
-        if p.c.len() < n || p.r.len() < n || u.len() < NU * n {
-            return false;
-        }
-        // Terminal cost-to-go: |W_y (z_N − r_N)|².
-        self.s.fill(0.0);
-        self.sv.fill(0.0);
-        for a in 0..self.ny {
-            self.s[a * nz + a] = p.wy[a];
-            self.sv[a] = p.wy[a] * p.r[n - 1][a];
-        }
-        let ld = cols + 1;
-        for t in (0..n).rev() {
-            self.build_stage(p, t);
-            // u columns are zero in the W_y rows; z columns (and the
-            // right-hand side) there are zero at t = 0.
-            let u_end = m - self.ny;
-            let z_end = if t >= 1 { m } else { m - self.ny };
-            if !triangularise(
-                &mut self.stage,
-                m,
-                cols,
-                |j| {
-                    if j < NU { u_end } else { z_end }
-                },
-            ) {
-                return false;
-            }
-            // Keep [R_uu R_uz | ρ_u] of this stage.
-            let g = &mut self.gains[t * NU * ld..(t + 1) * NU * ld];
-            for j in 0..ld {
-                g[j * NU..j * NU + NU].copy_from_slice(&self.stage[j * m..j * m + NU]);
-            }
-            // The new factor S_t: rows NU..NU+nz, columns NU..NU+nz, upper part.
-            for q in 0..nz {
-                let col = &self.stage[(NU + q) * m..(NU + q + 1) * m];
-                let dst = &mut self.s[q * nz..q * nz + nz];
-                dst[..=q].copy_from_slice(&col[NU..NU + q + 1]);
-                dst[q + 1..].fill(0.0);
-            }
-            let rhs = &self.stage[cols * m..cols * m + m];
-            self.sv.copy_from_slice(&rhs[NU..NU + nz]);
-        }
-        // Forward pass.
-        self.z.fill(0.0);
-        self.z[..NX].copy_from_slice(p.z0.as_slice());
-        if self.with_du {
-            self.z[NX..].copy_from_slice(p.u_prev.as_slice());
-        }
-        for t in 0..n {
-            let g = &self.gains[t * NU * ld..(t + 1) * NU * ld];
-            // ρ_u − R_uz z̃
-            let mut v = [0.0; NU];
-            v.copy_from_slice(&g[cols * NU..cols * NU + NU]);
-            for (q, zq) in self.z.iter().enumerate() {
-                let col = &g[(NU + q) * NU..(NU + q + 1) * NU];
-                for i in 0..NU {
-                    v[i] -= col[i] * zq;
-                }
-            }
-            // Back substitution with the upper triangle of R_uu.
-            for j in (0..NU).rev() {
-                let d = g[j * NU + j];
-                if d == 0.0 || !d.is_finite() {
-                    return false;
-                }
-                let x = v[j] / d;
-                v[j] = x;
-                for i in 0..j {
-                    v[i] -= g[j * NU + i] * x;
-                }
-            }
-            if !v.iter().all(|x| x.is_finite()) {
-                return false;
-            }
-            let ut = Vector4::from(v);
-            let zt = Vector6::from_column_slice(&self.z[..NX]);
-            let next = p.A * zt + p.B * ut + p.c[t];
-            self.z[..NX].copy_from_slice(next.as_slice());
-            if self.with_du {
-                self.z[NX..].copy_from_slice(&v);
-            }
-            let dst = NU * (n - 1 - t);
-            u[dst..dst + NU].copy_from_slice(&v);
-        }
-        true
-    }
+/// Bounds to clip the forward pass to, and the state that records it.
+#[derive(Debug)]
+struct Clip<'a> {
+    state: &'a mut [Bound],
+    lo: &'a [f64],
+    hi: &'a [f64],
+}
 
-    /// Fills the stage matrix of stage t from S_{t+1}, s_{t+1}.
-    fn build_stage(&mut self, p: &RiccatiProblem<'_>, t: usize) {
-        let (nz, m, cols) = (self.nz, self.m, self.cols);
-        self.stage.fill(0.0);
-        // V block: S_{t+1} times the dynamics of z̃.
-        // ∂z̃'/∂u = [B; I(with Δu)], ∂z̃'/∂z = [A; 0], ∂z̃'/∂u₋ = 0.
-        // S is upper triangular: row a uses columns a.. only.
-        for i in 0..NU {
-            let col = &mut self.stage[i * m..i * m + nz];
-            for (q, bq) in p.B.column(i).iter().enumerate() {
-                if *bq != 0.0 {
-                    axpy(*bq, &self.s[q * nz..q * nz + q + 1], &mut col[..q + 1]);
-                }
-            }
-            if self.with_du {
-                let q = NX + i;
-                axpy(1.0, &self.s[q * nz..q * nz + q + 1], &mut col[..q + 1]);
-            }
-        }
-        for jz in 0..NX {
-            let col = &mut self.stage[(NU + jz) * m..(NU + jz) * m + nz];
-            for (q, aq) in p.A.column(jz).iter().enumerate() {
-                if *aq != 0.0 {
-                    axpy(*aq, &self.s[q * nz..q * nz + q + 1], &mut col[..q + 1]);
-                }
-            }
-        }
-        {
-            let rhs = &mut self.stage[cols * m..cols * m + nz];
-            rhs.copy_from_slice(&self.sv);
-            for (q, cq) in p.c[t].iter().enumerate() {
-                if *cq != 0.0 {
-                    axpy(-*cq, &self.s[q * nz..q * nz + q + 1], &mut rhs[..q + 1]);
-                }
-            }
-        }
-        // W_u rows.
-        for i in 0..NU {
-            self.stage[i * m + nz + i] = p.wu[i];
-        }
-        let mut row = nz + NU;
-        // W_Δu rows: W_Δu (uₜ − uₜ₋₁).
-        if self.with_du {
-            for i in 0..NU {
-                self.stage[i * m + row + i] = p.wdu[i];
-                self.stage[(NU + NX + i) * m + row + i] = -p.wdu[i];
-            }
-            row += NU;
-        }
-        // W_y rows for zₜ (t ≥ 1; z₀ is given).
-        if t >= 1 {
-            for a in 0..self.ny {
-                self.stage[(NU + a) * m + row + a] = p.wy[a];
-                self.stage[cols * m + row + a] = p.wy[a] * p.r[t - 1][a];
-            }
+impl Fixed<'_> {
+    #[inline]
+    fn value(&self, j: usize) -> Option<f64> {
+        match self.state[j] {
+            Bound::Free => None,
+            Bound::Lower => Some(self.lo[j]),
+            Bound::Upper => Some(self.hi[j]),
         }
     }
 }
 
-/// Householder triangularisation of the first `ncols` columns of a
-/// column-major m × (ncols + 1) matrix in place (the last column transformed
-/// along), column j touching rows j..end(j) only (rows below are known zero).
-/// A column already zero below its diagonal is left alone, whatever its
-/// diagonal: a rank-deficient state block is legitimate (the cost-to-go need
-/// not be definite). Returns false on non-finite data.
-fn triangularise(a: &mut [f64], m: usize, ncols: usize, end: impl Fn(usize) -> usize) -> bool {
-    for j in 0..ncols {
-        let e = end(j).clamp(j + 1, m);
-        let (left, right) = a.split_at_mut((j + 1) * m);
-        let col = &mut left[j * m + j..j * m + e];
-        let alpha = col[0];
-        let sigma = dot_slices(&col[1..], &col[1..]);
-        if !(sigma.is_finite() && alpha.is_finite()) {
-            return false;
+impl SqrtRiccati {
+    /// Storage for horizon `n`, `ny` weighted outputs (3 or 6) and with or
+    /// without Δu weights.
+    pub fn new(n: usize, ny: usize, with_du: bool) -> Self {
+        Self {
+            n,
+            ny: ny.min(NY_MAX),
+            with_du,
+            gains: vec![Gain::ZERO; n],
+            traj: vec![Vector6::zeros(); n + 1],
+            trial: vec![0.0; NU * n],
+            grad: vec![0.0; NU * n],
         }
-        if sigma == 0.0 {
-            continue;
+    }
+
+    /// Solves the unconstrained problem; the moves go to `u` in the MPC's
+    /// reversed-time layout (u_t at `NU·(N−1−t)..`), length ≥ NU·N. Returns
+    /// false on non-finite data or a singular input block (impossible with
+    /// W_u > 0 and finite data).
+    pub fn solve(&mut self, p: &RiccatiProblem<'_>, u: &mut [f64]) -> bool {
+        self.solve_fixed(p, None, false, u).is_some()
+    }
+
+    /// The minimum with the inputs that `bounds` (state, lo, hi) marks bound
+    /// held at their bounds (all free for `None`), into `u`; with `clip`, the
+    /// forward pass clips and marks (see [`Self::forward`]) and the result
+    /// says whether it did. `None` on bad data.
+    fn solve_fixed(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        bounds: Option<(&mut [Bound], &[f64], &[f64])>,
+        clip: bool,
+        u: &mut [f64],
+    ) -> Option<bool> {
+        let n = self.n;
+        if p.c.len() < n || p.r.len() < n || u.len() < NU * n {
+            return None;
         }
-        let Some(tau) = make_reflector(col, sigma) else {
-            return false;
+        if let Some((state, lo, hi)) = &bounds
+            && (state.len() < NU * n || lo.len() < NU * n || hi.len() < NU * n)
+        {
+            return None;
+        }
+        let fixed = bounds
+            .as_ref()
+            .map(|(state, lo, hi)| Fixed { state, lo, hi });
+        let ok = match (self.with_du, self.ny) {
+            (false, 3) => self.backward::<NX, 3>(p, fixed),
+            (false, _) => self.backward::<NX, 6>(p, fixed),
+            (true, 3) => self.backward::<NZ_MAX, 3>(p, fixed),
+            (true, _) => self.backward::<NZ_MAX, 6>(p, fixed),
         };
-        let v_tail = &col[1..];
-        for k in 0..(ncols - j) {
-            apply_reflector(tau, v_tail, &mut right[k * m + j..k * m + e]);
+        if !ok {
+            return None;
+        }
+        let clip = bounds
+            .filter(|_| clip)
+            .map(|(state, lo, hi)| Clip { state, lo, hi });
+        if self.with_du {
+            self.forward::<NZ_MAX>(p, u, clip)
+        } else {
+            self.forward::<NX>(p, u, clip)
+        }
+    }
+
+    /// The backward recursion for augmented state size NZ (6, or 10 with Δu)
+    /// and NY weighted outputs; the stage gains go to `self.gains`.
+    fn backward<const NZ: usize, const NY: usize>(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        fixed: Option<Fixed<'_>>,
+    ) -> bool {
+        let n = self.n;
+        let du = NZ - NX; // Δu rows: 0 or NU
+        let dense_end = NU + NZ + du; // end of the S and Δu rows
+        let rhs = NU + NZ;
+        // S_{t+1} by column (upper triangle used), and s_{t+1}; terminal
+        // cost-to-go |W_y (z_N − r_N)|².
+        let mut s = [[0.0; NZ_MAX]; NZ_MAX];
+        let mut sv = [0.0; NZ_MAX];
+        for a in 0..NY {
+            s[a][a] = p.wy[a];
+            sv[a] = p.wy[a] * p.r[n - 1][a];
+        }
+        let mut st = [[0.0; ROWS]; COLS];
+        for t in (0..n).rev() {
+            let gain = &mut self.gains[t];
+            // Free and fixed inputs of this stage.
+            let mut nf = 0;
+            let mut is_fixed = [false; NU];
+            for i in 0..NU {
+                let j = NU * (n - 1 - t) + i;
+                match fixed.and_then(|f| f.value(j)) {
+                    Some(v) => {
+                        is_fixed[i] = true;
+                        gain.fixed[i] = v;
+                    }
+                    None => {
+                        gain.free[nf] = i;
+                        nf += 1;
+                    }
+                }
+            }
+            gain.nf = nf;
+            // S·∂z̃'/∂u for every component: ∂z̃'/∂u = [B; I (with Δu)].
+            // S is upper triangular: row a uses columns a.. only.
+            let mut sb = [[0.0; NZ_MAX]; NU];
+            for (i, sbi) in sb.iter_mut().enumerate() {
+                for q in 0..NX {
+                    let bq = p.B[(q, i)];
+                    for a in 0..=q {
+                        sbi[a] += s[q][a] * bq;
+                    }
+                }
+                if du > 0 {
+                    let q = NX + i;
+                    for a in 0..=q {
+                        sbi[a] += s[q][a];
+                    }
+                }
+            }
+            // Input columns (free components only).
+            for k in 0..nf {
+                let i = gain.free[k];
+                let col = &mut st[k];
+                col[..NU].fill(0.0);
+                col[k] = p.wu[i];
+                col[NU..NU + NZ].copy_from_slice(&sb[i][..NZ]);
+                if du > 0 {
+                    col[NU + NZ..dense_end].fill(0.0);
+                    col[NU + NZ + i] = p.wdu[i];
+                }
+            }
+            // State columns: S·∂z̃'/∂z̃ = S·[[A, 0], [0, 0]], the Δu rows'
+            // −W_Δu on u₋, the W_y rows (t ≥ 1; z₀ is given).
+            let with_y = t >= 1;
+            let rows_end = if with_y { dense_end + NY } else { dense_end };
+            for jz in 0..NZ {
+                let col = &mut st[NU + jz];
+                col[..rows_end].fill(0.0);
+                if jz < NX {
+                    for q in 0..NX {
+                        let aq = p.A[(q, jz)];
+                        for a in 0..=q {
+                            col[NU + a] += s[q][a] * aq;
+                        }
+                    }
+                    if with_y && jz < NY {
+                        col[dense_end + jz] = p.wy[jz];
+                    }
+                } else {
+                    let i = jz - NX;
+                    col[NU + NZ + i] = -p.wdu[i];
+                }
+            }
+            // Right-hand side: s − S c̃ with the fixed inputs moved over.
+            {
+                let col = &mut st[rhs];
+                col[..rows_end].fill(0.0);
+                col[NU..NU + NZ].copy_from_slice(&sv[..NZ]);
+                let c = &p.c[t];
+                for q in 0..NX {
+                    let cq = c[q];
+                    for a in 0..=q {
+                        col[NU + a] -= s[q][a] * cq;
+                    }
+                }
+                for i in 0..NU {
+                    if is_fixed[i] {
+                        let v = gain.fixed[i];
+                        for a in 0..NZ {
+                            col[NU + a] -= sb[i][a] * v;
+                        }
+                        if du > 0 {
+                            col[NU + NZ + i] = -p.wdu[i] * v;
+                        }
+                    }
+                }
+                if with_y {
+                    let r = &p.r[t - 1];
+                    for a in 0..NY {
+                        col[dense_end + a] = p.wy[a] * r[a];
+                    }
+                }
+            }
+            // Input columns: head row k with the S and Δu rows.
+            for k in 0..nf {
+                if !reflect(&mut st, k, k, NU, dense_end, k + 1..nf, NU..rhs + 1) {
+                    return false;
+                }
+            }
+            // State columns: the remaining S and Δu rows with the filled W_y
+            // rows.
+            for jz in 0..NZ {
+                let c = NU + jz;
+                let y_rows = if with_y { (jz + 1).min(NY) } else { 0 };
+                if !reflect(
+                    &mut st,
+                    c,
+                    c,
+                    c + 1,
+                    dense_end + y_rows,
+                    0..0,
+                    c + 1..rhs + 1,
+                ) {
+                    return false;
+                }
+            }
+            // Keep [R_uu R_uz | ρ_u] of this stage.
+            for c in (0..nf).chain(NU..rhs + 1) {
+                gain.r[c][..nf].copy_from_slice(&st[c][..nf]);
+            }
+            // The new factor S_t and s_t: rows and columns NU..NU+NZ.
+            for q in 0..NZ {
+                s[q][..=q].copy_from_slice(&st[NU + q][NU..NU + q + 1]);
+            }
+            sv[..NZ].copy_from_slice(&st[rhs][NU..NU + NZ]);
+        }
+        true
+    }
+
+    /// The forward pass from z̃₀ with the gains of [`Self::backward`]: the
+    /// moves into `u` (reversed-time layout), the states into `self.traj`.
+    /// With `clip`, a free input beyond its bound is clipped there, marked
+    /// bound in the state, and the states propagate with the clipped move
+    /// (the later stages' feedback then sees the lag, so a saturated phase of
+    /// many periods is found in one pass). Returns whether anything was
+    /// clipped, `None` on non-finite data or a singular R_uu.
+    fn forward<const NZ: usize>(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        u: &mut [f64],
+        mut clip: Option<Clip<'_>>,
+    ) -> Option<bool> {
+        let n = self.n;
+        let rhs = NU + NZ;
+        let mut z = [0.0; NZ_MAX];
+        z[..NX].copy_from_slice(p.z0.as_slice());
+        if NZ > NX {
+            z[NX..NZ].copy_from_slice(p.u_prev.as_slice());
+        }
+        self.traj[0] = *p.z0;
+        let mut clipped = false;
+        for t in 0..n {
+            let g = &self.gains[t];
+            let nf = g.nf;
+            let dst = NU * (n - 1 - t);
+            // ρ_u − R_uz z̃
+            let mut v = [0.0; NU];
+            for (k, vk) in v.iter_mut().enumerate().take(nf) {
+                let mut acc = g.r[rhs][k];
+                for q in 0..NZ {
+                    acc -= g.r[NU + q][k] * z[q];
+                }
+                *vk = acc;
+            }
+            // Back substitution with the upper triangle of R_uu.
+            for k in (0..nf).rev() {
+                let d = g.r[k][k];
+                if d == 0.0 || !d.is_finite() {
+                    return None;
+                }
+                let mut x = v[k] / d;
+                if let Some(c) = clip.as_mut() {
+                    let j = dst + g.free[k];
+                    if x > c.hi[j] {
+                        x = c.hi[j];
+                        c.state[j] = Bound::Upper;
+                        clipped = true;
+                    } else if x < c.lo[j] {
+                        x = c.lo[j];
+                        c.state[j] = Bound::Lower;
+                        clipped = true;
+                    }
+                }
+                v[k] = x;
+                for i in 0..k {
+                    v[i] -= g.r[k][i] * x;
+                }
+            }
+            let mut ut = g.fixed;
+            for k in 0..nf {
+                ut[g.free[k]] = v[k];
+            }
+            if !ut.iter().all(|x| x.is_finite()) {
+                return None;
+            }
+            let ut = Vector4::from(ut);
+            let zt = Vector6::from_column_slice(&z[..NX]);
+            let next = p.A * zt + p.B * ut + p.c[t];
+            z[..NX].copy_from_slice(next.as_slice());
+            if NZ > NX {
+                z[NX..NZ].copy_from_slice(ut.as_slice());
+            }
+            self.traj[t + 1] = next;
+            u[dst..dst + NU].copy_from_slice(ut.as_slice());
+        }
+        Some(clipped)
+    }
+
+    /// The gradient of ½ × the criterion at the input sequence `u`
+    /// (reversed-time layout) into `self.grad`: a forward simulation and the
+    /// adjoint (costate) recursion pₜ = Q_y (zₜ − rₜ) + Aᵀ pₜ₊₁, p_N = Q_y
+    /// (z_N − r_N), ∂/∂uₜ = Q_u uₜ + Bᵀ pₜ₊₁ + Q_Δu (uₜ − uₜ₋₁) −
+    /// Q_Δu (uₜ₊₁ − uₜ). The same quantity as Rᵀ(R u − c) of the condensed
+    /// factor (eq. 12), used only for the signs of the bounds' multipliers.
+    fn gradient(&mut self, p: &RiccatiProblem<'_>, u: &[f64]) {
+        let n = self.n;
+        let at = |t: usize| {
+            let j = NU * (n - 1 - t);
+            Vector4::new(u[j], u[j + 1], u[j + 2], u[j + 3])
+        };
+        let mut z = *p.z0;
+        self.traj[0] = z;
+        for t in 0..n {
+            z = p.A * z + p.B * at(t) + p.c[t];
+            self.traj[t + 1] = z;
+        }
+        let qy = Vector6::from_fn(|a, _| if a < self.ny { p.wy[a] * p.wy[a] } else { 0.0 });
+        let qu = Vector4::from_fn(|i, _| p.wu[i] * p.wu[i]);
+        let qdu = Vector4::from_fn(|i, _| p.wdu[i] * p.wdu[i]);
+        let mut costate = Vector6::zeros();
+        let mut next_u = Vector4::zeros();
+        for t in (0..n).rev() {
+            // p_{t+1} from z_{t+1} (reference r[t]) and p_{t+2}.
+            let e = (self.traj[t + 1] - p.r[t]).component_mul(&qy);
+            costate = e + p.A.tr_mul(&costate);
+            let ut = at(t);
+            let mut g = ut.component_mul(&qu) + p.B.tr_mul(&costate);
+            if self.with_du {
+                let before = if t >= 1 { at(t - 1) } else { *p.u_prev };
+                g += (ut - before).component_mul(&qdu);
+                if t + 1 < n {
+                    g -= (next_u - ut).component_mul(&qdu);
+                }
+            }
+            next_u = ut;
+            let j = NU * (n - 1 - t);
+            self.grad[j..j + NU].copy_from_slice(g.as_slice());
+        }
+    }
+
+    /// The criterion with the box lo ≤ u ≤ hi (reversed-time layout, like
+    /// `u`). `state` holds the starting active set on entry (all free for a
+    /// cold start, or the previous step's active set shifted by one period)
+    /// and the final one on exit; `u` receives the solution.
+    ///
+    /// First a primal-dual active set (block principal pivoting): each
+    /// iteration solves the sub-problem with the bound inputs fixed (one
+    /// Riccati recursion) and binds every free input its clipping forward
+    /// pass finds beyond a bound; when nothing was clipped (the forward pass
+    /// is then the sub-problem's optimum, inside the box) it frees every bound
+    /// input whose multiplier has the wrong sign, and stops when there is
+    /// none: the KKT point. It changes many bounds per iteration, which a step
+    /// in the reference needs at N = 50. It can cycle on some problems, so
+    /// after a few iterations the primal active set (one bound per iteration,
+    /// a strictly decreasing criterion) takes over from the last, feasible,
+    /// point, as [`crate::lsq::BoxLsq`] does on the condensed factor.
+    ///
+    /// The report's iterations count the sub-problem solves after the first
+    /// (0 when the unconstrained optimum is inside the box on a cold start),
+    /// against `max_iterations`; at the limit the returned point is feasible
+    /// (`IterationLimit`).
+    pub fn solve_box(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        lo: &[f64],
+        hi: &[f64],
+        state: &mut [Bound],
+        u: &mut [f64],
+        max_iterations: u32,
+    ) -> BoxLsqReport {
+        let nv = NU * self.n;
+        let fail = BoxLsqReport {
+            status: SolveStatus::Failed,
+            iterations: 0,
+            active: 0,
+        };
+        if lo.len() < nv || hi.len() < nv || state.len() < nv || u.len() < nv {
+            return fail;
+        }
+        for j in 0..nv {
+            if lo[j].is_nan() || hi[j].is_nan() || lo[j] > hi[j] {
+                return fail;
+            }
+        }
+        let mut trial = std::mem::take(&mut self.trial);
+        let report = self.box_iterations(p, lo, hi, state, u, &mut trial, max_iterations);
+        self.trial = trial;
+        report
+    }
+
+    /// The multiplier tolerance, relative to the gradient of the criterion at
+    /// u = 0 (the scale of Rᵀc of the condensed factor, cf. the tolerance of
+    /// [`crate::lsq::BoxLsq`]).
+    fn kkt_tolerance(&mut self, p: &RiccatiProblem<'_>, zero: &mut [f64]) -> f64 {
+        zero.fill(0.0);
+        self.gradient(p, zero);
+        let g0 = self.grad.iter().fold(0.0_f64, |a, g| a.max(g.abs()));
+        1e-11 * (1.0 + g0)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn box_iterations(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        lo: &[f64],
+        hi: &[f64],
+        state: &mut [Bound],
+        u: &mut [f64],
+        trial: &mut [f64],
+        max_iterations: u32,
+    ) -> BoxLsqReport {
+        let nv = NU * self.n;
+        let fail = BoxLsqReport {
+            status: SolveStatus::Failed,
+            iterations: 0,
+            active: 0,
+        };
+        let active = |state: &[Bound]| state[..nv].iter().filter(|s| **s != Bound::Free).count();
+        let done = |iterations: u32, state: &[Bound]| {
+            let active = active(state);
+            BoxLsqReport {
+                status: if active == 0 {
+                    SolveStatus::Solved
+                } else {
+                    SolveStatus::Limited
+                },
+                iterations,
+                active,
+            }
+        };
+        let mut tol = None;
+        // Primal-dual phase: u holds the latest clipped forward pass, which is
+        // feasible, with every bound input at its bound.
+        let mut iterations = 0;
+        let mut solves = 0;
+        loop {
+            solves += 1;
+            let Some(clipped) = self.solve_fixed(p, Some((&mut *state, lo, hi)), true, u) else {
+                return BoxLsqReport { iterations, ..fail };
+            };
+            // When the forward pass clipped, it bound what it clipped: solve
+            // again. Otherwise u is the sub-problem's optimum.
+            if !clipped {
+                if active(state) == 0 {
+                    return done(iterations, state);
+                }
+                let tol = *tol.get_or_insert_with(|| self.kkt_tolerance(p, trial));
+                self.gradient(p, u);
+                let mut changed = false;
+                for j in 0..nv {
+                    // At the upper bound the criterion must not decrease
+                    // downwards, at the lower bound not upwards.
+                    let wrong = match state[j] {
+                        Bound::Free => false,
+                        Bound::Upper => self.grad[j] > tol,
+                        Bound::Lower => self.grad[j] < -tol,
+                    };
+                    if wrong {
+                        state[j] = Bound::Free;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    return done(iterations, state);
+                }
+            }
+            if solves >= PDAS_ITERATIONS || iterations >= max_iterations {
+                break;
+            }
+            iterations += 1;
+        }
+        let tol = *tol.get_or_insert_with(|| self.kkt_tolerance(p, trial));
+        // Primal phase from the last (feasible) point.
+        while iterations < max_iterations {
+            iterations += 1;
+            if self
+                .solve_fixed(p, Some((&mut *state, lo, hi)), false, trial)
+                .is_none()
+            {
+                return BoxLsqReport { iterations, ..fail };
+            }
+            // Step from u towards the sub-problem optimum, as far as feasible.
+            let mut alpha = 1.0;
+            let mut blocking = None;
+            for j in 0..nv {
+                if state[j] != Bound::Free {
+                    continue;
+                }
+                let d = trial[j] - u[j];
+                if trial[j] > hi[j] && d > 0.0 {
+                    let a = (hi[j] - u[j]) / d;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((j, Bound::Upper));
+                    }
+                } else if trial[j] < lo[j] && d < 0.0 {
+                    let a = (lo[j] - u[j]) / d;
+                    if a < alpha {
+                        alpha = a;
+                        blocking = Some((j, Bound::Lower));
+                    }
+                }
+            }
+            let alpha: f64 = alpha.max(0.0);
+            for j in 0..nv {
+                if state[j] == Bound::Free {
+                    u[j] += alpha * (trial[j] - u[j]);
+                }
+            }
+            if let Some((j, b)) = blocking {
+                u[j] = if b == Bound::Upper { hi[j] } else { lo[j] };
+                state[j] = b;
+                continue;
+            }
+            // At the sub-problem optimum: check the multipliers of the bounds.
+            self.gradient(p, u);
+            let mut worst = None;
+            let mut worst_v = tol;
+            for j in 0..nv {
+                let violation = match state[j] {
+                    Bound::Free => 0.0,
+                    Bound::Upper => self.grad[j],
+                    Bound::Lower => -self.grad[j],
+                };
+                if violation > worst_v {
+                    worst_v = violation;
+                    worst = Some(j);
+                }
+            }
+            match worst {
+                Some(j) => state[j] = Bound::Free,
+                None => return done(iterations, state),
+            }
+        }
+        BoxLsqReport {
+            status: SolveStatus::IterationLimit,
+            iterations,
+            active: active(state),
+        }
+    }
+}
+
+/// One Householder reflection of the stage buffer (LAPACK's dlarfg
+/// convention, as [`crate::lsq`]): column `c0` has its diagonal in row `head`
+/// and its other nonzeros in rows `lo..hi` (all rows between are zero in this
+/// column and every later one, so the reflection leaves them alone); the
+/// reflection zeroes rows `lo..hi` of column `c0` and is applied to the
+/// columns `first` and `then`. A column already zero in `lo..hi` is left
+/// alone, whatever its diagonal: a rank-deficient state block is legitimate
+/// (the cost-to-go need not be definite). Returns false on non-finite data.
+#[inline]
+fn reflect(
+    st: &mut [[f64; ROWS]; COLS],
+    c0: usize,
+    head: usize,
+    lo: usize,
+    hi: usize,
+    first: std::ops::Range<usize>,
+    then: std::ops::Range<usize>,
+) -> bool {
+    let hi = hi.min(ROWS);
+    let lo = lo.min(hi);
+    let col = &mut st[c0];
+    let alpha = col[head];
+    let tail = &mut col[lo..hi];
+    let sigma: f64 = tail.iter().map(|v| v * v).sum();
+    if !(sigma.is_finite() && alpha.is_finite()) {
+        return false;
+    }
+    if sigma == 0.0 {
+        return true;
+    }
+    let norm = (alpha * alpha + sigma).sqrt();
+    if !norm.is_finite() {
+        return false;
+    }
+    let beta = if alpha >= 0.0 { -norm } else { norm };
+    let tau = (beta - alpha) / beta;
+    let scale = 1.0 / (alpha - beta);
+    let mut v = [0.0; ROWS];
+    for (vr, cr) in v[lo..hi].iter_mut().zip(tail.iter_mut()) {
+        *cr *= scale;
+        *vr = *cr;
+    }
+    col[head] = beta;
+    let v = &v[lo..hi];
+    for c in first.chain(then) {
+        let target = &mut st[c];
+        let mut w = target[head];
+        for (vr, tr) in v.iter().zip(&target[lo..hi]) {
+            w += vr * tr;
+        }
+        w *= tau;
+        target[head] -= w;
+        for (vr, tr) in v.iter().zip(&mut target[lo..hi]) {
+            *tr -= w * vr;
         }
     }
     true
