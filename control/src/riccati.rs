@@ -60,8 +60,9 @@ const NZ_MAX: usize = NX + NU;
 /// Largest number of weighted outputs (pose and velocity).
 const NY_MAX: usize = 6;
 /// Rows of the stage buffer: NU head rows, NZ rows of S·[∂u ∂z], NU Δu rows,
-/// NY W_y rows.
-const ROWS: usize = NU + NZ_MAX + NU + NY_MAX;
+/// NY W_y rows, then zero rows so that every reflection can use a window of
+/// the same length (NZ + Δu rows) below its diagonal.
+const ROWS: usize = NU + NZ_MAX + NZ_MAX + NU;
 /// Columns of the stage buffer: NU input columns, the state columns from
 /// column NU, the right-hand side at column NU + NZ.
 const COLS: usize = NU + NZ_MAX + 1;
@@ -298,10 +299,9 @@ impl SqrtRiccati {
             // State columns: S·∂z̃'/∂z̃ = S·[[A, 0], [0, 0]], the Δu rows'
             // −W_Δu on u₋, the W_y rows (t ≥ 1; z₀ is given).
             let with_y = t >= 1;
-            let rows_end = if with_y { dense_end + NY } else { dense_end };
             for jz in 0..NZ {
                 let col = &mut st[NU + jz];
-                col[..rows_end].fill(0.0);
+                col.fill(0.0);
                 if jz < NX {
                     for q in 0..NX {
                         let aq = p.A[(q, jz)];
@@ -320,7 +320,7 @@ impl SqrtRiccati {
             // Right-hand side: s − S c̃ with the fixed inputs moved over.
             {
                 let col = &mut st[rhs];
-                col[..rows_end].fill(0.0);
+                col.fill(0.0);
                 col[NU..NU + NZ].copy_from_slice(&sv[..NZ]);
                 let c = &p.c[t];
                 for q in 0..NX {
@@ -349,24 +349,16 @@ impl SqrtRiccati {
             }
             // Input columns: head row k with the S and Δu rows.
             for k in 0..nf {
-                if !reflect(&mut st, k, k, NU, dense_end, k + 1..nf, NU..rhs + 1) {
+                if !reflect::<NZ>(&mut st, k, k, NU, k + 1..nf, NU..rhs + 1) {
                     return false;
                 }
             }
-            // State columns: the remaining S and Δu rows with the filled W_y
-            // rows.
+            // State columns: the remaining S and Δu rows with the W_y rows
+            // filled so far (the window of the same length reaches at least
+            // as far; the rows beyond are zero in this column).
             for jz in 0..NZ {
                 let c = NU + jz;
-                let y_rows = if with_y { (jz + 1).min(NY) } else { 0 };
-                if !reflect(
-                    &mut st,
-                    c,
-                    c,
-                    c + 1,
-                    dense_end + y_rows,
-                    0..0,
-                    c + 1..rhs + 1,
-                ) {
+                if !reflect::<NZ>(&mut st, c, c, c + 1, 0..0, c + 1..rhs + 1) {
                     return false;
                 }
             }
@@ -708,28 +700,46 @@ impl SqrtRiccati {
 
 /// One Householder reflection of the stage buffer (LAPACK's dlarfg
 /// convention, as [`crate::lsq`]): column `c0` has its diagonal in row `head`
-/// and its other nonzeros in rows `lo..hi` (all rows between are zero in this
-/// column and every later one, so the reflection leaves them alone); the
-/// reflection zeroes rows `lo..hi` of column `c0` and is applied to the
-/// columns `first` and `then`. A column already zero in `lo..hi` is left
-/// alone, whatever its diagonal: a rank-deficient state block is legitimate
-/// (the cost-to-go need not be definite). Returns false on non-finite data.
-#[inline]
-fn reflect(
+/// and its other nonzeros in the window of rows `lo..lo + L`, L = NZ + Δu
+/// rows (all rows between are zero in this column and every later one, so
+/// the reflection leaves them alone; rows of the window that are zero in
+/// column `c0` are left alone too); the reflection zeroes the window of
+/// column `c0` and is applied to the columns `first` and `then`. A column
+/// already zero in the window is left alone, whatever its diagonal: a
+/// rank-deficient state block is legitimate (the cost-to-go need not be
+/// definite). Returns false on non-finite data. The window has a length
+/// known at compile time, so the loops unroll.
+#[inline(always)]
+fn reflect<const NZ: usize>(
     st: &mut [[f64; ROWS]; COLS],
     c0: usize,
     head: usize,
     lo: usize,
-    hi: usize,
     first: std::ops::Range<usize>,
     then: std::ops::Range<usize>,
 ) -> bool {
-    let hi = hi.min(ROWS);
-    let lo = lo.min(hi);
+    match NZ {
+        NX => reflect_window::<{ NX }>(st, c0, head, lo, first, then),
+        _ => reflect_window::<{ NZ_MAX + NU }>(st, c0, head, lo, first, then),
+    }
+}
+
+#[inline(always)]
+fn reflect_window<const L: usize>(
+    st: &mut [[f64; ROWS]; COLS],
+    c0: usize,
+    head: usize,
+    lo: usize,
+    first: std::ops::Range<usize>,
+    then: std::ops::Range<usize>,
+) -> bool {
     let col = &mut st[c0];
     let alpha = col[head];
-    let tail = &mut col[lo..hi];
-    let sigma: f64 = tail.iter().map(|v| v * v).sum();
+    let Some(tail) = col.get_mut(lo..lo + L) else {
+        return false;
+    };
+    let tail: &mut [f64; L] = tail.try_into().expect("window of length L");
+    let sigma = dot(tail, tail);
     if !(sigma.is_finite() && alpha.is_finite()) {
         return false;
     }
@@ -743,24 +753,33 @@ fn reflect(
     let beta = if alpha >= 0.0 { -norm } else { norm };
     let tau = (beta - alpha) / beta;
     let scale = 1.0 / (alpha - beta);
-    let mut v = [0.0; ROWS];
-    for (vr, cr) in v[lo..hi].iter_mut().zip(tail.iter_mut()) {
-        *cr *= scale;
-        *vr = *cr;
+    for x in tail.iter_mut() {
+        *x *= scale;
     }
+    let v: [f64; L] = *tail;
     col[head] = beta;
-    let v = &v[lo..hi];
     for c in first.chain(then) {
         let target = &mut st[c];
-        let mut w = target[head];
-        for (vr, tr) in v.iter().zip(&target[lo..hi]) {
-            w += vr * tr;
+        let h = target[head];
+        let window: &mut [f64; L] = (&mut target[lo..lo + L])
+            .try_into()
+            .expect("window of length L");
+        let w = tau * (h + dot(&v, window));
+        for (x, vr) in window.iter_mut().zip(&v) {
+            *x -= w * vr;
         }
-        w *= tau;
-        target[head] -= w;
-        for (vr, tr) in v.iter().zip(&mut target[lo..hi]) {
-            *tr -= w * vr;
-        }
+        target[head] = h - w;
     }
     true
+}
+
+/// xᵀy with four partial sums (independent chains the compiler can
+/// vectorise without reassociating).
+#[inline(always)]
+fn dot<const L: usize>(x: &[f64; L], y: &[f64; L]) -> f64 {
+    let mut s = [0.0; 4];
+    for i in 0..L {
+        s[i % 4] += x[i] * y[i];
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
 }
