@@ -82,6 +82,15 @@ struct Gain {
     free: [usize; NU],
     /// The fixed inputs' values (unused for free components).
     fixed: [f64; NU],
+    /// Which inputs were fixed, and where, when the gain was computed.
+    pattern: [Bound; NU],
+}
+
+/// The cost-to-go |Sₜ z̃ − sₜ|² after stage t, by column (upper triangle).
+#[derive(Debug, Clone, Copy)]
+struct CostToGo {
+    s: [[f64; NZ_MAX]; NZ_MAX],
+    sv: [f64; NZ_MAX],
 }
 
 impl Gain {
@@ -90,6 +99,7 @@ impl Gain {
         nf: 0,
         free: [0; NU],
         fixed: [0.0; NU],
+        pattern: [Bound::Free; NU],
     };
 }
 
@@ -102,6 +112,11 @@ pub struct SqrtRiccati {
     ny: usize,
     with_du: bool,
     gains: Vec<Gain>,
+    /// Sₜ, sₜ for t = 0..N−1, as the backward pass left them.
+    cost: Vec<CostToGo>,
+    /// The gains and cost-to-go of stages `valid_from..N` belong to the
+    /// current problem (N: none), with the fixed inputs of their `pattern`.
+    valid_from: usize,
     /// States z₀ … z_N of the last forward simulation (for the gradient).
     traj: Vec<Vector6<f64>>,
     /// Sub-problem solution of the active set (reversed-time layout).
@@ -172,6 +187,14 @@ impl SqrtRiccati {
             ny: ny.min(NY_MAX),
             with_du,
             gains: vec![Gain::ZERO; n],
+            cost: vec![
+                CostToGo {
+                    s: [[0.0; NZ_MAX]; NZ_MAX],
+                    sv: [0.0; NZ_MAX],
+                };
+                n
+            ],
+            valid_from: n,
             traj: vec![Vector6::zeros(); n + 1],
             trial: vec![0.0; NU * n],
             grad: vec![0.0; NU * n],
@@ -183,6 +206,7 @@ impl SqrtRiccati {
     /// false on non-finite data or a singular input block (impossible with
     /// W_u > 0 and finite data).
     pub fn solve(&mut self, p: &RiccatiProblem<'_>, u: &mut [f64]) -> bool {
+        self.valid_from = self.n;
         self.solve_fixed(p, None, false, u).is_some()
     }
 
@@ -230,6 +254,14 @@ impl SqrtRiccati {
 
     /// The backward recursion for augmented state size NZ (6, or 10 with Δu)
     /// and NY weighted outputs; the stage gains go to `self.gains`.
+    ///
+    /// Stage t depends on the stages after it (through S_{t+1}, s_{t+1}) and
+    /// on its own fixed inputs only, and A, B, cₜ, rₜ are the same for every
+    /// sub-problem of one step. So when an active-set iteration changes the
+    /// fixed inputs of stages ≤ t₀ only, the recursion restarts at t₀ from
+    /// the stored S_{t₀+1}, s_{t₀+1}: the stages after t₀ would be recomputed
+    /// from identical data to identical results. (Across steps nothing is
+    /// reused: A and B change with the state.)
     fn backward<const NZ: usize, const NY: usize>(
         &mut self,
         p: &RiccatiProblem<'_>,
@@ -239,17 +271,43 @@ impl SqrtRiccati {
         let du = NZ - NX; // Δu rows: 0 or NU
         let dense_end = NU + NZ + du; // end of the S and Δu rows
         let rhs = NU + NZ;
-        // S_{t+1} by column (upper triangle used), and s_{t+1}; terminal
-        // cost-to-go |W_y (z_N − r_N)|².
+        let pattern = |t: usize| {
+            let j = NU * (n - 1 - t);
+            match fixed {
+                Some(f) => [f.state[j], f.state[j + 1], f.state[j + 2], f.state[j + 3]],
+                None => [Bound::Free; NU],
+            }
+        };
+        // The last stage to recompute.
+        let mut start = self.valid_from.checked_sub(1);
+        for t in (self.valid_from..n).rev() {
+            if self.gains[t].pattern != pattern(t) {
+                start = Some(t);
+                break;
+            }
+        }
+        let Some(start) = start else {
+            return true;
+        };
+        // S_{t+1} by column (upper triangle used), and s_{t+1}: the terminal
+        // cost-to-go |W_y (z_N − r_N)|², or the stored one.
         let mut s = [[0.0; NZ_MAX]; NZ_MAX];
         let mut sv = [0.0; NZ_MAX];
-        for a in 0..NY {
-            s[a][a] = p.wy[a];
-            sv[a] = p.wy[a] * p.r[n - 1][a];
+        if start + 1 < n {
+            s = self.cost[start + 1].s;
+            sv = self.cost[start + 1].sv;
+        } else {
+            for a in 0..NY {
+                s[a][a] = p.wy[a];
+                sv[a] = p.wy[a] * p.r[n - 1][a];
+            }
         }
+        // Until the recursion is through, no stage is valid.
+        self.valid_from = n;
         let mut st = [[0.0; ROWS]; COLS];
-        for t in (0..n).rev() {
+        for t in (0..=start).rev() {
             let gain = &mut self.gains[t];
+            gain.pattern = pattern(t);
             // Free and fixed inputs of this stage.
             let mut nf = 0;
             let mut is_fixed = [false; NU];
@@ -371,7 +429,13 @@ impl SqrtRiccati {
                 s[q][..=q].copy_from_slice(&st[NU + q][NU..NU + q + 1]);
             }
             sv[..NZ].copy_from_slice(&st[rhs][NU..NU + NZ]);
+            let cost = &mut self.cost[t];
+            for q in 0..NZ {
+                cost.s[q][..=q].copy_from_slice(&s[q][..=q]);
+            }
+            cost.sv[..NZ].copy_from_slice(&sv[..NZ]);
         }
+        self.valid_from = 0;
         true
     }
 
@@ -540,6 +604,8 @@ impl SqrtRiccati {
                 return fail;
             }
         }
+        // A new problem: nothing of the last one's recursion is valid.
+        self.valid_from = self.n;
         let mut trial = std::mem::take(&mut self.trial);
         let report = self.box_iterations(p, lo, hi, state, u, &mut trial, max_iterations);
         self.trial = trial;
