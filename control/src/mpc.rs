@@ -436,15 +436,7 @@ impl Mpc {
         if !x.iter().all(|v| v.is_finite()) || reference.is_empty() {
             return failed;
         }
-        // Disturbance estimate from the one-step velocity residual.
-        if let Some(pred) = self.x_pred
-            && self.cfg.disturbance_gain > 0.0
-        {
-            let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
-            let lim = self.cfg.disturbance_limit;
-            self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
-            self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
-        }
+        self.update_disturbance(x);
         let Some(x1) = self.prepare(x, reference) else {
             return failed;
         };
@@ -497,6 +489,19 @@ impl Mpc {
             active_bounds,
             predicted_next: x1,
             disturbance: self.disturbance,
+        }
+    }
+
+    /// The disturbance estimate from the one-step velocity residual of the
+    /// last prediction.
+    fn update_disturbance(&mut self, x: &Vector6<f64>) {
+        if let Some(pred) = self.x_pred
+            && self.cfg.disturbance_gain > 0.0
+        {
+            let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
+            let lim = self.cfg.disturbance_limit;
+            self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
+            self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
         }
     }
 
@@ -977,6 +982,229 @@ mod tests {
         assert!(diff < 1e-5 * (1.0 + ref_u.amax()), "max difference {diff}");
         let cost = |v: &DVector<f64>| (&m * v - &b).norm_squared();
         assert!(cost(&ours) <= cost(&ref_u) * (1.0 + 1e-9) + 1e-12);
+    }
+
+    /// The constrained optimum as the step computed it before the Riccati
+    /// active set: the condensed square-root QR of eq. (12), then the bounded
+    /// least squares on its triangle from the clipped unconstrained optimum,
+    /// here run to convergence. For the state `mpc` would step at `x` now;
+    /// leaves `mpc` unchanged. The moves in the layout of `Mpc::u`.
+    fn condensed_solution(
+        mpc: &Mpc,
+        x: &Vector6<f64>,
+        reference: &[PathSample],
+    ) -> (Vec<f64>, crate::lsq::BoxLsqReport) {
+        let mut c = mpc.clone();
+        c.update_disturbance(x);
+        let x1 = c.prepare(x, reference).expect("finite");
+        c.fill_condensed(&x1);
+        assert!(c.qr.factor());
+        let cols = c.qr.cols();
+        let mut bl = crate::lsq::BoxLsq::new(cols);
+        c.qr.triangle(&mut bl.r, &mut bl.c);
+        let mut u = vec![0.0; cols];
+        assert!(c.qr.solve(&mut u));
+        let rep = bl.solve(&c.lo, &c.hi, &mut u, 100_000);
+        assert!(
+            matches!(rep.status, SolveStatus::Solved | SolveStatus::Limited),
+            "{rep:?}"
+        );
+        (u, rep)
+    }
+
+    fn assert_same_moves(ours: &[f64], reference: &[f64], what: &str) {
+        let scale = 1.0 + reference.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        let diff = ours
+            .iter()
+            .zip(reference)
+            .fold(0.0_f64, |a, (p, q)| a.max((p - q).abs()));
+        assert!(
+            diff <= 1e-9 * scale,
+            "{what}: max difference {diff} (scale {scale})"
+        );
+    }
+
+    fn step_reference(n: usize) -> Vec<PathSample> {
+        let mut reference = reference_line(n, 0.0);
+        for s in reference.iter_mut().skip(1) {
+            s.q = Vector3::new(0.005, -0.003, 0.01);
+        }
+        reference
+    }
+
+    /// Tight limits, and an iteration limit the old solver never reaches
+    /// here (without velocity rows it needs 52 iterations at rest).
+    fn tight(cfg: MpcConfig) -> MpcConfig {
+        MpcConfig {
+            torque_limit_nm: [0.2, 0.25, 0.2, 0.3],
+            max_iterations: 1000,
+            ..cfg
+        }
+    }
+
+    /// The step (Riccati recursion, active set on Riccati sub-problems) against
+    /// the condensed QR with the bounded least squares on its factor: the same
+    /// moves to 1e-9, constrained (N = 10 and N = 50 at Ts = 2 ms, with and
+    /// without velocity and Δu rows, at rest and near it) and unconstrained.
+    #[test]
+    fn constrained_step_equals_the_condensed_box_solve() {
+        let fast = MpcConfig {
+            horizon: 50,
+            ts: Duration::from_millis(2),
+            ..MpcConfig::default()
+        };
+        let configs = [
+            tight(MpcConfig::default()),
+            tight(MpcConfig {
+                qdu: [0.5, 1.0, 2.0, 0.7],
+                ..MpcConfig::default()
+            }),
+            tight(MpcConfig {
+                qv: [0.0; 3],
+                ..MpcConfig::default()
+            }),
+            tight(fast.clone()),
+            tight(MpcConfig {
+                qdu: [0.5; 4],
+                ..fast.clone()
+            }),
+            MpcConfig {
+                torque_limit_nm: [0.02; 4],
+                qdu: [1.0; 4],
+                max_iterations: 1000,
+                ..MpcConfig::default()
+            },
+            // Default limits: the unconstrained optimum.
+            MpcConfig::default(),
+            fast,
+        ];
+        let states = [
+            state([0.0; 3], [0.0; 3]),
+            state([1e-4, -2e-4, 1e-4], [2e-3, -1e-3, 0.0]),
+            state([-2e-4, 1e-4, -2e-4], [-1e-3, 2e-3, 1e-3]),
+        ];
+        let (mut limited, mut solved) = (0, 0);
+        for cfg in configs {
+            let reference = step_reference(cfg.horizon + 3);
+            for x in &states {
+                let mut mpc = Mpc::new(model(), cfg.clone()).expect("valid configuration");
+                mpc.set_previous_input(Vector4::new(0.01, -0.02, 0.03, 0.0));
+                let (u_old, rep) = condensed_solution(&mpc, x, &reference);
+                let out = mpc.step(x, &reference);
+                assert_eq!(out.status, rep.status, "{cfg:?}");
+                assert_eq!(out.active_bounds, rep.active, "{cfg:?}");
+                assert_same_moves(&mpc.u, &u_old, &format!("N = {}", cfg.horizon));
+                match out.status {
+                    SolveStatus::Limited => limited += 1,
+                    _ => solved += 1,
+                }
+            }
+        }
+        assert!(
+            limited >= 15 && solved >= 3,
+            "{limited} limited, {solved} solved"
+        );
+    }
+
+    /// The warm start (the last step's active set, shifted) gives the same
+    /// moves as a cold start and as the condensed solve along a step response
+    /// in the loop, and so does a wrong active set put in its place, whether
+    /// the optimum is constrained or not; the warm start saves iterations.
+    #[test]
+    fn warm_start_reaches_the_optimum_from_a_wrong_active_set() {
+        let wrong_sets: [fn(usize, Bound) -> Bound; 3] = [
+            // Every input at its upper bound.
+            |_, _| Bound::Upper,
+            // The opposite bounds, and the free inputs bound.
+            |j, b| match b {
+                Bound::Upper => Bound::Lower,
+                Bound::Lower => Bound::Upper,
+                Bound::Free if j % 2 == 0 => Bound::Lower,
+                Bound::Free => Bound::Free,
+            },
+            // Only the last move bound.
+            |j, _| if j < NU { Bound::Lower } else { Bound::Free },
+        ];
+        for cfg in [
+            tight(MpcConfig {
+                horizon: 50,
+                ts: Duration::from_millis(2),
+                ..MpcConfig::default()
+            }),
+            tight(MpcConfig {
+                qdu: [0.5; 4],
+                horizon: 30,
+                ts: Duration::from_millis(5),
+                ..MpcConfig::default()
+            }),
+        ] {
+            let reference = step_reference(cfg.horizon + 40);
+            let mut mpc = Mpc::new(model(), cfg.clone()).expect("valid configuration");
+            let mut x = state([0.0; 3], [0.0; 3]);
+            let (mut warm_iterations, mut cold_iterations, mut limited) = (0, 0, 0);
+            for k in 0..30 {
+                let r = &reference[k.min(1)..];
+                let (u_old, _) = condensed_solution(&mpc, &x, r);
+                let mut cold = mpc.clone();
+                cold.warm = false;
+                let wrong: Vec<Mpc> = wrong_sets
+                    .iter()
+                    .map(|set| {
+                        let mut m = mpc.clone();
+                        for (j, b) in m.bounds.iter_mut().enumerate() {
+                            *b = set(j, *b);
+                        }
+                        m.warm = true;
+                        m
+                    })
+                    .collect();
+                let out = mpc.step(&x, r);
+                let out_cold = cold.step(&x, r);
+                assert_eq!(out.status, out_cold.status, "k = {k}");
+                assert_same_moves(&mpc.u, &u_old, &format!("warm, k = {k}"));
+                assert_same_moves(&cold.u, &u_old, &format!("cold, k = {k}"));
+                for (i, mut m) in wrong.into_iter().enumerate() {
+                    let out_wrong = m.step(&x, r);
+                    assert_eq!(out_wrong.status, out.status, "wrong set {i}, k = {k}");
+                    assert_eq!(out_wrong.active_bounds, out.active_bounds);
+                    assert_same_moves(&m.u, &u_old, &format!("wrong set {i}, k = {k}"));
+                }
+                if out.status == SolveStatus::Limited {
+                    limited += 1;
+                }
+                warm_iterations += out.iterations;
+                cold_iterations += out_cold.iterations;
+                x = out.predicted_next;
+            }
+            assert!(limited >= 3, "{limited} limited steps");
+            assert!(
+                warm_iterations < cold_iterations,
+                "warm {warm_iterations}, cold {cold_iterations}"
+            );
+        }
+    }
+
+    /// With no iterations allowed beyond the start the step says so, and its
+    /// moves (the clipped start) are inside the limits.
+    #[test]
+    fn iteration_limit_returns_a_feasible_move() {
+        let cfg = MpcConfig {
+            max_iterations: 0,
+            ..tight(MpcConfig {
+                horizon: 50,
+                ts: Duration::from_millis(2),
+                ..MpcConfig::default()
+            })
+        };
+        let reference = step_reference(60);
+        let x = state([0.0; 3], [0.0; 3]);
+        let mut mpc = Mpc::new(model(), cfg).expect("valid configuration");
+        let out = mpc.step(&x, &reference);
+        assert_eq!(out.status, SolveStatus::IterationLimit);
+        assert_eq!(out.iterations, 0);
+        for (j, u) in mpc.u.iter().enumerate() {
+            assert!(*u >= mpc.lo[j] && *u <= mpc.hi[j], "{j}: {u}");
+        }
     }
 
     #[test]

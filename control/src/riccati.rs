@@ -53,6 +53,9 @@ use crate::lsq::{Bound, BoxLsqReport, SolveStatus};
 
 /// Inputs per stage.
 const NU: usize = 4;
+/// Halvings of the projected search before its last candidate, the first
+/// bound met.
+const MAX_PROJECTIONS: u32 = 6;
 /// States of the model (pose and velocity).
 const NX: usize = 6;
 /// Largest augmented state (with Δu weights).
@@ -66,9 +69,6 @@ const ROWS: usize = NU + NZ_MAX + NZ_MAX + NU;
 /// Columns of the stage buffer: NU input columns, the state columns from
 /// column NU, the right-hand side at column NU + NZ.
 const COLS: usize = NU + NZ_MAX + 1;
-/// Primal-dual active-set iterations before falling back to the primal
-/// active set (which cannot cycle).
-const PDAS_ITERATIONS: u32 = 12;
 
 /// The first rows of one triangularised stage: [R_uu R_uz | ρ_u], by column
 /// in the stage buffer's layout (R_uu in columns 0..nf, R_uz in NU..NU+nz,
@@ -123,6 +123,13 @@ pub struct SqrtRiccati {
     trial: Vec<f64>,
     /// Gradient of the criterion (reversed-time layout).
     grad: Vec<f64>,
+    /// The stage matrix, by column (every entry a stage reads is written by
+    /// that stage first).
+    stage: Box<[[f64; ROWS]; COLS]>,
+    /// Candidates of the projected search (reversed-time layout).
+    cand: Vec<f64>,
+    /// The working set of the clipping candidate.
+    cand_state: Vec<Bound>,
 }
 
 /// The data of one solve.
@@ -198,6 +205,9 @@ impl SqrtRiccati {
             traj: vec![Vector6::zeros(); n + 1],
             trial: vec![0.0; NU * n],
             grad: vec![0.0; NU * n],
+            cand: vec![0.0; NU * n],
+            cand_state: vec![Bound::Free; NU * n],
+            stage: Box::new([[0.0; ROWS]; COLS]),
         }
     }
 
@@ -304,7 +314,23 @@ impl SqrtRiccati {
         }
         // Until the recursion is through, no stage is valid.
         self.valid_from = n;
-        let mut st = [[0.0; ROWS]; COLS];
+        let st = &mut *self.stage;
+        // Rows a stage can touch: the head, S and Δu rows and the window of
+        // the last state column.
+        let used = NU + NZ + NZ + du;
+        // Columns of A that are unit vectors (the pose columns of
+        // [[I, Γ₁], [0, E]]): S·A there is a column of S, exactly.
+        let mut unit = [None; NX];
+        for (jz, u) in unit.iter_mut().enumerate() {
+            let col = p.A.column(jz);
+            let ones = col.iter().position(|v| *v != 0.0);
+            if let Some(q) = ones
+                && col[q] == 1.0
+                && col.iter().skip(q + 1).all(|v| *v == 0.0)
+            {
+                *u = Some(q);
+            }
+        }
         for t in (0..=start).rev() {
             let gain = &mut self.gains[t];
             gain.pattern = pattern(t);
@@ -359,8 +385,15 @@ impl SqrtRiccati {
             let with_y = t >= 1;
             for jz in 0..NZ {
                 let col = &mut st[NU + jz];
-                col.fill(0.0);
-                if jz < NX {
+                col[..used].fill(0.0);
+                if jz < NX
+                    && let Some(q) = unit[jz]
+                {
+                    col[NU..NU + q + 1].copy_from_slice(&s[q][..=q]);
+                    if with_y && jz < NY {
+                        col[dense_end + jz] = p.wy[jz];
+                    }
+                } else if jz < NX {
                     for q in 0..NX {
                         let aq = p.A[(q, jz)];
                         for a in 0..=q {
@@ -378,7 +411,7 @@ impl SqrtRiccati {
             // Right-hand side: s − S c̃ with the fixed inputs moved over.
             {
                 let col = &mut st[rhs];
-                col.fill(0.0);
+                col[..used].fill(0.0);
                 col[NU..NU + NZ].copy_from_slice(&sv[..NZ]);
                 let c = &p.c[t];
                 for q in 0..NX {
@@ -407,7 +440,7 @@ impl SqrtRiccati {
             }
             // Input columns: head row k with the S and Δu rows.
             for k in 0..nf {
-                if !reflect::<NZ>(&mut st, k, k, NU, k + 1..nf, NU..rhs + 1) {
+                if !reflect::<NZ>(st, k, k, NU, k + 1..nf, NU..rhs + 1) {
                     return false;
                 }
             }
@@ -416,7 +449,7 @@ impl SqrtRiccati {
             // as far; the rows beyond are zero in this column).
             for jz in 0..NZ {
                 let c = NU + jz;
-                if !reflect::<NZ>(&mut st, c, c, c + 1, 0..0, c + 1..rhs + 1) {
+                if !reflect::<NZ>(st, c, c, c + 1, 0..0, c + 1..rhs + 1) {
                     return false;
                 }
             }
@@ -518,24 +551,49 @@ impl SqrtRiccati {
         Some(clipped)
     }
 
-    /// The gradient of ½ × the criterion at the input sequence `u`
-    /// (reversed-time layout) into `self.grad`: a forward simulation and the
-    /// adjoint (costate) recursion pₜ = Q_y (zₜ − rₜ) + Aᵀ pₜ₊₁, p_N = Q_y
-    /// (z_N − r_N), ∂/∂uₜ = Q_u uₜ + Bᵀ pₜ₊₁ + Q_Δu (uₜ − uₜ₋₁) −
-    /// Q_Δu (uₜ₊₁ − uₜ). The same quantity as Rᵀ(R u − c) of the condensed
-    /// factor (eq. 12), used only for the signs of the bounds' multipliers.
-    fn gradient(&mut self, p: &RiccatiProblem<'_>, u: &[f64]) {
+    /// Simulates the states z₁ … z_N for the input sequence `u`
+    /// (reversed-time layout) into `self.traj` and returns ½ × the criterion.
+    fn simulate(&mut self, p: &RiccatiProblem<'_>, u: &[f64]) -> f64 {
         let n = self.n;
         let at = |t: usize| {
             let j = NU * (n - 1 - t);
             Vector4::new(u[j], u[j + 1], u[j + 2], u[j + 3])
         };
+        let wy = Vector6::from_fn(|a, _| if a < self.ny { p.wy[a] } else { 0.0 });
+        let wu = Vector4::from_column_slice(p.wu);
+        let wdu = Vector4::from_column_slice(p.wdu);
         let mut z = *p.z0;
         self.traj[0] = z;
+        let mut before = *p.u_prev;
+        let mut cost = 0.0;
         for t in 0..n {
-            z = p.A * z + p.B * at(t) + p.c[t];
+            let ut = at(t);
+            z = p.A * z + p.B * ut + p.c[t];
             self.traj[t + 1] = z;
+            cost += (z - p.r[t]).component_mul(&wy).norm_squared()
+                + ut.component_mul(&wu).norm_squared();
+            if self.with_du {
+                cost += (ut - before).component_mul(&wdu).norm_squared();
+            }
+            before = ut;
         }
+        0.5 * cost
+    }
+
+    /// The gradient of ½ × the criterion at the input sequence `u`
+    /// (reversed-time layout) into `self.grad`, and that criterion: a forward
+    /// simulation and the adjoint (costate) recursion
+    /// pₜ = Q_y (zₜ − rₜ) + Aᵀ pₜ₊₁, p_N = Q_y (z_N − r_N),
+    /// ∂/∂uₜ = Q_u uₜ + Bᵀ pₜ₊₁ + Q_Δu (uₜ − uₜ₋₁) − Q_Δu (uₜ₊₁ − uₜ).
+    /// The same quantity as Rᵀ(R u − c) of the condensed factor (eq. 12),
+    /// used only for the signs of the bounds' multipliers.
+    fn gradient(&mut self, p: &RiccatiProblem<'_>, u: &[f64]) -> f64 {
+        let n = self.n;
+        let cost = self.simulate(p, u);
+        let at = |t: usize| {
+            let j = NU * (n - 1 - t);
+            Vector4::new(u[j], u[j + 1], u[j + 2], u[j + 3])
+        };
         let qy = Vector6::from_fn(|a, _| if a < self.ny { p.wy[a] * p.wy[a] } else { 0.0 });
         let qu = Vector4::from_fn(|i, _| p.wu[i] * p.wu[i]);
         let qdu = Vector4::from_fn(|i, _| p.wdu[i] * p.wdu[i]);
@@ -558,6 +616,7 @@ impl SqrtRiccati {
             let j = NU * (n - 1 - t);
             self.grad[j..j + NU].copy_from_slice(g.as_slice());
         }
+        cost
     }
 
     /// The criterion with the box lo ≤ u ≤ hi (reversed-time layout, like
@@ -565,22 +624,30 @@ impl SqrtRiccati {
     /// cold start, or the previous step's active set shifted by one period)
     /// and the final one on exit; `u` receives the solution.
     ///
-    /// First a primal-dual active set (block principal pivoting): each
-    /// iteration solves the sub-problem with the bound inputs fixed (one
-    /// Riccati recursion) and binds every free input its clipping forward
-    /// pass finds beyond a bound; when nothing was clipped (the forward pass
-    /// is then the sub-problem's optimum, inside the box) it frees every bound
-    /// input whose multiplier has the wrong sign, and stops when there is
-    /// none: the KKT point. It changes many bounds per iteration, which a step
-    /// in the reference needs at N = 50. It can cycle on some problems, so
-    /// after a few iterations the primal active set (one bound per iteration,
-    /// a strictly decreasing criterion) takes over from the last, feasible,
-    /// point, as [`crate::lsq::BoxLsq`] does on the condensed factor.
+    /// A primal active set whose sub-problems (the bound inputs fixed) are
+    /// Riccati recursions, started from the starting set's sub-problem with a
+    /// clipping forward pass (a free input beyond a bound is clipped there and
+    /// bound, and the later stages see the lagging state: a saturated phase of
+    /// many periods is bound at once). From a feasible point, each iteration
+    /// solves the sub-problem of the working set; if its optimum is inside
+    /// the box, it is the next point, and every bound input whose multiplier
+    /// has the wrong sign there is freed (none: the KKT point, the end);
+    /// otherwise the optimum clipped to the box is the next point if it
+    /// lowers the criterion (binding what was clipped), else the step towards
+    /// the optimum stops at the first bound it meets, which is bound. The
+    /// criterion never increases, strictly decreases after each freeing, and
+    /// every step that does not reach a sub-problem optimum binds at least
+    /// one more input, so no working set repeats (for non-degenerate
+    /// problems). Freeing all wrong multipliers at once and binding all
+    /// clipped inputs at once change many bounds per iteration, which a step
+    /// in the reference needs at N = 50 and which a wrong warm start needs
+    /// undone; [`crate::lsq::BoxLsq`] does the one-at-a-time version of the
+    /// same method on the condensed factor.
     ///
     /// The report's iterations count the sub-problem solves after the first
     /// (0 when the unconstrained optimum is inside the box on a cold start),
     /// against `max_iterations`; at the limit the returned point is feasible
-    /// (`IterationLimit`).
+    /// (`IterationLimit`) and no worse than the start.
     pub fn solve_box(
         &mut self,
         p: &RiccatiProblem<'_>,
@@ -640,40 +707,32 @@ impl SqrtRiccati {
             active: 0,
         };
         let active = |state: &[Bound]| state[..nv].iter().filter(|s| **s != Bound::Free).count();
-        let done = |iterations: u32, state: &[Bound]| {
-            let active = active(state);
-            BoxLsqReport {
-                status: if active == 0 {
-                    SolveStatus::Solved
-                } else {
-                    SolveStatus::Limited
-                },
-                iterations,
-                active,
-            }
+        // The start: feasible, every bound input at its bound.
+        let Some(clipped) = self.solve_fixed(p, Some((&mut *state, lo, hi)), true, u) else {
+            return fail;
         };
-        let mut tol = None;
-        // Primal-dual phase: u holds the latest clipped forward pass, which is
-        // feasible, with every bound input at its bound.
-        let mut iterations = 0;
-        let mut solves = 0;
-        loop {
-            solves += 1;
-            let Some(clipped) = self.solve_fixed(p, Some((&mut *state, lo, hi)), true, u) else {
-                return BoxLsqReport { iterations, ..fail };
+        if !clipped && active(state) == 0 {
+            // The unconstrained optimum is inside the box.
+            return BoxLsqReport {
+                status: SolveStatus::Solved,
+                iterations: 0,
+                active: 0,
             };
-            // When the forward pass clipped, it bound what it clipped: solve
-            // again. Otherwise u is the sub-problem's optimum.
-            if !clipped {
-                if active(state) == 0 {
-                    return done(iterations, state);
-                }
-                let tol = *tol.get_or_insert_with(|| self.kkt_tolerance(p, trial));
-                self.gradient(p, u);
+        }
+        let tol = self.kkt_tolerance(p, trial);
+        // Whether u is the optimum of the working set's sub-problem, and ½ ×
+        // the criterion at u (NaN: not known).
+        let mut at_optimum = !clipped;
+        let mut cost = f64::NAN;
+        let mut iterations = 0;
+        loop {
+            if at_optimum {
+                // Free every bound input whose multiplier has the wrong sign:
+                // at the upper bound the criterion must not decrease downwards,
+                // at the lower bound not upwards.
+                cost = self.gradient(p, u);
                 let mut changed = false;
                 for j in 0..nv {
-                    // At the upper bound the criterion must not decrease
-                    // downwards, at the lower bound not upwards.
                     let wrong = match state[j] {
                         Bound::Free => false,
                         Bound::Upper => self.grad[j] > tol,
@@ -685,17 +744,25 @@ impl SqrtRiccati {
                     }
                 }
                 if !changed {
-                    return done(iterations, state);
+                    let active = active(state);
+                    return BoxLsqReport {
+                        status: if active == 0 {
+                            SolveStatus::Solved
+                        } else {
+                            SolveStatus::Limited
+                        },
+                        iterations,
+                        active,
+                    };
                 }
             }
-            if solves >= PDAS_ITERATIONS || iterations >= max_iterations {
-                break;
+            if iterations >= max_iterations {
+                return BoxLsqReport {
+                    status: SolveStatus::IterationLimit,
+                    iterations,
+                    active: active(state),
+                };
             }
-            iterations += 1;
-        }
-        let tol = *tol.get_or_insert_with(|| self.kkt_tolerance(p, trial));
-        // Primal phase from the last (feasible) point.
-        while iterations < max_iterations {
             iterations += 1;
             if self
                 .solve_fixed(p, Some((&mut *state, lo, hi)), false, trial)
@@ -703,64 +770,134 @@ impl SqrtRiccati {
             {
                 return BoxLsqReport { iterations, ..fail };
             }
-            // Step from u towards the sub-problem optimum, as far as feasible.
-            let mut alpha = 1.0;
-            let mut blocking = None;
-            for j in 0..nv {
-                if state[j] != Bound::Free {
-                    continue;
-                }
-                let d = trial[j] - u[j];
-                if trial[j] > hi[j] && d > 0.0 {
-                    let a = (hi[j] - u[j]) / d;
-                    if a < alpha {
-                        alpha = a;
-                        blocking = Some((j, Bound::Upper));
-                    }
-                } else if trial[j] < lo[j] && d < 0.0 {
-                    let a = (lo[j] - u[j]) / d;
-                    if a < alpha {
-                        alpha = a;
-                        blocking = Some((j, Bound::Lower));
-                    }
-                }
-            }
-            let alpha: f64 = alpha.max(0.0);
-            for j in 0..nv {
-                if state[j] == Bound::Free {
-                    u[j] += alpha * (trial[j] - u[j]);
-                }
-            }
-            if let Some((j, b)) = blocking {
-                u[j] = if b == Bound::Upper { hi[j] } else { lo[j] };
-                state[j] = b;
+            let inside = (0..nv).all(|j| trial[j] >= lo[j] && trial[j] <= hi[j]);
+            if inside {
+                u[..nv].copy_from_slice(&trial[..nv]);
+                at_optimum = true;
                 continue;
             }
-            // At the sub-problem optimum: check the multipliers of the bounds.
-            self.gradient(p, u);
-            let mut worst = None;
-            let mut worst_v = tol;
+            at_optimum = false;
+            if cost.is_nan() {
+                cost = self.simulate(p, u);
+            }
+            if self.clipping_candidate(p, lo, hi, state, u, cost) {
+                cost = f64::NAN;
+                continue;
+            }
+            cost = self.projected_search(p, lo, hi, state, u, trial, cost);
+        }
+    }
+
+    /// The first candidate of the search after a sub-problem whose optimum
+    /// leaves the box: the forward pass with the sub-problem's gains,
+    /// clipping (and binding) where it leaves the box, so that the later
+    /// stages see the lagging state (it clips at least the first input in
+    /// time beyond its bound). Taken, into `u` and `state`, if it lowers the
+    /// criterion below `cost` (at u).
+    fn clipping_candidate(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        lo: &[f64],
+        hi: &[f64],
+        state: &mut [Bound],
+        u: &mut [f64],
+        cost: f64,
+    ) -> bool {
+        let nv = NU * self.n;
+        let mut cand_state = std::mem::take(&mut self.cand_state);
+        let mut cand = std::mem::take(&mut self.cand);
+        cand_state[..nv].copy_from_slice(&state[..nv]);
+        let clip = Some(Clip {
+            state: &mut cand_state,
+            lo,
+            hi,
+        });
+        let passed = if self.with_du {
+            self.forward::<NZ_MAX>(p, &mut cand, clip)
+        } else {
+            self.forward::<NX>(p, &mut cand, clip)
+        };
+        let better = passed.is_some() && self.simulate(p, &cand) < cost;
+        if better {
+            state[..nv].copy_from_slice(&cand_state[..nv]);
+            u[..nv].copy_from_slice(&cand[..nv]);
+        }
+        self.cand_state = cand_state;
+        self.cand = cand;
+        better
+    }
+
+    /// The projected search towards the sub-problem's optimum `trial` from
+    /// u (on its face, criterion `cost`): the points clipped to the box at
+    /// α = 1, ½, ¼, … while beyond the first bound met (α_max), the first
+    /// that lowers the criterion, else the point at α_max (no worse than u:
+    /// the criterion decreases along the way to the face's optimum). Binds
+    /// every input whose bound is met at or before the chosen α (at α_max
+    /// the first bound met and its ties; at α_max = 0 the inputs at a bound
+    /// that the optimum lies beyond). Returns the criterion at the new u (NaN
+    /// at α_max: not evaluated).
+    #[allow(clippy::too_many_arguments)]
+    fn projected_search(
+        &mut self,
+        p: &RiccatiProblem<'_>,
+        lo: &[f64],
+        hi: &[f64],
+        state: &mut [Bound],
+        u: &mut [f64],
+        trial: &[f64],
+        cost: f64,
+    ) -> f64 {
+        let nv = NU * self.n;
+        let mut alpha_max: f64 = 1.0;
+        for j in 0..nv {
+            if state[j] != Bound::Free {
+                continue;
+            }
+            let d = trial[j] - u[j];
+            if trial[j] > hi[j] && d > 0.0 {
+                alpha_max = alpha_max.min((hi[j] - u[j]) / d);
+            } else if trial[j] < lo[j] && d < 0.0 {
+                alpha_max = alpha_max.min((lo[j] - u[j]) / d);
+            }
+        }
+        let alpha_max = alpha_max.clamp(0.0, 1.0);
+        let mut cand = std::mem::take(&mut self.cand);
+        let mut alpha = 1.0;
+        let mut tries = 0;
+        let (chosen, new_cost) = loop {
+            if alpha <= alpha_max || tries == MAX_PROJECTIONS {
+                break (alpha_max, f64::NAN);
+            }
             for j in 0..nv {
-                let violation = match state[j] {
-                    Bound::Free => 0.0,
-                    Bound::Upper => self.grad[j],
-                    Bound::Lower => -self.grad[j],
-                };
-                if violation > worst_v {
-                    worst_v = violation;
-                    worst = Some(j);
-                }
+                cand[j] = (u[j] + alpha * (trial[j] - u[j])).clamp(lo[j], hi[j]);
             }
-            match worst {
-                Some(j) => state[j] = Bound::Free,
-                None => return done(iterations, state),
+            let c = self.simulate(p, &cand);
+            if c < cost {
+                break (alpha, c);
+            }
+            alpha *= 0.5;
+            tries += 1;
+        };
+        self.cand = cand;
+        for j in 0..nv {
+            if state[j] != Bound::Free {
+                continue;
+            }
+            let d = trial[j] - u[j];
+            if trial[j] > hi[j] && d > 0.0 && (hi[j] - u[j]) / d <= chosen {
+                state[j] = Bound::Upper;
+            } else if trial[j] < lo[j] && d < 0.0 && (lo[j] - u[j]) / d <= chosen {
+                state[j] = Bound::Lower;
             }
         }
-        BoxLsqReport {
-            status: SolveStatus::IterationLimit,
-            iterations,
-            active: active(state),
+        for j in 0..nv {
+            u[j] = match state[j] {
+                Bound::Upper => hi[j],
+                Bound::Lower => lo[j],
+                Bound::Free => (u[j] + chosen * (trial[j] - u[j])).clamp(lo[j], hi[j]),
+            };
         }
+        new_cost
     }
 }
 
