@@ -351,19 +351,20 @@ impl SqrtRiccati {
                 }
             }
             gain.nf = nf;
-            // S·∂z̃'/∂u for every component: ∂z̃'/∂u = [B; I (with Δu)].
-            // S is upper triangular: row a uses columns a.. only.
+            // S·∂z̃'/∂u for every component: ∂z̃'/∂u = [B; I (with Δu)]. S is
+            // stored with exact zeros below its diagonal, so the products run
+            // over whole columns (constant lengths, no branches).
             let mut sb = [[0.0; NZ_MAX]; NU];
             for (i, sbi) in sb.iter_mut().enumerate() {
                 for q in 0..NX {
                     let bq = p.B[(q, i)];
-                    for a in 0..=q {
+                    for a in 0..NZ {
                         sbi[a] += s[q][a] * bq;
                     }
                 }
                 if du > 0 {
                     let q = NX + i;
-                    for a in 0..=q {
+                    for a in 0..NZ {
                         sbi[a] += s[q][a];
                     }
                 }
@@ -396,7 +397,7 @@ impl SqrtRiccati {
                 } else if jz < NX {
                     for q in 0..NX {
                         let aq = p.A[(q, jz)];
-                        for a in 0..=q {
+                        for a in 0..NZ {
                             col[NU + a] += s[q][a] * aq;
                         }
                     }
@@ -416,7 +417,7 @@ impl SqrtRiccati {
                 let c = &p.c[t];
                 for q in 0..NX {
                     let cq = c[q];
-                    for a in 0..=q {
+                    for a in 0..NZ {
                         col[NU + a] -= s[q][a] * cq;
                     }
                 }
@@ -976,13 +977,13 @@ fn reflect_window<const L: usize>(
     true
 }
 
-/// xᵀy with four partial sums (independent chains the compiler can
-/// vectorise without reassociating).
+/// xᵀy with two partial sums, even and odd rows (lanes the compiler can
+/// pair in SIMD registers without reassociating).
 #[inline(always)]
 fn dot<const L: usize>(x: &[f64; L], y: &[f64; L]) -> f64 {
-    let mut s = [0.0; 4];
+    let mut s = [0.0; 2];
     for i in 0..L {
-        s[i % 4] += x[i] * y[i];
+        s[i % 2] += x[i] * y[i];
     }
-    (s[0] + s[1]) + (s[2] + s[3])
+    s[0] + s[1]
 }
