@@ -240,6 +240,8 @@ pub struct Mpc {
     sqrt_qdu: [f64; 4],
     /// Leg force per motor torque, 2πη/h.
     force_per_torque: f64,
+    /// The condensed system of eq. (12), allocated by the first
+    /// [`Self::fill_condensed`] (the step does not use it).
     qr: ProfileQr,
     u: Vec<f64>,
     lo: Vec<f64>,
@@ -265,8 +267,11 @@ pub struct Mpc {
 
 impl Mpc {
     /// Builds the controller for the model (nominal or calibrated parameters)
-    /// and allocates all storage: a stacked system of (3 + 3 + 4 + 4)·N rows
-    /// (the velocity and Δu rows only with nonzero weights) and 4N columns.
+    /// and allocates all the step's storage, linear in N (the Riccati
+    /// recursion's per-stage gains and cost-to-go, the active set). The
+    /// stacked system of eq. (12), (3 + 3 + 4 + 4)·N rows (the velocity and
+    /// Δu rows only with nonzero weights) and 4N columns, is allocated only
+    /// by [`Self::dense_problem`].
     pub fn new(model: Mechanism, cfg: MpcConfig) -> Result<Self, MpcConfigError> {
         let n = cfg.horizon;
         if n == 0 || n > 1000 {
@@ -306,12 +311,7 @@ impl Mpc {
             NY
         };
         let group_rows = out_rows + NU + if with_du { NU } else { 0 };
-        let rows = group_rows * n;
         let cols = NU * n;
-        let mut qr = ProfileQr::new(rows, cols);
-        // Column block r (input u_{N−1−r}) is nonzero only in row groups 0..=r.
-        let profile: Vec<usize> = (0..cols).map(|j| group_rows * (j / NU + 1) - 1).collect();
-        qr.set_profile(&profile);
         let mut lo = vec![0.0; cols];
         let mut hi = vec![0.0; cols];
         for j in 0..cols {
@@ -337,7 +337,7 @@ impl Mpc {
             sqrt_qu: cfg.qu.map(f64::sqrt),
             sqrt_qdu: cfg.qdu.map(f64::sqrt),
             force_per_torque,
-            qr,
+            qr: ProfileQr::new(0, 0),
             u: vec![0.0; cols],
             lo,
             hi,
@@ -609,11 +609,21 @@ impl Mpc {
     /// rows of the pose ŷ(k+1+N−r); Qv^½ rows of its velocity; Qu^½ rows of
     /// input u_{k+N−1−r}; Qdu^½ rows of its increment], so that the matrix
     /// has a staircase profile: column block r is zero below group r, and the
-    /// QR skips those rows (about half the flops of the dense QR).
+    /// QR skips those rows (about half the flops of the dense QR). Allocates
+    /// the system on first use.
     #[allow(non_snake_case)]
     fn fill_condensed(&mut self, x1: &Vector6<f64>) {
         let A = self.disc_a;
         let n = self.n;
+        let (rows, cols) = (self.group_rows * n, NU * n);
+        if self.qr.cols() != cols {
+            self.qr = ProfileQr::new(rows, cols);
+            // Column block r (input u_{N−1−r}) is nonzero only in row groups
+            // 0..=r.
+            let g = self.group_rows;
+            let profile: Vec<usize> = (0..cols).map(|j| g * (j / NU + 1) - 1).collect();
+            self.qr.set_profile(&profile);
+        }
         // Markov parameters A^l B, l = 0..N−1 (C = I: pose and velocity).
         let mut P = self.disc_b;
         for l in 0..n {
