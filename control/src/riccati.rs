@@ -902,17 +902,18 @@ impl SqrtRiccati {
     }
 }
 
-/// One Householder reflection of the stage buffer (LAPACK's dlarfg
-/// convention, as [`crate::lsq`]): column `c0` has its diagonal in row `head`
-/// and its other nonzeros in the window of rows `lo..lo + L`, L = NZ + Δu
-/// rows (all rows between are zero in this column and every later one, so
-/// the reflection leaves them alone; rows of the window that are zero in
-/// column `c0` are left alone too); the reflection zeroes the window of
-/// column `c0` and is applied to the columns `first` and `then`. A column
-/// already zero in the window is left alone, whatever its diagonal: a
-/// rank-deficient state block is legitimate (the cost-to-go need not be
-/// definite). Returns false on non-finite data. The window has a length
-/// known at compile time, so the loops unroll.
+/// One Householder reflection of the stage buffer (the reflector of
+/// LAPACK's dlarfg, as in [`crate::lsq`], unnormalised): column `c0` has its
+/// diagonal in row `head` and its other nonzeros in the window of rows
+/// `lo..lo + L`, L = NZ + Δu rows (all rows between are zero in this column
+/// and every later one, so the reflection leaves them alone; rows of the
+/// window that are zero in column `c0` are left alone too); the reflection
+/// maps column `c0` to its diagonal (the window keeps its old values, which
+/// are never read again) and is applied to the columns `first` and `then`.
+/// A column already zero in the window is left alone, whatever its
+/// diagonal: a rank-deficient state block is legitimate (the cost-to-go need
+/// not be definite). Returns false on non-finite data. The window has a
+/// length known at compile time, so the loops unroll.
 #[inline(always)]
 fn reflect<const NZ: usize>(
     st: &mut [[f64; ROWS]; COLS],
@@ -939,10 +940,10 @@ fn reflect_window<const L: usize>(
 ) -> bool {
     let col = &mut st[c0];
     let alpha = col[head];
-    let Some(tail) = col.get_mut(lo..lo + L) else {
+    let Some(tail) = col.get(lo..lo + L) else {
         return false;
     };
-    let tail: &mut [f64; L] = tail.try_into().expect("window of length L");
+    let tail: &[f64; L] = tail.try_into().expect("window of length L");
     let sigma = dot(tail, tail);
     if !(sigma.is_finite() && alpha.is_finite()) {
         return false;
@@ -954,12 +955,13 @@ fn reflect_window<const L: usize>(
     if !norm.is_finite() {
         return false;
     }
+    // H = I − γ w wᵀ with w = [α − β; tail], γ = 1/(β(β − α)): LAPACK's
+    // reflector (v = w/(α − β), τ = (β − α)/β) without normalising v, one
+    // division instead of two. The reflected column becomes [β; 0]; its zeros
+    // are never read, so they are not written.
     let beta = if alpha >= 0.0 { -norm } else { norm };
-    let tau = (beta - alpha) / beta;
-    let scale = 1.0 / (alpha - beta);
-    for x in tail.iter_mut() {
-        *x *= scale;
-    }
+    let w0 = alpha - beta;
+    let gamma = 1.0 / (beta * -w0);
     let v: [f64; L] = *tail;
     col[head] = beta;
     for c in first.chain(then) {
@@ -968,11 +970,11 @@ fn reflect_window<const L: usize>(
         let window: &mut [f64; L] = (&mut target[lo..lo + L])
             .try_into()
             .expect("window of length L");
-        let w = tau * (h + dot(&v, window));
+        let w = gamma * (w0 * h + dot(&v, window));
         for (x, vr) in window.iter_mut().zip(&v) {
             *x -= w * vr;
         }
-        target[head] = h - w;
+        target[head] = h - w * w0;
     }
     true
 }
