@@ -808,9 +808,10 @@ mod tests {
     }
 
     /// The square-root Riccati recursion of the step against the condensed
-    /// square-root QR of eq. (12) (the step's solver before issue 9, still the
-    /// one that feeds the bounded active set) on the same data: states on and
-    /// off the path, with and without velocity and Δu rows, horizons 1 to 100.
+    /// square-root QR of eq. (12) (the step's solver before the recursion;
+    /// still what [`Mpc::dense_problem`] builds) on the same data: states on
+    /// and off the path, with and without velocity and Δu rows, horizons 1 to
+    /// 100.
     #[test]
     fn riccati_step_equals_the_condensed_qr() {
         let configs = [

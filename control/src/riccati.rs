@@ -36,13 +36,19 @@
 //! first j + 1 W_y rows (W_y row a is zero left of column a until the
 //! reflection of column a fills it). A forward pass from z̃₀ yields the moves.
 //! No normal equations are formed, and nothing allocates after
-//! [`SqrtRiccati::new`]; the stage matrix is a fixed-size array on the stack.
+//! [`SqrtRiccati::new`]; the stage matrix is a fixed-size array (sized for
+//! the largest layout), so every reflection works on a window of a length
+//! known at compile time.
 //!
-//! Every stage's factor depends on A and B, which the MPC re-linearises at
-//! the measured state every period (paper §4.3), so nothing is carried from
-//! one step to the next except the active set of the torque limits, which
-//! only chooses the starting point of the active-set iteration, not its
-//! result.
+//! The torque limits: [`SqrtRiccati::solve_box`], a primal active set whose
+//! sub-problems are such recursions. Within one step A, B, cₜ and rₜ are
+//! fixed, so a sub-problem whose fixed inputs differ from the last one's
+//! only in stages ≤ t₀ restarts the recursion at t₀ from the stored cost-to-go
+//! of stage t₀ + 1. Every stage's factor depends on A and B, which the MPC
+//! re-linearises at the measured state every period (paper §4.3), so nothing
+//! numerical is carried from one step to the next; only the active set of
+//! the torque limits is (by the caller), and it only chooses the starting
+//! point of the iteration, not its result.
 
 // Index loops mirror the matrix formulas and index several arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -53,9 +59,6 @@ use crate::lsq::{Bound, BoxLsqReport, SolveStatus};
 
 /// Inputs per stage.
 const NU: usize = 4;
-/// Halvings of the projected search before its last candidate, the first
-/// bound met.
-const MAX_PROJECTIONS: u32 = 6;
 /// States of the model (pose and velocity).
 const NX: usize = 6;
 /// Largest augmented state (with Δu weights).
@@ -69,6 +72,9 @@ const ROWS: usize = NU + NZ_MAX + NZ_MAX + NU;
 /// Columns of the stage buffer: NU input columns, the state columns from
 /// column NU, the right-hand side at column NU + NZ.
 const COLS: usize = NU + NZ_MAX + 1;
+/// Halvings of the projected search before its last candidate, the first
+/// bound met.
+const MAX_PROJECTIONS: u32 = 6;
 
 /// The first rows of one triangularised stage: [R_uu R_uz | ρ_u], by column
 /// in the stage buffer's layout (R_uu in columns 0..nf, R_uz in NU..NU+nz,
@@ -633,17 +639,18 @@ impl SqrtRiccati {
     /// solves the sub-problem of the working set; if its optimum is inside
     /// the box, it is the next point, and every bound input whose multiplier
     /// has the wrong sign there is freed (none: the KKT point, the end);
-    /// otherwise the optimum clipped to the box is the next point if it
-    /// lowers the criterion (binding what was clipped), else the step towards
-    /// the optimum stops at the first bound it meets, which is bound. The
-    /// criterion never increases, strictly decreases after each freeing, and
-    /// every step that does not reach a sub-problem optimum binds at least
-    /// one more input, so no working set repeats (for non-degenerate
-    /// problems). Freeing all wrong multipliers at once and binding all
-    /// clipped inputs at once change many bounds per iteration, which a step
-    /// in the reference needs at N = 50 and which a wrong warm start needs
-    /// undone; [`crate::lsq::BoxLsq`] does the one-at-a-time version of the
-    /// same method on the condensed factor.
+    /// otherwise the next point is the first of these that lowers the
+    /// criterion: the clipping forward pass with the sub-problem's gains,
+    /// the optimum clipped to the box on the way at α = 1, ½, ¼, … (binding
+    /// what was clipped), else the point where the way first meets a bound
+    /// (binding it). The criterion never increases, strictly decreases after
+    /// each freeing, and every step that does not reach a sub-problem optimum
+    /// binds at least one more input, so no working set repeats (for
+    /// non-degenerate problems). Freeing all wrong multipliers at once and
+    /// binding all clipped inputs at once change many bounds per iteration,
+    /// which a step in the reference needs at N = 50 and which a wrong warm
+    /// start needs undone; [`crate::lsq::BoxLsq`] does the one-at-a-time
+    /// version of the same method on the condensed factor.
     ///
     /// The report's iterations count the sub-problem solves after the first
     /// (0 when the unconstrained optimum is inside the box on a cold start),

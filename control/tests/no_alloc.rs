@@ -1,8 +1,10 @@
 //! The steady-state control loop allocates nothing: MPC step (unconstrained,
-//! with active torque limits, and the 500 Hz configuration N = 100 with Δu
-//! rows), projected PI step (eq. 9) and its hand-over, state estimate, counted
-//! by a global allocator that tallies allocations of the current thread. The
-//! count starts after construction, before the first step.
+//! with active torque limits, the 500 Hz configuration N = 100 with Δu rows,
+//! and a step response at N = 50, Ts = 2 ms with many limits active, cold
+//! and warm-started), projected PI step (eq. 9) and its hand-over, state
+//! estimate, counted by a global allocator that tallies allocations of the
+//! current thread. The count starts after construction, before the first
+//! step.
 
 // A `GlobalAlloc` impl is necessarily `unsafe`; it only forwards to `System`.
 #![allow(unsafe_code)]
@@ -74,6 +76,26 @@ fn control_loop_does_not_allocate() {
         },
     )
     .expect("valid");
+    // A 5 mm step at Ts = 2 ms, N = 50, tight limits: dozens of bounds active.
+    let mut step_response = Mpc::new(
+        model.clone(),
+        MpcConfig {
+            horizon: 50,
+            ts: Duration::from_millis(2),
+            torque_limit_nm: [0.2, 0.25, 0.2, 0.3],
+            ..MpcConfig::default()
+        },
+    )
+    .expect("valid");
+    let mut step_reference = samples[..60].to_vec();
+    for (i, s) in step_reference.iter_mut().enumerate() {
+        s.q = if i == 0 {
+            Vector3::zeros()
+        } else {
+            Vector3::new(0.005, -0.003, 0.01)
+        };
+        s.qd = Vector3::zeros();
+    }
     let mut pi = PiController::new(model.clone(), PiConfig::default()).expect("valid");
     let mut guess = model.home();
     let before = allocations();
@@ -101,8 +123,19 @@ fn control_loop_does_not_allocate() {
         pi.align_to(&out.torque_nm, &guess, &l, &ld, r);
         mpc.set_previous_input(out.torque_nm);
     }
+    let mut x = Vector6::zeros();
+    let mut step_limited = 0;
+    for k in 0..20 {
+        let out = step_response.step(&x, &step_reference[k.min(1)..]);
+        assert!(out.status.is_usable());
+        if out.status == SolveStatus::Limited {
+            step_limited += 1;
+        }
+        x = out.predicted_next;
+    }
     let after = allocations();
     assert_eq!(after - before, 0, "allocations in the control loop");
+    assert!(step_limited >= 10, "{step_limited} limited steps at N = 50");
     assert!(
         limited > 10,
         "the tight MPC ran with active limits ({limited} steps)"
