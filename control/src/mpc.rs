@@ -9,7 +9,7 @@ use std::time::Duration;
 use nalgebra::{Matrix3, Matrix3x4, Matrix6, Matrix6x4, Vector3, Vector4, Vector6};
 use robot::{CoulombForm, Mechanism, StateSpace};
 
-use crate::lsq::{BoxLsq, ProfileQr, SolveStatus};
+use crate::lsq::{Bound, ProfileQr, SolveStatus};
 use crate::path::PathSample;
 use crate::riccati::{RiccatiProblem, SqrtRiccati};
 
@@ -212,7 +212,8 @@ pub struct MpcOutput {
     pub torque_nm: Vector4<f64>,
     /// Solve status.
     pub status: SolveStatus,
-    /// Active-set iterations (0 when the unconstrained solution was feasible).
+    /// Active-set iterations: sub-problem solves after the first (0 when the
+    /// unconstrained optimum, or the warm-started active set, was optimal).
     pub iterations: u32,
     /// Bounds active over the whole horizon at the solution.
     pub active_bounds: usize,
@@ -239,14 +240,19 @@ pub struct Mpc {
     sqrt_qdu: [f64; 4],
     /// Leg force per motor torque, 2πη/h.
     force_per_torque: f64,
+    /// The condensed system of eq. (12), allocated by the first
+    /// [`Self::fill_condensed`] (the step does not use it).
     qr: ProfileQr,
-    boxlsq: BoxLsq,
     u: Vec<f64>,
     lo: Vec<f64>,
     hi: Vec<f64>,
     markov: Vec<Matrix6x4<f64>>,
     free: Vec<Vector6<f64>>,
     riccati: SqrtRiccati,
+    /// The active set of the torque limits at the last solution (the inputs'
+    /// layout of `u`), the start of the next step's active set when `warm`.
+    bounds: Vec<Bound>,
+    warm: bool,
     /// The model of the current step (set by [`Self::prepare`]).
     disc_a: Matrix6<f64>,
     disc_b: Matrix6x4<f64>,
@@ -261,8 +267,11 @@ pub struct Mpc {
 
 impl Mpc {
     /// Builds the controller for the model (nominal or calibrated parameters)
-    /// and allocates all storage: a stacked system of (3 + 3 + 4 + 4)·N rows
-    /// (the velocity and Δu rows only with nonzero weights) and 4N columns.
+    /// and allocates all the step's storage, linear in N (the Riccati
+    /// recursion's per-stage gains and cost-to-go, the active set). The
+    /// stacked system of eq. (12), (3 + 3 + 4 + 4)·N rows (the velocity and
+    /// Δu rows only with nonzero weights) and 4N columns, is allocated only
+    /// by [`Self::dense_problem`].
     pub fn new(model: Mechanism, cfg: MpcConfig) -> Result<Self, MpcConfigError> {
         let n = cfg.horizon;
         if n == 0 || n > 1000 {
@@ -302,12 +311,7 @@ impl Mpc {
             NY
         };
         let group_rows = out_rows + NU + if with_du { NU } else { 0 };
-        let rows = group_rows * n;
         let cols = NU * n;
-        let mut qr = ProfileQr::new(rows, cols);
-        // Column block r (input u_{N−1−r}) is nonzero only in row groups 0..=r.
-        let profile: Vec<usize> = (0..cols).map(|j| group_rows * (j / NU + 1) - 1).collect();
-        qr.set_profile(&profile);
         let mut lo = vec![0.0; cols];
         let mut hi = vec![0.0; cols];
         for j in 0..cols {
@@ -333,14 +337,15 @@ impl Mpc {
             sqrt_qu: cfg.qu.map(f64::sqrt),
             sqrt_qdu: cfg.qdu.map(f64::sqrt),
             force_per_torque,
-            qr,
-            boxlsq: BoxLsq::new(cols),
+            qr: ProfileQr::new(0, 0),
             u: vec![0.0; cols],
             lo,
             hi,
             markov: vec![Matrix6x4::zeros(); n],
             free: vec![Vector6::zeros(); n],
             riccati: SqrtRiccati::new(n, out_rows, with_du),
+            bounds: vec![Bound::Free; cols],
+            warm: false,
             disc_a: Matrix6::zeros(),
             disc_b: Matrix6x4::zeros(),
             affine: vec![Vector6::zeros(); n],
@@ -390,12 +395,13 @@ impl Mpc {
         }
     }
 
-    /// Forgets the previous input, the disturbance estimate and the last
-    /// prediction.
+    /// Forgets the previous input, the disturbance estimate, the last
+    /// prediction and the last active set of the torque limits.
     pub fn reset(&mut self) {
         self.u_prev = Vector4::zeros();
         self.disturbance = Vector3::zeros();
         self.x_pred = None;
+        self.warm = false;
     }
 
     /// One control step at SYNC k (paper §4.3): `x` is the state estimate
@@ -408,14 +414,15 @@ impl Mpc {
     /// predicts x(k+1) with the torque already sent (the bus's one-period
     /// delay), and minimises eq. (11) over the predictions of eq. (10) (free
     /// response with friction and the disturbance estimate) in square-root
-    /// form: first unconstrained, by the square-root Riccati recursion
-    /// ([`crate::riccati`]: per stage a small Householder QR, cost linear in
-    /// N), which gives the same optimum as the QR of the stacked eq. (12)
-    /// system (tested to 1e-9); if that optimum violates a torque limit, the
-    /// stacked [Qy^½G; Qv^½G_v; Qu^½; Qdu^½D] system (pose rows, velocity
-    /// rows, torque rows, optional increment rows) is factorised by
-    /// Householder QR and a bounded-variable least-squares active set on its
-    /// triangular factor finds the constrained optimum. No heap allocation.
+    /// form by the square-root Riccati recursion ([`crate::riccati`]: per
+    /// stage a small Householder QR, cost linear in N), which gives the same
+    /// optimum as the QR of the stacked eq. (12) system (tested to 1e-9). If
+    /// that optimum violates a torque limit, an active set whose sub-problems
+    /// (some moves fixed at a bound) are again Riccati recursions finds the
+    /// constrained optimum, the same as the bounded least squares on the
+    /// condensed triangular factor (tested to 1e-9), without forming that
+    /// factor. The active set starts from the last step's, shifted by one
+    /// period, when that had a bound active. No heap allocation.
     #[allow(non_snake_case)]
     pub fn step(&mut self, x: &Vector6<f64>, reference: &[PathSample]) -> MpcOutput {
         let failed = MpcOutput {
@@ -429,15 +436,7 @@ impl Mpc {
         if !x.iter().all(|v| v.is_finite()) || reference.is_empty() {
             return failed;
         }
-        // Disturbance estimate from the one-step velocity residual.
-        if let Some(pred) = self.x_pred
-            && self.cfg.disturbance_gain > 0.0
-        {
-            let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
-            let lim = self.cfg.disturbance_limit;
-            self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
-            self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
-        }
+        self.update_disturbance(x);
         let Some(x1) = self.prepare(x, reference) else {
             return failed;
         };
@@ -452,32 +451,33 @@ impl Mpc {
             z0: &x1,
             u_prev: &self.u_prev,
         };
-        if !self.riccati.solve(&problem, &mut self.u) {
-            return failed;
-        }
-        let feasible = self
-            .u
-            .iter()
-            .zip(self.lo.iter().zip(&self.hi))
-            .all(|(u, (lo, hi))| *u >= *lo && *u <= *hi);
-        let (status, iterations, active_bounds) = if feasible {
-            (SolveStatus::Solved, 0, 0)
-        } else {
-            // The box needs the triangular factor of the condensed problem;
-            // the active set starts from the Riccati optimum (clipped).
-            self.fill_condensed(&x1);
-            if !self.qr.factor() {
-                return failed;
+        // Warm start: the last step's active set shifted by one period (its
+        // bounds on u_{k+1} … u_{k+N−1} are the guess for u_k … u_{k+N−2}, the
+        // last move keeps its own), when it had a bound active. It only
+        // chooses where the active-set iteration starts: the solution is the
+        // unique optimum of the strictly convex QP either way.
+        let warm = self.warm && self.bounds.iter().any(|b| *b != Bound::Free);
+        self.warm = false;
+        if warm {
+            for j in (NU..self.bounds.len()).rev() {
+                self.bounds[j] = self.bounds[j - NU];
             }
-            self.qr.triangle(&mut self.boxlsq.r, &mut self.boxlsq.c);
-            let rep = self
-                .boxlsq
-                .solve(&self.lo, &self.hi, &mut self.u, self.cfg.max_iterations);
-            (rep.status, rep.iterations, rep.active)
-        };
+        } else {
+            self.bounds.fill(Bound::Free);
+        }
+        let rep = self.riccati.solve_box(
+            &problem,
+            &self.lo,
+            &self.hi,
+            &mut self.bounds,
+            &mut self.u,
+            self.cfg.max_iterations,
+        );
+        let (status, iterations, active_bounds) = (rep.status, rep.iterations, rep.active);
         if !status.is_usable() {
             return failed;
         }
+        self.warm = true;
         let first = NU * (self.n - 1);
         let u0 = Vector4::from_fn(|i, _| self.u[first + i]);
         self.u_prev = u0;
@@ -489,6 +489,19 @@ impl Mpc {
             active_bounds,
             predicted_next: x1,
             disturbance: self.disturbance,
+        }
+    }
+
+    /// The disturbance estimate from the one-step velocity residual of the
+    /// last prediction.
+    fn update_disturbance(&mut self, x: &Vector6<f64>) {
+        if let Some(pred) = self.x_pred
+            && self.cfg.disturbance_gain > 0.0
+        {
+            let r: Vector3<f64> = x.fixed_rows::<3>(3) - pred.fixed_rows::<3>(3);
+            let lim = self.cfg.disturbance_limit;
+            self.disturbance += r * (self.cfg.disturbance_gain / self.ts_s);
+            self.disturbance = self.disturbance.map(|v| v.clamp(-lim, lim));
         }
     }
 
@@ -596,11 +609,21 @@ impl Mpc {
     /// rows of the pose ŷ(k+1+N−r); Qv^½ rows of its velocity; Qu^½ rows of
     /// input u_{k+N−1−r}; Qdu^½ rows of its increment], so that the matrix
     /// has a staircase profile: column block r is zero below group r, and the
-    /// QR skips those rows (about half the flops of the dense QR).
+    /// QR skips those rows (about half the flops of the dense QR). Allocates
+    /// the system on first use.
     #[allow(non_snake_case)]
     fn fill_condensed(&mut self, x1: &Vector6<f64>) {
         let A = self.disc_a;
         let n = self.n;
+        let (rows, cols) = (self.group_rows * n, NU * n);
+        if self.qr.cols() != cols {
+            self.qr = ProfileQr::new(rows, cols);
+            // Column block r (input u_{N−1−r}) is nonzero only in row groups
+            // 0..=r.
+            let g = self.group_rows;
+            let profile: Vec<usize> = (0..cols).map(|j| g * (j / NU + 1) - 1).collect();
+            self.qr.set_profile(&profile);
+        }
         // Markov parameters A^l B, l = 0..N−1 (C = I: pose and velocity).
         let mut P = self.disc_b;
         for l in 0..n {
@@ -785,9 +808,10 @@ mod tests {
     }
 
     /// The square-root Riccati recursion of the step against the condensed
-    /// square-root QR of eq. (12) (the step's solver before issue 9, still the
-    /// one that feeds the bounded active set) on the same data: states on and
-    /// off the path, with and without velocity and Δu rows, horizons 1 to 100.
+    /// square-root QR of eq. (12) (the step's solver before the recursion;
+    /// still what [`Mpc::dense_problem`] builds) on the same data: states on
+    /// and off the path, with and without velocity and Δu rows, horizons 1 to
+    /// 100.
     #[test]
     fn riccati_step_equals_the_condensed_qr() {
         let configs = [
@@ -969,6 +993,229 @@ mod tests {
         assert!(diff < 1e-5 * (1.0 + ref_u.amax()), "max difference {diff}");
         let cost = |v: &DVector<f64>| (&m * v - &b).norm_squared();
         assert!(cost(&ours) <= cost(&ref_u) * (1.0 + 1e-9) + 1e-12);
+    }
+
+    /// The constrained optimum as the step computed it before the Riccati
+    /// active set: the condensed square-root QR of eq. (12), then the bounded
+    /// least squares on its triangle from the clipped unconstrained optimum,
+    /// here run to convergence. For the state `mpc` would step at `x` now;
+    /// leaves `mpc` unchanged. The moves in the layout of `Mpc::u`.
+    fn condensed_solution(
+        mpc: &Mpc,
+        x: &Vector6<f64>,
+        reference: &[PathSample],
+    ) -> (Vec<f64>, crate::lsq::BoxLsqReport) {
+        let mut c = mpc.clone();
+        c.update_disturbance(x);
+        let x1 = c.prepare(x, reference).expect("finite");
+        c.fill_condensed(&x1);
+        assert!(c.qr.factor());
+        let cols = c.qr.cols();
+        let mut bl = crate::lsq::BoxLsq::new(cols);
+        c.qr.triangle(&mut bl.r, &mut bl.c);
+        let mut u = vec![0.0; cols];
+        assert!(c.qr.solve(&mut u));
+        let rep = bl.solve(&c.lo, &c.hi, &mut u, 100_000);
+        assert!(
+            matches!(rep.status, SolveStatus::Solved | SolveStatus::Limited),
+            "{rep:?}"
+        );
+        (u, rep)
+    }
+
+    fn assert_same_moves(ours: &[f64], reference: &[f64], what: &str) {
+        let scale = 1.0 + reference.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        let diff = ours
+            .iter()
+            .zip(reference)
+            .fold(0.0_f64, |a, (p, q)| a.max((p - q).abs()));
+        assert!(
+            diff <= 1e-9 * scale,
+            "{what}: max difference {diff} (scale {scale})"
+        );
+    }
+
+    fn step_reference(n: usize) -> Vec<PathSample> {
+        let mut reference = reference_line(n, 0.0);
+        for s in reference.iter_mut().skip(1) {
+            s.q = Vector3::new(0.005, -0.003, 0.01);
+        }
+        reference
+    }
+
+    /// Tight limits, and an iteration limit the old solver never reaches
+    /// here (without velocity rows it needs 52 iterations at rest).
+    fn tight(cfg: MpcConfig) -> MpcConfig {
+        MpcConfig {
+            torque_limit_nm: [0.2, 0.25, 0.2, 0.3],
+            max_iterations: 1000,
+            ..cfg
+        }
+    }
+
+    /// The step (Riccati recursion, active set on Riccati sub-problems) against
+    /// the condensed QR with the bounded least squares on its factor: the same
+    /// moves to 1e-9, constrained (N = 10 and N = 50 at Ts = 2 ms, with and
+    /// without velocity and Δu rows, at rest and near it) and unconstrained.
+    #[test]
+    fn constrained_step_equals_the_condensed_box_solve() {
+        let fast = MpcConfig {
+            horizon: 50,
+            ts: Duration::from_millis(2),
+            ..MpcConfig::default()
+        };
+        let configs = [
+            tight(MpcConfig::default()),
+            tight(MpcConfig {
+                qdu: [0.5, 1.0, 2.0, 0.7],
+                ..MpcConfig::default()
+            }),
+            tight(MpcConfig {
+                qv: [0.0; 3],
+                ..MpcConfig::default()
+            }),
+            tight(fast.clone()),
+            tight(MpcConfig {
+                qdu: [0.5; 4],
+                ..fast.clone()
+            }),
+            MpcConfig {
+                torque_limit_nm: [0.02; 4],
+                qdu: [1.0; 4],
+                max_iterations: 1000,
+                ..MpcConfig::default()
+            },
+            // Default limits: the unconstrained optimum.
+            MpcConfig::default(),
+            fast,
+        ];
+        let states = [
+            state([0.0; 3], [0.0; 3]),
+            state([1e-4, -2e-4, 1e-4], [2e-3, -1e-3, 0.0]),
+            state([-2e-4, 1e-4, -2e-4], [-1e-3, 2e-3, 1e-3]),
+        ];
+        let (mut limited, mut solved) = (0, 0);
+        for cfg in configs {
+            let reference = step_reference(cfg.horizon + 3);
+            for x in &states {
+                let mut mpc = Mpc::new(model(), cfg.clone()).expect("valid configuration");
+                mpc.set_previous_input(Vector4::new(0.01, -0.02, 0.03, 0.0));
+                let (u_old, rep) = condensed_solution(&mpc, x, &reference);
+                let out = mpc.step(x, &reference);
+                assert_eq!(out.status, rep.status, "{cfg:?}");
+                assert_eq!(out.active_bounds, rep.active, "{cfg:?}");
+                assert_same_moves(&mpc.u, &u_old, &format!("N = {}", cfg.horizon));
+                match out.status {
+                    SolveStatus::Limited => limited += 1,
+                    _ => solved += 1,
+                }
+            }
+        }
+        assert!(
+            limited >= 15 && solved >= 3,
+            "{limited} limited, {solved} solved"
+        );
+    }
+
+    /// The warm start (the last step's active set, shifted) gives the same
+    /// moves as a cold start and as the condensed solve along a step response
+    /// in the loop, and so does a wrong active set put in its place, whether
+    /// the optimum is constrained or not; the warm start saves iterations.
+    #[test]
+    fn warm_start_reaches_the_optimum_from_a_wrong_active_set() {
+        let wrong_sets: [fn(usize, Bound) -> Bound; 3] = [
+            // Every input at its upper bound.
+            |_, _| Bound::Upper,
+            // The opposite bounds, and the free inputs bound.
+            |j, b| match b {
+                Bound::Upper => Bound::Lower,
+                Bound::Lower => Bound::Upper,
+                Bound::Free if j % 2 == 0 => Bound::Lower,
+                Bound::Free => Bound::Free,
+            },
+            // Only the last move bound.
+            |j, _| if j < NU { Bound::Lower } else { Bound::Free },
+        ];
+        for cfg in [
+            tight(MpcConfig {
+                horizon: 50,
+                ts: Duration::from_millis(2),
+                ..MpcConfig::default()
+            }),
+            tight(MpcConfig {
+                qdu: [0.5; 4],
+                horizon: 30,
+                ts: Duration::from_millis(5),
+                ..MpcConfig::default()
+            }),
+        ] {
+            let reference = step_reference(cfg.horizon + 40);
+            let mut mpc = Mpc::new(model(), cfg.clone()).expect("valid configuration");
+            let mut x = state([0.0; 3], [0.0; 3]);
+            let (mut warm_iterations, mut cold_iterations, mut limited) = (0, 0, 0);
+            for k in 0..30 {
+                let r = &reference[k.min(1)..];
+                let (u_old, _) = condensed_solution(&mpc, &x, r);
+                let mut cold = mpc.clone();
+                cold.warm = false;
+                let wrong: Vec<Mpc> = wrong_sets
+                    .iter()
+                    .map(|set| {
+                        let mut m = mpc.clone();
+                        for (j, b) in m.bounds.iter_mut().enumerate() {
+                            *b = set(j, *b);
+                        }
+                        m.warm = true;
+                        m
+                    })
+                    .collect();
+                let out = mpc.step(&x, r);
+                let out_cold = cold.step(&x, r);
+                assert_eq!(out.status, out_cold.status, "k = {k}");
+                assert_same_moves(&mpc.u, &u_old, &format!("warm, k = {k}"));
+                assert_same_moves(&cold.u, &u_old, &format!("cold, k = {k}"));
+                for (i, mut m) in wrong.into_iter().enumerate() {
+                    let out_wrong = m.step(&x, r);
+                    assert_eq!(out_wrong.status, out.status, "wrong set {i}, k = {k}");
+                    assert_eq!(out_wrong.active_bounds, out.active_bounds);
+                    assert_same_moves(&m.u, &u_old, &format!("wrong set {i}, k = {k}"));
+                }
+                if out.status == SolveStatus::Limited {
+                    limited += 1;
+                }
+                warm_iterations += out.iterations;
+                cold_iterations += out_cold.iterations;
+                x = out.predicted_next;
+            }
+            assert!(limited >= 3, "{limited} limited steps");
+            assert!(
+                warm_iterations < cold_iterations,
+                "warm {warm_iterations}, cold {cold_iterations}"
+            );
+        }
+    }
+
+    /// With no iterations allowed beyond the start the step says so, and its
+    /// moves (the clipped start) are inside the limits.
+    #[test]
+    fn iteration_limit_returns_a_feasible_move() {
+        let cfg = MpcConfig {
+            max_iterations: 0,
+            ..tight(MpcConfig {
+                horizon: 50,
+                ts: Duration::from_millis(2),
+                ..MpcConfig::default()
+            })
+        };
+        let reference = step_reference(60);
+        let x = state([0.0; 3], [0.0; 3]);
+        let mut mpc = Mpc::new(model(), cfg).expect("valid configuration");
+        let out = mpc.step(&x, &reference);
+        assert_eq!(out.status, SolveStatus::IterationLimit);
+        assert_eq!(out.iterations, 0);
+        for (j, u) in mpc.u.iter().enumerate() {
+            assert!(*u >= mpc.lo[j] && *u <= mpc.hi[j], "{j}: {u}");
+        }
     }
 
     #[test]
