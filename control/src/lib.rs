@@ -14,9 +14,12 @@
 //!   the intersample ripple and an optional Δu term) is
 //!   minimised in the square-root form of eq. (12) by Householder QR, not by
 //!   normal equations (the unconstrained optimum by the equivalent
-//!   square-root Riccati recursion, [`riccati`]). Torque limits are box constraints on all N moves,
-//!   enforced inside the optimisation by a bounded-variable least-squares
-//!   active set on the triangular factor ([`lsq`]). Coulomb friction enters
+//!   square-root Riccati recursion, [`riccati`]). Torque limits are box
+//!   constraints on all N moves, enforced inside the optimisation by an
+//!   active set whose sub-problems (some moves held at a bound) are again
+//!   Riccati recursions, warm-started from the last step's active set; it
+//!   gives the bounded least-squares optimum of the condensed factor
+//!   ([`lsq`], tested to 1e-9) at a cost linear in N. Coulomb friction enters
 //!   the prediction as a known term evaluated at the reference velocities; an
 //!   input-disturbance estimate (from the one-step velocity residual) removes
 //!   the rest of the offsets from friction and model error.
@@ -52,12 +55,42 @@
 //! # What it does not do
 //!
 //! - No timing: the time budget and the fallback decision belong to the
-//!   caller (the gateway), which can measure [`Mpc::step`]. Measured on the
-//!   shared 2-core machine (`cargo bench -p control --bench mpc -- --quick`,
-//!   median, before and after the square-root Riccati solve ([`riccati`])
-//!   of the unconstrained optimum, back to back at load average 1.6): N = 10
-//!   unconstrained 27.8 → 15.9 µs, with three active limits 42.1 → 46.3 µs,
-//!   Clarabel on the same constrained QP 0.96–1.02 ms (BENCHMARKS.md).
+//!   caller (the gateway), which can measure [`Mpc::step`]. What it costs
+//!   (`cargo bench -p control --bench mpc`, criterion medians and the ratio
+//!   to Clarabel on the same QP in the same run) is in BENCHMARKS.md,
+//!   "MPC step".
+//!
+//! # Example: one MPC step towards a pose 5 mm away
+//!
+//! ```
+//! use control::{Mpc, MpcConfig, Path};
+//! use nalgebra::{Vector3, Vector6};
+//! use robot::{Mechanism, RobotParams};
+//! use std::time::Duration;
+//!
+//! let model = Mechanism::new(RobotParams::default()).unwrap();
+//! let ts = Duration::from_millis(20);
+//! let cfg = MpcConfig {
+//!     ts,
+//!     horizon: 10,
+//!     torque_limit_nm: [0.2; 4],
+//!     ..MpcConfig::default()
+//! };
+//! let mut mpc = Mpc::new(model, cfg).unwrap();
+//! // the reference: the path's samples, here all at x = 5 mm, at rest
+//! let path = Path::nine_segment(ts).unwrap();
+//! let mut reference = path.samples()[..12].to_vec();
+//! for s in &mut reference {
+//!     s.q = Vector3::new(0.005, 0.0, 0.0);
+//!     s.qd = Vector3::zeros();
+//! }
+//! // at rest at the origin: [x, y, φ, ẋ, ẏ, φ̇]
+//! let out = mpc.step(&Vector6::zeros(), &reference);
+//! assert!(out.status.is_usable());
+//! // a move, inside the limits
+//! assert!(out.torque_nm.iter().all(|t| t.abs() <= 0.2 + 1e-12));
+//! assert!(out.torque_nm.norm() > 0.0);
+//! ```
 //! - No constraints other than torque boxes (no stroke or velocity limits in
 //!   the optimisation); the model is frozen over the horizon (F, G at the
 //!   current state, as the paper does).
