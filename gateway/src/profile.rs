@@ -26,11 +26,12 @@ use serde::{Deserialize, Serialize};
 use bus::BusSpec;
 
 /// How a drive is homed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum HomingStrategy {
     /// The sequence's own homing on the binary marks (paper §2) in CST, with
-    /// the touch probe; no drive homing method is used.
+    /// the touch probe; no drive homing method is used (the default).
+    #[default]
     Marks,
     /// A CiA 402 homing method number for 0x6098: checked against 0x60E3
     /// and written at bring-up. The sequence still homes and calibrates on
@@ -40,10 +41,12 @@ pub enum HomingStrategy {
 }
 
 /// A CiA 402 cyclic synchronous operating mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum OperatingMode {
-    /// Cyclic synchronous torque, 0x6060 = 10, 0x6502 bit 9.
+    /// Cyclic synchronous torque, 0x6060 = 10, 0x6502 bit 9 (the default: the
+    /// only mode the gateway runs).
+    #[default]
     Cst,
     /// Cyclic synchronous velocity, 0x6060 = 9, 0x6502 bit 8.
     Csv,

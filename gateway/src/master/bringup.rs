@@ -1,16 +1,17 @@
-//! Bring-up, as a real CANopen master does it (design §5, §7 step 1):
-//! boot-up (NMT reset communication where a node is silent, bounded
-//! attempts), identification by SDO against the node's drive profile
-//! ([`crate::profile`], issue 11): 0x1000 CiA 402, 0x1018 vendor and product,
-//! 0x1008, 0x6502 (the operating mode), 0x60E3 (a configured drive homing
-//! method), 0x6076 rated torque (the unit of 0x6071 / 0x6072, per node),
-//! 0x6072 / 0x6080 the drive's limits (a configuration asking for more is
-//! refused with both numbers), the optional 0x607C, 0x1006, 0x60B8, 0x1017
-//! and the PDO COB-IDs as the drive has them; then configuration by SDO (PDO
-//! remapping by the CiA 301 procedure keeping bit 30, 0x1017, 0x1006 where
-//! present, 0x6072, 0x6060), heartbeat consumer, NMT start, and the CiA 402
-//! walk to Operation enabled (by SDO, before any SYNC, so the lockstep world
-//! does not move during bring-up).
+//! Bring-up's rules and findings, pure (docs/ARCHITECTURE.md, "The
+//! master"): what is read at each node ([`READS`]: 0x1000 CiA 402, 0x1018
+//! vendor and product, 0x1008, 0x6502 the operating mode, 0x60E3 a
+//! configured drive homing method, 0x6076 rated torque — the unit of 0x6071 /
+//! 0x6072, per node —, 0x6072 / 0x6080 the drive's limits, the optional
+//! 0x607C, 0x1006, 0x60B8, 0x1017 and the PDO COB-IDs as the drive has them),
+//! what it means against the node's drive profile ([`evaluate`],
+//! [`crate::profile`]: a configuration asking for more than the drive has is
+//! refused with both numbers), and what is then written ([`plan_writes`]:
+//! PDO remapping by the CiA 301 procedure keeping bit 30, 0x1017, 0x1006
+//! where present, 0x6072, 0x6060). The exchanges themselves — boot-up, the
+//! uploads and downloads, NMT start and the CiA 402 walk to Operation
+//! enabled, all before any SYNC so that the lockstep world does not move —
+//! are the state machine's ([`super::machine`]).
 //!
 //! Every object's finding and handling is recorded in [`NodeBringup`]
 //! (summary.json `drives[i].bringup`); an absent optional object (SDO abort
@@ -18,19 +19,13 @@
 //! A dry run ([`BringupOptions::dry_run`]) sends SDO uploads only — no NMT, no
 //! download, no SYNC, no PDO — and records the writes it would make.
 
-use std::time::Duration;
-
-use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
-use protocol::nmt::{NmtCommand, NmtMessage, NmtTarget};
 use protocol::pdo::MappingEntry;
 use protocol::pdo::PdoCobId;
 use protocol::{CobId, NodeId};
-use tokio::time::Instant;
 
 use super::MasterError;
-use super::link::Link;
 use crate::config::{Config, Units};
-use crate::profile::{HomingStrategy, ProfileRefusal, choose_mode, motor_rpm};
+use crate::profile::{HomingStrategy, OperatingMode, ProfileRefusal, choose_mode, motor_rpm};
 
 /// One drive's identity as read at bring-up, and how bring-up handled it.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
@@ -57,16 +52,18 @@ pub struct NodeBringup {
     /// The profile used: `drives[i]` of the configuration, or `built-in
     /// simulated drive`.
     pub profile: String,
-    /// The operating mode chosen (`CST`).
-    pub mode: String,
+    /// The operating mode chosen (summary.json: `CST`).
+    #[serde(serialize_with = "mode_name")]
+    pub mode: OperatingMode,
     /// 0x6076 motor rated torque, N·m: the unit of 0x6071 / 0x6072.
     pub rated_torque_nm: f64,
     /// The drive's torque limit read from 0x6072 before writing it, N·m.
     pub drive_max_torque_nm: Option<f64>,
     /// 0x6080 max motor speed, rpm, when the drive has it.
     pub max_motor_speed_rpm: Option<u32>,
-    /// The homing strategy (`marks` or `drive method N`).
-    pub homing: String,
+    /// The homing strategy (summary.json: `marks` or `drive method N`).
+    #[serde(serialize_with = "homing_name")]
+    pub homing: HomingStrategy,
     /// Per object: what was found, and what was done about it.
     pub objects: Vec<ObjectCheck>,
     /// The work-arounds made (empty for a drive that has everything).
@@ -101,6 +98,9 @@ pub struct PlannedWrite {
     pub sub: u8,
     /// The bytes, little-endian, as hex (`0x40000181` for 4 bytes).
     pub value: String,
+    /// The bytes written.
+    #[serde(skip)]
+    pub bytes: Vec<u8>,
     /// What it does.
     pub meaning: String,
 }
@@ -130,6 +130,17 @@ pub struct BringupOptions {
     pub simulator_only: bool,
 }
 
+fn mode_name<S: serde::Serializer>(m: &OperatingMode, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(m.name())
+}
+
+fn homing_name<S: serde::Serializer>(h: &HomingStrategy, s: S) -> Result<S::Ok, S::Error> {
+    match h {
+        HomingStrategy::Marks => s.serialize_str("marks"),
+        HomingStrategy::DriveMethod(m) => s.collect_str(&format_args!("drive method {m}")),
+    }
+}
+
 /// TPDO1: position and velocity actual value.
 pub const TPDO1: [MappingEntry; 2] = [
     MappingEntry::new(0x6064, 0, 32),
@@ -148,119 +159,6 @@ pub const RPDO1: [MappingEntry; 3] = [
     MappingEntry::new(0x60B8, 0, 16),
 ];
 
-/// Bring every node up; returns the identities in leg order. With
-/// `opts.dry_run` only SDO uploads are sent (no NMT, no download, no SYNC,
-/// no PDO) and the writes are returned as planned.
-pub async fn bring_up(
-    link: &mut Link,
-    cfg: &Config,
-    nodes: &[NodeId],
-    opts: BringupOptions,
-) -> Result<Vec<Identity>, MasterError> {
-    if !opts.dry_run {
-        boot(link, cfg, nodes).await?;
-    }
-    let mut ids = Vec::new();
-    for (leg, n) in nodes.iter().enumerate() {
-        ids.push(identify(link, cfg, leg, *n, opts).await?);
-    }
-    for (n, id) in nodes.iter().zip(ids.iter_mut()) {
-        let mut w = Writer {
-            link: &mut *link,
-            dry_run: opts.dry_run,
-            node: *n,
-            attempts: cfg.bus.sdo_attempts,
-            planned: Vec::new(),
-        };
-        configure(&mut w, cfg, &mut id.bringup).await?;
-        id.bringup.planned_writes = w.planned;
-    }
-    if opts.dry_run {
-        return Ok(ids);
-    }
-    link.monitor_heartbeats(u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX));
-    start(link, cfg, nodes).await?;
-    for n in nodes {
-        enable(link, cfg, *n).await?;
-    }
-    Ok(ids)
-}
-
-/// NMT start, confirmed by each node's heartbeat saying Operational. An NMT
-/// command has no acknowledgement (CiA 301 §7.2.8.3.1): one lost on the bus
-/// (seen with the hub dropping 1 % of frames) left the drives
-/// pre-operational, ignoring SYNC and RPDOs. A node that has not reported
-/// Operational within three heartbeat periods gets NMT start again, at most
-/// `bus.boot_attempts` times in all.
-async fn start(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), MasterError> {
-    use protocol::nmt::NodeState;
-    link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit())
-        .await?;
-    tracing::info!("NMT start sent to all nodes");
-    let wait = Duration::from_millis(3 * u64::from(cfg.bus.heartbeat_producer_ms).max(10));
-    for attempt in 1..=cfg.bus.boot_attempts {
-        let deadline = Instant::now() + wait;
-        let pending = |link: &Link| -> Vec<NodeId> {
-            nodes
-                .iter()
-                .copied()
-                .filter(|n| link.node_state(*n) != Some(NodeState::Operational))
-                .collect()
-        };
-        while !pending(link).is_empty() && Instant::now() < deadline {
-            link.recv_until(deadline).await?;
-        }
-        let missing = pending(link);
-        let Some(first) = missing.first() else {
-            return Ok(());
-        };
-        if attempt == cfg.bus.boot_attempts {
-            return Err(MasterError::NotOperational {
-                node: first.get(),
-                attempts: attempt,
-            });
-        }
-        tracing::warn!(attempt, ?missing, "not operational yet; NMT start again");
-        for n in &missing {
-            link.send(NmtMessage::new(NmtCommand::Start, NmtTarget::Node(*n)).emit())
-                .await?;
-        }
-    }
-    Ok(())
-}
-
-async fn boot(link: &mut Link, cfg: &Config, nodes: &[NodeId]) -> Result<(), MasterError> {
-    // A node started before us has booted already; a reset communication makes
-    // every node announce itself, and resets its communication objects to
-    // their defaults before we configure them.
-    let mut missing: Vec<NodeId> = nodes.to_vec();
-    for attempt in 1..=cfg.bus.boot_attempts {
-        link.booted.clear();
-        for n in &missing {
-            link.send(NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit())
-                .await?;
-        }
-        let deadline = Instant::now() + Duration::from_millis(cfg.bus.boot_timeout_ms);
-        while !missing.is_empty() && Instant::now() < deadline {
-            link.recv_until(deadline).await?;
-            missing.retain(|n| !link.booted.contains(n));
-        }
-        if missing.is_empty() {
-            tracing::info!(attempt, "all nodes booted");
-            return Ok(());
-        }
-        tracing::warn!(
-            attempt,
-            ?missing,
-            "no boot-up yet; resetting communication again"
-        );
-    }
-    Err(MasterError::NoBootUp {
-        node: missing[0].get(),
-        attempts: cfg.bus.boot_attempts,
-    })
-}
-
 fn u32_of(d: &[u8]) -> u32 {
     let mut b = [0u8; 4];
     for (i, x) in d.iter().take(4).enumerate() {
@@ -269,34 +167,95 @@ fn u32_of(d: &[u8]) -> u32 {
     u32::from_le_bytes(b)
 }
 
-/// The abort code of an SDO refusal (`MasterError::SdoAbort`'s text starts
-/// `SDO abort 0xCCCCCCCC`).
-fn abort_code(e: &MasterError) -> Option<u32> {
-    let MasterError::SdoAbort { abort, .. } = e else {
-        return None;
-    };
-    let hex = abort.strip_prefix("SDO abort 0x")?.get(..8)?;
-    u32::from_str_radix(hex, 16).ok()
+/// How bring-up treats an object's upload (the rules of [`READS`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Need {
+    /// Any failure stops bring-up (CiA 301 mandatory, or needed by the gateway).
+    Required,
+    /// An abort meaning "not there" ([`SdoAbort::is_absent`]) records the object
+    /// as absent, for [`evaluate`] to work around or refuse; any other failure
+    /// stops bring-up.
+    Optional,
+    /// Any failure records the object as absent (informative only: 0x1008).
+    Tolerated,
 }
 
-/// True for the refusals that mean "this object is not there": 0x06020000
-/// object does not exist, 0x06090011 sub-index does not exist.
-fn is_absent(e: &MasterError) -> bool {
-    matches!(abort_code(e), Some(0x0602_0000 | 0x0609_0011))
+/// One upload of the identification: object, sub-index, rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ObjectRead {
+    /// Object index.
+    pub index: u16,
+    /// Sub-index.
+    pub sub: u8,
+    /// What a failure means.
+    pub need: Need,
 }
 
-/// Reads an optional object: `Ok(None)` when the drive says it does not exist.
-async fn read_optional(
-    link: &mut Link,
-    n: NodeId,
-    index: u16,
-    sub: u8,
-    attempts: u32,
-) -> Result<Option<Vec<u8>>, MasterError> {
-    match link.sdo_read(n, index, sub, attempts).await {
-        Ok(d) => Ok(Some(d.to_vec())),
-        Err(e) if is_absent(&e) => Ok(None),
-        Err(e) => Err(e),
+const fn read(index: u16, sub: u8, need: Need) -> ObjectRead {
+    ObjectRead { index, sub, need }
+}
+
+/// The identification's uploads, in order, for every node (CiA 301 §7.5.2
+/// for 0x1000..0x1018 and 0x1400..0x1A00, CiA 402-2 for 0x6000..). 0x60E3
+/// is followed by its sub-indices 1..=n once sub 0 (n) is known. What each
+/// finding means is [`evaluate`]'s.
+pub const READS: &[ObjectRead] = &[
+    read(0x1000, 0, Need::Required),
+    read(0x1018, 1, Need::Required),
+    read(0x1018, 2, Need::Required),
+    read(0x1018, 3, Need::Optional),
+    read(0x1018, 4, Need::Optional),
+    read(0x1008, 0, Need::Tolerated),
+    read(0x6502, 0, Need::Required),
+    read(0x60E3, 0, Need::Optional),
+    read(0x6076, 0, Need::Optional),
+    read(0x6072, 0, Need::Optional),
+    read(0x6080, 0, Need::Optional),
+    read(0x607C, 0, Need::Optional),
+    read(0x1006, 0, Need::Optional),
+    read(0x60B8, 0, Need::Optional),
+    read(0x1017, 0, Need::Optional),
+    read(0x1800, 1, Need::Required),
+    read(0x1801, 1, Need::Required),
+    read(0x1400, 1, Need::Required),
+    read(0x1401, 1, Need::Required),
+];
+
+/// What the identification's uploads found at one node: the bytes of every
+/// object read, `None` for an object found absent.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Readings {
+    found: Vec<Found>,
+}
+
+/// One object read: (index, sub-index), its bytes or `None` when absent.
+type Found = ((u16, u8), Option<Vec<u8>>);
+
+impl Readings {
+    /// Record an upload's result (`None`: absent).
+    pub fn insert(&mut self, index: u16, sub: u8, data: Option<Vec<u8>>) {
+        self.found.retain(|(k, _)| *k != (index, sub));
+        self.found.push(((index, sub), data));
+    }
+
+    /// The bytes of `index:sub`; `None` when absent or not read.
+    pub fn get(&self, index: u16, sub: u8) -> Option<&[u8]> {
+        self.found
+            .iter()
+            .find(|(k, _)| *k == (index, sub))
+            .and_then(|(_, d)| d.as_deref())
+    }
+
+    /// The bytes of a [`Need::Required`] object: the state machine stops
+    /// bring-up before [`evaluate`] when one cannot be read, so a missing one
+    /// here is a read plan that lacks it.
+    fn required(&self, node: u8, index: u16, sub: u8) -> Result<&[u8], MasterError> {
+        self.get(index, sub).ok_or(MasterError::SdoTransport {
+            node,
+            index,
+            sub,
+            error: "required object not read".to_owned(),
+        })
     }
 }
 
@@ -325,14 +284,17 @@ struct Present {
     rtr_allowed: [bool; 4],
 }
 
-async fn identify(
-    link: &mut Link,
+/// What the uploads of [`READS`] at leg `leg`'s node mean, against its
+/// profile ([`crate::profile`]) and the configuration: the identity and the
+/// handling of every object, or the refusal. Pure: the state machine
+/// ([`super::machine`]) made the uploads.
+pub fn evaluate(
     cfg: &Config,
     leg: usize,
     n: NodeId,
     opts: BringupOptions,
+    r: &Readings,
 ) -> Result<Identity, MasterError> {
-    let a = cfg.bus.sdo_attempts;
     let node = n.get();
     let (profile, entry) = cfg.drive_profile(leg);
     let mut rec = NodeBringup {
@@ -341,7 +303,7 @@ async fn identify(
         }),
         ..NodeBringup::default()
     };
-    let device_type = u32_of(&link.sdo_read(n, 0x1000, 0, a).await?);
+    let device_type = u32_of(r.required(node, 0x1000, 0)?);
     if device_type & 0xFFFF != 0x0192 {
         return Err(MasterError::NotCia402 { node, device_type });
     }
@@ -356,11 +318,11 @@ async fn identify(
     let mut identity = [0u32; 4];
     for s in 1..=4u8 {
         let v = if s <= 2 {
-            Some(link.sdo_read(n, 0x1018, s, a).await?.to_vec())
+            Some(r.required(node, 0x1018, s)?)
         } else {
-            read_optional(link, n, 0x1018, s, a).await?
+            r.get(0x1018, s)
         };
-        identity[usize::from(s - 1)] = v.as_deref().map_or(0, u32_of);
+        identity[usize::from(s - 1)] = v.map_or(0, u32_of);
     }
     if opts.simulator_only && identity[0] != crate::profile::SIM_VENDOR_ID {
         return Err(ProfileRefusal::NotSimulator {
@@ -411,16 +373,13 @@ async fn identify(
             ),
         }
     }
-    let name = match link.sdo_read(n, 0x1008, 0, a).await {
-        Ok(d) => String::from_utf8_lossy(&d).into_owned(),
-        Err(e) => {
-            tracing::warn!(node, "0x1008 not readable: {e}");
-            String::new()
-        }
-    };
-    let supported_modes = u32_of(&link.sdo_read(n, 0x6502, 0, a).await?);
+    let name = r
+        .get(0x1008, 0)
+        .map(|d| String::from_utf8_lossy(d).into_owned())
+        .unwrap_or_default();
+    let supported_modes = u32_of(r.required(node, 0x6502, 0)?);
     let mode = choose_mode(node, supported_modes, &profile.modes)?;
-    rec.mode = mode.name().to_owned();
+    rec.mode = mode;
     check(
         &mut rec,
         "0x6502",
@@ -429,11 +388,11 @@ async fn identify(
     );
     // 0x60E3 is optional in CiA 402; needed only for a drive homing method.
     let mut homing_methods = Vec::new();
-    match read_optional(link, n, 0x60E3, 0, a).await? {
+    match r.get(0x60E3, 0) {
         Some(d) => {
             let count = d.first().copied().unwrap_or(0);
             for s in 1..=count {
-                if let Some(m) = link.sdo_read(n, 0x60E3, s, a).await?.first() {
+                if let Some(m) = r.required(node, 0x60E3, s)?.first() {
                     homing_methods.push(*m as i8);
                 }
             }
@@ -446,7 +405,7 @@ async fn identify(
     }
     match profile.homing {
         HomingStrategy::Marks => {
-            rec.homing = "marks".to_owned();
+            rec.homing = HomingStrategy::Marks;
             if !homing_methods.is_empty() {
                 check(
                     &mut rec,
@@ -466,7 +425,7 @@ async fn identify(
                 }
                 .into());
             }
-            rec.homing = format!("drive method {m}");
+            rec.homing = HomingStrategy::DriveMethod(m);
             check(
                 &mut rec,
                 "0x60E3",
@@ -476,9 +435,9 @@ async fn identify(
         }
     }
     // 0x6076 rated torque, mN·m (CiA 402): the unit of every torque object.
-    let rated_nm = match read_optional(link, n, 0x6076, 0, a).await? {
+    let rated_nm = match r.get(0x6076, 0) {
         Some(d) => {
-            let v = f64::from(u32_of(&d)) / 1000.0;
+            let v = f64::from(u32_of(d)) / 1000.0;
             if let Some(e) = profile.rated_torque_nm
                 && entry.is_some()
                 && (v - e).abs() > 0.01 * e
@@ -504,7 +463,7 @@ async fn identify(
             check(
                 &mut rec,
                 "0x6076",
-                format!("{} mN·m", u32_of(&d)),
+                format!("{} mN·m", u32_of(d)),
                 "0x6071 and 0x6072 scaled by it (‰ of this rated torque)",
             );
             v
@@ -532,10 +491,10 @@ async fn identify(
     rec.rated_torque_nm = rated_nm;
     let mut present = Present::default();
     // 0x6072: the drive's own torque limit as found, ‰ of 0x6076.
-    match read_optional(link, n, 0x6072, 0, a).await? {
+    match r.get(0x6072, 0) {
         Some(d) => {
             present.max_torque = true;
-            let permille = u32_of(&d) & 0xFFFF;
+            let permille = u32_of(d) & 0xFFFF;
             let drive_nm = f64::from(permille) / 1000.0 * rated_nm;
             rec.drive_max_torque_nm = Some(drive_nm);
             if cfg.limits.torque_limit_nm > drive_nm + 1e-9 {
@@ -567,9 +526,9 @@ async fn identify(
         .speed_limit_m_per_s
         .max(cfg.tracking.speed_limit_m_per_s);
     let need_rpm = motor_rpm(leg_speed, cfg.robot.geometry.screw_lead_m);
-    match read_optional(link, n, 0x6080, 0, a).await? {
+    match r.get(0x6080, 0) {
         Some(d) => {
-            let rpm = u32_of(&d);
+            let rpm = u32_of(d);
             rec.max_motor_speed_rpm = Some(rpm);
             if need_rpm > f64::from(rpm) {
                 return Err(ProfileRefusal::Limit {
@@ -595,13 +554,13 @@ async fn identify(
         ),
     }
     // Optional objects.
-    match read_optional(link, n, 0x607C, 0, a).await? {
+    match r.get(0x607C, 0) {
         Some(d) => {
             present.home_offset = true;
             check(
                 &mut rec,
                 "0x607C",
-                format!("{}", u32_of(&d) as i32),
+                format!("{}", u32_of(d) as i32),
                 "present; the gateway keeps the calibrated encoder origin itself",
             );
         }
@@ -611,13 +570,13 @@ async fn identify(
             "no home offset: the calibrated encoder origin is kept in the gateway (as always)",
         ),
     }
-    match read_optional(link, n, 0x1006, 0, a).await? {
+    match r.get(0x1006, 0) {
         Some(d) => {
             present.cycle_period = true;
             check(
                 &mut rec,
                 "0x1006",
-                format!("{} µs", u32_of(&d)),
+                format!("{} µs", u32_of(d)),
                 &format!("set to bus.sync_period_us = {}", cfg.bus.sync_period_us),
             );
         }
@@ -630,7 +589,7 @@ async fn identify(
             ),
         ),
     }
-    match read_optional(link, n, 0x60B8, 0, a).await? {
+    match r.get(0x60B8, 0) {
         Some(_) => check(
             &mut rec,
             "0x60B8",
@@ -647,9 +606,9 @@ async fn identify(
             .into());
         }
     }
-    match read_optional(link, n, 0x1017, 0, a).await? {
+    match r.get(0x1017, 0) {
         Some(d) => {
-            let ms = u32_of(&d) & 0xFFFF;
+            let ms = u32_of(d) & 0xFFFF;
             let how = format!(
                 "{}set to bus.heartbeat_producer_ms = {}",
                 if ms == 0 { "heartbeat was off; " } else { "" },
@@ -681,7 +640,7 @@ async fn identify(
     .into_iter()
     .enumerate()
     {
-        let raw = u32_of(&link.sdo_read(n, index, 1, a).await?);
+        let raw = u32_of(r.required(node, index, 1)?);
         let object = format!("{index:#06x}:1");
         match PdoCobId::from_u32(raw) {
             Ok(c) => {
@@ -733,51 +692,38 @@ async fn identify(
         bringup: rec,
     })
 }
-/// Sends bring-up's SDO writes, or (dry run) records them unsent.
-struct Writer<'a> {
-    link: &'a mut Link,
-    dry_run: bool,
+/// Collects bring-up's SDO writes in order: the state machine sends them,
+/// a dry run reports them unsent.
+struct Writer {
     node: NodeId,
-    attempts: u32,
     planned: Vec<PlannedWrite>,
 }
 
-impl Writer<'_> {
-    async fn write(
-        &mut self,
-        index: u16,
-        sub: u8,
-        data: &[u8],
-        meaning: &str,
-    ) -> Result<(), MasterError> {
-        if self.dry_run {
-            let value = match data.len() {
-                1 => format!("{:#04x}", data[0]),
-                2 => format!("{:#06x}", u16::from_le_bytes([data[0], data[1]])),
-                4 => format!(
-                    "{:#010x}",
-                    u32::from_le_bytes([data[0], data[1], data[2], data[3]])
-                ),
-                _ => data.iter().map(|b| format!("{b:02x}")).collect(),
-            };
-            self.planned.push(PlannedWrite {
-                node: self.node.get(),
-                index,
-                sub,
-                value,
-                meaning: meaning.to_owned(),
-            });
-            return Ok(());
-        }
-        self.link
-            .sdo_write(self.node, index, sub, data, self.attempts)
-            .await
+impl Writer {
+    fn write(&mut self, index: u16, sub: u8, data: &[u8], meaning: &str) {
+        let value = match data.len() {
+            1 => format!("{:#04x}", data[0]),
+            2 => format!("{:#06x}", u16::from_le_bytes([data[0], data[1]])),
+            4 => format!(
+                "{:#010x}",
+                u32::from_le_bytes([data[0], data[1], data[2], data[3]])
+            ),
+            _ => data.iter().map(|b| format!("{b:02x}")).collect(),
+        };
+        self.planned.push(PlannedWrite {
+            node: self.node.get(),
+            index,
+            sub,
+            value,
+            meaning: meaning.to_owned(),
+            bytes: data.to_vec(),
+        });
     }
 
     /// The CiA 301 remapping procedure for one PDO: disable (COB-ID bit 31),
     /// transmission type, mapping count 0, entries, count n, enable. Bit 30
     /// (RTR not allowed) is written as the drive had it.
-    async fn map_pdo(
+    fn map_pdo(
         &mut self,
         what: &str,
         comm: u16,
@@ -785,7 +731,7 @@ impl Writer<'_> {
         cob: CobId,
         rtr_allowed: bool,
         entries: &[MappingEntry],
-    ) -> Result<(), MasterError> {
+    ) {
         let valid = PdoCobId {
             valid: true,
             rtr_allowed,
@@ -803,12 +749,9 @@ impl Writer<'_> {
             1,
             &invalid.to_le_bytes(),
             &format!("{what} COB-ID: disabled for remapping"),
-        )
-        .await?;
-        self.write(comm, 2, &[1u8], &format!("{what}: synchronous, every SYNC"))
-            .await?;
-        self.write(mapping, 0, &[0u8], &format!("{what} mapping: cleared"))
-            .await?;
+        );
+        self.write(comm, 2, &[1u8], &format!("{what}: synchronous, every SYNC"));
+        self.write(mapping, 0, &[0u8], &format!("{what} mapping: cleared"));
         for (i, e) in entries.iter().enumerate() {
             self.write(
                 mapping,
@@ -821,32 +764,31 @@ impl Writer<'_> {
                     e.sub.0,
                     e.bits
                 ),
-            )
-            .await?;
+            );
         }
         self.write(
             mapping,
             0,
             &[entries.len() as u8],
             &format!("{what} mapping: {} entries", entries.len()),
-        )
-        .await?;
+        );
         self.write(
             comm,
             1,
             &valid.to_le_bytes(),
             &format!("{what} COB-ID: enabled"),
-        )
-        .await
+        );
     }
 }
 
-async fn configure(
-    w: &mut Writer<'_>,
-    cfg: &Config,
-    rec: &mut NodeBringup,
-) -> Result<(), MasterError> {
-    let n = w.node;
+/// The SDO writes that configure node `n` (CiA 301 §7.5.2.35 PDO mapping
+/// procedure, heartbeat, cycle period, CiA 402 limits and mode), in order,
+/// from what [`evaluate`] found in `rec`.
+pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWrite> {
+    let mut w = Writer {
+        node: n,
+        planned: Vec::new(),
+    };
     let p = rec.present;
     w.map_pdo(
         "TPDO1",
@@ -855,8 +797,7 @@ async fn configure(
         CobId::tpdo(1, n),
         p.rtr_allowed[0],
         &TPDO1,
-    )
-    .await?;
+    );
     w.map_pdo(
         "TPDO2",
         0x1801,
@@ -864,8 +805,7 @@ async fn configure(
         CobId::tpdo(2, n),
         p.rtr_allowed[1],
         &TPDO2,
-    )
-    .await?;
+    );
     w.map_pdo(
         "RPDO1",
         0x1400,
@@ -873,8 +813,7 @@ async fn configure(
         CobId::rpdo(1, n),
         p.rtr_allowed[2],
         &RPDO1,
-    )
-    .await?;
+    );
     // RPDO2 unused: disabled.
     let rpdo2 = PdoCobId {
         valid: false,
@@ -887,11 +826,10 @@ async fn configure(
         1,
         &rpdo2.to_le_bytes(),
         "RPDO2 COB-ID: disabled (unused)",
-    )
-    .await?;
+    );
     // The drive's own watchdog on a lost master (CiA 301 deadline
     // monitoring of RPDO1): it faults and quick-stops by itself when no RPDO
-    // comes for this long (issue 8). RPDO2 is disabled: no 0x1401:5.
+    // comes for this long (docs/RELIABILITY.md). RPDO2 is disabled: no 0x1401:5.
     w.write(
         0x1400,
         5,
@@ -900,23 +838,20 @@ async fn configure(
             "RPDO1 event timer: {} ms (the drive's watchdog on a lost master)",
             cfg.bus.rpdo_event_timer_ms
         ),
-    )
-    .await?;
+    );
     w.write(
         0x1017,
         0,
         &cfg.bus.heartbeat_producer_ms.to_le_bytes(),
         "producer heartbeat time, ms",
-    )
-    .await?;
+    );
     if p.cycle_period {
         w.write(
             0x1006,
             0,
             &cfg.bus.sync_period_us.to_le_bytes(),
             "communication cycle period, µs",
-        )
-        .await?;
+        );
     }
     let units = Units {
         rated_torque_nm: rec.rated_torque_nm,
@@ -933,81 +868,21 @@ async fn configure(
                 "max torque, ‰ of {} N·m = limits.torque_limit_nm {} N·m",
                 rec.rated_torque_nm, cfg.limits.torque_limit_nm
             ),
-        )
-        .await?;
+        );
     }
-    w.write(0x6071, 0, &0i16.to_le_bytes(), "target torque 0")
-        .await?;
-    w.write(0x60B8, 0, &0u16.to_le_bytes(), "touch probe function: off")
-        .await?;
-    if let Some(m) = rec
-        .homing
-        .strip_prefix("drive method ")
-        .and_then(|m| m.parse::<i8>().ok())
-    {
-        w.write(0x6098, 0, &[m as u8], "homing method").await?;
+    w.write(0x6071, 0, &0i16.to_le_bytes(), "target torque 0");
+    w.write(0x60B8, 0, &0u16.to_le_bytes(), "touch probe function: off");
+    if let HomingStrategy::DriveMethod(m) = rec.homing {
+        w.write(0x6098, 0, &[m as u8], "homing method");
         if p.home_offset {
-            w.write(0x607C, 0, &0i32.to_le_bytes(), "home offset 0")
-                .await?;
+            w.write(0x607C, 0, &0i32.to_le_bytes(), "home offset 0");
         }
     }
-    let mode = match rec.mode.as_str() {
-        "CSV" => 9i8,
-        "CSP" => 8,
-        _ => 10,
-    };
     w.write(
         0x6060,
         0,
-        &[mode as u8],
-        &format!("modes of operation: {}", rec.mode),
-    )
-    .await?;
-    if !w.dry_run {
-        tracing::info!(
-            node = n.get(),
-            mode = %rec.mode,
-            "configured: PDOs, heartbeat, SYNC period, max torque, mode"
-        );
-    }
-    Ok(())
-}
-
-async fn enable(link: &mut Link, cfg: &Config, n: NodeId) -> Result<(), MasterError> {
-    let a = cfg.bus.sdo_attempts;
-    let deadline = Instant::now() + Duration::from_millis(cfg.bus.enable_timeout_ms);
-    let mut cw = Controlword(0);
-    loop {
-        let sw = Statusword(
-            u16::try_from(u32_of(&link.sdo_read(n, 0x6041, 0, a).await?) & 0xFFFF).unwrap_or(0),
-        );
-        let state = sw.power_state();
-        if state == Some(PowerState::OperationEnabled) {
-            tracing::info!(node = n.get(), "operation enabled (CST)");
-            return Ok(());
-        }
-        if Instant::now() > deadline {
-            // what keeps a drive in Fault: 0x603F (optional; absent → None)
-            let error_code = if state == Some(PowerState::Fault) {
-                link.sdo_read(n, 0x603F, 0, a)
-                    .await
-                    .ok()
-                    .and_then(|b| u16::try_from(u32_of(&b) & 0xFFFF).ok())
-            } else {
-                None
-            };
-            return Err(MasterError::NotEnabled {
-                node: n.get(),
-                statusword: sw.0,
-                timeout_ms: cfg.bus.enable_timeout_ms,
-                error_code,
-            });
-        }
-        let Some(state) = state else {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-            continue;
-        };
-        cw = next_controlword(state, Target::OperationEnabled, cw);
-        link.sdo_write(n, 0x6040, 0, &cw.0.to_le_bytes(), a).await?;
-    }
+        &[rec.mode.code() as u8],
+        &format!("modes of operation: {}", rec.mode.name()),
+    );
+    w.planned
 }

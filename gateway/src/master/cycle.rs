@@ -18,7 +18,7 @@ use protocol::sync::SyncMessage;
 use protocol::{CobId, Frame, NodeId};
 use tokio::time::Instant;
 
-use super::link::{Alarm, Link};
+use super::link::Link;
 use super::{MasterError, Pace};
 use crate::config::Config;
 use crate::sequence::probe::Latch;
@@ -213,13 +213,13 @@ async fn cycles(
                 Err(e) => return LoopEnd::Alarm(e),
             }
         }
-        if let Some(a) = link.alarms.first().copied() {
-            return LoopEnd::Alarm(alarm_error(a));
+        if let Some(a) = link.alarms().first().copied() {
+            return LoopEnd::Alarm(a.error());
         }
         // The cycle number is the SYNC's: every SYNC steps the lockstep world
         // (also those of a quick stop and a recovery), so the numbers stay
         // those of the truth log's rows.
-        cycle = link.syncs_sent;
+        cycle = link.syncs_sent();
         held.push(SyncMessage::without_counter().emit());
         let sent = link.send_all(held).await;
         held.clear();
@@ -236,8 +236,8 @@ async fn cycles(
                 Ok(m) => m,
                 Err(e) => return LoopEnd::Alarm(e),
             };
-            if let Some(a) = link.alarms.first().copied() {
-                return LoopEnd::Alarm(alarm_error(a));
+            if let Some(a) = link.alarms().first().copied() {
+                return LoopEnd::Alarm(a.error());
             }
             let Some(msg) = msg else { continue };
             if let Some((k, n)) = take_tpdo(&msg, nodes, &mut samples) {
@@ -370,8 +370,8 @@ pub async fn reenable(
         let until = Instant::now() + wait;
         while got.iter().any(|g| !g) && Instant::now() < until {
             let msg = link.recv_until(until).await?;
-            if let Some(a) = link.alarms.first().copied() {
-                return Err(alarm_error(a));
+            if let Some(a) = link.alarms().first().copied() {
+                return Err(a.error());
             }
             if let Some(m) = msg
                 && let Some((k, 1)) = take_tpdo(&m, nodes, &mut samples)
@@ -438,16 +438,5 @@ fn take_tpdo(
             Some((k, 1))
         }
         _ => None,
-    }
-}
-
-fn alarm_error(a: Alarm) -> MasterError {
-    match a {
-        Alarm::HeartbeatLost(n) => MasterError::HeartbeatLost { node: n.get() },
-        Alarm::Emcy(n, code) => MasterError::Emcy {
-            node: n.get(),
-            code,
-        },
-        Alarm::BootUp(n) => MasterError::UnexpectedBootUp { node: n.get() },
     }
 }

@@ -15,7 +15,10 @@
 pub mod bringup;
 pub mod cycle;
 pub mod link;
+pub mod machine;
 pub mod pacer;
+#[cfg(test)]
+mod virtual_time;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -202,8 +205,8 @@ pub enum MasterError {
         index: u16,
         /// Sub-index.
         sub: u8,
-        /// The abort's text.
-        abort: String,
+        /// The abort code (CiA 301 §7.2.4.3.17).
+        abort: protocol::sdo::SdoAbort,
     },
     /// The exchange broke down.
     #[error("node {node}: SDO {index:#06x}:{sub} failed: {error}")]
@@ -397,21 +400,22 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     seq.set_identify(opts.identify || opts.plan == Plan::Identify);
     seq.set_clock(Box::new(MonotonicClock::new()));
     link.set_shutdown(catch_signals());
-    link.set_lockstep_supervision(opts.pace == Pace::Fast);
+    link.master
+        .set_lockstep_supervision(opts.pace == Pace::Fast);
     let started = std::time::Instant::now();
     let bopts = bringup::BringupOptions {
         dry_run: opts.dry_run,
         real_bus,
         simulator_only: !real_bus && !opts.enable_motion,
     };
-    let identities = match bringup::bring_up(&mut link, &cfg, &nodes, bopts).await {
+    let identities = match link.bring_up(&cfg, bopts).await {
         Ok(ids) => ids,
         Err(e) => {
             if !opts.dry_run {
                 stop_all(&mut link, &nodes).await;
             }
             let stale = link.sdo_stale_responses();
-            let frames = (link.frames_sent, link.frames_received);
+            let frames = link.frames();
             link.close().await;
             let why = format!("bring-up failed: {e}");
             if opts.dry_run {
@@ -478,7 +482,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         };
         next.set_identify(seq.identifies());
         next.set_clock(Box::new(MonotonicClock::new()));
-        link.alarms.clear();
+        link.master.clear_alarms();
         let result = cycle::reenable(&mut link, &cfg, &nodes).await;
         recoveries.push(serde_json::json!({
             "fault": fault,
@@ -496,14 +500,14 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
             attempt = recoveries.len(),
             "recovered: all drives enabled, homing again"
         );
-        link.alarms.clear();
+        link.master.clear_alarms();
         seq = next;
     };
     let wall_s = started.elapsed().as_secs_f64();
-    let stats = (link.frames_sent, link.frames_received);
+    let stats = link.frames();
     let link_stale = link.sdo_stale_responses();
     let meter = std::mem::replace(
-        &mut link.meter,
+        &mut link.master.meter,
         protocol::busload::SyncMeter::new(CobId::SYNC, 0),
     );
     link.close().await;
@@ -562,7 +566,7 @@ fn print_dry_run(ids: &[bringup::Identity]) -> anyhow::Result<()> {
             id.identity[0],
             id.identity[1],
             id.name,
-            id.bringup.mode,
+            id.bringup.mode.name(),
             id.bringup.profile,
             id.bringup.rated_torque_nm
         );

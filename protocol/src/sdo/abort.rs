@@ -81,6 +81,18 @@ abort_codes! {
     NoDataAvailable = 0x0800_0024, "No data available";
 }
 
+impl SdoAbort {
+    /// True for the refusals that mean "this object is not there" (CiA 301
+    /// §7.2.4.3.17): 0x06020000 object does not exist, 0x06090011 sub-index
+    /// does not exist.
+    pub const fn is_absent(self) -> bool {
+        matches!(
+            self,
+            SdoAbort::ObjectDoesNotExist | SdoAbort::SubIndexDoesNotExist
+        )
+    }
+}
+
 impl fmt::Display for SdoAbort {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -118,6 +130,10 @@ mod tests {
         assert_eq!(SdoAbort::WriteReadOnly.code(), 0x0601_0002);
         assert_eq!(SdoAbort::ObjectDoesNotExist.code(), 0x0602_0000);
         assert_eq!(SdoAbort::SubIndexDoesNotExist.code(), 0x0609_0011);
+        assert!(SdoAbort::from_code(0x0602_0000).is_absent());
+        assert!(SdoAbort::from_code(0x0609_0011).is_absent());
+        assert!(!SdoAbort::from_code(0x0601_0002).is_absent());
+        assert!(!SdoAbort::Other(0x0800_0000).is_absent());
         assert_eq!(SdoAbort::DeviceState.code(), 0x0800_0022);
         assert_eq!(SdoAbort::ALL.len(), 31);
         assert_eq!(SdoAbort::from_code(0x0800_0020), SdoAbort::CannotStore);

@@ -1,0 +1,1016 @@
+//! The master's protocol state and its bring-up, as a state machine free of
+//! I/O and clocks (docs/ARCHITECTURE.md, "The master"), in the shape of
+//! quinn-proto's connection: [`Master::handle_frame`] and
+//! [`Master::handle_timeout`] take what happened, with the time it happened
+//! at; [`Master::poll_transmit`], [`Master::poll_timeout`] and
+//! [`Master::poll_event`] say what to send, when to wake it next, and what
+//! the caller must know. Time is a [`Timestamp`] given by the caller: the
+//! tokio driver ([`super::link`]) gives the monotonic clock, the tests a
+//! virtual one.
+//!
+//! It owns, per node, the SDO client (CiA 301 §7.2.4) with bounded attempts,
+//! the heartbeat consumer (§7.2.8.3.2) and the EMCY consumer (§7.2.7), and
+//! the bring-up: boot-up (NMT reset communication where a node is silent),
+//! the identification's uploads ([`bringup::READS`]) judged by
+//! [`bringup::evaluate`], the configuration's downloads
+//! ([`bringup::plan_writes`]), NMT start confirmed by the heartbeats, and
+//! the CiA 402 walk to Operation enabled (CiA 402-2 §6.3.2) by SDO, before
+//! any SYNC.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
+use protocol::heartbeat::{ConsumerEntry, HeartbeatConsumer, HeartbeatEvent};
+use protocol::message::Message;
+use protocol::nmt::{NmtCommand, NmtMessage, NmtTarget, NodeState};
+use protocol::sdo::{ClientEvent, SdoAbort, SdoClient, SdoError, Transfer, TransportError};
+use protocol::{CobId, Frame, Index, NodeId, SubIndex, Timestamp};
+
+use super::MasterError;
+use super::bringup::{self, BringupOptions, Identity, Need, ObjectRead, PlannedWrite, Readings};
+use crate::config::Config;
+
+/// Something that happened on the bus that the sequence must react to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Alarm {
+    /// A drive's heartbeat was not seen within its consumer time.
+    HeartbeatLost(NodeId),
+    /// A drive sent an emergency with this error code.
+    Emcy(NodeId, u16),
+    /// A drive booted (it was reset) while we were running.
+    BootUp(NodeId),
+}
+
+impl Alarm {
+    /// The alarm as the master's failure.
+    pub fn error(self) -> MasterError {
+        match self {
+            Alarm::HeartbeatLost(n) => MasterError::HeartbeatLost { node: n.get() },
+            Alarm::Emcy(n, code) => MasterError::Emcy {
+                node: n.get(),
+                code,
+            },
+            Alarm::BootUp(n) => MasterError::UnexpectedBootUp { node: n.get() },
+        }
+    }
+}
+
+/// What the caller of [`Master`] must know.
+#[derive(Debug)]
+pub enum MasterEvent {
+    /// Bring-up finished: every node identified, configured, operational and
+    /// enabled (a dry run: identified, the writes planned), in leg order.
+    BroughtUp(Vec<Identity>),
+    /// Bring-up stopped: the first failure.
+    BringupFailed(MasterError),
+}
+
+/// Counters of the frames that went through the master.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameCounts {
+    /// Frames handed out by [`Master::poll_transmit`].
+    pub sent: u64,
+    /// Frames given to [`Master::handle_frame`].
+    pub received: u64,
+    /// SYNCs sent: the number of the next SYNC (0 = the first).
+    pub syncs: u64,
+}
+
+/// An SDO exchange in flight, retried on a timeout or a protocol violation
+/// up to `attempts` times; an abort (the drive's refusal) is final.
+#[derive(Debug, Clone)]
+struct SdoJob {
+    index: u16,
+    sub: u8,
+    /// `None`: an upload; the bytes of a download.
+    data: Option<Vec<u8>>,
+    attempt: u32,
+    attempts: u32,
+}
+
+/// The sans-I/O CANopen master: protocol state of every node, the bring-up.
+#[derive(Debug)]
+pub struct Master {
+    nodes: Vec<NodeId>,
+    sdo: Vec<SdoClient>,
+    jobs: Vec<Option<SdoJob>>,
+    /// Finished SDO exchanges not yet taken, per node.
+    sdo_done: Vec<Option<Result<Transfer, MasterError>>>,
+    heartbeat: HeartbeatConsumer,
+    /// Turns the consumer's overdue heartbeats into losses (at once, or in
+    /// lockstep once SYNCs have gone on without the heartbeat).
+    losses: LossWatch,
+    transmit: VecDeque<Frame>,
+    events: VecDeque<MasterEvent>,
+    bringup: Option<Bringup>,
+    /// Alarms not yet cleared ([`Master::alarms`]).
+    alarms: Vec<Alarm>,
+    /// Boot-ups seen since the bring-up last cleared them.
+    booted: Vec<NodeId>,
+    counts: FrameCounts,
+    /// Every frame sent and received, per SYNC period (the report's bus load).
+    pub meter: protocol::busload::SyncMeter,
+}
+
+impl Master {
+    /// A master for `nodes` (leg order) with SDO timeout `sdo_timeout`.
+    pub fn new(nodes: &[NodeId], sdo_timeout: Duration) -> Master {
+        let sdo = nodes
+            .iter()
+            .map(|n| {
+                let mut c = SdoClient::new(*n);
+                c.set_timeout(sdo_timeout);
+                c
+            })
+            .collect();
+        Master {
+            nodes: nodes.to_vec(),
+            sdo,
+            jobs: vec![None; nodes.len()],
+            sdo_done: (0..nodes.len()).map(|_| None).collect(),
+            heartbeat: HeartbeatConsumer::new(),
+            losses: LossWatch::default(),
+            transmit: VecDeque::new(),
+            events: VecDeque::new(),
+            bringup: None,
+            alarms: Vec::new(),
+            booted: Vec::new(),
+            counts: FrameCounts::default(),
+            meter: protocol::busload::SyncMeter::new(CobId::SYNC, 4_000_000),
+        }
+    }
+
+    /// The nodes, in leg order.
+    pub fn nodes(&self) -> &[NodeId] {
+        &self.nodes
+    }
+
+    /// Heartbeat supervision for a lockstepped world (`--pace fast`): an
+    /// overdue heartbeat is a loss only once [`LOCKSTEP_CONFIRM_SYNCS`] more
+    /// SYNCs have gone out without it (or [`LOCKSTEP_FALLBACK`] has passed
+    /// with no SYNC), so that a stalled host, whose late frames come in
+    /// order before the next cycle can complete, is not a dead drive. Off
+    /// (the default, `--pace realtime`): the consumer time alone decides.
+    pub fn set_lockstep_supervision(&mut self, on: bool) {
+        self.losses.lockstep = on;
+    }
+
+    /// Start monitoring each node's heartbeat with `timeout_ms`.
+    pub fn monitor_heartbeats(&mut self, timeout_ms: u16) {
+        for n in &self.nodes {
+            let _ = self.heartbeat.add(ConsumerEntry {
+                node: *n,
+                time_ms: timeout_ms,
+            });
+        }
+    }
+
+    /// The last NMT state `node`'s heartbeat reported (None: none seen
+    /// since monitoring began, or lost).
+    pub fn node_state(&self, node: NodeId) -> Option<NodeState> {
+        self.heartbeat.state_of(node)
+    }
+
+    /// The frame counters.
+    pub fn counts(&self) -> FrameCounts {
+        self.counts
+    }
+
+    /// The alarms raised and not cleared, oldest first.
+    pub fn alarms(&self) -> &[Alarm] {
+        &self.alarms
+    }
+
+    /// Forget the alarms (after a recovery).
+    pub fn clear_alarms(&mut self) {
+        self.alarms.clear();
+    }
+
+    /// Responses ignored by the SDO clients because their multiplexer did
+    /// not match the request in progress (late answers of timed-out
+    /// requests, duplicated frames), summed over the nodes.
+    pub fn sdo_stale_responses(&self) -> u64 {
+        self.sdo.iter().map(SdoClient::stale_responses).sum()
+    }
+
+    /// Queue `frame` for sending (after what is queued already).
+    pub fn transmit(&mut self, frame: Frame) {
+        self.transmit.push_back(frame);
+    }
+
+    /// The next frame to send: the queued ones, then the SDO clients'.
+    pub fn poll_transmit(&mut self, now: Timestamp) -> Option<Frame> {
+        let frame = self
+            .transmit
+            .pop_front()
+            .or_else(|| self.sdo.iter_mut().find_map(SdoClient::poll_transmit))?;
+        self.counts.sent += 1;
+        if !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw()) {
+            self.counts.syncs += 1;
+            self.confirm_losses(now);
+        }
+        self.meter.record(&frame);
+        Some(frame)
+    }
+
+    /// The next event, if any.
+    pub fn poll_event(&mut self) -> Option<MasterEvent> {
+        self.events.pop_front()
+    }
+
+    /// When [`Master::handle_timeout`] is due next: the SDO clients, the
+    /// heartbeat consumer, a pending loss's fallback, the bring-up.
+    pub fn poll_timeout(&self) -> Option<Timestamp> {
+        let sdo = self.sdo.iter().filter_map(SdoClient::poll_timeout).min();
+        [
+            sdo,
+            self.heartbeat.poll_timeout(),
+            self.losses.poll_timeout(),
+            self.bringup.as_ref().and_then(Bringup::poll_timeout),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+    }
+
+    /// Run the timers due at `now`.
+    pub fn handle_timeout(&mut self, now: Timestamp) {
+        for k in 0..self.sdo.len() {
+            if self.sdo[k].poll_timeout().is_some_and(|t| t <= now) {
+                self.sdo[k].handle_timeout(now);
+                self.collect_sdo(now, k);
+            }
+        }
+        if self.heartbeat.poll_timeout().is_some_and(|t| t <= now) {
+            self.heartbeat.handle_timeout(now);
+        }
+        self.drain_heartbeat_events(now);
+        self.confirm_losses(now);
+        self.advance_bringup(now);
+    }
+
+    /// A frame received at `now`; its parsed form for the caller (the cycle
+    /// reads the TPDOs), `None` when it is no CANopen message.
+    pub fn handle_frame(&mut self, now: Timestamp, frame: &Frame) -> Option<Message> {
+        self.counts.received += 1;
+        self.meter.record(frame);
+        let msg = Message::parse(frame).ok();
+        match &msg {
+            Some(Message::SdoResponse { node, .. }) => {
+                if let Some(k) = self.index_of(*node) {
+                    self.sdo[k].handle_frame(now, frame);
+                    self.collect_sdo(now, k);
+                }
+            }
+            Some(Message::Heartbeat { node, .. }) => {
+                let _ = self.heartbeat.handle_frame(now, frame);
+                if frame.data().first() == Some(&0) {
+                    self.booted.push(*node);
+                }
+            }
+            Some(Message::Emcy { node, emcy })
+                if emcy.code.0 != 0 && self.index_of(*node).is_some() =>
+            {
+                self.alarms.push(Alarm::Emcy(*node, emcy.code.0));
+            }
+            _ => {}
+        }
+        self.drain_heartbeat_events(now);
+        self.advance_bringup(now);
+        msg
+    }
+
+    /// Start an SDO exchange with `node`: an upload of `index:sub`, or a
+    /// download of `data`, with up to `attempts` attempts. Its result is
+    /// taken with [`Master::take_sdo`].
+    pub fn start_sdo(
+        &mut self,
+        now: Timestamp,
+        node: NodeId,
+        index: u16,
+        sub: u8,
+        data: Option<&[u8]>,
+        attempts: u32,
+    ) -> Result<(), MasterError> {
+        let k = self
+            .index_of(node)
+            .ok_or(MasterError::UnknownNode(node.get()))?;
+        if self.jobs[k].is_some() || self.sdo[k].is_busy() {
+            return Err(MasterError::SdoBusy { node: node.get() });
+        }
+        self.sdo_done[k] = None;
+        let job = SdoJob {
+            index,
+            sub,
+            data: data.map(<[u8]>::to_vec),
+            attempt: 1,
+            attempts: attempts.max(1),
+        };
+        self.begin(now, k, &job)?;
+        self.jobs[k] = Some(job);
+        Ok(())
+    }
+
+    /// Whether an SDO exchange with `node` is in flight.
+    pub fn sdo_busy(&self, node: NodeId) -> bool {
+        self.index_of(node)
+            .is_some_and(|k| self.jobs[k].is_some() || self.sdo[k].is_busy())
+    }
+
+    /// Take the finished SDO exchange of `node`, if any.
+    pub fn take_sdo(&mut self, node: NodeId) -> Option<Result<Transfer, MasterError>> {
+        let k = self.index_of(node)?;
+        self.sdo_done[k].take()
+    }
+
+    /// Cancel `node`'s SDO exchange, if any (an abort frame goes out, CiA
+    /// 301 §7.2.4.3.17); nothing is left to take.
+    pub fn cancel_sdo(&mut self, node: NodeId, abort: SdoAbort) {
+        if let Some(k) = self.index_of(node) {
+            if self.sdo[k].is_busy() {
+                self.sdo[k].cancel(abort);
+            }
+            while self.sdo[k].poll_event().is_some() {}
+            self.jobs[k] = None;
+            self.sdo_done[k] = None;
+        }
+    }
+
+    /// Begin bring-up of every node with `cfg` ([`super::bringup`]); its end
+    /// is a [`MasterEvent::BroughtUp`] or [`MasterEvent::BringupFailed`].
+    pub fn start_bringup(&mut self, now: Timestamp, cfg: &Config, opts: BringupOptions) {
+        let mut b = Bringup {
+            cfg: Box::new(cfg.clone()),
+            opts,
+            ids: Vec::with_capacity(self.nodes.len()),
+            stage: Stage::Idle,
+        };
+        b.stage = if opts.dry_run {
+            b.identify(0)
+        } else {
+            Stage::Boot {
+                attempt: 0,
+                missing: self.nodes.clone(),
+                deadline: now,
+            }
+        };
+        self.bringup = Some(b);
+        self.advance_bringup(now);
+    }
+
+    /// Whether bring-up is running.
+    pub fn bringing_up(&self) -> bool {
+        self.bringup.is_some()
+    }
+
+    fn begin(&mut self, now: Timestamp, k: usize, job: &SdoJob) -> Result<(), MasterError> {
+        let (index, sub) = (Index(job.index), SubIndex(job.sub));
+        let started = match &job.data {
+            None => self.sdo[k].start_upload(now, index, sub),
+            Some(b) => self.sdo[k].start_download(now, index, sub, b),
+        };
+        started.map_err(|_| MasterError::SdoBusy {
+            node: self.nodes[k].get(),
+        })
+    }
+
+    fn collect_sdo(&mut self, now: Timestamp, k: usize) {
+        while let Some(ClientEvent::Completed(r)) = self.sdo[k].poll_event() {
+            let node = self.nodes[k];
+            let Some(mut job) = self.jobs[k].take() else {
+                continue;
+            };
+            match sdo_result(node, job.index, job.sub, r) {
+                Err(e)
+                    if !matches!(e, MasterError::SdoAbort { .. }) && job.attempt < job.attempts =>
+                {
+                    tracing::warn!(node = node.get(), attempt = job.attempt, "{e}");
+                    job.attempt += 1;
+                    match self.begin(now, k, &job) {
+                        Ok(()) => self.jobs[k] = Some(job),
+                        Err(e) => self.sdo_done[k] = Some(Err(e)),
+                    }
+                }
+                r => self.sdo_done[k] = Some(r),
+            }
+        }
+    }
+
+    fn drain_heartbeat_events(&mut self, now: Timestamp) {
+        while let Some(e) = self.heartbeat.poll_event() {
+            match e {
+                HeartbeatEvent::HeartbeatLost(n) => {
+                    self.losses.overdue(n, now, self.counts.syncs);
+                }
+                HeartbeatEvent::BootUp(n) => {
+                    self.losses.seen(n);
+                    self.alarms.push(Alarm::BootUp(n));
+                }
+                HeartbeatEvent::HeartbeatResumed(n)
+                | HeartbeatEvent::StateChanged { node: n, .. } => {
+                    self.losses.seen(n);
+                }
+            }
+        }
+        self.confirm_losses(now);
+    }
+
+    fn confirm_losses(&mut self, now: Timestamp) {
+        while let Some(n) = self.losses.poll_confirmed(now, self.counts.syncs) {
+            self.alarms.push(Alarm::HeartbeatLost(n));
+        }
+    }
+
+    fn index_of(&self, node: NodeId) -> Option<usize> {
+        self.nodes.iter().position(|n| *n == node)
+    }
+
+    fn advance_bringup(&mut self, now: Timestamp) {
+        let Some(mut b) = self.bringup.take() else {
+            return;
+        };
+        match b.advance(now, self) {
+            None => self.bringup = Some(b),
+            Some(Ok(())) => self
+                .events
+                .push_back(MasterEvent::BroughtUp(std::mem::take(&mut b.ids))),
+            Some(Err(e)) => {
+                for n in self.nodes.clone() {
+                    self.cancel_sdo(n, SdoAbort::GeneralError);
+                }
+                self.events.push_back(MasterEvent::BringupFailed(e));
+            }
+        }
+    }
+}
+
+/// Where bring-up is.
+#[derive(Debug)]
+enum Stage {
+    /// Not begun (only while it is built).
+    Idle,
+    /// NMT reset communication sent to `missing` at attempt `attempt`; their
+    /// boot-ups awaited until `deadline`.
+    Boot {
+        attempt: u32,
+        missing: Vec<NodeId>,
+        deadline: Timestamp,
+    },
+    /// The uploads of [`bringup::READS`] at leg `leg`.
+    Identify {
+        leg: usize,
+        queue: VecDeque<ObjectRead>,
+        readings: Readings,
+        current: Option<ObjectRead>,
+    },
+    /// The downloads of [`bringup::plan_writes`] at leg `leg`.
+    Configure {
+        leg: usize,
+        writes: VecDeque<PlannedWrite>,
+        current: bool,
+    },
+    /// NMT start sent (attempt `attempt`); every heartbeat must say
+    /// Operational by `deadline`.
+    Start { attempt: u32, deadline: Timestamp },
+    /// The CiA 402 walk of leg `leg`, to be Operation enabled by `deadline`.
+    Enable {
+        leg: usize,
+        deadline: Timestamp,
+        cw: Controlword,
+        step: EnableStep,
+    },
+}
+
+/// One leg's CiA 402 walk: read the statusword, write the next controlword.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EnableStep {
+    /// Read 0x6041 next.
+    Read,
+    /// 0x6041 being read.
+    Reading,
+    /// 0x6040 being written.
+    Writing,
+    /// No CiA 402 state in the statusword: read again at this time.
+    Pause(Timestamp),
+    /// The walk timed out in Fault: 0x603F being read for the reason.
+    ReadingErrorCode(u16),
+}
+
+#[derive(Debug)]
+struct Bringup {
+    cfg: Box<Config>,
+    opts: BringupOptions,
+    ids: Vec<Identity>,
+    stage: Stage,
+}
+
+/// A node whose statusword has no CiA 402 state is read again after this.
+const UNKNOWN_STATE_PAUSE: Duration = Duration::from_millis(5);
+
+impl Bringup {
+    fn poll_timeout(&self) -> Option<Timestamp> {
+        match &self.stage {
+            Stage::Boot { deadline, .. } | Stage::Start { deadline, .. } => Some(*deadline),
+            Stage::Enable {
+                step: EnableStep::Pause(t),
+                ..
+            } => Some(*t),
+            _ => None,
+        }
+    }
+
+    fn identify(&self, leg: usize) -> Stage {
+        Stage::Identify {
+            leg,
+            queue: bringup::READS.iter().copied().collect(),
+            readings: Readings::default(),
+            current: None,
+        }
+    }
+
+    /// Go as far as possible at `now`: `None` while waiting, the end once
+    /// bring-up has finished or failed.
+    fn advance(&mut self, now: Timestamp, m: &mut Master) -> Option<Result<(), MasterError>> {
+        loop {
+            match self.step(now, m) {
+                Ok(true) => {}
+                Ok(false) => return None,
+                Err(e) => return Some(Err(e)),
+            }
+            if matches!(self.stage, Stage::Idle) {
+                return Some(Ok(()));
+            }
+        }
+    }
+
+    /// One step: `Ok(true)` when the stage changed (step again), `Ok(false)`
+    /// when waiting. The `Idle` stage after a step means finished.
+    fn step(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        let cfg = &*self.cfg;
+        let attempts = cfg.bus.sdo_attempts;
+        match &mut self.stage {
+            Stage::Idle => Ok(false),
+            Stage::Boot {
+                attempt,
+                missing,
+                deadline,
+            } => {
+                // A node started before us has booted already; a reset
+                // communication makes every node announce itself, and
+                // resets its communication objects to their defaults
+                // before we configure them (CiA 301 §7.2.8.3.2.1).
+                if *attempt > 0 {
+                    missing.retain(|n| !m.booted.contains(n));
+                    if missing.is_empty() {
+                        tracing::info!(attempt = *attempt, "all nodes booted");
+                        self.stage = self.identify(0);
+                        return Ok(true);
+                    }
+                }
+                if now < *deadline {
+                    return Ok(false);
+                }
+                if *attempt >= cfg.bus.boot_attempts {
+                    return Err(MasterError::NoBootUp {
+                        node: missing[0].get(),
+                        attempts: *attempt,
+                    });
+                }
+                if *attempt > 0 {
+                    tracing::warn!(
+                        attempt = *attempt,
+                        ?missing,
+                        "no boot-up yet; resetting communication again"
+                    );
+                }
+                *attempt += 1;
+                m.booted.clear();
+                for n in missing.iter() {
+                    m.transmit(
+                        NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit(),
+                    );
+                }
+                *deadline = now + Duration::from_millis(cfg.bus.boot_timeout_ms);
+                Ok(false)
+            }
+            Stage::Identify {
+                leg,
+                queue,
+                readings,
+                current,
+            } => {
+                let node = m.nodes[*leg];
+                if let Some(read) = *current {
+                    let Some(r) = m.take_sdo(node) else {
+                        return Ok(false);
+                    };
+                    *current = None;
+                    match (r, read.need) {
+                        (Ok(t), _) => {
+                            let data = transfer_bytes(t);
+                            // 0x60E3:0 is the number of homing methods.
+                            if (read.index, read.sub) == (0x60E3, 0) {
+                                let count = data.first().copied().unwrap_or(0);
+                                for s in (1..=count).rev() {
+                                    queue.push_front(ObjectRead {
+                                        index: 0x60E3,
+                                        sub: s,
+                                        need: Need::Required,
+                                    });
+                                }
+                            }
+                            readings.insert(read.index, read.sub, Some(data));
+                        }
+                        (Err(MasterError::SdoAbort { abort, .. }), Need::Optional)
+                            if abort.is_absent() =>
+                        {
+                            readings.insert(read.index, read.sub, None);
+                        }
+                        (Err(e), Need::Tolerated) => {
+                            tracing::warn!(
+                                node = node.get(),
+                                "{:#06x}:{} not readable: {e}",
+                                read.index,
+                                read.sub
+                            );
+                            readings.insert(read.index, read.sub, None);
+                        }
+                        (Err(e), _) => return Err(e),
+                    }
+                }
+                if let Some(read) = queue.pop_front() {
+                    m.start_sdo(now, node, read.index, read.sub, None, attempts)?;
+                    *current = Some(read);
+                    return Ok(false);
+                }
+                let id = bringup::evaluate(cfg, *leg, node, self.opts, readings)?;
+                self.ids.push(id);
+                let next = *leg + 1;
+                self.stage = if next < m.nodes.len() {
+                    self.identify(next)
+                } else {
+                    self.configure(0)
+                };
+                Ok(true)
+            }
+            Stage::Configure {
+                leg,
+                writes,
+                current,
+            } => {
+                let node = m.nodes[*leg];
+                if *current {
+                    let Some(r) = m.take_sdo(node) else {
+                        return Ok(false);
+                    };
+                    r?;
+                    *current = false;
+                }
+                if let Some(w) = writes.pop_front() {
+                    m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
+                    *current = true;
+                    return Ok(false);
+                }
+                tracing::info!(
+                    node = node.get(),
+                    mode = self.ids[*leg].bringup.mode.name(),
+                    "configured: PDOs, heartbeat, SYNC period, max torque, mode"
+                );
+                let next = *leg + 1;
+                if next < m.nodes.len() {
+                    self.stage = self.configure(next);
+                    return Ok(true);
+                }
+                m.monitor_heartbeats(
+                    u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX),
+                );
+                m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit());
+                tracing::info!("NMT start sent to all nodes");
+                self.stage = Stage::Start {
+                    attempt: 1,
+                    deadline: now + start_wait(cfg),
+                };
+                Ok(true)
+            }
+            Stage::Start { attempt, deadline } => {
+                // An NMT command has no acknowledgement (CiA 301 §7.2.8.3.1):
+                // one lost on the bus leaves a drive pre-operational,
+                // ignoring SYNC and RPDOs. A node that has not reported
+                // Operational within three heartbeat periods gets NMT start
+                // again, at most bus.boot_attempts times in all.
+                let missing: Vec<NodeId> = m
+                    .nodes
+                    .iter()
+                    .copied()
+                    .filter(|n| m.node_state(*n) != Some(NodeState::Operational))
+                    .collect();
+                if missing.is_empty() {
+                    self.stage = Stage::Enable {
+                        leg: 0,
+                        deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
+                        cw: Controlword(0),
+                        step: EnableStep::Read,
+                    };
+                    return Ok(true);
+                }
+                if now < *deadline {
+                    return Ok(false);
+                }
+                if *attempt >= cfg.bus.boot_attempts {
+                    return Err(MasterError::NotOperational {
+                        node: missing[0].get(),
+                        attempts: *attempt,
+                    });
+                }
+                tracing::warn!(
+                    attempt = *attempt,
+                    ?missing,
+                    "not operational yet; NMT start again"
+                );
+                for n in &missing {
+                    m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::Node(*n)).emit());
+                }
+                *attempt += 1;
+                *deadline = now + start_wait(cfg);
+                Ok(false)
+            }
+            Stage::Enable {
+                leg,
+                deadline,
+                cw,
+                step,
+            } => {
+                let node = m.nodes[*leg];
+                match *step {
+                    EnableStep::Read => {
+                        m.start_sdo(now, node, 0x6041, 0, None, attempts)?;
+                        *step = EnableStep::Reading;
+                        Ok(false)
+                    }
+                    EnableStep::Pause(t) => {
+                        if now < t {
+                            return Ok(false);
+                        }
+                        *step = EnableStep::Read;
+                        Ok(true)
+                    }
+                    EnableStep::Writing => {
+                        let Some(r) = m.take_sdo(node) else {
+                            return Ok(false);
+                        };
+                        r?;
+                        *step = EnableStep::Read;
+                        Ok(true)
+                    }
+                    EnableStep::ReadingErrorCode(statusword) => {
+                        let Some(r) = m.take_sdo(node) else {
+                            return Ok(false);
+                        };
+                        // 0x603F is optional: absent or unreadable → None.
+                        let error_code = r
+                            .ok()
+                            .map(transfer_bytes)
+                            .map(|b| u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
+                        Err(MasterError::NotEnabled {
+                            node: node.get(),
+                            statusword,
+                            timeout_ms: cfg.bus.enable_timeout_ms,
+                            error_code,
+                        })
+                    }
+                    EnableStep::Reading => {
+                        let Some(r) = m.take_sdo(node) else {
+                            return Ok(false);
+                        };
+                        let b = transfer_bytes(r?);
+                        let sw = Statusword(u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
+                        let state = sw.power_state();
+                        if state == Some(PowerState::OperationEnabled) {
+                            tracing::info!(node = node.get(), "operation enabled (CST)");
+                            let next = *leg + 1;
+                            if next >= m.nodes.len() {
+                                self.stage = Stage::Idle;
+                                return Ok(true);
+                            }
+                            self.stage = Stage::Enable {
+                                leg: next,
+                                deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
+                                cw: Controlword(0),
+                                step: EnableStep::Read,
+                            };
+                            return Ok(true);
+                        }
+                        if now > *deadline {
+                            if state == Some(PowerState::Fault) {
+                                // what keeps a drive in Fault: 0x603F
+                                m.start_sdo(now, node, 0x603F, 0, None, attempts)?;
+                                *step = EnableStep::ReadingErrorCode(sw.0);
+                                return Ok(false);
+                            }
+                            return Err(MasterError::NotEnabled {
+                                node: node.get(),
+                                statusword: sw.0,
+                                timeout_ms: cfg.bus.enable_timeout_ms,
+                                error_code: None,
+                            });
+                        }
+                        let Some(state) = state else {
+                            *step = EnableStep::Pause(now + UNKNOWN_STATE_PAUSE);
+                            return Ok(false);
+                        };
+                        *cw = next_controlword(state, Target::OperationEnabled, *cw);
+                        m.start_sdo(now, node, 0x6040, 0, Some(&cw.0.to_le_bytes()), attempts)?;
+                        *step = EnableStep::Writing;
+                        Ok(false)
+                    }
+                }
+            }
+        }
+    }
+
+    /// The Configure stage of `leg`, or, in a dry run, the writes recorded
+    /// unsent and the next leg (after the last: finished).
+    fn configure(&mut self, leg: usize) -> Stage {
+        let mut leg = leg;
+        while self.opts.dry_run && leg < self.ids.len() {
+            let id = &mut self.ids[leg];
+            let node = NodeId::new(id.node).unwrap_or(NodeId::MIN);
+            id.bringup.planned_writes = bringup::plan_writes(&self.cfg, node, &id.bringup);
+            leg += 1;
+        }
+        if self.opts.dry_run {
+            return Stage::Idle;
+        }
+        let id = &self.ids[leg];
+        let node = NodeId::new(id.node).unwrap_or(NodeId::MIN);
+        Stage::Configure {
+            leg,
+            writes: bringup::plan_writes(&self.cfg, node, &id.bringup).into(),
+            current: false,
+        }
+    }
+}
+
+/// How long NMT start waits for the heartbeats to say Operational: three
+/// producer periods (at least 10 ms each).
+fn start_wait(cfg: &Config) -> Duration {
+    Duration::from_millis(3 * u64::from(cfg.bus.heartbeat_producer_ms).max(10))
+}
+
+fn transfer_bytes(t: Transfer) -> Vec<u8> {
+    match t {
+        Transfer::Uploaded { data, .. } => data.into_vec(),
+        Transfer::Downloaded { .. } => Vec::new(),
+    }
+}
+
+fn u32_of(d: &[u8]) -> u32 {
+    let mut b = [0u8; 4];
+    for (i, x) in d.iter().take(4).enumerate() {
+        b[i] = *x;
+    }
+    u32::from_le_bytes(b)
+}
+
+/// A finished transfer as the master's result: a timeout names the node and
+/// the object, an abort is the drive's refusal (its code, typed), anything
+/// else a transport failure.
+fn sdo_result(
+    node: NodeId,
+    index: u16,
+    sub: u8,
+    r: Result<Transfer, SdoError>,
+) -> Result<Transfer, MasterError> {
+    match r {
+        Ok(t) => Ok(t),
+        Err(SdoError::Aborted(abort)) => Err(MasterError::SdoAbort {
+            node: node.get(),
+            index,
+            sub,
+            abort,
+        }),
+        Err(SdoError::Transport(TransportError::Timeout)) => Err(MasterError::SdoTimeout {
+            node: node.get(),
+            index,
+            sub,
+        }),
+        Err(SdoError::Transport(t)) => Err(MasterError::SdoTransport {
+            node: node.get(),
+            index,
+            sub,
+            error: format!("{t:?}"),
+        }),
+    }
+}
+
+/// In lockstep supervision, SYNCs that must go out after a heartbeat's
+/// deadline without the heartbeat before the node counts as lost: at 2 ms,
+/// 20 ms of simulated time. A host stall delays every process alike, and
+/// the late heartbeat is read before the cycle after the stall completes.
+pub const LOCKSTEP_CONFIRM_SYNCS: u64 = 10;
+
+/// In lockstep supervision with no SYNC going out (bring-up, stop), an
+/// overdue heartbeat is a loss after this much more time.
+pub const LOCKSTEP_FALLBACK: Duration = Duration::from_secs(1);
+
+/// Overdue heartbeats waiting to be confirmed as losses.
+#[derive(Debug, Default)]
+struct LossWatch {
+    lockstep: bool,
+    /// (node, SYNCs sent when it became overdue, when).
+    pending: Vec<(NodeId, u64, Timestamp)>,
+    confirmed: Vec<NodeId>,
+}
+
+impl LossWatch {
+    /// The consumer found `node`'s heartbeat overdue.
+    fn overdue(&mut self, node: NodeId, now: Timestamp, syncs: u64) {
+        if !self.lockstep {
+            self.confirmed.push(node);
+        } else if !self.pending.iter().any(|p| p.0 == node) {
+            self.pending.push((node, syncs, now));
+        }
+    }
+
+    /// A heartbeat (or boot-up) of `node` came: not lost.
+    fn seen(&mut self, node: NodeId) {
+        self.pending.retain(|p| p.0 != node);
+    }
+
+    /// The next node confirmed lost at `now` with `syncs` SYNCs sent.
+    fn poll_confirmed(&mut self, now: Timestamp, syncs: u64) -> Option<NodeId> {
+        if let Some(i) = self.pending.iter().position(|&(_, at_syncs, at)| {
+            syncs >= at_syncs + LOCKSTEP_CONFIRM_SYNCS || now >= at + LOCKSTEP_FALLBACK
+        }) {
+            let (n, ..) = self.pending.remove(i);
+            self.confirmed.push(n);
+        }
+        (!self.confirmed.is_empty()).then(|| self.confirmed.remove(0))
+    }
+
+    /// When the fallback of a pending loss is due.
+    fn poll_timeout(&self) -> Option<Timestamp> {
+        self.pending.iter().map(|p| p.2 + LOCKSTEP_FALLBACK).min()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn n(k: u8) -> NodeId {
+        NodeId::new(k).unwrap()
+    }
+
+    fn ms(t: u64) -> Timestamp {
+        Timestamp::from_micros(t * 1000)
+    }
+
+    #[test]
+    fn realtime_an_overdue_heartbeat_is_a_loss_at_once() {
+        let mut w = LossWatch::default();
+        w.overdue(n(2), ms(250), 100);
+        assert_eq!(w.poll_confirmed(ms(250), 100), Some(n(2)));
+        assert_eq!(w.poll_confirmed(ms(250), 100), None);
+    }
+
+    #[test]
+    fn lockstep_a_stalled_host_is_not_a_dead_drive() {
+        let mut w = LossWatch {
+            lockstep: true,
+            ..LossWatch::default()
+        };
+        // a 240 ms stall: the deadline passes, then the late heartbeat is
+        // read before the next SYNCs go out
+        w.overdue(n(4), ms(350), 1000);
+        assert_eq!(w.poll_confirmed(ms(350), 1001), None);
+        w.seen(n(4));
+        assert_eq!(w.poll_confirmed(ms(5000), 5000), None);
+        assert_eq!(w.poll_timeout(), None);
+    }
+
+    #[test]
+    fn lockstep_a_dead_drive_is_lost_after_the_confirming_syncs_or_the_fallback() {
+        let mut w = LossWatch {
+            lockstep: true,
+            ..LossWatch::default()
+        };
+        w.overdue(n(1), ms(250), 500);
+        w.overdue(n(1), ms(260), 505);
+        assert_eq!(
+            w.poll_confirmed(ms(260), 500 + LOCKSTEP_CONFIRM_SYNCS - 1),
+            None
+        );
+        assert_eq!(
+            w.poll_confirmed(ms(261), 500 + LOCKSTEP_CONFIRM_SYNCS),
+            Some(n(1))
+        );
+        assert_eq!(w.poll_confirmed(ms(262), 600), None, "once");
+        // no SYNC at all (bring-up): the fallback
+        w.overdue(n(3), ms(1000), 600);
+        assert_eq!(w.poll_timeout(), Some(ms(1000) + LOCKSTEP_FALLBACK));
+        assert_eq!(w.poll_confirmed(ms(1999), 600), None);
+        assert_eq!(w.poll_confirmed(ms(2000), 600), Some(n(3)));
+    }
+}

@@ -1,0 +1,697 @@
+//! The master against four simulated drives and the plant in one process,
+//! in virtual time (docs/ARCHITECTURE.md, "The master"): like quinn-proto's
+//! test `Pair`, the clock jumps to the earliest timer of any party once no
+//! frame is in flight, so seconds of bus time run in milliseconds and every
+//! run is the same. A filter between the master and each drive drops or
+//! answers frames in the drive's place, to make the faults a real bus has.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use drive_sim::drive::Drive;
+use drive_sim::drive::profile::DriveProfile;
+use drive_sim::world::{InitialPose, World};
+use protocol::cia402::PowerState;
+use protocol::nmt::NodeState;
+use protocol::sdo::SdoAbort;
+use protocol::{CobId, Frame, NodeId, Timestamp};
+
+use super::MasterError;
+use super::bringup::{BringupOptions, Identity};
+use super::machine::{Alarm, Master, MasterEvent};
+use crate::config::Config;
+
+/// What the filter does with a frame from the master to a drive.
+enum Action {
+    /// Deliver it.
+    Pass,
+    /// Lose it.
+    Drop,
+    /// Do not deliver it; the master receives this instead (an answer in
+    /// the drive's place).
+    Answer(Frame),
+}
+
+type Filter = Box<dyn FnMut(NodeId, &Frame) -> Action>;
+
+/// The master, the drives (a `None` never boots), the plant, one clock.
+struct Pair {
+    master: Master,
+    drives: Vec<Option<Drive>>,
+    world: World,
+    now: Timestamp,
+    period: Duration,
+    filter: Filter,
+    /// Frames from the drives to the master, in order.
+    to_master: VecDeque<Frame>,
+    /// Per drive, the torque reported for the SYNC being stepped.
+    reports: Vec<Option<f64>>,
+    /// Every frame the master sent.
+    sent: Vec<Frame>,
+}
+
+const NODES: [u8; 4] = [1, 2, 3, 4];
+
+/// The virtual time a round of frames takes: a request and its answer of
+/// 8 data bytes at 1 Mbit/s (about 2 × 130 bit times, ISO 11898-1 stuffing).
+const HOP: Duration = Duration::from_micros(260);
+
+fn node(k: u8) -> NodeId {
+    NodeId::new(k).unwrap()
+}
+
+fn gateway_config() -> Config {
+    Config::load(None).expect("the built-in configuration")
+}
+
+impl Pair {
+    /// Drives of `profiles` at nodes 1..=4 (`None`: absent), seed 7.
+    fn new(profiles: [Option<DriveProfile>; 4], cfg: &Config) -> Pair {
+        let sim = drive_sim::config::Config::default_config();
+        let world = World::new(&sim, 7, InitialPose::Random).expect("world");
+        let now = Timestamp::from_micros(1_000);
+        let drives = profiles
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                p.map(|p| {
+                    let mut d = Drive::with_profile(node(NODES[i]), &sim, p, now);
+                    d.power_on(&world.sensors(i));
+                    d.boot(now);
+                    d
+                })
+            })
+            .collect();
+        let nodes: Vec<NodeId> = NODES.iter().map(|n| node(*n)).collect();
+        let mut p = Pair {
+            master: Master::new(&nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms)),
+            drives,
+            world,
+            now,
+            period: Duration::from_micros(u64::from(cfg.bus.sync_period_us)),
+            filter: Box::new(|_, _| Action::Pass),
+            to_master: VecDeque::new(),
+            reports: vec![None; 4],
+            sent: Vec::new(),
+        };
+        // the drives' boot-ups, before the master begins
+        while p.exchange() {}
+        p
+    }
+
+    fn all_default(cfg: &Config) -> Pair {
+        Pair::new([Some(DriveProfile::Default); 4], cfg)
+    }
+
+    fn with_filter(mut self, f: impl FnMut(NodeId, &Frame) -> Action + 'static) -> Pair {
+        self.filter = Box::new(f);
+        self
+    }
+
+    /// Move every frame in flight, step the plant when every drive has
+    /// reported its SYNC; true when anything moved.
+    fn exchange(&mut self) -> bool {
+        let mut moved = false;
+        while let Some(f) = self.master.poll_transmit(self.now) {
+            moved = true;
+            self.sent.push(f);
+            for (i, d) in self.drives.iter_mut().enumerate() {
+                let Some(d) = d else { continue };
+                match (self.filter)(d.node(), &f) {
+                    Action::Pass => {
+                        if let Some(r) = d.handle_frame(self.now, &f) {
+                            self.reports[i] = Some(r.torque_nm);
+                        }
+                    }
+                    Action::Drop => {}
+                    Action::Answer(a) => self.to_master.push_back(a),
+                }
+            }
+        }
+        let live: Vec<usize> = (0..4).filter(|i| self.drives[*i].is_some()).collect();
+        if !live.is_empty() && live.iter().all(|i| self.reports[*i].is_some()) {
+            let torques: [f64; 4] = std::array::from_fn(|i| self.reports[i].unwrap_or(0.0));
+            let sensors = self.world.step(torques, self.period);
+            for i in &live {
+                if let Some(d) = self.drives[*i].as_mut() {
+                    d.handle_sensors(self.now, &sensors[*i]);
+                }
+                self.reports[*i] = None;
+            }
+            moved = true;
+        }
+        for d in self.drives.iter_mut().flatten() {
+            while let Some(f) = d.poll_transmit() {
+                self.to_master.push_back(f);
+            }
+        }
+        while let Some(f) = self.to_master.pop_front() {
+            moved = true;
+            let _ = self.master.handle_frame(self.now, &f);
+        }
+        moved
+    }
+
+    /// Run the timers due now.
+    fn run_timers(&mut self) {
+        for d in self.drives.iter_mut().flatten() {
+            if d.poll_timeout().is_some_and(|t| t <= self.now) {
+                d.handle_timeout(self.now);
+            }
+        }
+        if self.master.poll_timeout().is_some_and(|t| t <= self.now) {
+            self.master.handle_timeout(self.now);
+        }
+    }
+
+    /// Advance the clock to the earliest timer (at most to `limit`) and run
+    /// the timers due.
+    fn tick(&mut self, limit: Timestamp) {
+        let next = self
+            .drives
+            .iter()
+            .flatten()
+            .filter_map(Drive::poll_timeout)
+            .chain(self.master.poll_timeout())
+            .min()
+            .unwrap_or(limit)
+            .min(limit);
+        self.now = self.now.max(next);
+        self.run_timers();
+    }
+
+    /// Run until `done` says so or `limit` of virtual time has passed.
+    fn run_until(&mut self, limit: Duration, mut done: impl FnMut(&mut Pair) -> bool) -> bool {
+        let end = self.now + limit;
+        loop {
+            let moved = self.exchange();
+            if done(self) {
+                return true;
+            }
+            if self.now >= end {
+                return false;
+            }
+            if moved {
+                // a round of frames takes bus time: an exchange that never
+                // ends (a drive that never takes a command) meets its
+                // deadline as on a real bus
+                self.now += HOP;
+                self.run_timers();
+            } else {
+                self.tick(end);
+            }
+        }
+    }
+
+    /// Bring-up to its end; its result and the virtual time it took.
+    fn bring_up(
+        &mut self,
+        cfg: &Config,
+        opts: BringupOptions,
+    ) -> (Result<Vec<Identity>, MasterError>, Duration) {
+        let start = self.now;
+        self.master.start_bringup(self.now, cfg, opts);
+        let mut result = None;
+        let finished = self.run_until(Duration::from_secs(120), |p| {
+            match p.master.poll_event() {
+                Some(MasterEvent::BroughtUp(ids)) => result = Some(Ok(ids)),
+                Some(MasterEvent::BringupFailed(e)) => result = Some(Err(e)),
+                None => {}
+            }
+            result.is_some()
+        });
+        assert!(finished, "bring-up did not end in 120 s of virtual time");
+        let took = self.now.since_epoch() - start.since_epoch();
+        (result.expect("an end"), took)
+    }
+
+    fn drive(&self, k: usize) -> &Drive {
+        self.drives[k].as_ref().expect("drive")
+    }
+
+    /// SDO requests the master sent to `node` for `index` (CiA 301 §7.2.4.3:
+    /// index at bytes 1..3 of the request).
+    fn requests(&self, n: u8, index: u16) -> usize {
+        let cob = CobId::sdo_rx(node(n)).raw();
+        self.sent
+            .iter()
+            .filter(|f| f.standard_id() == Some(cob))
+            .filter(|f| is_request(f, node(n), index))
+            .count()
+    }
+}
+
+fn opts() -> BringupOptions {
+    BringupOptions::default()
+}
+
+/// An SDO request for `index` to `n` (a client-to-server frame).
+fn is_request(f: &Frame, n: NodeId, index: u16) -> bool {
+    f.standard_id() == Some(CobId::sdo_rx(n).raw())
+        && f.data().len() == 8
+        && u16::from_le_bytes([f.data()[1], f.data()[2]]) == index
+        && f.data()[0] & 0xE0 != 0x80
+}
+
+/// The server's abort of the request `req` (CiA 301 §7.2.4.3.17).
+fn abort_of(n: NodeId, req: &Frame, abort: SdoAbort) -> Frame {
+    let d = req.data();
+    let mut b = [0x80, d[1], d[2], d[3], 0, 0, 0, 0];
+    b[4..].copy_from_slice(&abort.code().to_le_bytes());
+    Frame::new(CobId::sdo_tx(n), &b).unwrap()
+}
+
+/// The server's confirmation of the expedited download `req`.
+fn download_ok(n: NodeId, req: &Frame) -> Frame {
+    let d = req.data();
+    Frame::new(CobId::sdo_tx(n), &[0x60, d[1], d[2], d[3], 0, 0, 0, 0]).unwrap()
+}
+
+/// An NMT command frame (COB-ID 0) for `n` or for all nodes.
+fn is_nmt(f: &Frame, command: u8, n: NodeId) -> bool {
+    f.standard_id() == Some(0)
+        && f.data().len() == 2
+        && f.data()[0] == command
+        && (f.data()[1] == 0 || f.data()[1] == n.get())
+}
+
+#[test]
+fn bring_up_identifies_configures_starts_and_enables_every_drive() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg);
+    let (r, took) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up");
+    assert_eq!(ids.len(), 4);
+    for (k, id) in ids.iter().enumerate() {
+        assert_eq!(id.node, NODES[k]);
+        assert_eq!(id.device_type & 0xFFFF, 0x0192);
+        assert_eq!(id.bringup.mode.name(), "CST");
+        // the simulated drive boots with its heartbeat off (0x1017 = 0)
+        let w = &id.bringup.workarounds;
+        assert!(w.len() == 1 && w[0].starts_with("0x1017: "), "{w:?}");
+        assert_eq!(p.drive(k).power_state(), PowerState::OperationEnabled);
+        assert_eq!(p.drive(k).nmt_state(), NodeState::Operational);
+        assert_eq!(
+            p.master.node_state(node(NODES[k])),
+            Some(NodeState::Operational)
+        );
+    }
+    // no SYNC during bring-up: the lockstep world has not moved
+    assert_eq!(p.master.counts().syncs, 0);
+    assert_eq!(p.world.cycle(), 0);
+    assert!(p.master.alarms().is_empty(), "{:?}", p.master.alarms());
+    assert!(!p.master.bringing_up());
+    assert!(took < Duration::from_secs(2), "{took:?}");
+}
+
+#[test]
+fn a_node_that_never_boots_fails_after_the_configured_attempts() {
+    let cfg = gateway_config();
+    let d = Some(DriveProfile::Default);
+    let mut p = Pair::new([d, d, d, None], &cfg);
+    let (r, took) = p.bring_up(&cfg, opts());
+    match r {
+        Err(MasterError::NoBootUp { node: 4, attempts }) => {
+            assert_eq!(attempts, cfg.bus.boot_attempts);
+        }
+        other => panic!("{other:?}"),
+    }
+    let each = Duration::from_millis(cfg.bus.boot_timeout_ms);
+    assert!(took >= each * cfg.bus.boot_attempts, "{took:?}");
+    assert!(took < each * (cfg.bus.boot_attempts + 1), "{took:?}");
+    // every attempt resets only the silent node once the others answered
+    let resets = p.sent.iter().filter(|f| is_nmt(f, 0x82, node(4))).count();
+    assert_eq!(resets, cfg.bus.boot_attempts as usize);
+    assert_eq!(
+        p.requests(1, 0x1000),
+        0,
+        "no identification before every node booted"
+    );
+}
+
+#[test]
+fn a_node_booted_late_is_found_by_the_next_reset() {
+    let cfg = gateway_config();
+    // node 3 loses the first reset communication: the second attempt finds it
+    let mut lost = false;
+    let mut p = Pair::all_default(&cfg).with_filter(move |n, f| {
+        if n.get() == 3 && is_nmt(f, 0x82, n) && !lost {
+            lost = true;
+            return Action::Drop;
+        }
+        Action::Pass
+    });
+    let (r, took) = p.bring_up(&cfg, opts());
+    r.expect("bring-up");
+    assert!(
+        took >= Duration::from_millis(cfg.bus.boot_timeout_ms),
+        "{took:?}"
+    );
+}
+
+#[test]
+fn a_node_not_operational_after_every_nmt_start_fails_naming_it() {
+    let cfg = gateway_config();
+    let mut p =
+        Pair::all_default(&cfg).with_filter(|n, f| match n.get() == 2 && is_nmt(f, 0x01, n) {
+            true => Action::Drop,
+            false => Action::Pass,
+        });
+    let (r, _) = p.bring_up(&cfg, opts());
+    match r {
+        Err(MasterError::NotOperational { node: 2, attempts }) => {
+            assert_eq!(attempts, cfg.bus.boot_attempts);
+        }
+        other => panic!("{other:?}"),
+    }
+    // one start to all, then one to node 2 per further attempt
+    let starts = p.sent.iter().filter(|f| is_nmt(f, 0x01, node(2))).count();
+    assert_eq!(starts, cfg.bus.boot_attempts as usize);
+    assert_ne!(p.drive(1).nmt_state(), NodeState::Operational);
+}
+
+#[test]
+fn a_lost_nmt_start_is_sent_again() {
+    let cfg = gateway_config();
+    let mut lost = false;
+    let mut p = Pair::all_default(&cfg).with_filter(move |n, f| {
+        if n.get() == 1 && is_nmt(f, 0x01, n) && !lost {
+            lost = true;
+            return Action::Drop;
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    r.expect("bring-up");
+    let to_one = p
+        .sent
+        .iter()
+        .filter(|f| f.standard_id() == Some(0) && f.data() == [0x01, 1])
+        .count();
+    assert_eq!(to_one, 1, "NMT start again to node 1 only");
+}
+
+#[test]
+fn a_drive_that_never_enables_fails_after_the_enable_timeout() {
+    let cfg = gateway_config();
+    // node 3's controlword writes are confirmed but never reach the drive
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if n.get() == 3 && is_request(f, n, 0x6040) {
+            return Action::Answer(download_ok(n, f));
+        }
+        Action::Pass
+    });
+    let (r, took) = p.bring_up(&cfg, opts());
+    match r {
+        Err(e @ MasterError::NotEnabled { node: 3, .. }) => {
+            let text = e.to_string();
+            assert!(text.contains("switch on disabled"), "{text}");
+            assert!(
+                text.contains("did not take the walk's next command"),
+                "{text}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(
+        took >= Duration::from_millis(cfg.bus.enable_timeout_ms),
+        "{took:?}"
+    );
+    // (node 1, enabled first, has meanwhile faulted on its own RPDO
+    // watchdog: no RPDO comes during bring-up; the stop follows)
+    assert_ne!(p.drive(2).power_state(), PowerState::OperationEnabled);
+}
+
+#[test]
+fn an_absent_optional_object_is_worked_around_and_recorded() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if n.get() == 2 && is_request(f, n, 0x607C) {
+            return Action::Answer(abort_of(n, f, SdoAbort::ObjectDoesNotExist));
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up");
+    let w = &ids[1].bringup.workarounds;
+    assert!(w.iter().any(|x| x.starts_with("0x607C: ")), "{w:?}");
+    assert!(
+        !ids[0]
+            .bringup
+            .workarounds
+            .iter()
+            .any(|x| x.starts_with("0x607C"))
+    );
+}
+
+#[test]
+fn the_quirky_drive_is_brought_up_with_its_workarounds() {
+    let mut cfg = gateway_config();
+    // the profiles of the quirky family, as docs/REAL-DRIVES.md writes them
+    for leg in [1, 3] {
+        let (mut profile, _) = cfg.drive_profile(leg);
+        profile.product_code = Some(drive_sim::drive::profile::QUIRKY_PRODUCT_CODE);
+        profile.rated_torque_nm = Some(drive_sim::drive::profile::QUIRKY_RATED_TORQUE_NM);
+        cfg.drives.push(profile);
+    }
+    let (d, q) = (Some(DriveProfile::Default), Some(DriveProfile::Quirky));
+    let mut p = Pair::new([d, q, d, q], &cfg);
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up");
+    for k in [1, 3] {
+        let b = &ids[k].bringup;
+        assert!((b.rated_torque_nm - 0.8).abs() < 1e-9, "{b:?}");
+        let w = &b.workarounds;
+        for obj in ["0x607C", "0x1006", "0x1017"] {
+            assert!(
+                w.iter().any(|x| x.starts_with(obj)),
+                "node {}: {obj} in {w:?}",
+                k + 1
+            );
+        }
+        assert_eq!(p.drive(k).power_state(), PowerState::OperationEnabled);
+    }
+}
+
+#[test]
+fn an_abort_on_a_required_object_stops_bring_up_with_the_typed_code() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if n.get() == 4 && is_request(f, n, 0x6502) {
+            return Action::Answer(abort_of(n, f, SdoAbort::UnsupportedAccess));
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    match r {
+        Err(MasterError::SdoAbort {
+            node: 4,
+            index: 0x6502,
+            sub: 0,
+            abort: SdoAbort::UnsupportedAccess,
+        }) => {}
+        other => panic!("{other:?}"),
+    }
+    // an abort is the drive's refusal: not retried
+    assert_eq!(p.requests(4, 0x6502), 1);
+    // nothing was configured: no download and no NMT start went out
+    assert_eq!(p.requests(1, 0x1A00), 0);
+    assert!(!p.sent.iter().any(|f| is_nmt(f, 0x01, node(1))));
+}
+
+#[test]
+fn an_absent_required_object_is_not_worked_around() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if n.get() == 1 && is_request(f, n, 0x1801) {
+            return Action::Answer(abort_of(n, f, SdoAbort::ObjectDoesNotExist));
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    assert!(
+        matches!(
+            r,
+            Err(MasterError::SdoAbort {
+                node: 1,
+                index: 0x1801,
+                abort: SdoAbort::ObjectDoesNotExist,
+                ..
+            })
+        ),
+        "{r:?}"
+    );
+}
+
+#[test]
+fn an_unanswered_sdo_is_retried_then_times_out() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        match n.get() == 2 && is_request(f, n, 0x6076) {
+            true => Action::Drop,
+            false => Action::Pass,
+        }
+    });
+    let (r, took) = p.bring_up(&cfg, opts());
+    assert!(
+        matches!(
+            r,
+            Err(MasterError::SdoTimeout {
+                node: 2,
+                index: 0x6076,
+                sub: 0
+            })
+        ),
+        "{r:?}"
+    );
+    assert_eq!(p.requests(2, 0x6076), cfg.bus.sdo_attempts as usize);
+    let timeout = Duration::from_millis(cfg.bus.sdo_timeout_ms);
+    assert!(took >= timeout * cfg.bus.sdo_attempts, "{took:?}");
+}
+
+#[test]
+fn a_profile_refusal_stops_before_any_write() {
+    let mut cfg = gateway_config();
+    let (mut profile, _) = cfg.drive_profile(2);
+    profile.vendor_id = Some(0x0000_00AB);
+    cfg.drives.push(profile);
+    let mut p = Pair::all_default(&cfg);
+    let (r, _) = p.bring_up(&cfg, opts());
+    match r {
+        Err(MasterError::Profile(e)) => {
+            let text = e.to_string();
+            assert!(text.contains("node 3"), "{text}");
+            assert!(text.contains("0xab"), "{text}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(p.requests(1, 0x1A00), 0, "no PDO was remapped");
+}
+
+#[test]
+fn a_dry_run_reads_and_plans_but_writes_nothing() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg);
+    let dry = BringupOptions {
+        dry_run: true,
+        ..BringupOptions::default()
+    };
+    let (r, _) = p.bring_up(&cfg, dry);
+    let ids = r.expect("dry run");
+    for id in &ids {
+        assert!(
+            id.bringup.planned_writes.len() > 20,
+            "{}",
+            id.bringup.planned_writes.len()
+        );
+    }
+    for f in &p.sent {
+        let id = f.standard_id().unwrap_or(0);
+        assert!((0x601..=0x67F).contains(&id), "only SDO requests: {f:?}");
+        // CiA 301 §7.2.4.3: client command specifier 2 = initiate upload,
+        // 3 = upload segment (0x1008, the name, is segmented)
+        assert!(matches!(f.data()[0] >> 5, 2 | 3), "an upload: {f:?}");
+    }
+    for k in 0..4 {
+        assert_eq!(p.drive(k).power_state(), PowerState::SwitchOnDisabled);
+    }
+}
+
+/// Bring-up, then SYNCs at the period: the cycle without the sequence.
+fn running(cfg: &Config) -> Pair {
+    let mut p = Pair::all_default(cfg);
+    let (r, _) = p.bring_up(cfg, opts());
+    r.expect("bring-up");
+    p
+}
+
+/// One SYNC and its exchange (the drives step the plant and answer).
+fn sync(p: &mut Pair) {
+    p.master
+        .transmit(protocol::sync::SyncMessage::without_counter().emit());
+    let until = p.now + p.period;
+    while p.exchange() {}
+    p.run_until(until.since_epoch() - p.now.since_epoch(), |_| false);
+}
+
+#[test]
+fn an_emcy_while_running_is_an_alarm() {
+    let cfg = gateway_config();
+    let mut p = running(&cfg);
+    for _ in 0..10 {
+        sync(&mut p);
+    }
+    assert!(p.master.alarms().is_empty());
+    let now = p.now;
+    p.drives[1].as_mut().unwrap().inject_fault(now, 0x5000);
+    sync(&mut p);
+    assert_eq!(p.master.alarms(), [Alarm::Emcy(node(2), 0x5000)]);
+    assert!(matches!(
+        p.master.alarms()[0].error(),
+        MasterError::Emcy {
+            node: 2,
+            code: 0x5000
+        }
+    ));
+}
+
+#[test]
+fn a_lost_heartbeat_is_an_alarm_after_the_consumer_time() {
+    let cfg = gateway_config();
+    let mut p = running(&cfg);
+    let stopped = p.now;
+    p.drives[3].as_mut().unwrap().stop_heartbeat();
+    let limit = Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms)) * 3;
+    let lost = p.run_until(limit, |p| !p.master.alarms().is_empty());
+    assert!(lost, "no alarm");
+    assert_eq!(p.master.alarms(), [Alarm::HeartbeatLost(node(4))]);
+    let after = p.now.since_epoch() - stopped.since_epoch();
+    assert!(
+        after <= Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms)),
+        "{after:?}"
+    );
+}
+
+#[test]
+fn in_lockstep_a_lost_heartbeat_is_confirmed_by_syncs() {
+    let cfg = gateway_config();
+    let mut p = running(&cfg);
+    p.master.set_lockstep_supervision(true);
+    p.drives[0].as_mut().unwrap().stop_heartbeat();
+    let hb = Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms));
+    p.run_until(hb * 2, |_| false);
+    assert!(p.master.alarms().is_empty(), "overdue, not yet confirmed");
+    let mut syncs = 0;
+    while p.master.alarms().is_empty() && syncs < 100 {
+        sync(&mut p);
+        syncs += 1;
+    }
+    assert_eq!(p.master.alarms(), [Alarm::HeartbeatLost(node(1))]);
+    assert!(
+        syncs <= super::machine::LOCKSTEP_CONFIRM_SYNCS as usize,
+        "{syncs}"
+    );
+}
+
+#[test]
+fn an_unexpected_boot_up_while_running_is_an_alarm() {
+    let cfg = gateway_config();
+    let mut p = running(&cfg);
+    for _ in 0..5 {
+        sync(&mut p);
+    }
+    // a reset of node 3 (by another tool, or its own watchdog)
+    let now = p.now;
+    let reset = protocol::nmt::NmtMessage::new(
+        protocol::nmt::NmtCommand::ResetNode,
+        protocol::nmt::NmtTarget::Node(node(3)),
+    )
+    .emit();
+    let _ = p.drives[2].as_mut().unwrap().handle_frame(now, &reset);
+    sync(&mut p);
+    assert!(
+        p.master.alarms().contains(&Alarm::BootUp(node(3))),
+        "{:?}",
+        p.master.alarms()
+    );
+}
