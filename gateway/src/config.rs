@@ -13,8 +13,32 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::control::{PositionGains, VelocityGains};
-use crate::sequence::DRIVES;
-pub use crate::sequence::identification::IdentificationConfig;
+
+/// Number of drives (legs) of the 4×RPR robot.
+pub const DRIVES: usize = 4;
+
+/// Configuration of the excitation run (`[identification]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentificationConfig {
+    /// Peak leg speed of the point-to-point moves, m/s.
+    pub move_speed_m_per_s: f64,
+    /// Hold at a pose before sampling, s.
+    pub settle_s: f64,
+    /// "Settled" leg speed, m/s.
+    pub settle_speed_m_per_s: f64,
+    /// Averaging window of one record, s.
+    pub sample_s: f64,
+    /// Number of excitation poses (`robot::excitation_poses`: a D-optimal
+    /// design over x, y and φ, toured from home).
+    pub poses: usize,
+    /// Share of each workspace half-range the poses may use, 1.
+    pub workspace_fraction: f64,
+    /// The whole run fails after this long, s.
+    pub timeout_s: f64,
+    /// Position PID of every drive (on the consistent part of the errors).
+    pub tracking: PositionGains,
+}
 
 /// The built-in default configuration (the text of `config/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");

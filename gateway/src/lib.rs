@@ -28,7 +28,6 @@ pub mod control;
 pub mod master;
 pub mod profile;
 pub mod progress;
-pub mod reconstruct;
 pub mod report;
 pub mod sequence;
 pub mod tools;

@@ -425,7 +425,22 @@ pub fn choose_mode(
 /// True when enabling drives on `spec` needs `--enable-motion`: the bus is
 /// not virtual (see the module doc for the rule).
 pub fn motion_needs_consent(spec: &BusSpec) -> bool {
-    !crate::tools::is_virtual(spec)
+    !is_virtual(spec)
+}
+
+/// True for a bus on which nothing can move a real machine: `vcan*`, `mem`,
+/// socketcand on a loopback address (the project's hub).
+pub fn is_virtual(spec: &BusSpec) -> bool {
+    match spec {
+        BusSpec::Mem { .. } => true,
+        BusSpec::SocketCan { interface } => interface.starts_with("vcan"),
+        BusSpec::Socketcand { host, .. } => {
+            host == "localhost"
+                || host
+                    .parse::<std::net::IpAddr>()
+                    .is_ok_and(|a| a.is_loopback())
+        }
+    }
 }
 
 #[cfg(test)]

@@ -24,21 +24,7 @@ use crate::config::Config;
 use crate::sequence::probe::Latch;
 use crate::sequence::{DRIVES, DriveSample, Inputs, Outputs, Sequencer, Status};
 
-/// One telemetry row: what came in and what went out in one cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Row {
-    /// SYNC number.
-    pub cycle: u64,
-    /// Phase name.
-    pub phase: &'static str,
-    /// Measurements.
-    pub inputs: Inputs,
-    /// Commands.
-    pub outputs: Outputs,
-    /// TPDO frames of this SYNC that did not come (their last values held).
-    /// The SYNC on which too many in a row stop the run has no row.
-    pub tpdo_missing: u8,
-}
+pub use crate::sequence::Row;
 
 /// The rows of a run: kept for the report, and streamed to telemetry.csv
 /// as they are recorded ([`crate::report::TelemetryStream`]).

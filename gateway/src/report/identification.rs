@@ -13,8 +13,8 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 use super::truth::Truth;
-use crate::reconstruct::reconstruct;
 use crate::sequence::Results;
+use crate::sequence::reconstruct::reconstruct;
 
 /// The `identification` object of summary.json and, when identified, the
 /// geometry file's text (`[robot.geometry]`, which `--geometry` reads).

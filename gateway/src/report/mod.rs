@@ -24,8 +24,8 @@ use serde_json::json;
 
 use crate::config::Config;
 use crate::master::bringup::Identity;
-use crate::master::cycle::Row;
-use crate::reconstruct::{Reconstruction, reconstruct};
+use crate::sequence::Row;
+use crate::sequence::reconstruct::{Reconstruction, reconstruct};
 use crate::sequence::{DRIVES, Plan, Results};
 use svg::{COLOURS, Panel, Series};
 

@@ -43,8 +43,8 @@ use serde_json::{Value, json};
 use super::svg::{COLOURS, Panel, Series};
 use super::truth::Truth;
 use crate::config::Law;
-use crate::master::cycle::Row;
 use crate::sequence::DRIVES;
+use crate::sequence::Row;
 use crate::sequence::calibration::CalibrationResult;
 use crate::sequence::tracking::TrackingRun;
 

@@ -24,35 +24,13 @@
 //! poses (the caller passes them, normally `robot::excitation_poses`).
 
 use nalgebra::{Matrix4, Vector3, Vector4};
-use serde::{Deserialize, Serialize};
 
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
 use crate::config::Units;
-use crate::control::{PositionGains, PositionPid};
+use crate::control::PositionPid;
 use crate::sequence::calibration::CalibrationResult;
 
-/// Configuration of the excitation run (`[identification]`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct IdentificationConfig {
-    /// Peak leg speed of the point-to-point moves, m/s.
-    pub move_speed_m_per_s: f64,
-    /// Hold at a pose before sampling, s.
-    pub settle_s: f64,
-    /// "Settled" leg speed, m/s.
-    pub settle_speed_m_per_s: f64,
-    /// Averaging window of one record, s.
-    pub sample_s: f64,
-    /// Number of excitation poses (`robot::excitation_poses`: a D-optimal
-    /// design over x, y and φ, toured from home).
-    pub poses: usize,
-    /// Share of each workspace half-range the poses may use, 1.
-    pub workspace_fraction: f64,
-    /// The whole run fails after this long, s.
-    pub timeout_s: f64,
-    /// Position PID of every drive (on the consistent part of the errors).
-    pub tracking: PositionGains,
-}
+pub use crate::config::IdentificationConfig;
 
 /// One record: where the robot was sent and the calibrated lengths it reached.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -27,6 +27,7 @@ pub mod calibration;
 pub mod homing;
 pub mod identification;
 pub mod probe;
+pub mod reconstruct;
 pub mod tracking;
 pub mod verification;
 
@@ -38,8 +39,23 @@ pub use tracking::{Clock, Controller, NoClock, SyncRecord, TrackingSetup, Tracki
 use tracking::{Tracking, TrackingError, TrackingRun};
 use verification::{Verification, VerificationResult};
 
-/// Number of drives (legs) of the 4×RPR robot.
-pub const DRIVES: usize = 4;
+pub use crate::config::DRIVES;
+
+/// One telemetry row: what came in and what went out in one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// SYNC number.
+    pub cycle: u64,
+    /// Phase name.
+    pub phase: &'static str,
+    /// Measurements.
+    pub inputs: Inputs,
+    /// Commands.
+    pub outputs: Outputs,
+    /// TPDO frames of this SYNC that did not come (their last values held).
+    /// The SYNC on which too many in a row stop the run has no row.
+    pub tpdo_missing: u8,
+}
 
 /// One drive's measurements of one SYNC, as the TPDOs carry them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -818,7 +834,7 @@ impl Settle {
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::reconstruct::reconstruct;
+    use crate::sequence::reconstruct::reconstruct;
     use crate::testbed::{random_pose, run};
 
     fn cfg() -> Config {

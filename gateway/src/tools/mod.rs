@@ -27,7 +27,6 @@ pub mod link;
 mod remote;
 
 use std::io::{BufRead, Write};
-use std::net::IpAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -260,17 +259,7 @@ pub fn main(cmd: ToolCommand) -> ExitCode {
     }
 }
 
-/// True for a bus on which nothing can move a real machine: `vcan*`, `mem`,
-/// socketcand on a loopback address (the project's hub).
-pub fn is_virtual(spec: &BusSpec) -> bool {
-    match spec {
-        BusSpec::Mem { .. } => true,
-        BusSpec::SocketCan { interface } => interface.starts_with("vcan"),
-        BusSpec::Socketcand { host, .. } => {
-            host == "localhost" || host.parse::<IpAddr>().is_ok_and(|a| a.is_loopback())
-        }
-    }
-}
+pub use crate::profile::is_virtual;
 
 /// `--yes` check for commands that change a node's state.
 fn confirm_write(spec: &BusSpec, text: &str, yes: bool, what: &str) -> anyhow::Result<()> {
