@@ -3,7 +3,9 @@
 //! What it is for: everything the gateway and the simulated drives say to each
 //! other on a CAN bus — the frame type, the CiA 301 communication services
 //! (NMT, SYNC, EMCY, heartbeat, SDO, PDO), the object dictionary model and the
-//! CiA 402 drive profile — plus the candump `-L` log format.
+//! CiA 402 drive profile, the project's process data ([`process_data`]: the
+//! typed RPDO1, TPDO1 and TPDO2 and their mappings) — plus the candump `-L`
+//! log format.
 //!
 //! What it guarantees: no I/O and no clock. Every state machine takes the
 //! current time as a [`Timestamp`] argument and answers with frames to send and
@@ -70,8 +72,10 @@ pub mod heartbeat;
 pub mod ids;
 pub mod message;
 pub mod nmt;
+pub mod objects;
 pub mod od;
 pub mod pdo;
+pub mod process_data;
 pub mod sdo;
 pub mod sync;
 pub mod time;
