@@ -19,6 +19,7 @@
 //!
 //! What it does not do: integrate motion (the plant does) or talk CAN.
 
+use protocol::process_data::{Probe, TouchProbeFunction, TouchProbeStatus};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::TAU;
 
@@ -334,21 +335,15 @@ pub fn crossing_instant_ns(a0: f64, a1: f64, t0_ns: u64, t1_ns: u64, at: f64) ->
     t0_ns + ((t1_ns - t0_ns) as f64 * s).round() as u64
 }
 
-/// 0x60B8 Touch probe function and 0x60B9 status, CiA 402 (two probes).
+/// 0x60B8 Touch probe function and 0x60B9 status, CiA 402-2 (two probes),
+/// with the bits of [`TouchProbeFunction`] and [`TouchProbeStatus`].
 ///
-/// Function bits per probe p (p = 0 for probe 1 at bits 0–5, p = 1 for probe 2
-/// at bits 8–13): bit 0 switch on; bit 1 continuous (0 = first event only);
-/// bits 2–3 trigger source (00 = touch-probe input, here the homing mark;
-/// 01 = the encoder's zero impulse; other values: the homing mark); bit 4
-/// sample on positive edge; bit 5 sample on negative edge. An index pulse is
-/// a short pulse and so has both a positive and a negative edge at the same
-/// angle.
-///
-/// Status bits per probe: bit 0 switched on; bit 1 positive edge value
-/// stored; bit 2 negative edge value stored; bit 7 (probe 1) / bit 15
-/// (probe 2) the probe input's current level (the homing mark).
-/// A first-event probe is re-armed by switching it off and on or by
-/// clearing and setting the edge's enable bit (CiA 402 behaviour).
+/// The touch-probe input is the homing mark (trigger source 00, and any
+/// source but 01, the encoder's zero impulse). An index pulse is a short
+/// pulse and so has both a positive and a negative edge at the same angle.
+/// The input level bits (7 and 15) both show the homing mark. A first-event
+/// probe is re-armed by switching it off and on or by clearing and setting
+/// the edge's enable bit (CiA 402 behaviour).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TouchProbe {
     function: u16,
@@ -366,23 +361,27 @@ impl TouchProbe {
     /// Write 0x60B8. Clears what a switched-off probe or a cleared edge
     /// enable bit had stored, so that a first-event probe re-arms.
     pub fn set_function(&mut self, function: u16) {
-        for p in 0..2 {
-            let sh = 8 * p;
-            let old = self.function >> sh;
-            let new = function >> sh;
-            if new & 1 == 0 {
-                self.status &= !(0b111 << sh);
+        let (old, new) = (
+            TouchProbeFunction(self.function),
+            TouchProbeFunction(function),
+        );
+        for p in Probe::ALL {
+            let enabled = TouchProbeStatus::ENABLED << p.shift();
+            let (pos, neg) = (stored(p, true), stored(p, false));
+            if !new.is_enabled(p) {
+                self.status &= !(enabled | pos | neg);
                 continue;
             }
-            self.status |= 1 << sh;
-            if old & 1 == 0 {
-                self.status &= !(0b110 << sh);
+            self.status |= enabled;
+            let was_on = old.is_enabled(p);
+            if !was_on {
+                self.status &= !(pos | neg);
             }
-            if new & 0x10 == 0 || (old & 0x10 == 0 && old & 1 != 0) {
-                self.status &= !(0b010 << sh);
+            if !new.samples_positive_edge(p) || (was_on && !old.samples_positive_edge(p)) {
+                self.status &= !pos;
             }
-            if new & 0x20 == 0 || (old & 0x20 == 0 && old & 1 != 0) {
-                self.status &= !(0b100 << sh);
+            if !new.samples_negative_edge(p) || (was_on && !old.samples_negative_edge(p)) {
+                self.status &= !neg;
             }
         }
         self.function = function;
@@ -395,7 +394,11 @@ impl TouchProbe {
 
     /// 0x60B9, with the input level bits for the current homing-mark state.
     pub fn status(&self, mark: bool) -> u16 {
-        let level = if mark { 0x8080 } else { 0 };
+        let level = if mark {
+            TouchProbeStatus::P1_INPUT_LEVEL | TouchProbeStatus::P2_INPUT_LEVEL
+        } else {
+            0
+        };
         self.status | level
     }
 
@@ -406,30 +409,35 @@ impl TouchProbe {
 
     /// Feed one sensor event with the position value (0x6064 units) it had.
     pub fn on_edge(&mut self, kind: EdgeKind, position: i32) {
-        for p in 0..2 {
-            let sh = 8 * p;
-            let f = self.function >> sh;
-            if f & 1 == 0 {
+        let f = TouchProbeFunction(self.function);
+        for p in Probe::ALL {
+            if !f.is_enabled(p) {
                 continue;
             }
-            let source_index = (f >> 2) & 0b11 == 0b01;
+            let source_index = f.triggers_on_zero_impulse(p);
             let (pos, neg) = match kind {
                 EdgeKind::MarkRising if !source_index => (true, false),
                 EdgeKind::MarkFalling if !source_index => (false, true),
                 EdgeKind::IndexPositive | EdgeKind::IndexNegative if source_index => (true, true),
                 _ => (false, false),
             };
-            let continuous = f & 0b10 != 0;
-            if pos && f & 0x10 != 0 && (continuous || self.status & (0b010 << sh) == 0) {
-                self.values[2 * p] = position;
-                self.status |= 0b010 << sh;
+            let continuous = f.is_continuous(p);
+            let (pos_bit, neg_bit) = (stored(p, true), stored(p, false));
+            if pos && f.samples_positive_edge(p) && (continuous || self.status & pos_bit == 0) {
+                self.values[2 * p.index()] = position;
+                self.status |= pos_bit;
             }
-            if neg && f & 0x20 != 0 && (continuous || self.status & (0b100 << sh) == 0) {
-                self.values[2 * p + 1] = position;
-                self.status |= 0b100 << sh;
+            if neg && f.samples_negative_edge(p) && (continuous || self.status & neg_bit == 0) {
+                self.values[2 * p.index() + 1] = position;
+                self.status |= neg_bit;
             }
         }
     }
+}
+
+/// The 0x60B9 bit of `probe`'s positive (`true`) or negative stored edge.
+const fn stored(probe: Probe, positive: bool) -> u16 {
+    TouchProbeStatus::stored_bit(probe, positive)
 }
 
 #[cfg(test)]

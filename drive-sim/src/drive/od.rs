@@ -2,18 +2,20 @@
 //! declared with the protocol crate's [`ObjectDictionary`] builder, and the
 //! drive's own SDO write checks ([`DriveValidator`]).
 //!
-//! Defaults: TPDO1 = 0x6064 + 0x606C, TPDO2 = 0x6041 + 0x60FD + 0x60B9,
-//! RPDO1 = 0x6040 + 0x6071, RPDO2 = 0x60FF + 0x60B8 + 0x6060, all synchronous
-//! (type 1) on their pre-defined COB-IDs — the gateway's configuration of
-//! design §5, so the drive also works with a master that does not remap.
+//! Defaults: the mappings of [`protocol::process_data::drive_default`]
+//! (TPDO1 = 0x6064 + 0x606C, TPDO2 = 0x6041 + 0x60FD + 0x60B9,
+//! RPDO1 = 0x6040 + 0x6071, RPDO2 = 0x60FF + 0x60B8 + 0x6060), all
+//! synchronous (type 1) on their pre-defined COB-IDs. TPDO1 and TPDO2 are
+//! the gateway's own ([`protocol::process_data::Tpdo1`],
+//! [`protocol::process_data::Tpdo2`]), so the drive also works with a
+//! master that does not remap.
 //! The EDS in `drive-sim/eds/` is generated from this (see [`crate::eds`]).
 
 use super::profile::DriveProfile;
 use crate::config::Config;
 use protocol::od::{DataType, Entry, ObjectDictionary, Value, WriteValidator};
-use protocol::pdo::{
-    CommParams, MappingEntry, PdoValidator, TransmissionType, declare_rpdo, declare_tpdo,
-};
+use protocol::pdo::{CommParams, PdoValidator, TransmissionType, declare_rpdo, declare_tpdo};
+use protocol::process_data::drive_default::{RPDO1, RPDO2, TPDO1, TPDO2};
 use protocol::sdo::{SdoAbort, SdoServer};
 use protocol::{Index, NodeId, SubIndex};
 
@@ -26,9 +28,11 @@ pub const HOMING_METHODS: [i8; 8] = [19, 20, 21, 22, 33, 34, 35, 37];
 /// Supported modes (0x6502): homing, CSP, CSV, CST.
 pub const SUPPORTED_MODES: u32 = (1 << 5) | (1 << 7) | (1 << 8) | (1 << 9);
 
-/// Object indices the drive itself reads and writes.
+/// Object indices the drive itself reads and writes (those of the process
+/// data and the touch probes from [`protocol::objects`]).
 pub mod idx {
     #![allow(missing_docs)]
+    use protocol::objects;
     pub const ERROR_REGISTER: u16 = 0x1001;
     pub const COB_ID_SYNC: u16 = 0x1005;
     pub const CYCLE_PERIOD: u16 = 0x1006;
@@ -41,16 +45,16 @@ pub mod idx {
     pub const HOME_SWITCH_POLARITY: u16 = 0x2004;
     pub const ERROR_CODE: u16 = 0x603F;
     pub const ABORT_CONNECTION: u16 = 0x6007;
-    pub const CONTROLWORD: u16 = 0x6040;
-    pub const STATUSWORD: u16 = 0x6041;
+    pub const CONTROLWORD: u16 = objects::CONTROLWORD;
+    pub const STATUSWORD: u16 = objects::STATUSWORD;
     pub const QUICK_STOP_OPTION: u16 = 0x605A;
-    pub const MODES: u16 = 0x6060;
+    pub const MODES: u16 = objects::MODES_OF_OPERATION;
     pub const MODES_DISPLAY: u16 = 0x6061;
-    pub const POSITION_ACTUAL: u16 = 0x6064;
+    pub const POSITION_ACTUAL: u16 = objects::POSITION_ACTUAL_VALUE;
     pub const FOLLOWING_WINDOW: u16 = 0x6065;
     pub const FOLLOWING_TIMEOUT: u16 = 0x6066;
-    pub const VELOCITY_ACTUAL: u16 = 0x606C;
-    pub const TARGET_TORQUE: u16 = 0x6071;
+    pub const VELOCITY_ACTUAL: u16 = objects::VELOCITY_ACTUAL_VALUE;
+    pub const TARGET_TORQUE: u16 = objects::TARGET_TORQUE;
     pub const MAX_TORQUE: u16 = 0x6072;
     pub const RATED_TORQUE: u16 = 0x6076;
     pub const TORQUE_ACTUAL: u16 = 0x6077;
@@ -62,13 +66,13 @@ pub mod idx {
     pub const HOMING_METHOD: u16 = 0x6098;
     pub const HOMING_SPEEDS: u16 = 0x6099;
     pub const HOMING_ACCELERATION: u16 = 0x609A;
-    pub const TOUCH_PROBE_FUNCTION: u16 = 0x60B8;
-    pub const TOUCH_PROBE_STATUS: u16 = 0x60B9;
-    pub const TOUCH_PROBE_1_POS: u16 = 0x60BA;
+    pub const TOUCH_PROBE_FUNCTION: u16 = objects::TOUCH_PROBE_FUNCTION;
+    pub const TOUCH_PROBE_STATUS: u16 = objects::TOUCH_PROBE_STATUS;
+    pub const TOUCH_PROBE_1_POS: u16 = objects::TOUCH_PROBE_1_POSITIVE_VALUE;
     pub const SUPPORTED_HOMING: u16 = 0x60E3;
     pub const FOLLOWING_ERROR_ACTUAL: u16 = 0x60F4;
-    pub const DIGITAL_INPUTS: u16 = 0x60FD;
-    pub const TARGET_VELOCITY: u16 = 0x60FF;
+    pub const DIGITAL_INPUTS: u16 = objects::DIGITAL_INPUTS;
+    pub const TARGET_VELOCITY: u16 = objects::TARGET_VELOCITY;
     pub const SUPPORTED_MODES: u16 = 0x6502;
 }
 
@@ -87,24 +91,6 @@ pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> Objec
         .round()
         .clamp(0.0, 65535.0) as u16;
     let sync = TransmissionType::SyncCyclic(1);
-    let tpdo1 = [
-        MappingEntry::new(0x6064, 0, 32),
-        MappingEntry::new(0x606C, 0, 32),
-    ];
-    let tpdo2 = [
-        MappingEntry::new(0x6041, 0, 16),
-        MappingEntry::new(0x60FD, 0, 32),
-        MappingEntry::new(0x60B9, 0, 16),
-    ];
-    let rpdo1 = [
-        MappingEntry::new(0x6040, 0, 16),
-        MappingEntry::new(0x6071, 0, 16),
-    ];
-    let rpdo2 = [
-        MappingEntry::new(0x60FF, 0, 32),
-        MappingEntry::new(0x60B8, 0, 16),
-        MappingEntry::new(0x6060, 0, 8),
-    ];
     let serial = d.serial_base.wrapping_add(u32::from(node.get()) - 1);
     let homing: Vec<(u8, String, Entry)> = profile
         .homing_methods()
@@ -174,10 +160,10 @@ pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> Objec
                 (4, "Serial number", Entry::u32(serial).ro()),
             ],
         )
-        .with(|b| declare_rpdo(b, 1, CommParams::default_rpdo(1, node, sync), &rpdo1))
-        .with(|b| declare_rpdo(b, 2, CommParams::default_rpdo(2, node, sync), &rpdo2))
-        .with(|b| declare_tpdo(b, 1, CommParams::default_tpdo(1, node, sync), &tpdo1))
-        .with(|b| declare_tpdo(b, 2, CommParams::default_tpdo(2, node, sync), &tpdo2))
+        .with(|b| declare_rpdo(b, 1, CommParams::default_rpdo(1, node, sync), &RPDO1))
+        .with(|b| declare_rpdo(b, 2, CommParams::default_rpdo(2, node, sync), &RPDO2))
+        .with(|b| declare_tpdo(b, 1, CommParams::default_tpdo(1, node, sync), &TPDO1))
+        .with(|b| declare_tpdo(b, 2, CommParams::default_tpdo(2, node, sync), &TPDO2))
         .var(
             0x2001,
             "Velocity loop Kp (N.m per rad/s)",
@@ -455,6 +441,32 @@ mod tests {
         );
         assert_eq!(od.get_u32(Index(0x6502), SubIndex(0)), Ok(SUPPORTED_MODES));
         assert_eq!(od.get_u16(Index(0x6072), SubIndex(0)), Ok(3000));
+    }
+
+    /// The default mappings are the shared process data: TPDO1 and TPDO2 are
+    /// the typed PDOs the gateway reads, and each mapping is valid against
+    /// this dictionary (CiA 301 §7.5.2.36).
+    #[test]
+    fn default_mappings_are_the_process_data() {
+        use protocol::pdo::{PdoKind, PdoMapping};
+        use protocol::process_data::{Tpdo1, Tpdo2};
+        let od = build(NodeId::new(1).unwrap(), &Config::default_config());
+        let read = |kind, n| PdoMapping::read(&od, kind, n).unwrap();
+        assert_eq!(read(PdoKind::Transmit, 1).entries(), Tpdo1::MAPPING);
+        assert_eq!(read(PdoKind::Transmit, 2).entries(), Tpdo2::MAPPING);
+        assert_eq!(read(PdoKind::Receive, 1).entries(), RPDO1);
+        assert_eq!(read(PdoKind::Receive, 2).entries(), RPDO2);
+        for (kind, n) in [
+            (PdoKind::Transmit, 1),
+            (PdoKind::Transmit, 2),
+            (PdoKind::Receive, 1),
+            (PdoKind::Receive, 2),
+        ] {
+            assert_eq!(read(kind, n).validate(&od, kind), Ok(()), "{kind:?} {n}");
+        }
+        // The gateway's RPDO1 (with the touch-probe function) fits too.
+        let rpdo1 = PdoMapping::new(&protocol::process_data::Rpdo1::MAPPING).unwrap();
+        assert_eq!(rpdo1.validate(&od, PdoKind::Receive), Ok(()));
     }
 
     #[test]
