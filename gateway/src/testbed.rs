@@ -16,7 +16,10 @@ use nalgebra::{Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use protocol::process_data::{Probe, TouchProbeFunction, TouchProbeStatus};
+
 use crate::config::{CalibrationDatum, Config};
+use crate::sequence::probe::Latch;
 use crate::sequence::{
     DRIVES, DriveSample, Inputs, Outputs, Plan, Sequencer, Status, TrackingSetup,
 };
@@ -129,49 +132,51 @@ impl World {
             let mark = l > self.edge_m[i];
             let v = out.leg_velocities_m_per_s[i] / self.lead_m * f64::from(self.cpr);
             let mut values = [None; 4];
-            for (k, v) in values.iter_mut().enumerate() {
-                let bit = [0x2, 0x4, 0x200, 0x400][k];
-                if self.probe_status[i] & bit != 0 {
-                    *v = Some(self.probe_values[i][k]);
+            for (v, latch) in values.iter_mut().zip(Latch::ALL) {
+                if self.probe_status[i] & latch.status_bit() != 0 {
+                    *v = Some(self.probe_values[i][latch as usize]);
                 }
             }
+            let level = TouchProbeStatus::P1_INPUT_LEVEL | TouchProbeStatus::P2_INPUT_LEVEL;
             drives[i] = DriveSample {
                 position_counts: self.counts_at(i, l) as i32,
                 velocity_counts_per_s: v.round() as i32,
                 statusword: 0x1237,
                 digital_inputs: if mark { 0b100 } else { 0 },
-                probe_status: self.probe_status[i] | if mark { 0x8080 } else { 0 },
+                probe_status: self.probe_status[i] | if mark { level } else { 0 },
                 probe_values: values,
             };
         }
         Inputs { cycle, drives }
     }
 
+    /// Write 0x60B8 of drive `i`: a probe switched off clears its status, one
+    /// switched on clears its stored edges.
     fn set_probe(&mut self, i: usize, f: u16) {
-        let old = self.probe_fn[i];
-        for p in 0..2 {
-            let sh = 8 * p;
-            let (o, n) = (old >> sh, f >> sh);
-            if n & 1 == 0 {
-                self.probe_status[i] &= !(0b111 << sh);
+        let (old, new) = (TouchProbeFunction(self.probe_fn[i]), TouchProbeFunction(f));
+        for p in Probe::ALL {
+            let enabled = TouchProbeStatus::ENABLED << p.shift();
+            let stored =
+                TouchProbeStatus::stored_bit(p, true) | TouchProbeStatus::stored_bit(p, false);
+            if !new.is_enabled(p) {
+                self.probe_status[i] &= !(enabled | stored);
                 continue;
             }
-            self.probe_status[i] |= 1 << sh;
-            if o & 1 == 0 {
-                self.probe_status[i] &= !(0b110 << sh);
+            self.probe_status[i] |= enabled;
+            if !old.is_enabled(p) {
+                self.probe_status[i] &= !stored;
             }
         }
         self.probe_fn[i] = f;
     }
 
     fn edge(&mut self, i: usize, mark_edge: Option<bool>, index: bool, count: i32) {
-        for p in 0..2 {
-            let sh = 8 * p;
-            let f = self.probe_fn[i] >> sh;
-            if f & 1 == 0 {
+        let f = TouchProbeFunction(self.probe_fn[i]);
+        for p in Probe::ALL {
+            if !f.is_enabled(p) {
                 continue;
             }
-            let src_index = (f >> 2) & 0b11 == 0b01;
+            let src_index = f.triggers_on_zero_impulse(p);
             let (pos, neg) = match (src_index, mark_edge, index) {
                 (false, Some(true), _) => (true, false),
                 (false, Some(false), _) => (false, true),
@@ -179,13 +184,17 @@ impl World {
                 _ => (false, false),
             };
             let st = &mut self.probe_status[i];
-            if pos && f & 0x10 != 0 && *st & (0b010 << sh) == 0 {
-                self.probe_values[i][2 * p] = count;
-                *st |= 0b010 << sh;
+            let (pos_bit, neg_bit) = (
+                TouchProbeStatus::stored_bit(p, true),
+                TouchProbeStatus::stored_bit(p, false),
+            );
+            if pos && f.samples_positive_edge(p) && *st & pos_bit == 0 {
+                self.probe_values[i][2 * p.index()] = count;
+                *st |= pos_bit;
             }
-            if neg && f & 0x20 != 0 && *st & (0b100 << sh) == 0 {
-                self.probe_values[i][2 * p + 1] = count;
-                *st |= 0b100 << sh;
+            if neg && f.samples_negative_edge(p) && *st & neg_bit == 0 {
+                self.probe_values[i][2 * p.index() + 1] = count;
+                *st |= neg_bit;
             }
         }
     }

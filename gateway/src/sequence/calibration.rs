@@ -30,10 +30,11 @@
 use nalgebra::{Vector3, Vector4};
 
 use super::homing::{Hold, Homing, friction_feedforward_nm};
-use super::probe::{Latch, P1_NEG, P1_ON, P1_POS, P2_INDEX, P2_ON, P2_POS, ProbeCtl};
+use super::probe::{Latch, ProbeCtl};
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
 use crate::config::{CalibrationConfig, Config, HomingConfig, Units};
 use crate::control::{PositionGains, PositionPid, Ramp, VelocityGains, VelocityPi};
+use protocol::process_data::TouchProbeFunction as Tpf;
 
 /// Fastest leg speed tolerated in step 2, in approach speeds.
 const APPROACH_GOVERNOR: f64 = 4.0;
@@ -369,7 +370,7 @@ impl Calibration {
         // all four approach their edges from the "0" side together.
         if legs.iter().all(|l| matches!(l, ApproachLeg::Wait { .. })) {
             for (i, l) in legs.iter_mut().enumerate() {
-                self.probes[i].arm(P1_ON | P1_POS);
+                self.probes[i].arm(Tpf::P1_ENABLE | Tpf::P1_POSITIVE_EDGE);
                 *l = ApproachLeg::Up {
                     ramp: Ramp::new(0.0),
                     pi: VelocityPi::new(vel_gains),
@@ -409,7 +410,7 @@ impl Calibration {
                 BackStep::Down
             };
             if !pre {
-                self.probes[self.drive].arm(P1_ON | P1_NEG);
+                self.probes[self.drive].arm(Tpf::P1_ENABLE | Tpf::P1_NEGATIVE_EDGE);
             }
             self.step = Step::Back(Box::new(Back {
                 drive: self.drive,
@@ -448,7 +449,7 @@ impl Calibration {
                     BackStep::Pre {
                         mark_seen_at_s: Some(at),
                     } if b.s_m <= at - self.cfg.margin_m => {
-                        self.probes[i].arm(P1_ON | P1_NEG);
+                        self.probes[i].arm(Tpf::P1_ENABLE | Tpf::P1_NEGATIVE_EDGE);
                         b.step = BackStep::Down;
                         0.0
                     }
@@ -460,7 +461,8 @@ impl Calibration {
                     && let Some(c) = self.probes[i].value(di, Latch::P1Neg)
                 {
                     b.mark_counts = Some(c);
-                    self.probes[i].arm(P2_ON | P2_INDEX | P2_POS);
+                    self.probes[i]
+                        .arm(Tpf::P2_ENABLE | Tpf::P2_SOURCE_ZERO_IMPULSE | Tpf::P2_POSITIVE_EDGE);
                 }
                 if let (Some(c_mark), Some(c_idx)) =
                     (b.mark_counts, self.probes[i].value(di, Latch::P2Pos))

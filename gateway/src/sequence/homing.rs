@@ -29,10 +29,11 @@
 //! friction is a very stiff damper, not a lock, in the plant) and keeps the
 //! whole mechanism creeping; nothing settles it.
 
-use super::probe::{Latch, P1_NEG, P1_ON, P1_POS, ProbeCtl};
+use super::probe::{Latch, ProbeCtl};
 use super::{DRIVES, Failure, Inputs, Outputs, PhaseStatus, Settle};
 use crate::config::{HomingConfig, Units};
 use crate::control::{PositionPid, Ramp, VelocityPi};
+use protocol::process_data::TouchProbeFunction as Tpf;
 
 /// Fastest leg speed tolerated, in homing speeds, before the governor slows the seekers.
 const GOVERNOR: f64 = 1.3;
@@ -196,7 +197,7 @@ impl Homing {
                     pi: VelocityPi::new(self.cfg.velocity),
                     stalled_cycles: 0,
                 };
-                self.probes[i].arm(P1_ON | P1_POS | P1_NEG);
+                self.probes[i].arm(Tpf::P1_ENABLE | Tpf::P1_POSITIVE_EDGE | Tpf::P1_NEGATIVE_EDGE);
             }
             self.step = Step::Seek;
         }

@@ -1,24 +1,16 @@
 //! Touch-probe commands (0x60B8) and reading their latches (0x60B9–0x60BD),
-//! CiA 402, as the simulated drive implements them (drive-sim `sensor.rs`).
+//! CiA 402-2, as the simulated drive implements them (drive-sim `sensor.rs`).
+//! The bits are [`protocol::process_data::TouchProbeFunction`] and
+//! [`TouchProbeStatus`]: probe 1 (source 00, the touch-probe input)
+//! samples the homing mark, probe 2 with source 01 the encoder's zero impulse.
 //!
 //! Re-arming: a first-event probe is re-armed by switching it off and on. The
 //! [`ProbeCtl`] switches off for a few cycles before every new function, so the
 //! stored bits are seen cleared in a TPDO and the master drops stale values.
 
-use super::DriveSample;
+use protocol::process_data::{Probe, TouchProbeStatus};
 
-/// 0x60B8 probe 1 switched on, trigger source: touch-probe input (the homing mark).
-pub const P1_ON: u16 = 0x0001;
-/// 0x60B8 probe 1 samples on the positive (rising) edge.
-pub const P1_POS: u16 = 0x0010;
-/// 0x60B8 probe 1 samples on the negative (falling) edge.
-pub const P1_NEG: u16 = 0x0020;
-/// 0x60B8 probe 2 switched on.
-pub const P2_ON: u16 = 0x0100;
-/// 0x60B8 probe 2 trigger source = the encoder's zero impulse (bits 10–11 = 01).
-pub const P2_INDEX: u16 = 0x0400;
-/// 0x60B8 probe 2 samples on the positive edge.
-pub const P2_POS: u16 = 0x1000;
+use super::DriveSample;
 
 /// Which latch: the offset of 0x60BA..=0x60BD.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,19 +26,30 @@ pub enum Latch {
 }
 
 impl Latch {
-    /// 0x60B9 status bit that says this latch holds a value.
-    pub fn status_bit(self) -> u16 {
+    /// The four latches, in the order of their objects.
+    pub const ALL: [Latch; 4] = [Latch::P1Pos, Latch::P1Neg, Latch::P2Pos, Latch::P2Neg];
+
+    /// The probe that latches it.
+    pub const fn probe(self) -> Probe {
         match self {
-            Latch::P1Pos => 0x0002,
-            Latch::P1Neg => 0x0004,
-            Latch::P2Pos => 0x0200,
-            Latch::P2Neg => 0x0400,
+            Latch::P1Pos | Latch::P1Neg => Probe::One,
+            Latch::P2Pos | Latch::P2Neg => Probe::Two,
         }
     }
 
+    /// True for a positive-edge latch.
+    pub const fn positive(self) -> bool {
+        matches!(self, Latch::P1Pos | Latch::P2Pos)
+    }
+
+    /// 0x60B9 status bit that says this latch holds a value.
+    pub const fn status_bit(self) -> u16 {
+        TouchProbeStatus::stored_bit(self.probe(), self.positive())
+    }
+
     /// Object index of the value.
-    pub fn index(self) -> u16 {
-        0x60BA + self as u16
+    pub const fn index(self) -> u16 {
+        self.probe().value_index(self.positive())
     }
 }
 
@@ -90,5 +93,19 @@ impl ProbeCtl {
         } else {
             None
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latches_name_their_status_bits_and_objects() {
+        let bits: Vec<u16> = Latch::ALL.iter().map(|l| l.status_bit()).collect();
+        assert_eq!(bits, [0x0002, 0x0004, 0x0200, 0x0400]);
+        let objects: Vec<u16> = Latch::ALL.iter().map(|l| l.index()).collect();
+        assert_eq!(objects, [0x60BA, 0x60BB, 0x60BC, 0x60BD]);
+        assert!(Latch::ALL.iter().enumerate().all(|(k, l)| *l as usize == k));
     }
 }

@@ -8,11 +8,11 @@
 //! counts, digital inputs, touch-probe status), plus a [`Stats`] summary with
 //! a bus load estimate.
 //!
-//! PDO layouts start from the gateway's configuration of design §5
-//! ([`crate::master::bringup`]: TPDO1, TPDO2, RPDO1, and the drive's default
-//! RPDO2) and follow what the log shows: a mapping (0x1600+, 0x1A00+)
-//! written by SDO and confirmed by the server replaces the layout of that
-//! PDO of that node from then on.
+//! PDO layouts start from the project's process data
+//! ([`protocol::process_data`]: TPDO1, TPDO2 and RPDO1 as the gateway maps
+//! them, and the drives' default RPDO1 and RPDO2) and follow what the log
+//! shows: a mapping (0x1600+, 0x1A00+) written by SDO and confirmed by the
+//! server replaces the layout of that PDO of that node from then on.
 //!
 //! Guarantees: pure (no I/O, no clock); never panics on any frame or line;
 //! every frame gets a line, whatever it holds (anything outside the
@@ -31,23 +31,13 @@ use protocol::candump::LogLine;
 use protocol::cia402::{Controlword, ModeOfOperation, Statusword};
 use protocol::message::Message;
 use protocol::nmt::NodeState;
+use protocol::objects;
 use protocol::pdo::MappingEntry;
+use protocol::process_data::{
+    Rpdo1, TouchProbeFunction, TouchProbeStatus, Tpdo1, Tpdo2, drive_default,
+};
 use protocol::sdo::{InitiateData, SdoRequest, SdoResponse};
 use protocol::{Frame, Index, NodeId, SubIndex};
-
-use crate::master::bringup;
-
-/// The drive's default RPDO1 (drive-sim's dictionary, design §5): controlword, target torque.
-const DRIVE_RPDO1: [MappingEntry; 2] = [
-    MappingEntry::new(0x6040, 0, 16),
-    MappingEntry::new(0x6071, 0, 16),
-];
-/// The drive's default RPDO2: target velocity, touch-probe function, mode.
-const DRIVE_RPDO2: [MappingEntry; 3] = [
-    MappingEntry::new(0x60FF, 0, 32),
-    MappingEntry::new(0x60B8, 0, 16),
-    MappingEntry::new(0x6060, 0, 8),
-];
 
 /// What kind of frame a line is, for the summary.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -338,17 +328,18 @@ impl Decoder {
     }
 
     /// The layouts a PDO of `node` may have, most likely first: the one
-    /// learned from the log, else the gateway's (design §5), then the
-    /// drive's own default (what a node has before a master remaps it).
+    /// learned from the log, else the gateway's ([`protocol::process_data`]),
+    /// then the drive's own default (what a node has before a master remaps
+    /// it).
     fn layouts(&self, pdo: Pdo, node: NodeId) -> Vec<Vec<MappingEntry>> {
         if let Some(l) = self.learned.get(&(node.get(), pdo)) {
             return vec![l.clone()];
         }
         match pdo {
-            Pdo::T(1) => vec![bringup::TPDO1.to_vec()],
-            Pdo::T(2) => vec![bringup::TPDO2.to_vec()],
-            Pdo::R(1) => vec![bringup::RPDO1.to_vec(), DRIVE_RPDO1.to_vec()],
-            Pdo::R(2) => vec![DRIVE_RPDO2.to_vec()],
+            Pdo::T(1) => vec![Tpdo1::MAPPING.to_vec()],
+            Pdo::T(2) => vec![Tpdo2::MAPPING.to_vec()],
+            Pdo::R(1) => vec![Rpdo1::MAPPING.to_vec(), drive_default::RPDO1.to_vec()],
+            Pdo::R(2) => vec![drive_default::RPDO2.to_vec()],
             _ => Vec::new(),
         }
     }
@@ -399,7 +390,7 @@ impl Decoder {
         let u = le_u64(b);
         let i = le_i64(b);
         match (e.index.0, e.sub.0, b.len()) {
-            (0x6040, 0, 2) => {
+            (objects::CONTROLWORD, 0, 2) => {
                 let cw = Controlword(u as u16);
                 let prev = self
                     .last_controlword
@@ -407,20 +398,32 @@ impl Decoder {
                     .unwrap_or_default();
                 format!("controlword {cw} ({})", cw.command(prev))
             }
-            (0x6041, 0, 2) => format!("statusword {}", Statusword(u as u16)),
-            (0x6060, 0, 1) | (0x6061, 0, 1) => {
+            (objects::STATUSWORD, 0, 2) => format!("statusword {}", Statusword(u as u16)),
+            (objects::MODES_OF_OPERATION, 0, 1) | (0x6061, 0, 1) => {
                 format!("mode {}", ModeOfOperation::from_i8(i as i8))
             }
-            (0x6064, 0, 4) => format!("position {i} counts"),
+            (objects::POSITION_ACTUAL_VALUE, 0, 4) => format!("position {i} counts"),
             (0x607A, 0, 4) => format!("target position {i} counts"),
-            (0x606C, 0, 4) => format!("velocity {i} counts/s"),
-            (0x60FF, 0, 4) => format!("target velocity {i} counts/s"),
-            (0x6071, 0, 2) => format!("target torque {i} ‰"),
+            (objects::VELOCITY_ACTUAL_VALUE, 0, 4) => format!("velocity {i} counts/s"),
+            (objects::TARGET_VELOCITY, 0, 4) => format!("target velocity {i} counts/s"),
+            (objects::TARGET_TORQUE, 0, 2) => format!("target torque {i} ‰"),
             (0x6077, 0, 2) => format!("torque {i} ‰"),
-            (0x60FD, 0, 4) => format!("digital inputs {}", digital_inputs(u as u32)),
-            (0x60B8, 0, 2) => format!("probe function 0x{u:04X}"),
-            (0x60B9, 0, 2) => format!("probe status {}", probe_status(u as u16)),
-            (0x60BA..=0x60BD, 0, 4) => format!("probe value {i} counts"),
+            (objects::DIGITAL_INPUTS, 0, 4) => {
+                format!("digital inputs {}", digital_inputs(u as u32))
+            }
+            (objects::TOUCH_PROBE_FUNCTION, 0, 2) => {
+                format!("probe function {}", TouchProbeFunction(u as u16))
+            }
+            (objects::TOUCH_PROBE_STATUS, 0, 2) => {
+                format!("probe status {}", probe_status(TouchProbeStatus(u as u16)))
+            }
+            (
+                objects::TOUCH_PROBE_1_POSITIVE_VALUE..=objects::TOUCH_PROBE_2_NEGATIVE_VALUE,
+                0,
+                4,
+            ) => {
+                format!("probe value {i} counts")
+            }
             (0x1001, 0, 1) => format!("error register 0x{u:02X}"),
             (0x603F, 0, 2) => format!("error code 0x{u:04X}"),
             _ => format!("{}:{}={}", e.index, e.sub, hex(b).trim_start()),
@@ -755,22 +758,23 @@ fn digital_inputs(v: u32) -> String {
     )
 }
 
-/// 0x60B9 touch probe status, CiA 402-2 §60B9: per probe bit 0 enabled,
-/// bit 1 positive edge stored, bit 2 negative edge stored, bit 7/15 input.
-fn probe_status(v: u16) -> String {
+/// 0x60B9 touch probe status with its bits named ([`TouchProbeStatus`]):
+/// per probe enabled, positive edge stored, negative edge stored, input.
+fn probe_status(v: TouchProbeStatus) -> String {
+    type S = TouchProbeStatus;
     flags(
-        format!("0x{v:04X}"),
+        v.to_string(),
         &[
-            (1 << 0, "P1 on"),
-            (1 << 1, "P1+ stored"),
-            (1 << 2, "P1- stored"),
-            (1 << 7, "P1 input"),
-            (1 << 8, "P2 on"),
-            (1 << 9, "P2+ stored"),
-            (1 << 10, "P2- stored"),
-            (1 << 15, "P2 input"),
+            (S::P1_ENABLED.into(), "P1 on"),
+            (S::P1_POSITIVE_STORED.into(), "P1+ stored"),
+            (S::P1_NEGATIVE_STORED.into(), "P1- stored"),
+            (S::P1_INPUT_LEVEL.into(), "P1 input"),
+            (S::P2_ENABLED.into(), "P2 on"),
+            (S::P2_POSITIVE_STORED.into(), "P2+ stored"),
+            (S::P2_NEGATIVE_STORED.into(), "P2- stored"),
+            (S::P2_INPUT_LEVEL.into(), "P2 input"),
         ],
-        u64::from(v),
+        u64::from(v.0),
     )
 }
 
@@ -943,6 +947,16 @@ mod tests {
         );
         // An SDO that is not 8 bytes is invalid, not a panic.
         assert_eq!(text(&mut d, 0x601, &[0x40]).0, Kind::Invalid);
+    }
+
+    /// The layouts the decoder assumes are the ones the gateway's bring-up
+    /// writes, as long as the bring-up keeps its own copy of them.
+    #[test]
+    fn default_layouts_are_the_bring_up_mappings() {
+        use crate::master::bringup;
+        assert_eq!(bringup::TPDO1, Tpdo1::MAPPING);
+        assert_eq!(bringup::TPDO2, Tpdo2::MAPPING);
+        assert_eq!(bringup::RPDO1, Rpdo1::MAPPING);
     }
 
     #[test]
