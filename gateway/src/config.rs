@@ -750,12 +750,12 @@ impl Config {
     pub fn bus_load(
         &self,
     ) -> Result<protocol::busload::CycleLoad, protocol::busload::BusLoadError> {
-        use crate::master::bringup::{RPDO1, TPDO1, TPDO2};
         use protocol::busload::{CycleTraffic, cycle_load, mapped_bytes};
+        use protocol::process_data::{Rpdo1, Tpdo1, Tpdo2};
         let per_drive = [
-            mapped_bytes(&TPDO1)?,
-            mapped_bytes(&TPDO2)?,
-            mapped_bytes(&RPDO1)?,
+            mapped_bytes(&Tpdo1::MAPPING)?,
+            mapped_bytes(&Tpdo2::MAPPING)?,
+            mapped_bytes(&Rpdo1::MAPPING)?,
         ];
         let per_sync: Vec<u8> = (0..DRIVES).flat_map(|_| per_drive).collect();
         let heartbeats = [Duration::from_millis(u64::from(self.bus.heartbeat_producer_ms)); DRIVES];

@@ -21,6 +21,7 @@
 
 use protocol::pdo::MappingEntry;
 use protocol::pdo::PdoCobId;
+use protocol::process_data::{Rpdo1, Tpdo1, Tpdo2};
 use protocol::{CobId, NodeId};
 
 use super::MasterError;
@@ -140,24 +141,6 @@ fn homing_name<S: serde::Serializer>(h: &HomingStrategy, s: S) -> Result<S::Ok, 
         HomingStrategy::DriveMethod(m) => s.collect_str(&format_args!("drive method {m}")),
     }
 }
-
-/// TPDO1: position and velocity actual value.
-pub const TPDO1: [MappingEntry; 2] = [
-    MappingEntry::new(0x6064, 0, 32),
-    MappingEntry::new(0x606C, 0, 32),
-];
-/// TPDO2: statusword, digital inputs (homing mark), touch-probe status.
-pub const TPDO2: [MappingEntry; 3] = [
-    MappingEntry::new(0x6041, 0, 16),
-    MappingEntry::new(0x60FD, 0, 32),
-    MappingEntry::new(0x60B9, 0, 16),
-];
-/// RPDO1: controlword, target torque, touch-probe function.
-pub const RPDO1: [MappingEntry; 3] = [
-    MappingEntry::new(0x6040, 0, 16),
-    MappingEntry::new(0x6071, 0, 16),
-    MappingEntry::new(0x60B8, 0, 16),
-];
 
 fn u32_of(d: &[u8]) -> u32 {
     let mut b = [0u8; 4];
@@ -796,7 +779,7 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         0x1A00,
         CobId::tpdo(1, n),
         p.rtr_allowed[0],
-        &TPDO1,
+        &Tpdo1::MAPPING,
     );
     w.map_pdo(
         "TPDO2",
@@ -804,7 +787,7 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         0x1A01,
         CobId::tpdo(2, n),
         p.rtr_allowed[1],
-        &TPDO2,
+        &Tpdo2::MAPPING,
     );
     w.map_pdo(
         "RPDO1",
@@ -812,7 +795,7 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         0x1600,
         CobId::rpdo(1, n),
         p.rtr_allowed[2],
-        &RPDO1,
+        &Rpdo1::MAPPING,
     );
     // RPDO2 unused: disabled.
     let rpdo2 = PdoCobId {

@@ -13,9 +13,10 @@ use std::time::Duration;
 
 use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
 use protocol::message::Message;
+use protocol::process_data::{Rpdo1, TouchProbeFunction, Tpdo1, Tpdo2};
 use protocol::sdo::Transfer;
 use protocol::sync::SyncMessage;
-use protocol::{CobId, Frame, NodeId};
+use protocol::{Frame, NodeId};
 use tokio::time::Instant;
 
 use super::link::Link;
@@ -318,13 +319,12 @@ async fn cycles(
                 Status::Failed(_) => 0,
                 _ => units[k].torque_permille(out.torque_nm[k]),
             };
-            let mut b = [0u8; 6];
-            b[0..2].copy_from_slice(&0x000Fu16.to_le_bytes());
-            b[2..4].copy_from_slice(&torque.to_le_bytes());
-            b[4..6].copy_from_slice(&out.probe_function[k].to_le_bytes());
-            if let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) {
-                held.push(f);
-            }
+            let rpdo = Rpdo1 {
+                controlword: Controlword(0x000F),
+                target_torque: torque,
+                touch_probe_function: TouchProbeFunction(out.probe_function[k]),
+            };
+            held.push(rpdo.frame(nodes[k]));
         }
         if pace == Pace::Realtime {
             let sent = link.send_all(held).await;
@@ -402,11 +402,11 @@ pub async fn reenable(
             if let Some(state) = states[k] {
                 cw[k] = next_controlword(state, Target::OperationEnabled, cw[k]);
             }
-            let mut b = [0u8; 6];
-            b[0..2].copy_from_slice(&cw[k].0.to_le_bytes());
-            if let Ok(f) = Frame::new(CobId::rpdo(1, nodes[k]), &b) {
-                link.send(f).await?;
-            }
+            let rpdo = Rpdo1 {
+                controlword: cw[k],
+                ..Rpdo1::default()
+            };
+            link.send(rpdo.frame(nodes[k])).await?;
         }
     }
 }
@@ -425,16 +425,18 @@ fn take_tpdo(
     };
     let k = nodes.iter().position(|x| x == node)?;
     let d = data.as_slice();
-    match (n, d.len()) {
-        (1, 8) => {
-            samples[k].position_counts = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-            samples[k].velocity_counts_per_s = i32::from_le_bytes([d[4], d[5], d[6], d[7]]);
+    match n {
+        1 => {
+            let t = Tpdo1::parse(d).ok()?;
+            samples[k].position_counts = t.position;
+            samples[k].velocity_counts_per_s = t.velocity;
             Some((k, 0))
         }
-        (2, 8) => {
-            samples[k].statusword = u16::from_le_bytes([d[0], d[1]]);
-            samples[k].digital_inputs = u32::from_le_bytes([d[2], d[3], d[4], d[5]]);
-            samples[k].probe_status = u16::from_le_bytes([d[6], d[7]]);
+        2 => {
+            let t = Tpdo2::parse(d).ok()?;
+            samples[k].statusword = t.statusword.0;
+            samples[k].digital_inputs = t.digital_inputs;
+            samples[k].probe_status = t.touch_probe_status.0;
             Some((k, 1))
         }
         _ => None,

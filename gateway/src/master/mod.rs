@@ -24,7 +24,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use protocol::{CobId, Frame, NodeId};
+use protocol::{CobId, NodeId};
 
 use crate::config::Config;
 use crate::sequence::{Clock, Controller, DRIVES, Plan, Sequencer, TrackingSetup};
@@ -681,11 +681,11 @@ pub async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
 /// node, then a SYNC (synchronous RPDOs act at the next SYNC).
 async fn quick_stop_rpdos(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
     for n in nodes {
-        let mut b = [0u8; 6];
-        b[0..2].copy_from_slice(&0x0002u16.to_le_bytes());
-        if let Ok(f) = Frame::new(CobId::rpdo(1, *n), &b)
-            && let Err(e) = link.send(f).await
-        {
+        let rpdo = protocol::process_data::Rpdo1 {
+            controlword: protocol::cia402::Controlword(0x0002),
+            ..Default::default()
+        };
+        if let Err(e) = link.send(rpdo.frame(*n)).await {
             tracing::warn!(node = n.get(), "quick-stop RPDO: {e}");
         }
     }

@@ -949,16 +949,6 @@ mod tests {
         assert_eq!(text(&mut d, 0x601, &[0x40]).0, Kind::Invalid);
     }
 
-    /// The layouts the decoder assumes are the ones the gateway's bring-up
-    /// writes, as long as the bring-up keeps its own copy of them.
-    #[test]
-    fn default_layouts_are_the_bring_up_mappings() {
-        use crate::master::bringup;
-        assert_eq!(bringup::TPDO1, Tpdo1::MAPPING);
-        assert_eq!(bringup::TPDO2, Tpdo2::MAPPING);
-        assert_eq!(bringup::RPDO1, Rpdo1::MAPPING);
-    }
-
     #[test]
     fn default_pdos_are_decoded_field_by_field() {
         let mut d = Decoder::new();
