@@ -25,6 +25,7 @@
 
 pub mod config;
 pub mod control;
+pub mod identity;
 pub mod master;
 pub mod profile;
 pub mod progress;
@@ -32,6 +33,3 @@ pub mod report;
 pub mod sequence;
 pub mod tools;
 pub mod tune;
-
-#[cfg(test)]
-mod testbed;

@@ -23,7 +23,7 @@ use anyhow::Context as _;
 use serde_json::json;
 
 use crate::config::Config;
-use crate::master::bringup::Identity;
+use crate::identity::Identity;
 use crate::sequence::Row;
 use crate::sequence::reconstruct::{Reconstruction, reconstruct};
 use crate::sequence::{DRIVES, Plan, Results};

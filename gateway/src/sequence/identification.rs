@@ -279,13 +279,42 @@ pub(crate) fn projector(J: &nalgebra::Matrix4x3<f64>) -> Option<Matrix4<f64>> {
     JtJ.try_inverse().map(|inv| J * inv * J.transpose())
 }
 
+/// RMS error of the 16 anchor coordinates of `g` against `t`, both taken in
+/// the gauge of `nominal` (`robot::shape_part`: the frames in which the base
+/// and the platform anchors best fit their nominal positions), m.
+pub fn anchor_error_rms_m(
+    nominal: &robot::Geometry,
+    g: &robot::Geometry,
+    t: &robot::Geometry,
+) -> f64 {
+    let mut sq = 0.0;
+    for (a, b, n) in [
+        (
+            &g.base_anchors_m,
+            &t.base_anchors_m,
+            &nominal.base_anchors_m,
+        ),
+        (
+            &g.platform_anchors_m,
+            &t.platform_anchors_m,
+            &nominal.platform_anchors_m,
+        ),
+    ] {
+        let (a, b) = (robot::shape_part(n, a), robot::shape_part(n, b));
+        for i in 0..4 {
+            sq += (a[i][0] - b[i][0]).powi(2) + (a[i][1] - b[i][1]).powi(2);
+        }
+    }
+    (sq / 16.0).sqrt()
+}
+
 #[cfg(test)]
 mod tests {
+    use super::anchor_error_rms_m;
     use super::*;
     use crate::config::Config;
-    use crate::report::identification::anchor_error_rms_m;
+    use crate::sequence::testbed::run;
     use crate::sequence::{Failure, Plan, Status};
-    use crate::testbed::run;
 
     /// `gateway identify` against the plant: every designed pose recorded at
     /// rest, the geometry identified, and the identified anchors closer to

@@ -28,6 +28,8 @@ pub mod homing;
 pub mod identification;
 pub mod probe;
 pub mod reconstruct;
+#[cfg(test)]
+pub(crate) mod testbed;
 pub mod tracking;
 pub mod verification;
 
@@ -835,7 +837,7 @@ mod tests {
     use super::*;
     use crate::config::Config;
     use crate::sequence::reconstruct::reconstruct;
-    use crate::testbed::{random_pose, run};
+    use crate::sequence::testbed::{random_pose, run};
 
     fn cfg() -> Config {
         Config::load(None).expect("built-in default")

@@ -1037,7 +1037,7 @@ mod tests {
     use super::*;
     use crate::config::Config;
     use crate::sequence::calibration::DriveCalibration;
-    use crate::testbed::World;
+    use crate::sequence::testbed::World;
     use control::{TrackingMetrics, TrackingSample};
     use std::cell::Cell;
     use std::collections::HashMap;
