@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # python canopen (PyPI) as master against one `drive-sim drive` process over the
-# socketcand hub, with the plant running (issue 3 acceptance). See
+# socketcand hub, with the plant running . See
 # scripts/interop/canopen_drive.py for the checks. Cleans up every process it
 # started (trap) and exits non-zero on any failure.
 # Usage: scripts/interop-canopen.sh   (from anywhere; venv via scripts/python-env.sh)

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # python-can interop test of the socketcand hub and the project's socketcand
-# client (issue 2 acceptance):
+# client :
 #   - python-can (PyPI, venv .venv via scripts/python-env.sh) with
 #     interface="socketcand" connects to `drive-sim hub`,
 #   - receives frames sent by the project's client (bus example interop_peer),

@@ -107,7 +107,7 @@ cleanup
 trap - EXIT
 check "gateway run over vcan0 (homing, calibration, verification, tracking with the mpc row)"
 
-# The capture decoded by the project's own decoder (issue 6), checked against
+# The capture decoded by the project's own decoder, checked against
 # python-can's reading of the same file.
 "$BIN/gateway" decode "$job/bus.candump" > "$job/decoded.txt"
 tail -n 40 "$job/decoded.txt"

@@ -2,7 +2,7 @@
 //! client sends to all the other clients, whatever channel each opened.
 //!
 //! It exists so that the multi-process system runs without kernel CAN and so
-//! that python-can's `socketcand` interface can join the bus (design §3).
+//! that python-can's `socketcand` interface can join the bus (docs/ARCHITECTURE.md, "Processes").
 //!
 //! Guarantees:
 //! - Binds [`DEFAULT_LISTEN`] (127.0.0.1:29536) unless told otherwise, and

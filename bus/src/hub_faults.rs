@@ -1,6 +1,6 @@
 //! Seeded fault injection for the hub ([`crate::hub`]): drop, delay,
 //! duplicate or reorder a share of the frames, and cut one client off the bus
-//! at a given time (issue 8, reliability tests).
+//! at a given time (docs/RELIABILITY.md).
 //!
 //! What it is for: system tests and demonstrations of what the gateway and the
 //! drives do when the bus misbehaves, reproducibly: the same seed and the same

@@ -3,7 +3,7 @@
 //! server ([`hub`]).
 //!
 //! What it is for: every node of the project (gateway, simulated drives,
-//! tools) opens its bus from one `--bus` string ([`BusSpec`], design §3) and
+//! tools) opens its bus from one `--bus` string ([`BusSpec`]) and
 //! then only sends and receives [`protocol::Frame`]s, not caring which
 //! transport carries them.
 //!
@@ -397,7 +397,7 @@ impl BusReceiver {
         if limit.is_zero() {
             // Only what is already there. `timeout(0, …)` would wait for the
             // timer's next 1 ms tick when nothing is: a millisecond lost in
-            // every fast-pace cycle that drains late frames (issue 9).
+            // every fast-pace cycle that drains late frames (BENCHMARKS.md).
             return self.try_recv();
         }
         match tokio::time::timeout(limit, self.recv()).await {

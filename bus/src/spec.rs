@@ -1,4 +1,4 @@
-//! The `--bus` argument (design §3): which transport, and where.
+//! The `--bus` argument (docs/ARCHITECTURE.md, "Processes"): which transport, and where.
 
 use core::fmt;
 use core::str::FromStr;

@@ -2,7 +2,7 @@
 //! timestamps, error frames.
 //!
 //! Not part of the host run: compiled only with `--features vcan-tests`, on
-//! Linux, by the script that provides a kernel with vcan (design §3):
+//! Linux, by the script that provides a kernel with vcan (docs/ARCHITECTURE.md, "Processes"):
 //!
 //! ```sh
 //! ip link add dev vcan0 type vcan && ip link set up vcan0

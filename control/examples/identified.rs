@@ -1,4 +1,4 @@
-//! MPC on the nine-segment path with the nominal, the identified (issue 10,
+//! MPC on the nine-segment path with the nominal, the identified (robot::identify,
 //! from redundant leg measurements at the excitation poses) and the true
 //! anchors, for several seeds of the plant's perturbation; prints the true
 //! tracking error of each and the identification's numbers.

@@ -1,4 +1,4 @@
-//! Motion controllers of the Moving Slide (paper §4–5, design §7 step 5), as
+//! Motion controllers of the Moving Slide (paper §4–5), as
 //! pure code: no I/O, no clock, no bus. The gateway calls them every SYNC in
 //! the tracking phase.
 //!

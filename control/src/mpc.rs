@@ -1,7 +1,7 @@
 //! Model-based predictive control in square-root form (paper §4.3, eq. 5, 6,
 //! 10, 11, 12) with the drive torque limits as box constraints inside the
 //! optimisation, the one-period transport delay of the synchronous bus in the
-//! prediction (design §4), and an input-disturbance estimate for offset-free
+//! prediction (docs/ARCHITECTURE.md, "Time model"), and an input-disturbance estimate for offset-free
 //! tracking.
 
 use std::time::Duration;

@@ -1,7 +1,7 @@
 //! Closed-loop simulation on the robot crate's [`Plant`] for tests, reports and
 //! benchmarks: the true (perturbed) mechanism against the controller's nominal
 //! model, with the synchronous bus's one-period delay (the torque computed
-//! from the values of SYNC k acts from SYNC k+1, design §4) and optionally the
+//! from the values of SYNC k acts from SYNC k+1) and optionally the
 //! encoders' quantisation.
 
 use std::num::NonZeroU32;

@@ -1,7 +1,7 @@
 //! Closed loop on the robot crate's plant with perturbed (true) parameters
 //! against the nominal model, the bus's one-period delay and quantised
 //! encoders, tracking the nine-segment path at the default feed 0.1 m/s with
-//! Ts = 20 ms: MPC against projected PI against raw PI (paper §5.3, issue 5).
+//! Ts = 20 ms: MPC against projected PI against raw PI (paper §5.3).
 //!
 //! `cargo test -p control --release --test closed_loop -- --nocapture` prints
 //! the table.

@@ -1,6 +1,6 @@
 //! MPC tracking on the nine-segment path with the controller's model built
 //! from the nominal geometry against the geometry identified from redundant
-//! leg measurements (robot::identify, issue 10), the plant perturbed (true).
+//! leg measurements (robot::identify), the plant perturbed (true).
 //!
 //! The identification data are what a calibration phase measures at rest: the
 //! nominal-controlled robot is sent to each excitation pose (it stands where

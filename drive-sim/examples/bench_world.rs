@@ -1,7 +1,7 @@
 //! Bench: simulated seconds per wall second of the whole simulated world as
 //! processes — `drive-sim up` (hub, plant, four drives) over the socketcand
 //! hub — with a dummy master that sends the next SYNC as soon as all four
-//! TPDO1s of the previous one are in (design §4 `--pace fast`).
+//! TPDO1s of the previous one are in (docs/ARCHITECTURE.md, "Time model", `--pace fast`).
 //!
 //! Run (release):
 //! `cargo build --release -p drive-sim --bins --examples &&

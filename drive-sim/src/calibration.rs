@@ -9,7 +9,7 @@
 //! the largest leg length strictly below the edge at which the motor's index
 //! pulse fires. The calibration data gives that leg length, in metres, with
 //! a seeded measurement error (`sensors.calibration_sigma_m`, default 2 µm).
-//! The gateway (issue 4) crosses the mark from 1 to 0 (shortening), catches
+//! The gateway crosses the mark from 1 to 0 (shortening), catches
 //! the next index pulse with the touch probe (0x60B8 source: zero impulse),
 //! and sets the encoder origin so that the count there equals
 //! `reference_index_length_m · counts_per_rev / screw_lead_m`.

@@ -56,7 +56,7 @@ pub struct DriveArgs {
     /// CANopen node-ID (= leg number, 1..=4).
     #[arg(long)]
     pub node: u8,
-    /// The bus (design §3): vcan0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
+    /// The bus (docs/ARCHITECTURE.md, "Processes"): vcan0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
     #[arg(long)]
     pub bus: String,
     /// The plant's Unix socket.
@@ -73,7 +73,7 @@ pub struct DriveArgs {
     /// Seed of the fault times given as ranges.
     #[arg(long, default_value_t = 0)]
     pub fault_seed: u64,
-    /// The drive to play: `default` (design §5) or `quirky` (another drive
+    /// The drive to play: `default` or `quirky` (another drive
     /// family's differences, see drive_sim::drive::profile).
     #[arg(long, value_enum, default_value_t = DriveProfile::Default)]
     pub profile: DriveProfile,

@@ -1,10 +1,10 @@
-//! The simulated world of the Moving Slide gateway (design §4–6), as a
+//! The simulated world of the Moving Slide gateway (docs/ARCHITECTURE.md), as a
 //! library behind the `drive-sim` binary: the plant process (true mechanism,
 //! lockstep with the drives, truth log, mechanical calibration data), the
 //! CiA 402 servo drive (one CANopen node per process), the `up` orchestration
 //! and the drive's EDS.
 //!
-//! Fault injection (issue 8, docs/RELIABILITY.md): drive faults at a
+//! Fault injection (docs/RELIABILITY.md): drive faults at a
 //! simulated time ([`drive::faults`]), a jammed leg ([`world::Jam`]); the
 //! hub's own injection is in `bus::hub_faults`.
 //!

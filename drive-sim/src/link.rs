@@ -1,7 +1,7 @@
 //! The plant ↔ drive link: messages over a Unix stream socket, each one
 //! postcard-encoded and prefixed by its length (u32, little endian).
 //!
-//! The conversation (design §4, lockstep):
+//! The conversation (docs/ARCHITECTURE.md, "Time model"):
 //! 1. the drive connects and sends [`ToPlant::Hello`] with its node-ID;
 //! 2. the plant answers [`ToDrive::Welcome`] with the cycle it is at and the
 //!    sensors there, or [`ToDrive::Refused`];

@@ -1,4 +1,4 @@
-//! The plant's lockstep bookkeeping (design §4), sans-IO: which drives are
+//! The plant's lockstep bookkeeping (docs/ARCHITECTURE.md, "Time model"), sans-IO: which drives are
 //! connected, which have reported the current SYNC, and when to integrate.
 //!
 //! Rules:

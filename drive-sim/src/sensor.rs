@@ -1,7 +1,7 @@
 //! The drive's sensor model, as pure functions: incremental encoder, index
 //! pulse, binary homing mark, limit switches and the CiA 402 touch probe.
 //!
-//! Conventions (design §6, documented here once):
+//! Conventions (documented here once):
 //! - The plant reports the *screw angle* θ of each motor, in radians, with
 //!   l = l₀ + h·θ/2π (l the true leg length, l₀ the robot crate's leg offset,
 //!   h the screw lead): θ grows as the leg lengthens. This absolute angle never leaves the simulator; a drive turns

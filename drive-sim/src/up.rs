@@ -27,7 +27,7 @@ pub const PARENT_ENV: &str = "DRIVE_SIM_UP_PID";
 /// `drive-sim up`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct UpArgs {
-    /// The bus (design §3).
+    /// The bus (docs/ARCHITECTURE.md, "Processes").
     #[arg(long)]
     pub bus: String,
     /// World seed.

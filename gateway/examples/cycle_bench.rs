@@ -1,4 +1,4 @@
-//! Cycle benchmark over the real code path (issue 9): the gateway's master
+//! Cycle benchmark over the real code path (BENCHMARKS.md): the gateway's master
 //! (`gateway::master::run`, the same function the binary runs) against four
 //! simulated CiA 402 drives and the plant, over
 //!

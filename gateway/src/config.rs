@@ -59,10 +59,10 @@ pub struct Config {
     pub calibration: CalibrationConfig,
     /// Backward verification (paper §3.2, §5.2).
     pub verification: VerificationConfig,
-    /// Path tracking with MPC / projected PI / raw PI (paper §4–5, issue 5).
+    /// Path tracking with MPC / projected PI / raw PI (paper §4–5).
     pub tracking: TrackingConfig,
     /// The excitation run of the on-line geometric identification (paper
-    /// §3.2, issue 10): `gateway identify`, `--identify`.
+    /// §3.2): `gateway identify`, `--identify`.
     pub identification: IdentificationConfig,
     /// The mechanical calibration data: per drive, the physical leg length at
     /// the reference index pulse (see [`CalibrationDatum`]). Empty in the
@@ -70,7 +70,7 @@ pub struct Config {
     /// supplies it.
     #[serde(default)]
     pub calibration_data: Vec<CalibrationDatum>,
-    /// Drive profiles (`[[drives]]`, issue 11), at most one per node; a
+    /// Drive profiles (`[[drives]]`), at most one per node; a
     /// node without one gets the simulated drive's
     /// ([`crate::profile::DriveProfile::simulated`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -124,14 +124,14 @@ pub struct BusConfig {
     pub bitrate_bps: u32,
 }
 
-/// The default CAN bit rate, 1 Mbit/s (design §5).
+/// The default CAN bit rate, 1 Mbit/s.
 pub const DEFAULT_BITRATE_BPS: u32 = 1_000_000;
 
 fn default_bitrate_bps() -> u32 {
     DEFAULT_BITRATE_BPS
 }
 
-/// Above this worst-case share of the bus the gateway warns (issue 9).
+/// Above this worst-case share of the bus the gateway warns (BENCHMARKS.md).
 pub const BUS_LOAD_WARN: f64 = 0.6;
 /// Above this worst-case share of the bus the configuration is refused.
 pub const BUS_LOAD_REFUSE: f64 = 0.9;
@@ -765,7 +765,7 @@ impl Config {
         })
     }
 
-    /// The bus-load budget of the configured cycle (issue 9): per SYNC
+    /// The bus-load budget of the configured cycle (BENCHMARKS.md): per SYNC
     /// period the SYNC (no counter), each drive's TPDO1, TPDO2 and RPDO1 with
     /// the gateway's mappings (all synchronous, transmission type 1), plus
     /// each drive's heartbeat every `bus.heartbeat_producer_ms`, at

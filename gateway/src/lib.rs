@@ -1,4 +1,4 @@
-//! `gateway`: the CANopen master of the Moving Slide robot (design §7).
+//! `gateway`: the CANopen master of the Moving Slide robot (docs/ARCHITECTURE.md, "The master").
 //!
 //! What it is for: from an unknown pose to a calibrated robot standing at
 //! home, proven by driving back to the unknown start pose (paper §2–3), then

@@ -134,7 +134,7 @@ enum Command {
         /// Report directories of the runs.
         runs: Vec<PathBuf>,
     },
-    /// Inspection tools: decode, monitor, scan, sdo, nmt, config (issue 6).
+    /// Inspection tools: decode, monitor, scan, sdo, nmt, config.
     #[command(flatten)]
     Tools(gateway::tools::ToolCommand),
 }

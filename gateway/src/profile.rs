@@ -1,4 +1,4 @@
-//! Drive profiles (issue 11): what the gateway expects of the CiA 402 drive
+//! Drive profiles (docs/REAL-DRIVES.md): what the gateway expects of the CiA 402 drive
 //! at each node — identity (0x1018), encoder and screw, direction, torque
 //! and speed limits, the homing strategy and the operating modes it may use —
 //! and the checks bring-up makes against what the drive reports.

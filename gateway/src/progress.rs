@@ -1,4 +1,4 @@
-//! Progress of the long phases (issue 6): on a terminal an indicatif spinner
+//! Progress of the long phases: on a terminal an indicatif spinner
 //! line (phase, SYNC cycle, simulated and wall time, speed against real
 //! time); elsewhere (a pipe, a log file, CI) plain `tracing` lines — one when
 //! the phase (its name up to the first '-') changes and one every 10 s of

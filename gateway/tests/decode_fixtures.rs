@@ -1,4 +1,4 @@
-//! `gateway decode` on recorded logs (issue 6 acceptance): every frame is
+//! `gateway decode` on recorded logs : every frame is
 //! named. The fixtures were recorded over the hub (`drive-sim up --candump`):
 //!
 //! - `mainjob-start.candump`: the first 480 frames of `gateway run` (boot-ups,

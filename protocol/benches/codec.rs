@@ -1,4 +1,4 @@
-//! Benchmarks of the wire code the gateway runs every cycle (issue 9): the
+//! Benchmarks of the wire code the gateway runs every cycle (BENCHMARKS.md): the
 //! CANopen message codec (parse and emit of the cycle's frames), the SDO
 //! codec, an SDO client against an SDO server over an in-memory link
 //! (expedited and segmented upload, expedited download), and the candump log

@@ -1,7 +1,7 @@
 //! Bus load of classic CAN traffic: bits on the wire per frame, the load of a
 //! configured CANopen cycle, and a meter of the frames seen per SYNC period.
 //!
-//! What it is for: the budget of issue 9 — before bring-up the gateway
+//! What it is for: the bus-load budget — before bring-up the gateway
 //! computes from its configured PDO mappings, SYNC period, heartbeats and bit
 //! rate how much of the bus one cycle takes ([`cycle_load`]); during a run it
 //! counts what it sends and receives per SYNC period ([`SyncMeter`]) for the
@@ -26,7 +26,7 @@
 //! the stuffing term of Tindell and Burns (1994).
 //! Without stuff bits a frame is 47 + 8n bits (67 + 8n extended): SYNC plus
 //! four 8-byte RPDOs and four 8-byte TPDOs is 935 bits unstuffed and 1135
-//! bits in the worst case (issue 9).
+//! bits in the worst case (BENCHMARKS.md).
 //!
 //! What it guarantees: no I/O, no clock, no panic on any input; data lengths
 //! above 8 count as 8 (a classic CAN frame carries at most 8 bytes).

@@ -4,7 +4,7 @@
 //! counter 1..=240 when 0x1019 *Synchronous counter overflow value* is not 0,
 //! CiA 301 §7.2.5.3.1) and the SYNC producer that sends it every
 //! communication-cycle period (0x1006, CiA 301 §7.5.2.6). The SYNC is the
-//! clock of the whole system (design §4).
+//! clock of the whole system (docs/ARCHITECTURE.md, "Time model").
 //!
 //! What it guarantees: parsing never panics; frames of any other length, and
 //! counters outside 1..=240, are refused with a [`SyncError`]. The producer

@@ -1,4 +1,4 @@
-//! Benchmarks of the mechanism code on the control path (issue 9): direct
+//! Benchmarks of the mechanism code on the control path (BENCHMARKS.md): direct
 //! kinematics (least squares over the four legs, from the last pose and from
 //! home), inverse kinematics with the Jacobian, the state-space model the MPC
 //! rebuilds every step, and one plant period (the simulator's RK4).

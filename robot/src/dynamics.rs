@@ -1,4 +1,4 @@
-//! Dynamics in independent coordinates (design §6, paper §4.1), the state-space
+//! Dynamics in independent coordinates (paper §4.1), the state-space
 //! form for the controller (paper eq. 3–5), and the redistribution matrix with
 //! the reducing projection of the decentralised controller (paper eq. 7–9).
 //!
@@ -51,7 +51,7 @@ pub struct TorqueSplit {
 }
 
 impl Mechanism {
-    /// The mass matrix M(q) = M_p + Jᵀ M_m J (3×3, design §6), with
+    /// The mass matrix M(q) = M_p + Jᵀ M_m J (3×3), with
     /// M_p = diag(m, m, I_z) and M_m = diag(J_rotor,i (2π/h)²). Units: kg in the
     /// x, y block, kg·m per rad off the diagonal, kg·m² per rad² for φ.
     #[allow(non_snake_case)]
@@ -65,7 +65,7 @@ impl Mechanism {
         self.m_motor
     }
 
-    /// Leg forces from motor torques, f = τ·2π·η/h, N (design §6).
+    /// Leg forces from motor torques, f = τ·2π·η/h, N (docs/ARCHITECTURE.md, "The simulated world").
     pub fn leg_forces(&self, torques_nm: &Vector4<f64>) -> Vector4<f64> {
         torques_nm * self.force_per_torque
     }
@@ -82,7 +82,7 @@ impl Mechanism {
     }
 
     /// Direct dynamics: q̈ from M(q) q̈ + Jᵀ M_m J̇ q̇ = Jᵀ (f − friction(l̇)),
-    /// f = τ·2π·η/h (design §6; paper eq. 2 in independent coordinates, eq. 3).
+    /// f = τ·2π·η/h (docs/ARCHITECTURE.md, "The simulated world"; paper eq. 2 in independent coordinates, eq. 3).
     /// `None` if M(q) is not positive definite (degenerate leg, NaN state).
     #[allow(non_snake_case)]
     pub fn acceleration(

@@ -1,5 +1,5 @@
 //! Geometric self-calibration from redundant leg measurements (paper §3.2, last
-//! paragraph; issue 10): with four measured legs for three degrees of freedom
+//! paragraph): with four measured legs for three degrees of freedom
 //! every pose carries one redundant equation, and over many poses these
 //! equations determine the real anchors and the legs' length offsets, "solved
 //! for both robot dimensions and initial positions", without external

@@ -125,7 +125,7 @@ impl Mechanism {
         self.params.geometry.home_pose.to_vector()
     }
 
-    /// Inverse kinematics: leg lengths lᵢ(q) = |p + R(φ)bᵢ − aᵢ|, m (design §6).
+    /// Inverse kinematics: leg lengths lᵢ(q) = |p + R(φ)bᵢ − aᵢ|, m (docs/ARCHITECTURE.md, "The simulated world").
     pub fn leg_lengths(&self, q: &Vector3<f64>) -> Vector4<f64> {
         let (c, s) = (q.z.cos(), q.z.sin());
         Vector4::from_fn(|i, _| self.leg_vector(q, c, s, i).norm())

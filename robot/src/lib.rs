@@ -1,4 +1,4 @@
-//! The 4×RPR "Moving Slide" planar parallel mechanism (paper §5.1, design §6):
+//! The 4×RPR "Moving Slide" planar parallel mechanism (paper §5.1):
 //! four length-actuated legs (motor + ball screw), three degrees of freedom
 //! q = (x, y, φ), one redundant drive.
 //!

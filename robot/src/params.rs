@@ -48,11 +48,11 @@ impl Pose {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Workspace {
-    /// [min, max] of x, m. Default ±0.15 m (design §6).
+    /// [min, max] of x, m. Default ±0.15 m (docs/ARCHITECTURE.md, "The simulated world").
     pub x_range_m: [f64; 2],
-    /// [min, max] of y, m. Default ±0.15 m (design §6).
+    /// [min, max] of y, m. Default ±0.15 m (docs/ARCHITECTURE.md, "The simulated world").
     pub y_range_m: [f64; 2],
-    /// [min, max] of φ, rad. Default ±10° = ±0.174 532 9 rad (design §6).
+    /// [min, max] of φ, rad. Default ±10° = ±0.174 532 9 rad (docs/ARCHITECTURE.md, "The simulated world").
     pub phi_range_rad: [f64; 2],
 }
 
@@ -81,7 +81,7 @@ impl Default for Workspace {
 ///
 /// Leg i runs from the base anchor aᵢ (a revolute joint on the frame) to the
 /// platform anchor bᵢ (a revolute joint on the platform, given in the platform
-/// frame): dᵢ = p + R(φ) bᵢ − aᵢ, lᵢ = |dᵢ| (design §6).
+/// frame): dᵢ = p + R(φ) bᵢ − aᵢ, lᵢ = |dᵢ| (docs/ARCHITECTURE.md, "The simulated world").
 ///
 /// Default: a square base frame 1 m × 1 m with the anchors at its corners, a
 /// square platform 0.2 m × 0.2 m, and each leg attached to the platform corner
@@ -105,7 +105,7 @@ pub struct Geometry {
     /// +90°): (−0.1, 0.1), (−0.1, −0.1), (0.1, −0.1), (0.1, 0.1).
     pub platform_anchors_m: [[f64; 2]; 4],
     /// Ball-screw lead h (leg travel per motor revolution), m. Default 0.01 m
-    /// (10 mm screws, design §6).
+    /// (10 mm screws).
     pub screw_lead_m: f64,
     /// Leg offset l₀ᵢ in lᵢ = l₀ᵢ + h·θᵢ/2π: the leg length at motor angle 0, m.
     /// Default: the nominal home length √(0.6² + 0.4²) = 0.721 110 255 m for every
@@ -118,7 +118,7 @@ pub struct Geometry {
     /// the longest leg over the default workspace is 0.954 m, plus a 46 mm margin.
     pub stroke_max_m: [f64; 4],
     /// The home pose, where the homing marks switch. Default: the workspace centre
-    /// (0, 0, 0) (design §6, paper §5.2).
+    /// (0, 0, 0) (paper §5.2).
     pub home_pose: Pose,
     /// The operating workspace. Default ±0.15 m, ±0.15 m, ±10°.
     pub workspace: Workspace,
@@ -165,7 +165,7 @@ impl Default for Geometry {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Dynamics {
-    /// Mass of the platform with its spindle, kg. Default 15 kg (design §6).
+    /// Mass of the platform with its spindle, kg. Default 15 kg (docs/ARCHITECTURE.md, "The simulated world").
     pub platform_mass_kg: f64,
     /// Rotational inertia of platform and spindle about the spindle axis, kg·m².
     /// Default 0.05 kg·m²: a 5 kg plate 0.2 m × 0.2 m (m(a²+b²)/12 = 0.033) plus a
@@ -194,13 +194,13 @@ pub struct Dynamics {
     /// so RK4 is stable for sub-steps below ≈ 5.7 ms; use 1–2 ms.
     pub coulomb_smoothing_m_per_s: f64,
     /// Rated motor torque, N·m; the unit of CiA 402 torque values (0x6076).
-    /// Default 1 N·m (design §6).
+    /// Default 1 N·m (docs/ARCHITECTURE.md, "The simulated world").
     pub rated_torque_nm: f64,
     /// Peak motor torque the drive may deliver, N·m. Default 3 N·m (3 × rated,
     /// typical of servo drives for short intervals).
     pub peak_torque_nm: f64,
     /// Incremental encoder resolution, counts per motor revolution. Default 8192
-    /// (13 bit, design §6).
+    /// (13 bit).
     pub encoder_counts_per_rev: u32,
 }
 
@@ -232,7 +232,7 @@ pub struct RobotParams {
     pub dynamics: Dynamics,
 }
 
-/// Size of the seeded perturbation from nominal to true parameters (design §6,
+/// Size of the seeded perturbation from nominal to true parameters (
 /// "errors that make it real"). All draws are Gaussian.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

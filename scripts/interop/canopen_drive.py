@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Python `canopen` as CANopen master against one `drive-sim drive` process
-over the socketcand hub (issue 3 acceptance). Run by scripts/interop-canopen.sh.
+over the socketcand hub . Run by scripts/interop-canopen.sh.
 
 Checks, each fatal: boot-up seen; 0x1000 = 0x00020192 and 0x1018 by SDO;
 0x1008 by segmented SDO; abort 0x06020000 for a missing object; 0x1017 set and

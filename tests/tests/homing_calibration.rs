@@ -1,4 +1,4 @@
-//! System test of issues 4 and 5: the real `drive-sim up` (plant + four CiA
+//! System test of homing, calibration and tracking: the real `drive-sim up` (plant + four CiA
 //! 402 drive processes + the socketcand hub on a free loopback port) and the
 //! real `gateway run --pace fast` over that hub, from a seeded random start
 //! pose: homing, calibration, verification, then the nine-segment path with
@@ -259,7 +259,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             "{c}: solve time max {max} below p99"
         );
     }
-    // Bus load (issues 6, 9): the measured mean lies near the configured
+    // Bus load (BENCHMARKS.md): the measured mean lies near the configured
     // budget of SYNC + PDOs (heartbeats come at wall-clock rate in fast
     // pace; touch-probe SDO reads add a little), and the peak window is
     // not below the mean.

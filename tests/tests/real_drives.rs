@@ -1,4 +1,4 @@
-//! System test of issue 11 (pointing at real CiA 402 drives): the real
+//! System test of the real-drive profiles (docs/REAL-DRIVES.md): the real
 //! `drive-sim up --quirky 2,4` (nodes 2 and 4 play another drive family:
 //! bit 30 fixed in the PDO COB-IDs, no 0x607C, no 0x1006, homing methods
 //! 7/11/23/27/37 only, rated torque 0.8 N·m, product code 0x403) over the

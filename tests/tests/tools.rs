@@ -1,4 +1,4 @@
-//! System test of the inspection tools (issue 6): the real `drive-sim up`
+//! System test of the inspection tools: the real `drive-sim up`
 //! (the hub on a free loopback port, the plant, four CiA 402 drives) and the
 //! real `gateway scan`, `sdo`, `monitor`, `nmt` and `config` against it.
 //! Takes a few seconds; the children are always killed.

@@ -1,4 +1,4 @@
-//! Fault injection of one simulated drive (issue 8): the faults a real servo
+//! Fault injection of one simulated drive (docs/RELIABILITY.md): the faults a real servo
 //! drive can show, at a chosen time, from the command line
 //! (`drive-sim drive --fault SPEC`, `drive-sim up --fault NODE:SPEC`).
 //!

@@ -1,4 +1,4 @@
-//! One simulated CiA 402 servo drive as a sans-IO CANopen node (design §5):
+//! One simulated CiA 402 servo drive as a sans-IO CANopen node (docs/ARCHITECTURE.md, "Processes"):
 //! NMT slave, heartbeat producer, SDO server, EMCY producer, two RPDOs and two
 //! TPDOs (synchronous), the CiA 402 power state machine, the modes CST (10),
 //! CSV (9), CSP (8) with the drive's own velocity and position loops, homing

@@ -1,4 +1,4 @@
-//! The object dictionary of the simulated CiA 402 servo drive (design §5),
+//! The object dictionary of the simulated CiA 402 servo drive (docs/ARCHITECTURE.md, "Processes"),
 //! declared with the protocol crate's [`ObjectDictionary`] builder, and the
 //! drive's own SDO write checks ([`DriveValidator`]).
 //!

@@ -1,4 +1,4 @@
-//! Drive profiles of the simulated drive (issue 11): the default drive, and
+//! Drive profiles of the simulated drive (docs/REAL-DRIVES.md): the default drive, and
 //! a "quirky" one that behaves the way another real drive family differs
 //! from it, so that the gateway is tested against drives it did not grow up
 //! with.
@@ -23,7 +23,7 @@
 /// Which drive the simulator plays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum DriveProfile {
-    /// The drive of design §5.
+    /// The drive the gateway is built for (docs/ARCHITECTURE.md, "Processes").
     #[default]
     Default,
     /// The quirks listed in the module doc.

@@ -1,6 +1,6 @@
 //! The tokio driver of one drive process: moves frames between the bus and
 //! the sans-IO [`Drive`], link messages between the plant and the drive, and
-//! time. Lockstep (design §4): after a SYNC the drive reports its torque to
+//! time. Lockstep (docs/ARCHITECTURE.md, "Time model"): after a SYNC the drive reports its torque to
 //! the plant and processes no further frame until the plant's answer for the
 //! next cycle has arrived; frames arriving meanwhile wait in order. The
 //! drive's [`super::Drive::own_clock`] goes to the plant whenever it changes;
@@ -36,7 +36,7 @@ pub const READY_LINE: &str = "on the bus: boot-up sent";
 pub struct DriveOptions {
     /// CANopen node-ID = leg number.
     pub node: NodeId,
-    /// The `--bus` string (design §3).
+    /// The `--bus` string (docs/ARCHITECTURE.md, "Processes").
     pub bus: String,
     /// The plant's Unix socket.
     pub link: PathBuf,

@@ -1,4 +1,4 @@
-//! The SYNC-paced cycle (design §4): SYNC k → the TPDOs of SYNC k (until a
+//! The SYNC-paced cycle (docs/ARCHITECTURE.md, "Time model"): SYNC k → the TPDOs of SYNC k (until a
 //! per-cycle deadline; one that does not come is held at its last value and
 //! counted, more than `bus.max_missed_tpdo_cycles` in a row of one node stop
 //! the run) → the sequence's step → RPDO1 to each drive; the torque computed
@@ -334,7 +334,7 @@ async fn cycles(
     }
 }
 
-/// Recovery after a fault (issue 8): walk every drive from wherever it is
+/// Recovery after a fault (docs/RELIABILITY.md): walk every drive from wherever it is
 /// (Fault, Quick stop active, …) to Operation enabled by RPDO1 (zero
 /// torque), one SYNC per step, so that the RPDOs keep flowing (a drive's
 /// RPDO event timer stays fed). Fault reset is the rising edge of

@@ -291,7 +291,7 @@ pub enum MasterError {
         /// The signal's name.
         signal: &'static str,
     },
-    /// The drive does not fit its profile or the configuration (issue 11).
+    /// The drive does not fit its profile or the configuration (docs/REAL-DRIVES.md).
     #[error(transparent)]
     Profile(#[from] crate::profile::ProfileRefusal),
     /// A node rebooted while running.

@@ -4,7 +4,7 @@
 //!
 //! Why not `tokio::time::sleep_until`: tokio's timer wheel has a 1 ms
 //! resolution, so at a 2 ms SYNC period the ticks came at 1.5 ms and 2.5 ms
-//! alternately (SYNC jitter p50 ≈ 480 µs, issue 9). `std::thread::sleep`
+//! alternately (SYNC jitter p50 ≈ 480 µs). `std::thread::sleep`
 //! is a `clock_nanosleep` with the kernel's hrtimers (µs, plus the timer
 //! slack of 50 µs for an ordinary thread).
 //!

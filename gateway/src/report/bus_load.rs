@@ -1,4 +1,4 @@
-//! The bus-load part of the report (issues 6 and 9): `summary.json`'s
+//! The bus-load part of the report (BENCHMARKS.md, "Bus load"): `summary.json`'s
 //! `bus_load` and `fig10_bus_load.svg`.
 //!
 //! Measured: every frame the gateway sent and received (the link's

@@ -1,4 +1,4 @@
-//! `report.html`: one self-contained page per run (issue 6) — the run's facts,
+//! `report.html`: one self-contained page per run — the run's facts,
 //! every table of `summary.json`, and the figures inline as SVG. No script,
 //! no style sheet, no font or image from anywhere else: it opens offline.
 //!

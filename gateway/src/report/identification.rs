@@ -1,4 +1,4 @@
-//! The identification part of the report (issue 10): what the excitation run
+//! The identification part of the report: what the excitation run
 //! recorded, what `robot::identify` made of it, and — from the truth log's
 //! metadata, for evaluation only — how close the identified anchors, the
 //! identified record poses and the start pose reconstructed with the

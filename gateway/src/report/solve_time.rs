@@ -1,4 +1,4 @@
-//! The solve-time part of the report (issue 6): `fig9_solve_time.svg`, one
+//! The solve-time part of the report: `fig9_solve_time.svg`, one
 //! histogram per tracking controller of the time its step took per control
 //! period (`tracking.csv`'s `solve_time_us`, measured on the gateway's
 //! monotonic clock), in logarithmic bins (10 per decade) with p50, p99 and

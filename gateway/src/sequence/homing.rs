@@ -12,7 +12,7 @@
 //! `observe_s` so the integrators' growth against the inconsistent marks
 //! (the paper's Fig. 7 effect) is measured.
 //!
-//! Stall (issue 8): a seeker asked for at least half the homing speed that
+//! Stall (docs/RELIABILITY.md): a seeker asked for at least half the homing speed that
 //! moves slower than `stall_speed_m_per_s` in its direction while another
 //! leg moves at half the homing speed or more, for `stall_time_s` in a row
 //! (a jammed leg, a seized screw), fails homing with [`Failure::Stalled`]
@@ -22,7 +22,7 @@
 //! soft holds (nothing else moves). A jammed last seeker is therefore found
 //! only by the homing timeout.
 //!
-//! Not settling (issue 8): when every mark has been found (all four legs
+//! Not settling (docs/RELIABILITY.md): when every mark has been found (all four legs
 //! hold) and the robot is still not at rest `settle_timeout_s` later,
 //! homing fails with [`Failure::Unsettled`] naming the fastest leg. A leg
 //! jammed near its mark edge slides under the holds (the seized screw's

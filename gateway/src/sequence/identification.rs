@@ -1,5 +1,5 @@
 //! The excitation run of the on-line geometric identification (paper §3.2,
-//! last paragraph; issue 10): after calibration, drive the robot through a
+//! last paragraph): after calibration, drive the robot through a
 //! designed set of poses, settle at each, and record the four calibrated leg
 //! lengths. Every record carries one redundant equation (four legs, three
 //! degrees of freedom); `robot::identify` turns the records into the real

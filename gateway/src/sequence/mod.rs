@@ -1,4 +1,4 @@
-//! The gateway's sequence as pure code (design §7 steps 1–4, paper §2–3):
+//! The gateway's sequence as pure code (paper §2–3):
 //! simultaneous homing, encoder calibration and the backward verification, as
 //! state machines fed one communication cycle's measurements and answering one
 //! cycle's torques and touch-probe commands.

@@ -6,7 +6,7 @@
 //! latching the exact count of an edge, and the mechanical calibration data =
 //! the first index pulse below the edge plus a measurement error. A torque
 //! computed from the sample of cycle k acts over [k+1, k+2] (one period of
-//! transport delay, design §4).
+//! transport delay).
 
 use std::f64::consts::TAU;
 use std::num::NonZeroU32;

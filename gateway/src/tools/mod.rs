@@ -1,4 +1,4 @@
-//! The gateway's inspection tools (issue 6): `decode` (a candump `-L` log,
+//! The gateway's inspection tools: `decode` (a candump `-L` log,
 //! CANopen-decoded), `monitor` (the same, live, transmitting nothing),
 //! `scan` (find nodes and read their identity), `sdo read|write`, `nmt`,
 //! and `config --print-default|--check`.
