@@ -848,11 +848,9 @@ impl Config {
             field: field.to_owned(),
             message: message.to_owned(),
         };
-        self.robot.validate().map_err(|e| {
-            let s = e.to_string();
-            let (field, msg) = s.split_once(": ").unwrap_or(("robot", &s));
-            bad(&format!("robot.{field}"), msg)
-        })?;
+        self.robot
+            .validate()
+            .map_err(|e| bad(&format!("robot.{}", e.field()), &e.problem()))?;
         // A duration (a field in seconds, `_s`) must also be one the clocks
         // can hold: at most MAX_SECONDS.
         let seconds = |field: &str, v: f64| {

@@ -290,6 +290,28 @@ pub enum ParamError {
     },
 }
 
+impl ParamError {
+    /// The path of the field at fault, e.g. `geometry.screw_lead_m`.
+    pub fn field(&self) -> &'static str {
+        match self {
+            ParamError::NotFinite { field, .. }
+            | ParamError::OutOfRange { field, .. }
+            | ParamError::Inconsistent { field, .. } => field,
+        }
+    }
+
+    /// What is wrong with the field: the message without its path.
+    pub fn problem(&self) -> String {
+        match self {
+            ParamError::NotFinite { value, .. } => format!("not a finite number ({value})"),
+            ParamError::OutOfRange {
+                value, expected, ..
+            } => format!("{value} is out of range ({expected})"),
+            ParamError::Inconsistent { reason, .. } => reason.clone(),
+        }
+    }
+}
+
 impl RobotParams {
     /// Checks that the set describes a mechanism the model can work with:
     /// finite numbers, positive masses, lead, smoothing and torques, η in (0, 1],
@@ -542,6 +564,27 @@ fn non_negative(field: &'static str, value: f64) -> Result<(), ParamError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_error_names_its_field_apart_from_its_problem() {
+        for e in [
+            ParamError::NotFinite {
+                field: "geometry.screw_lead_m",
+                value: f64::NAN,
+            },
+            ParamError::OutOfRange {
+                field: "dynamics.rated_torque_nm",
+                value: -1.0,
+                expected: "> 0",
+            },
+            ParamError::Inconsistent {
+                field: "workspace.x_m",
+                reason: "min: 0.2 above max: 0.1".into(),
+            },
+        ] {
+            assert_eq!(format!("{}: {}", e.field(), e.problem()), e.to_string());
+        }
+    }
 
     #[test]
     fn defaults_are_valid() {
