@@ -28,7 +28,7 @@ use super::MasterError;
 use crate::config::{Config, Units};
 use crate::identity::Present;
 pub use crate::identity::{Identity, NodeBringup, ObjectCheck, PlannedWrite};
-use crate::profile::{HomingStrategy, ProfileRefusal, choose_mode, motor_rpm};
+use crate::profile::{DriveProfile, HomingStrategy, ProfileRefusal, choose_mode, motor_rpm};
 
 /// How bring-up runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -189,6 +189,60 @@ pub fn evaluate(
         format!("{device_type:#010x}"),
         "CiA 402 device",
     );
+    let identity = judge_identity(r, node, opts, &profile, &mut rec)?;
+    let name = r
+        .get(0x1008, 0)
+        .map(|d| String::from_utf8_lossy(d).into_owned())
+        .unwrap_or_default();
+    let supported_modes = u32_of(r.required(node, 0x6502, 0)?);
+    let mode = choose_mode(node, supported_modes, &profile.modes)?;
+    rec.mode = mode;
+    check(
+        &mut rec,
+        "0x6502",
+        format!("{supported_modes:#x}"),
+        &format!("{} chosen (0x6060 = {})", mode.name(), mode.code()),
+    );
+    let homing_methods = judge_homing(r, node, &profile, &mut rec)?;
+    let mut present = Present::default();
+    let rated_nm = judge_torque(cfg, r, node, (&profile, entry), &mut rec, &mut present)?;
+    judge_speed(cfg, r, node, &mut rec)?;
+    judge_optional(cfg, r, node, &mut rec, &mut present)?;
+    judge_pdo_cob_ids(r, node, &mut rec, &mut present)?;
+    tracing::info!(
+        node,
+        device_type = format!("{device_type:#010x}"),
+        vendor = format!("{:#x}", identity[0]),
+        product = format!("{:#x}", identity[1]),
+        revision = format!("{:#x}", identity[2]),
+        serial = identity[3],
+        %name,
+        modes = format!("{supported_modes:#x}"),
+        ?homing_methods,
+        rated_torque_nm = rated_nm,
+        workarounds = rec.workarounds.len(),
+        "identified"
+    );
+    rec.present = present;
+    Ok(Identity {
+        node,
+        device_type,
+        identity,
+        name,
+        supported_modes,
+        homing_methods,
+        bringup: rec,
+    })
+}
+/// 0x1018 against the profile and the bus: the identity (vendor, product,
+/// revision, serial).
+fn judge_identity(
+    r: &Readings,
+    node: u8,
+    opts: BringupOptions,
+    profile: &DriveProfile,
+    rec: &mut NodeBringup,
+) -> Result<[u32; 4], MasterError> {
     // 0x1018: vendor-ID and product code are mandatory (CiA 301), revision
     // and serial optional.
     let mut identity = [0u32; 4];
@@ -227,12 +281,7 @@ pub fn evaluate(
                 }
                 .into());
             }
-            Some(_) => check(
-                &mut rec,
-                &object,
-                format!("{found:#x}"),
-                "matches the profile",
-            ),
+            Some(_) => check(rec, &object, format!("{found:#x}"), "matches the profile"),
             None if opts.real_bus => {
                 return Err(ProfileRefusal::IdentityUnchecked {
                     node,
@@ -242,26 +291,23 @@ pub fn evaluate(
                 .into());
             }
             None => check(
-                &mut rec,
+                rec,
                 &object,
                 format!("{found:#x}"),
                 "not checked (the profile names none; virtual bus)",
             ),
         }
     }
-    let name = r
-        .get(0x1008, 0)
-        .map(|d| String::from_utf8_lossy(d).into_owned())
-        .unwrap_or_default();
-    let supported_modes = u32_of(r.required(node, 0x6502, 0)?);
-    let mode = choose_mode(node, supported_modes, &profile.modes)?;
-    rec.mode = mode;
-    check(
-        &mut rec,
-        "0x6502",
-        format!("{supported_modes:#x}"),
-        &format!("{} chosen (0x6060 = {})", mode.name(), mode.code()),
-    );
+    Ok(identity)
+}
+
+/// 0x60E3 against the profile's homing strategy: the methods offered.
+fn judge_homing(
+    r: &Readings,
+    node: u8,
+    profile: &DriveProfile,
+    rec: &mut NodeBringup,
+) -> Result<Vec<i8>, MasterError> {
     // 0x60E3 is optional in CiA 402; needed only for a drive homing method.
     let mut homing_methods = Vec::new();
     match r.get(0x60E3, 0) {
@@ -274,7 +320,7 @@ pub fn evaluate(
             }
         }
         None => workaround(
-            &mut rec,
+            rec,
             "0x60E3",
             "no list of homing methods; only the marks strategy can be used",
         ),
@@ -284,7 +330,7 @@ pub fn evaluate(
             rec.homing = HomingStrategy::Marks;
             if !homing_methods.is_empty() {
                 check(
-                    &mut rec,
+                    rec,
                     "0x60E3",
                     format!("{homing_methods:?}"),
                     "not needed: the sequence homes on the marks in CST with the touch probe",
@@ -303,13 +349,26 @@ pub fn evaluate(
             }
             rec.homing = HomingStrategy::DriveMethod(m);
             check(
-                &mut rec,
+                rec,
                 "0x60E3",
                 format!("{homing_methods:?}"),
                 &format!("method {m} offered; written to 0x6098"),
             );
         }
     }
+    Ok(homing_methods)
+}
+
+/// 0x6076 rated torque (the unit of 0x6071 / 0x6072) and the drive's own
+/// torque limit 0x6072 against `limits.torque_limit_nm`: the rated torque, N·m.
+fn judge_torque(
+    cfg: &Config,
+    r: &Readings,
+    node: u8,
+    (profile, entry): (&DriveProfile, Option<usize>),
+    rec: &mut NodeBringup,
+    present: &mut Present,
+) -> Result<f64, MasterError> {
     // 0x6076 rated torque, mN·m (CiA 402): the unit of every torque object.
     let rated_nm = match r.get(0x6076, 0) {
         Some(d) => {
@@ -337,7 +396,7 @@ pub fn evaluate(
                 .into());
             }
             check(
-                &mut rec,
+                rec,
                 "0x6076",
                 format!("{} mN·m", u32_of(d)),
                 "0x6071 and 0x6072 scaled by it (‰ of this rated torque)",
@@ -347,7 +406,7 @@ pub fn evaluate(
         None => match profile.rated_torque_nm.filter(|_| entry.is_some()) {
             Some(e) => {
                 workaround(
-                    &mut rec,
+                    rec,
                     "0x6076",
                     &format!("rated torque taken from the profile: {e} N·m"),
                 );
@@ -365,7 +424,6 @@ pub fn evaluate(
         },
     };
     rec.rated_torque_nm = rated_nm;
-    let mut present = Present::default();
     // 0x6072: the drive's own torque limit as found, ‰ of 0x6076.
     match r.get(0x6072, 0) {
         Some(d) => {
@@ -384,18 +442,28 @@ pub fn evaluate(
                 .into());
             }
             check(
-                &mut rec,
+                rec,
                 "0x6072",
                 format!("{permille} ‰ = {drive_nm} N·m"),
                 "at least limits.torque_limit_nm; lowered to it",
             );
         }
         None => workaround(
-            &mut rec,
+            rec,
             "0x6072",
             "the drive has no torque limit to check or set; limits.torque_limit_nm is enforced by the gateway's controllers only",
         ),
     }
+    Ok(rated_nm)
+}
+
+/// 0x6080 max motor speed against the configured leg speeds.
+fn judge_speed(
+    cfg: &Config,
+    r: &Readings,
+    node: u8,
+    rec: &mut NodeBringup,
+) -> Result<(), MasterError> {
     // 0x6080 max motor speed, rpm.
     let leg_speed = cfg
         .limits
@@ -417,31 +485,42 @@ pub fn evaluate(
                 .into());
             }
             check(
-                &mut rec,
+                rec,
                 "0x6080",
                 format!("{rpm} rpm"),
                 &format!("above the configured {need_rpm:.0} rpm"),
             );
         }
         None => workaround(
-            &mut rec,
+            rec,
             "0x6080",
             "no motor speed limit to check; the gateway's speed limits stop the sequence",
         ),
     }
+    Ok(())
+}
+
+/// The optional objects 0x607C, 0x1006, and the needed 0x60B8, 0x1017.
+fn judge_optional(
+    cfg: &Config,
+    r: &Readings,
+    node: u8,
+    rec: &mut NodeBringup,
+    present: &mut Present,
+) -> Result<(), MasterError> {
     // Optional objects.
     match r.get(0x607C, 0) {
         Some(d) => {
             present.home_offset = true;
             check(
-                &mut rec,
+                rec,
                 "0x607C",
                 format!("{}", u32_of(d) as i32),
                 "present; the gateway keeps the calibrated encoder origin itself",
             );
         }
         None => workaround(
-            &mut rec,
+            rec,
             "0x607C",
             "no home offset: the calibrated encoder origin is kept in the gateway (as always)",
         ),
@@ -450,14 +529,14 @@ pub fn evaluate(
         Some(d) => {
             present.cycle_period = true;
             check(
-                &mut rec,
+                rec,
                 "0x1006",
                 format!("{} µs", u32_of(d)),
                 &format!("set to bus.sync_period_us = {}", cfg.bus.sync_period_us),
             );
         }
         None => workaround(
-            &mut rec,
+            rec,
             "0x1006",
             &format!(
                 "no communication cycle period: not written; the drive takes its cycle from the SYNC interval, paced at bus.sync_period_us = {} µs",
@@ -467,7 +546,7 @@ pub fn evaluate(
     }
     match r.get(0x60B8, 0) {
         Some(_) => check(
-            &mut rec,
+            rec,
             "0x60B8",
             "present".into(),
             "touch probe mapped in RPDO1 (its status 0x60B9 in TPDO2)",
@@ -490,7 +569,7 @@ pub fn evaluate(
                 if ms == 0 { "heartbeat was off; " } else { "" },
                 cfg.bus.heartbeat_producer_ms
             );
-            check(&mut rec, "0x1017", format!("{ms} ms"), &how);
+            check(rec, "0x1017", format!("{ms} ms"), &how);
             if ms == 0 {
                 rec.workarounds
                     .push(format!("0x1017: heartbeat off at boot (0 ms): {how}"));
@@ -506,6 +585,16 @@ pub fn evaluate(
             .into());
         }
     }
+    Ok(())
+}
+
+/// The PDO COB-IDs as the drive has them: bit 30 (no RTR) is kept.
+fn judge_pdo_cob_ids(
+    r: &Readings,
+    node: u8,
+    rec: &mut NodeBringup,
+    present: &mut Present,
+) -> Result<(), MasterError> {
     // The PDO COB-IDs as the drive has them: bit 30 (no RTR) is kept.
     for (k, (index, what)) in [
         (0x1800u16, "TPDO1"),
@@ -522,7 +611,7 @@ pub fn evaluate(
             Ok(c) => {
                 present.rtr_allowed[k] = c.rtr_allowed;
                 check(
-                    &mut rec,
+                    rec,
                     &object,
                     format!("{raw:#010x}"),
                     &format!(
@@ -536,38 +625,16 @@ pub fn evaluate(
                 );
             }
             Err(e) => check(
-                &mut rec,
+                rec,
                 &object,
                 format!("{raw:#010x}"),
                 &format!("{what} COB-ID not a CiA 301 form ({e}); rewritten with bit 30 set"),
             ),
         }
     }
-    tracing::info!(
-        node,
-        device_type = format!("{device_type:#010x}"),
-        vendor = format!("{:#x}", identity[0]),
-        product = format!("{:#x}", identity[1]),
-        revision = format!("{:#x}", identity[2]),
-        serial = identity[3],
-        %name,
-        modes = format!("{supported_modes:#x}"),
-        ?homing_methods,
-        rated_torque_nm = rated_nm,
-        workarounds = rec.workarounds.len(),
-        "identified"
-    );
-    rec.present = present;
-    Ok(Identity {
-        node,
-        device_type,
-        identity,
-        name,
-        supported_modes,
-        homing_methods,
-        bringup: rec,
-    })
+    Ok(())
 }
+
 /// Collects bring-up's SDO writes in order: the state machine sends them,
 /// a dry run reports them unsent.
 struct Writer {

@@ -547,284 +547,318 @@ impl Bringup {
     /// One step: `Ok(true)` when the stage changed (step again), `Ok(false)`
     /// when waiting. The `Idle` stage after a step means finished.
     fn step(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        match self.stage {
+            Stage::Idle => Ok(false),
+            Stage::Boot { .. } => self.boot(now, m),
+            Stage::Identify { .. } => self.identify_step(now, m),
+            Stage::Configure { .. } => self.configure_step(now, m),
+            Stage::Start { .. } => self.start(now, m),
+            Stage::Enable { .. } => self.enable(now, m),
+        }
+    }
+
+    /// NMT reset communication to the silent nodes, their boot-ups awaited (CiA 301 §7.2.8.3.1).
+    fn boot(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        let cfg = &*self.cfg;
+        let Stage::Boot {
+            attempt,
+            missing,
+            deadline,
+        } = &mut self.stage
+        else {
+            return Ok(false);
+        };
+        // A node started before us has booted already; a reset
+        // communication makes every node announce itself, and
+        // resets its communication objects to their defaults
+        // before we configure them (CiA 301 §7.2.8.3.2.1).
+        if *attempt > 0 {
+            missing.retain(|n| !m.booted.contains(n));
+            if missing.is_empty() {
+                tracing::info!(attempt = *attempt, "all nodes booted");
+                self.stage = self.identify(0);
+                return Ok(true);
+            }
+        }
+        if now < *deadline {
+            return Ok(false);
+        }
+        if *attempt >= cfg.bus.boot_attempts {
+            return Err(MasterError::NoBootUp {
+                node: missing[0].get(),
+                attempts: *attempt,
+            });
+        }
+        if *attempt > 0 {
+            tracing::warn!(
+                attempt = *attempt,
+                ?missing,
+                "no boot-up yet; resetting communication again"
+            );
+        }
+        *attempt += 1;
+        m.booted.clear();
+        for n in missing.iter() {
+            m.transmit(NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit());
+        }
+        *deadline = now + Duration::from_millis(cfg.bus.boot_timeout_ms);
+        Ok(false)
+    }
+
+    /// The uploads of [`bringup::READS`] at one leg, then [`bringup::evaluate`].
+    fn identify_step(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
         let cfg = &*self.cfg;
         let attempts = cfg.bus.sdo_attempts;
-        match &mut self.stage {
-            Stage::Idle => Ok(false),
-            Stage::Boot {
-                attempt,
-                missing,
-                deadline,
-            } => {
-                // A node started before us has booted already; a reset
-                // communication makes every node announce itself, and
-                // resets its communication objects to their defaults
-                // before we configure them (CiA 301 §7.2.8.3.2.1).
-                if *attempt > 0 {
-                    missing.retain(|n| !m.booted.contains(n));
-                    if missing.is_empty() {
-                        tracing::info!(attempt = *attempt, "all nodes booted");
-                        self.stage = self.identify(0);
-                        return Ok(true);
+        let Stage::Identify {
+            leg,
+            queue,
+            readings,
+            current,
+        } = &mut self.stage
+        else {
+            return Ok(false);
+        };
+        let node = m.nodes[*leg];
+        if let Some(read) = *current {
+            let Some(r) = m.take_sdo(node) else {
+                return Ok(false);
+            };
+            *current = None;
+            match (r, read.need) {
+                (Ok(t), _) => {
+                    let data = transfer_bytes(t);
+                    // 0x60E3:0 is the number of homing methods.
+                    if (read.index, read.sub) == (0x60E3, 0) {
+                        let count = data.first().copied().unwrap_or(0);
+                        for s in (1..=count).rev() {
+                            queue.push_front(ObjectRead {
+                                index: 0x60E3,
+                                sub: s,
+                                need: Need::Required,
+                            });
+                        }
                     }
+                    readings.insert(read.index, read.sub, Some(data));
                 }
-                if now < *deadline {
-                    return Ok(false);
+                (Err(MasterError::SdoAbort { abort, .. }), Need::Optional) if abort.is_absent() => {
+                    readings.insert(read.index, read.sub, None);
                 }
-                if *attempt >= cfg.bus.boot_attempts {
-                    return Err(MasterError::NoBootUp {
-                        node: missing[0].get(),
-                        attempts: *attempt,
-                    });
-                }
-                if *attempt > 0 {
+                (Err(e), Need::Tolerated) => {
                     tracing::warn!(
-                        attempt = *attempt,
-                        ?missing,
-                        "no boot-up yet; resetting communication again"
+                        node = node.get(),
+                        "{:#06x}:{} not readable: {e}",
+                        read.index,
+                        read.sub
                     );
+                    readings.insert(read.index, read.sub, None);
                 }
-                *attempt += 1;
-                m.booted.clear();
-                for n in missing.iter() {
-                    m.transmit(
-                        NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit(),
-                    );
-                }
-                *deadline = now + Duration::from_millis(cfg.bus.boot_timeout_ms);
+                (Err(e), _) => return Err(e),
+            }
+        }
+        if let Some(read) = queue.pop_front() {
+            m.start_sdo(now, node, read.index, read.sub, None, attempts)?;
+            *current = Some(read);
+            return Ok(false);
+        }
+        let id = bringup::evaluate(cfg, *leg, node, self.opts, readings)?;
+        self.ids.push(id);
+        let next = *leg + 1;
+        self.stage = if next < m.nodes.len() {
+            self.identify(next)
+        } else {
+            self.configure(0)
+        };
+        Ok(true)
+    }
+
+    /// The downloads of [`bringup::plan_writes`] at one leg; after the last leg, NMT start.
+    fn configure_step(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        let cfg = &*self.cfg;
+        let attempts = cfg.bus.sdo_attempts;
+        let Stage::Configure {
+            leg,
+            writes,
+            current,
+        } = &mut self.stage
+        else {
+            return Ok(false);
+        };
+        let node = m.nodes[*leg];
+        if *current {
+            let Some(r) = m.take_sdo(node) else {
+                return Ok(false);
+            };
+            r?;
+            *current = false;
+        }
+        if let Some(w) = writes.pop_front() {
+            m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
+            *current = true;
+            return Ok(false);
+        }
+        tracing::info!(
+            node = node.get(),
+            mode = self.ids[*leg].bringup.mode.name(),
+            "configured: PDOs, heartbeat, SYNC period, max torque, mode"
+        );
+        let next = *leg + 1;
+        if next < m.nodes.len() {
+            self.stage = self.configure(next);
+            return Ok(true);
+        }
+        m.monitor_heartbeats(u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX));
+        m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit());
+        tracing::info!("NMT start sent to all nodes");
+        self.stage = Stage::Start {
+            attempt: 1,
+            deadline: now + start_wait(cfg),
+        };
+        Ok(true)
+    }
+
+    /// Every heartbeat must say Operational; NMT start again to those that do not.
+    fn start(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        let cfg = &*self.cfg;
+        let Stage::Start { attempt, deadline } = &mut self.stage else {
+            return Ok(false);
+        };
+        // An NMT command has no acknowledgement (CiA 301 §7.2.8.3.1):
+        // one lost on the bus leaves a drive pre-operational,
+        // ignoring SYNC and RPDOs. A node that has not reported
+        // Operational within three heartbeat periods gets NMT start
+        // again, at most bus.boot_attempts times in all.
+        let missing: Vec<NodeId> = m
+            .nodes
+            .iter()
+            .copied()
+            .filter(|n| m.node_state(*n) != Some(NodeState::Operational))
+            .collect();
+        if missing.is_empty() {
+            self.stage = Stage::Enable {
+                leg: 0,
+                deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
+                cw: Controlword(0),
+                step: EnableStep::Read,
+            };
+            return Ok(true);
+        }
+        if now < *deadline {
+            return Ok(false);
+        }
+        if *attempt >= cfg.bus.boot_attempts {
+            return Err(MasterError::NotOperational {
+                node: missing[0].get(),
+                attempts: *attempt,
+            });
+        }
+        tracing::warn!(
+            attempt = *attempt,
+            ?missing,
+            "not operational yet; NMT start again"
+        );
+        for n in &missing {
+            m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::Node(*n)).emit());
+        }
+        *attempt += 1;
+        *deadline = now + start_wait(cfg);
+        Ok(false)
+    }
+
+    /// One leg's CiA 402 walk to Operation enabled (CiA 402-2 §6.3.2) by SDO.
+    fn enable(&mut self, now: Timestamp, m: &mut Master) -> Result<bool, MasterError> {
+        let cfg = &*self.cfg;
+        let attempts = cfg.bus.sdo_attempts;
+        let Stage::Enable {
+            leg,
+            deadline,
+            cw,
+            step,
+        } = &mut self.stage
+        else {
+            return Ok(false);
+        };
+        let node = m.nodes[*leg];
+        match *step {
+            EnableStep::Read => {
+                m.start_sdo(now, node, 0x6041, 0, None, attempts)?;
+                *step = EnableStep::Reading;
                 Ok(false)
             }
-            Stage::Identify {
-                leg,
-                queue,
-                readings,
-                current,
-            } => {
-                let node = m.nodes[*leg];
-                if let Some(read) = *current {
-                    let Some(r) = m.take_sdo(node) else {
-                        return Ok(false);
-                    };
-                    *current = None;
-                    match (r, read.need) {
-                        (Ok(t), _) => {
-                            let data = transfer_bytes(t);
-                            // 0x60E3:0 is the number of homing methods.
-                            if (read.index, read.sub) == (0x60E3, 0) {
-                                let count = data.first().copied().unwrap_or(0);
-                                for s in (1..=count).rev() {
-                                    queue.push_front(ObjectRead {
-                                        index: 0x60E3,
-                                        sub: s,
-                                        need: Need::Required,
-                                    });
-                                }
-                            }
-                            readings.insert(read.index, read.sub, Some(data));
-                        }
-                        (Err(MasterError::SdoAbort { abort, .. }), Need::Optional)
-                            if abort.is_absent() =>
-                        {
-                            readings.insert(read.index, read.sub, None);
-                        }
-                        (Err(e), Need::Tolerated) => {
-                            tracing::warn!(
-                                node = node.get(),
-                                "{:#06x}:{} not readable: {e}",
-                                read.index,
-                                read.sub
-                            );
-                            readings.insert(read.index, read.sub, None);
-                        }
-                        (Err(e), _) => return Err(e),
+            EnableStep::Pause(t) => {
+                if now < t {
+                    return Ok(false);
+                }
+                *step = EnableStep::Read;
+                Ok(true)
+            }
+            EnableStep::Writing => {
+                let Some(r) = m.take_sdo(node) else {
+                    return Ok(false);
+                };
+                r?;
+                *step = EnableStep::Read;
+                Ok(true)
+            }
+            EnableStep::ReadingErrorCode(statusword) => {
+                let Some(r) = m.take_sdo(node) else {
+                    return Ok(false);
+                };
+                // 0x603F is optional: absent or unreadable → None.
+                let error_code = r
+                    .ok()
+                    .map(transfer_bytes)
+                    .map(|b| u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
+                Err(MasterError::NotEnabled {
+                    node: node.get(),
+                    statusword,
+                    timeout_ms: cfg.bus.enable_timeout_ms,
+                    error_code,
+                })
+            }
+            EnableStep::Reading => {
+                let Some(r) = m.take_sdo(node) else {
+                    return Ok(false);
+                };
+                let b = transfer_bytes(r?);
+                let sw = Statusword(u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
+                let state = sw.power_state();
+                if state == Some(PowerState::OperationEnabled) {
+                    tracing::info!(node = node.get(), "operation enabled (CST)");
+                    let next = *leg + 1;
+                    if next >= m.nodes.len() {
+                        self.stage = Stage::Idle;
+                        return Ok(true);
                     }
-                }
-                if let Some(read) = queue.pop_front() {
-                    m.start_sdo(now, node, read.index, read.sub, None, attempts)?;
-                    *current = Some(read);
-                    return Ok(false);
-                }
-                let id = bringup::evaluate(cfg, *leg, node, self.opts, readings)?;
-                self.ids.push(id);
-                let next = *leg + 1;
-                self.stage = if next < m.nodes.len() {
-                    self.identify(next)
-                } else {
-                    self.configure(0)
-                };
-                Ok(true)
-            }
-            Stage::Configure {
-                leg,
-                writes,
-                current,
-            } => {
-                let node = m.nodes[*leg];
-                if *current {
-                    let Some(r) = m.take_sdo(node) else {
-                        return Ok(false);
-                    };
-                    r?;
-                    *current = false;
-                }
-                if let Some(w) = writes.pop_front() {
-                    m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
-                    *current = true;
-                    return Ok(false);
-                }
-                tracing::info!(
-                    node = node.get(),
-                    mode = self.ids[*leg].bringup.mode.name(),
-                    "configured: PDOs, heartbeat, SYNC period, max torque, mode"
-                );
-                let next = *leg + 1;
-                if next < m.nodes.len() {
-                    self.stage = self.configure(next);
-                    return Ok(true);
-                }
-                m.monitor_heartbeats(
-                    u16::try_from(cfg.bus.heartbeat_timeout_ms).unwrap_or(u16::MAX),
-                );
-                m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::All).emit());
-                tracing::info!("NMT start sent to all nodes");
-                self.stage = Stage::Start {
-                    attempt: 1,
-                    deadline: now + start_wait(cfg),
-                };
-                Ok(true)
-            }
-            Stage::Start { attempt, deadline } => {
-                // An NMT command has no acknowledgement (CiA 301 §7.2.8.3.1):
-                // one lost on the bus leaves a drive pre-operational,
-                // ignoring SYNC and RPDOs. A node that has not reported
-                // Operational within three heartbeat periods gets NMT start
-                // again, at most bus.boot_attempts times in all.
-                let missing: Vec<NodeId> = m
-                    .nodes
-                    .iter()
-                    .copied()
-                    .filter(|n| m.node_state(*n) != Some(NodeState::Operational))
-                    .collect();
-                if missing.is_empty() {
                     self.stage = Stage::Enable {
-                        leg: 0,
+                        leg: next,
                         deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
                         cw: Controlword(0),
                         step: EnableStep::Read,
                     };
                     return Ok(true);
                 }
-                if now < *deadline {
-                    return Ok(false);
-                }
-                if *attempt >= cfg.bus.boot_attempts {
-                    return Err(MasterError::NotOperational {
-                        node: missing[0].get(),
-                        attempts: *attempt,
+                if now > *deadline {
+                    if state == Some(PowerState::Fault) {
+                        // what keeps a drive in Fault: 0x603F
+                        m.start_sdo(now, node, 0x603F, 0, None, attempts)?;
+                        *step = EnableStep::ReadingErrorCode(sw.0);
+                        return Ok(false);
+                    }
+                    return Err(MasterError::NotEnabled {
+                        node: node.get(),
+                        statusword: sw.0,
+                        timeout_ms: cfg.bus.enable_timeout_ms,
+                        error_code: None,
                     });
                 }
-                tracing::warn!(
-                    attempt = *attempt,
-                    ?missing,
-                    "not operational yet; NMT start again"
-                );
-                for n in &missing {
-                    m.transmit(NmtMessage::new(NmtCommand::Start, NmtTarget::Node(*n)).emit());
-                }
-                *attempt += 1;
-                *deadline = now + start_wait(cfg);
+                let Some(state) = state else {
+                    *step = EnableStep::Pause(now + UNKNOWN_STATE_PAUSE);
+                    return Ok(false);
+                };
+                *cw = next_controlword(state, Target::OperationEnabled, *cw);
+                m.start_sdo(now, node, 0x6040, 0, Some(&cw.0.to_le_bytes()), attempts)?;
+                *step = EnableStep::Writing;
                 Ok(false)
-            }
-            Stage::Enable {
-                leg,
-                deadline,
-                cw,
-                step,
-            } => {
-                let node = m.nodes[*leg];
-                match *step {
-                    EnableStep::Read => {
-                        m.start_sdo(now, node, 0x6041, 0, None, attempts)?;
-                        *step = EnableStep::Reading;
-                        Ok(false)
-                    }
-                    EnableStep::Pause(t) => {
-                        if now < t {
-                            return Ok(false);
-                        }
-                        *step = EnableStep::Read;
-                        Ok(true)
-                    }
-                    EnableStep::Writing => {
-                        let Some(r) = m.take_sdo(node) else {
-                            return Ok(false);
-                        };
-                        r?;
-                        *step = EnableStep::Read;
-                        Ok(true)
-                    }
-                    EnableStep::ReadingErrorCode(statusword) => {
-                        let Some(r) = m.take_sdo(node) else {
-                            return Ok(false);
-                        };
-                        // 0x603F is optional: absent or unreadable → None.
-                        let error_code = r
-                            .ok()
-                            .map(transfer_bytes)
-                            .map(|b| u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
-                        Err(MasterError::NotEnabled {
-                            node: node.get(),
-                            statusword,
-                            timeout_ms: cfg.bus.enable_timeout_ms,
-                            error_code,
-                        })
-                    }
-                    EnableStep::Reading => {
-                        let Some(r) = m.take_sdo(node) else {
-                            return Ok(false);
-                        };
-                        let b = transfer_bytes(r?);
-                        let sw = Statusword(u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
-                        let state = sw.power_state();
-                        if state == Some(PowerState::OperationEnabled) {
-                            tracing::info!(node = node.get(), "operation enabled (CST)");
-                            let next = *leg + 1;
-                            if next >= m.nodes.len() {
-                                self.stage = Stage::Idle;
-                                return Ok(true);
-                            }
-                            self.stage = Stage::Enable {
-                                leg: next,
-                                deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
-                                cw: Controlword(0),
-                                step: EnableStep::Read,
-                            };
-                            return Ok(true);
-                        }
-                        if now > *deadline {
-                            if state == Some(PowerState::Fault) {
-                                // what keeps a drive in Fault: 0x603F
-                                m.start_sdo(now, node, 0x603F, 0, None, attempts)?;
-                                *step = EnableStep::ReadingErrorCode(sw.0);
-                                return Ok(false);
-                            }
-                            return Err(MasterError::NotEnabled {
-                                node: node.get(),
-                                statusword: sw.0,
-                                timeout_ms: cfg.bus.enable_timeout_ms,
-                                error_code: None,
-                            });
-                        }
-                        let Some(state) = state else {
-                            *step = EnableStep::Pause(now + UNKNOWN_STATE_PAUSE);
-                            return Ok(false);
-                        };
-                        *cw = next_controlword(state, Target::OperationEnabled, *cw);
-                        m.start_sdo(now, node, 0x6040, 0, Some(&cw.0.to_le_bytes()), attempts)?;
-                        *step = EnableStep::Writing;
-                        Ok(false)
-                    }
-                }
             }
         }
     }
