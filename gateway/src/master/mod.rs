@@ -544,7 +544,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         "{}",
         serde_json::to_string_pretty(&summary).unwrap_or_default()
     );
-    let truth_error = summary["run"]["truth_error"].as_str().map(str::to_owned);
+    let truth_error = summary.run.truth_error.clone();
     match (outcome, truth_error) {
         (None, None) => Ok(()),
         (Some(why), _) => Err(anyhow::anyhow!("{why}: all drives stopped")),

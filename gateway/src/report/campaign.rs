@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use serde_json::json;
 
+use super::Summary;
 use super::svg::{COLOURS, Series};
 
 /// Aggregate the `summary.json` of each directory in `runs`; write
@@ -34,60 +35,53 @@ pub fn aggregate(runs: &[PathBuf], out: &Path, paths: usize) -> anyhow::Result<s
             continue;
         };
         n += 1;
-        let s: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", f.display()))?;
-        if s["success"] == true {
+        let s: Summary = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a summary.json", f.display()))?;
+        if s.success {
             ok += 1;
         } else {
             faults += 1;
-            failures.push(json!({"run": dir.display().to_string(), "failure": s["failure"], "phase": s["failed_phase"]}));
+            failures.push(json!({"run": dir.display().to_string(), "failure": s.failure, "phase": s.failed_phase}));
         }
-        if s["homing"]["success"] == true {
-            homed += 1;
+        if let Some(h) = s.homing.done() {
+            homed += usize::from(h.success);
+            homing_times.push(h.time_s);
+            growth.push(h.integrator_growth);
         }
-        if s["safety"]["limit_hit"] == true {
+        if s.safety.limit_hit == Some(true) {
             limit_hits += 1;
         }
-        if let Some(t) = s["homing"]["time_s"].as_f64() {
-            homing_times.push(t);
-        }
-        if let Some(g) = s["homing"]["integrator_growth"].as_f64() {
-            growth.push(g);
-        }
-        let o = &s["calibration"]["origin_error_counts"];
-        let r = &s["calibration"]["reference_error_counts"];
-        if o.is_array() && r.is_array() {
-            let mut all = true;
-            for i in 0..4 {
-                if let (Some(o), Some(r)) = (o[i].as_f64(), r[i].as_f64()) {
-                    let excess = o.abs() - r.abs();
-                    origin_excess_max = origin_excess_max.max(excess);
-                    all &= excess <= 1.0;
-                } else {
-                    all = false;
-                }
+        if let Some(c) = s.calibration.done()
+            && let (Some(o), Some(r)) = (&c.origin_error_counts, c.reference_error_counts)
+        {
+            let mut all = o.len() == r.len();
+            for (o, r) in o.iter().zip(r) {
+                let excess = o.abs() - r.abs();
+                origin_excess_max = origin_excess_max.max(excess);
+                all &= excess <= 1.0;
             }
             if all {
                 origin_ok += 1;
             }
         }
-        if let Some(e) = s["verification"]["return_error_mm"].as_f64() {
+        let v = s.verification.done();
+        if let Some(e) = v.and_then(|v| v.return_error_mm) {
             ret_sq += e * e;
             ret_n += 1;
             ret_max = ret_max.max(e);
         }
-        if let Some(e) = s["verification"]["start_pose_error_mm"].as_f64() {
+        if let Some(e) = v.and_then(|v| v.start_pose_error_mm) {
             start_max = start_max.max(e);
             start_sq += e * e;
             if e <= 0.5 {
                 start_within += 1;
             }
         }
-        if let Some(e) = s["verification"]["start_pose_error_absolute_dk_mm"].as_f64() {
+        if let Some(e) = v.and_then(|v| v.start_pose_error_absolute_dk_mm) {
             abs_max = abs_max.max(e);
         }
         // Runs with --identify: the start pose over the identified geometry.
-        if let Some(e) = s["identification"]["start_pose_error_mm"].as_f64() {
+        if let Some(e) = s.identification["start_pose_error_mm"].as_f64() {
             id_max = id_max.max(e);
             id_sq += e * e;
             id_n += 1;

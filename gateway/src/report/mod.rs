@@ -12,6 +12,7 @@ pub mod campaign;
 pub mod html;
 pub mod identification;
 pub mod solve_time;
+pub mod summary;
 pub mod svg;
 pub mod tracking;
 pub mod truth;
@@ -27,6 +28,7 @@ use crate::identity::Identity;
 use crate::sequence::Row;
 use crate::sequence::reconstruct::{Reconstruction, reconstruct};
 use crate::sequence::{DRIVES, Plan, Results};
+pub use summary::Summary;
 use svg::{COLOURS, Panel, Series};
 
 /// Everything the report needs.
@@ -63,7 +65,7 @@ pub struct Context<'a> {
 }
 
 /// Write every file of the report into `dir`; returns the summary.
-pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value> {
+pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
     let cfg = ctx.cfg;
     let units = cfg.units();
     let mpc = units.m_per_count;
@@ -99,20 +101,19 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         _ => None,
     };
     // Homing.
-    let homing = r.homing.as_ref().map(|h| {
-        json!({
-            "success": h.success,
-            "time_s": h.time_s,
-            "integrator_growth": h.integrator_growth_nm(),
-            "integrator_growth_unit": "N·m (largest |ΔI| of the four holding PIs over observe_s)",
-            "integrator_at_home_nm": h.integrator_at_home_nm,
-            "integrator_after_observe_nm": h.integrator_after_observe_nm,
-            "observe_s": h.observe_s,
-            "initial_marks": h.initial_marks,
-            "latched_counts": h.latched_counts,
-            "latched_by_probe": h.latched_by_probe,
-            "home_counts": h.home_counts,
-        })
+    let homing = r.homing.as_ref().map(|h| summary::Homing {
+        success: h.success,
+        time_s: h.time_s,
+        integrator_growth: h.integrator_growth_nm(),
+        integrator_growth_unit: "N·m (largest |ΔI| of the four holding PIs over observe_s)"
+            .to_owned(),
+        integrator_at_home_nm: h.integrator_at_home_nm,
+        integrator_after_observe_nm: h.integrator_after_observe_nm,
+        observe_s: h.observe_s,
+        initial_marks: h.initial_marks,
+        latched_counts: h.latched_counts,
+        latched_by_probe: h.latched_by_probe,
+        home_counts: h.home_counts,
     });
     // Calibration, against the truth's last row (the robot is at rest there).
     let last_counts = ctx
@@ -141,21 +142,24 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             Some(t) if !t.screw_legs.is_empty() => against(&t.screw_legs),
             _ => leg_error.clone(),
         };
-        json!({
-            "success": true,
-            "origin_error_counts": origin_error,
-            "origin_error_basis": truth.as_ref().map(|t| if t.screw_legs.is_empty() {
-                "the true leg lengths (the truth log has no motor-side lengths)"
-            } else {
-                "the screw-implied lengths of the true motor angles (the calibration data's side)"
+        summary::Calibration {
+            success: true,
+            origin_error_counts: origin_error,
+            origin_error_basis: truth.as_ref().map(|t| {
+                if t.screw_legs.is_empty() {
+                    "the true leg lengths (the truth log has no motor-side lengths)"
+                } else {
+                    "the screw-implied lengths of the true motor angles (the calibration data's side)"
+                }
+                .to_owned()
             }),
-            "origin_error_leg_counts": leg_error,
-            "reference_error_counts": truth.as_ref().and_then(|t| t.reference_error_counts),
-            "offset_counts": c.drives.map(|d| d.offset_counts),
-            "reference_index_counts": c.drives.map(|d| d.reference_index_counts),
-            "mark_falling_counts": c.drives.map(|d| d.mark_falling_counts),
-            "reference_length_m": c.drives.map(|d| d.reference_length_m),
-        })
+            origin_error_leg_counts: leg_error,
+            reference_error_counts: truth.as_ref().and_then(|t| t.reference_error_counts),
+            offset_counts: c.drives.map(|d| d.offset_counts),
+            reference_index_counts: c.drives.map(|d| d.reference_index_counts),
+            mark_falling_counts: c.drives.map(|d| d.mark_falling_counts),
+            reference_length_m: c.drives.map(|d| d.reference_length_m),
+        }
     });
     // Verification.
     let verification = r.verification.as_ref().map(|v| {
@@ -178,20 +182,23 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
             _ => None,
         };
         let rs = recon.as_ref().and_then(|x| x.start());
-        json!({
-            "success": true,
-            "return_error_mm": return_error_mm,
-            "return_error_phi_mrad": match (start_true, end_true) { (Some(a), Some(b)) => Some((a[2] - b[2]).abs() * 1e3), _ => None },
-            "start_pose_error_mm": err(rs),
-            "start_pose_error_absolute_dk_mm": err(recon.as_ref().and_then(|x| x.absolute_start())),
-            "reconstructed_start": rs.map(|q| [q.x, q.y, q.z]),
-            "true_start": start_true,
-            "max_tracking_error_counts": v.max_tracking_error_counts,
-            "inconsistency_counts": v.inconsistency_counts,
-            "dk_max_residual_rms_m": recon.as_ref().map(|x| x.max_residual_rms_m),
-            "replay_start_cycle": v.replay_start_cycle,
-            "done_cycle": v.done_cycle,
-        })
+        summary::Verification {
+            success: true,
+            return_error_mm,
+            return_error_phi_mrad: match (start_true, end_true) {
+                (Some(a), Some(b)) => Some((a[2] - b[2]).abs() * 1e3),
+                _ => None,
+            },
+            start_pose_error_mm: err(rs),
+            start_pose_error_absolute_dk_mm: err(recon.as_ref().and_then(|x| x.absolute_start())),
+            reconstructed_start: rs.map(|q| [q.x, q.y, q.z]),
+            true_start: start_true,
+            max_tracking_error_counts: v.max_tracking_error_counts,
+            inconsistency_counts: v.inconsistency_counts,
+            dk_max_residual_rms_m: recon.as_ref().map(|x| x.max_residual_rms_m),
+            replay_start_cycle: v.replay_start_cycle,
+            done_cycle: v.done_cycle,
+        }
     });
     // Tracking.
     let tracking = match &ctx.tracking_model {
@@ -211,51 +218,63 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
     let (identification, geometry_toml) = identification::report(cfg, r, truth.as_ref());
     let bus_report = bus_load::report(cfg, ctx.bus_meter);
     let success = ctx.failure.is_none();
-    let summary = json!({
+
+    let summary = Summary {
         // The report was written at the end of the run (a summary.json with
         // `finished: false` is what a killed gateway leaves).
-        "finished": true,
-        "plan": ctx.plan.name(),
-        "success": success,
-        "failure": ctx.failure,
-        "failed_phase": r.failed_phase,
-        "homing": homing.unwrap_or_else(|| json!({"success": false})),
-        "calibration": calibration.unwrap_or_else(|| {
-            if ctx.plan == Plan::Home { json!({"run": false}) } else { json!({"success": false}) }
-        }),
-        "verification": verification.unwrap_or_else(|| {
-            if ctx.plan == Plan::Run { json!({"success": false}) } else { json!({"run": false}) }
-        }),
-        "identification": identification,
-        "tracking_success": ctx.plan.tracks().then(|| ctx.failure.is_none() && !r.tracking.is_empty()),
-        "tracking": tracking.as_ref().map_or(json!({"run": false}), |t| t.summary.clone()),
-        "bus_load": bus_report.summary,
-        "safety": {
-            "limit_hit": truth.as_ref().map(|t| t.limit_hit),
-            "fault": ctx.failure,
+        finished: true,
+        plan: ctx.plan.name().to_owned(),
+        success,
+        failure: ctx.failure.clone(),
+        failed_phase: r.failed_phase.map(str::to_owned),
+        homing: homing.map_or_else(|| summary::Section::missing(true), summary::Section::Done),
+        calibration: calibration.map_or_else(
+            || summary::Section::missing(ctx.plan != Plan::Home),
+            summary::Section::Done,
+        ),
+        verification: verification.map_or_else(
+            || summary::Section::missing(ctx.plan == Plan::Run),
+            summary::Section::Done,
+        ),
+        identification,
+        tracking_success: ctx
+            .plan
+            .tracks()
+            .then(|| ctx.failure.is_none() && !r.tracking.is_empty()),
+        tracking: tracking
+            .as_ref()
+            .map_or(json!({"run": false}), |t| t.summary.clone()),
+        bus_load: bus_report.summary,
+        safety: summary::Safety {
+            limit_hit: truth.as_ref().map(|t| t.limit_hit),
+            fault: ctx.failure.clone(),
         },
-        "reliability": ctx.reliability,
-        "run": {
-            "cycles": ctx.rows.len(),
-            "cycle_period_s": dt,
-            "simulated_time_s": ctx.rows.len() as f64 * dt,
-            "wall_time_s": ctx.wall_s,
-            "frames_sent": ctx.frames.0,
-            "frames_received": ctx.frames.1,
+        reliability: ctx.reliability.clone(),
+        run: summary::Run {
+            cycles: ctx.rows.len() as u64,
+            cycle_period_s: dt,
+            simulated_time_s: ctx.rows.len() as f64 * dt,
+            wall_time_s: ctx.wall_s,
+            frames_sent: ctx.frames.0,
+            frames_received: ctx.frames.1,
             // The simulated world of the truth log (its metadata's `world`:
             // "realistic" or "ideal"; "ideal" for logs without the key, which
             // predate the realistic world); null without a truth log.
-            "world": truth.as_ref().map(|t| t.world_name().to_owned()),
+            world: truth.as_ref().map(|t| t.world_name().to_owned()),
             // Why the truth-based part is missing when a truth log was given.
-            "truth_error": truth_error,
+            truth_error,
         },
-        "drives": ctx.identities,
-    });
+        drives: serde_json::to_value(ctx.identities)?,
+    };
+    let summary_json = serde_json::to_value(&summary)?;
     let write_file = |name: &str, text: &str| {
         let p = dir.join(name);
         std::fs::write(&p, text).with_context(|| format!("{}: cannot write", p.display()))
     };
-    write_file("summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    write_file(
+        "summary.json",
+        &serde_json::to_string_pretty(&summary_json)?,
+    )?;
     let mut figures: Vec<(String, String)> = Vec::new();
     if !ctx.telemetry_streamed {
         write_file("telemetry.csv", &telemetry_csv(ctx.rows))?;
@@ -324,7 +343,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<serde_json::Value>
         .iter()
         .map(|(t, s)| (t.as_str(), s.as_str()))
         .collect();
-    write_file("report.html", &html::page(&summary, &refs))?;
+    write_file("report.html", &html::page(&summary_json, &refs))?;
     Ok(summary)
 }
 
