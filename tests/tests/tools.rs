@@ -132,14 +132,30 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
     assert!(stdout(&o).contains("no answer"), "{o:?}");
 
     // Monitor (transmits nothing) while node 3 is told to send heartbeats.
-    let mon = Command::new(bins.join("gateway"))
+    let mut mon = Command::new(bins.join("gateway"))
         .args(["monitor", "--bus", &bus, "--duration", "2s"])
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .expect("monitor starts");
+    // Readiness, not a sleep: the monitor says so once it is on the bus.
+    let stderr = mon.stderr.take().expect("monitor stderr");
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.starts_with("monitor: listening on ") {
+                let _ = ready_tx.send(());
+            }
+        }
+    });
     let mon = Guard(mon);
-    std::thread::sleep(Duration::from_millis(500));
+    ready_rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the monitor did not say it is listening within 30 s");
     // sdo write without --type learns the length (2 bytes) from a read.
     let o = gateway(&bins, &["sdo", "--bus", &bus, "write", "3", "0x1017", "50"]);
     assert!(o.status.success(), "{o:?}");
