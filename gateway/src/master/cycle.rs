@@ -14,16 +14,15 @@ use std::time::Duration;
 use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
 use protocol::message::Message;
 use protocol::process_data::{Rpdo1, TouchProbeFunction, Tpdo1, Tpdo2};
-use protocol::sdo::Transfer;
 use protocol::sync::SyncMessage;
 use protocol::{Frame, NodeId};
 use tokio::time::Instant;
 
 use super::link::Link;
+use super::machine::{CycleSettings, MasterEvent};
 use super::{MasterError, Pace};
 use crate::config::Config;
-use crate::sequence::probe::Latch;
-use crate::sequence::{DRIVES, DriveSample, Inputs, Outputs, Sequencer, Status};
+use crate::sequence::{DRIVES, DriveSample, Outputs, Sequencer, Status};
 
 pub use crate::sequence::Row;
 
@@ -82,25 +81,7 @@ pub enum LoopEnd {
     Alarm(MasterError),
 }
 
-const ALL_LATCHES: [Latch; 4] = [Latch::P1Pos, Latch::P1Neg, Latch::P2Pos, Latch::P2Neg];
-
-/// TPDOs that did not come by their cycle's deadline: held, counted, a stop
-/// only after more than `max_missed_in_row` cycles in a row.
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
-pub struct TpdoStats {
-    /// TPDO frames missing, per leg.
-    pub missing_frames: [u64; DRIVES],
-    /// Of those, frames that came later, before the next SYNC, per leg. In
-    /// fast pace such a node is not missing: the lockstep world waits for
-    /// it, so a late TPDO is the host being slow, not a lost drive.
-    pub late_frames: [u64; DRIVES],
-    /// Cycles in which at least one TPDO was missing.
-    pub cycles_with_missing: u64,
-    /// The longest run of cycles in a row with a TPDO of one node missing.
-    pub longest_run_cycles: u32,
-    /// `bus.max_missed_tpdo_cycles`: more in a row stop the run.
-    pub max_missed_in_row: u32,
-}
+pub use super::machine::TpdoStats;
 
 /// Run `seq` until it finishes or fails; every row goes to `rows`, the
 /// missing TPDOs are added to `tpdo`. A row's cycle is its SYNC's number
@@ -115,7 +96,9 @@ pub async fn run(
     tpdo: &mut TpdoStats,
 ) -> LoopEnd {
     let mut held = Vec::with_capacity(DRIVES + 1);
-    let end = cycles(link, cfg, nodes, seq, pace, rows, tpdo, &mut held).await;
+    let end = cycles(link, cfg, nodes, seq, pace, rows, &mut held).await;
+    *tpdo = link.master.tpdo_stats().clone();
+    link.master.stop_cycling();
     // The last cycle's RPDOs, held for a SYNC that does not come.
     if !held.is_empty()
         && let Err(e) = link.send_all(&held).await
@@ -139,29 +122,26 @@ async fn cycles(
     seq: &mut Sequencer,
     pace: Pace,
     rows: &mut Recorder,
-    tpdo: &mut TpdoStats,
     held: &mut Vec<Frame>,
 ) -> LoopEnd {
     let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
     // The deadline for the TPDOs of a SYNC. Realtime: three quarters of the
     // SYNC period (at most bus.tpdo_timeout_ms) from the SYNC, the rest is
-    // the cycle's work. Fast (lockstep): the
-    // world steps when the drives have the SYNC, then every drive publishes
-    // at once; so up to bus.tpdo_timeout_ms for the first TPDO, then
-    // bus.tpdo_grace_ms for the rest.
+    // the cycle's work. Fast (lockstep): the world steps when the drives
+    // have the SYNC, then every drive publishes at once; so up to
+    // bus.tpdo_timeout_ms for the first TPDO, then bus.tpdo_grace_ms for
+    // the rest (the state machine's exchange, master/machine.rs).
     let tpdo_timeout = Duration::from_millis(cfg.bus.tpdo_timeout_ms);
-    let first_wait = match pace {
-        Pace::Realtime => (period * 3 / 4).min(tpdo_timeout),
-        Pace::Fast => tpdo_timeout,
-    };
-    let grace = Duration::from_millis(cfg.bus.tpdo_grace_ms);
-    let mut in_row = [0u32; DRIVES];
-    tpdo.max_missed_in_row = cfg.bus.max_missed_tpdo_cycles;
+    link.master.start_cycling(CycleSettings {
+        lockstep: pace == Pace::Fast,
+        first_wait: match pace {
+            Pace::Realtime => (period * 3 / 4).min(tpdo_timeout),
+            Pace::Fast => tpdo_timeout,
+        },
+        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+    });
     let units: [crate::config::Units; DRIVES] = std::array::from_fn(|k| cfg.node_units(k));
-    let mut samples = [DriveSample::default(); DRIVES];
-    let mut values: [[Option<i32>; 4]; DRIVES] = [[None; 4]; DRIVES];
-    let mut prev_status = [0u16; DRIVES];
-    let mut pending_read: [Option<Latch>; DRIVES] = [None; DRIVES];
     let mut out = Outputs::default();
     // Realtime: the SYNC clock thread (µs timer; tokio's is 1 ms).
     let mut pacer = match pace {
@@ -171,7 +151,6 @@ async fn cycles(
         },
         Pace::Fast => None,
     };
-    let mut cycle: u64;
     // Progress: a spinner on a terminal, plain lines otherwise (crate::progress).
     let mut progress = crate::progress::Progress::new(period);
     loop {
@@ -182,20 +161,7 @@ async fn cycles(
         // update the held values before this SYNC; they do not count for it.
         loop {
             match link.recv_until(Instant::now()).await {
-                Ok(Some(msg)) => {
-                    if let Some((k, _)) = take_tpdo(&msg, nodes, &mut samples) {
-                        tpdo.late_frames[k] += 1;
-                        // Fast pace (lockstep): the drive is alive and the
-                        // world waited for it (docs/ARCHITECTURE.md, "Time
-                        // model"), so its run of missing cycles ends here;
-                        // one that never comes (crashed, its frames lost)
-                        // still stops the run after max_missed_in_row.
-                        // Realtime: a late value is as good as none.
-                        if pace == Pace::Fast {
-                            in_row[k] = 0;
-                        }
-                    }
-                }
+                Ok(Some(_)) => {}
                 Ok(None) => break,
                 Err(e) => return LoopEnd::Alarm(e),
             }
@@ -203,100 +169,40 @@ async fn cycles(
         if let Some(a) = link.alarms().first().copied() {
             return LoopEnd::Alarm(a.error());
         }
-        // The cycle number is the SYNC's: every SYNC steps the lockstep world
-        // (also those of a quick stop and a recovery), so the numbers stay
-        // those of the truth log's rows.
-        cycle = link.syncs_sent();
-        held.push(SyncMessage::without_counter().emit());
-        let sent = link.send_all(held).await;
-        held.clear();
-        if let Err(e) = sent {
+        // The held RPDOs, then the SYNC, in one write.
+        for f in held.drain(..) {
+            link.master.transmit(f);
+        }
+        let now = link.now();
+        let Some(cycle) = link.master.begin_cycle(now) else {
+            return LoopEnd::Alarm(MasterError::UnknownNode(0));
+        };
+        if let Err(e) = link.send_all(&[]).await {
             return LoopEnd::Alarm(e);
         }
-        // Collect TPDO1 and TPDO2 of every node until the cycle's deadline;
-        // a TPDO that does not come is held (the last value) and counted.
-        let mut got = [[false; 2]; DRIVES];
-        let sent = Instant::now();
-        let mut deadline = sent + first_wait;
-        while got.iter().any(|g| !g[0] || !g[1]) && Instant::now() < deadline {
-            let msg = match link.recv_until(deadline).await {
-                Ok(m) => m,
-                Err(e) => return LoopEnd::Alarm(e),
-            };
+        // The machine closes the cycle when every TPDO has come or at its
+        // deadline (its timer wakes the receive).
+        let (inputs, missing_now) = loop {
+            if let Some(MasterEvent::CycleInputs {
+                inputs,
+                tpdo_missing,
+            }) = link.master.poll_event()
+            {
+                break (inputs, tpdo_missing);
+            }
+            if let Err(e) = link
+                .recv_until(Instant::now() + Duration::from_secs(3600))
+                .await
+            {
+                return LoopEnd::Alarm(e);
+            }
             if let Some(a) = link.alarms().first().copied() {
                 return LoopEnd::Alarm(a.error());
             }
-            let Some(msg) = msg else { continue };
-            if let Some((k, n)) = take_tpdo(&msg, nodes, &mut samples) {
-                if pace == Pace::Fast && got.iter().all(|g| !g[0] && !g[1]) {
-                    // The world has stepped: every drive publishes now.
-                    deadline = deadline.min(Instant::now() + grace);
-                }
-                got[k][n] = true;
-            }
-        }
-        let mut missing_now = 0u8;
-        for k in 0..DRIVES {
-            let missed = got[k].iter().filter(|g| !**g).count();
-            if missed == 0 {
-                in_row[k] = 0;
-                continue;
-            }
-            missing_now += missed as u8;
-            tpdo.missing_frames[k] += missed as u64;
-            in_row[k] += 1;
-            tpdo.longest_run_cycles = tpdo.longest_run_cycles.max(in_row[k]);
-        }
-        if missing_now > 0 {
-            tpdo.cycles_with_missing += 1;
-            tracing::debug!(
-                cycle,
-                missing = missing_now,
-                "TPDOs missing, last values held"
-            );
-        }
-        if let Some(k) = (0..DRIVES).find(|k| in_row[*k] > tpdo.max_missed_in_row) {
-            return LoopEnd::Alarm(MasterError::TpdosMissing {
-                node: nodes[k].get(),
-                cycles: in_row[k],
-                cycle,
-            });
-        }
-        // Touch-probe values: drop cleared ones, take finished reads, start new ones.
-        for k in 0..DRIVES {
-            let st = samples[k].probe_status;
-            for l in ALL_LATCHES {
-                let bit = l.status_bit();
-                if st & bit == 0 || prev_status[k] & bit == 0 && values[k][l as usize].is_some() {
-                    values[k][l as usize] = None;
-                }
-            }
-            if let Some(r) = link.take_sdo(nodes[k])
-                && let Some(l) = pending_read[k].take()
-                && let Ok(Transfer::Uploaded { data, .. }) = r
-                && data.len() >= 4
-                && st & l.status_bit() != 0
-            {
-                values[k][l as usize] =
-                    Some(i32::from_le_bytes([data[0], data[1], data[2], data[3]]));
-            }
-            if pending_read[k].is_none() && !link.sdo_busy(nodes[k]) {
-                let want = ALL_LATCHES
-                    .into_iter()
-                    .find(|l| st & l.status_bit() != 0 && values[k][*l as usize].is_none());
-                if let Some(l) = want
-                    && link.start_upload(nodes[k], l.index(), 0).is_ok()
-                {
-                    pending_read[k] = Some(l);
-                }
-            }
-            prev_status[k] = st;
-            samples[k].probe_values = values[k];
-        }
-        let inputs = Inputs {
-            cycle,
-            drives: samples,
         };
+        if let Some(e) = link.master.take_overrun() {
+            return LoopEnd::Alarm(e);
+        }
         let status = seq.step(&inputs, &mut out);
         progress.cycle(cycle, seq.phase_name());
         // RPDO1: controlword Enable operation (0x000F), torque, probe function.

@@ -167,7 +167,7 @@ impl Link {
             match self.master.poll_event() {
                 Some(MasterEvent::BroughtUp(ids)) => return Ok(ids),
                 Some(MasterEvent::BringupFailed(e)) => return Err(e),
-                None => {}
+                Some(MasterEvent::CycleInputs { .. }) | None => {}
             }
             // The master's own timers wake this; the hour only bounds it.
             self.recv_until(Instant::now() + Duration::from_secs(3600))

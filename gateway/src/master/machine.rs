@@ -30,6 +30,9 @@ use protocol::{CobId, Frame, Index, NodeId, SubIndex, Timestamp};
 use super::MasterError;
 use super::bringup::{self, BringupOptions, Identity, Need, ObjectRead, PlannedWrite, Readings};
 use crate::config::Config;
+use crate::sequence::probe::Latch;
+use crate::sequence::{DRIVES, DriveSample, Inputs};
+use protocol::process_data::{Tpdo1, Tpdo2};
 
 /// Something that happened on the bus that the sequence must react to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,6 +67,14 @@ pub enum MasterEvent {
     BroughtUp(Vec<Identity>),
     /// Bring-up stopped: the first failure.
     BringupFailed(MasterError),
+    /// A cycle's measurements are complete (every TPDO came) or its
+    /// deadline passed (the missing ones held at their last values).
+    CycleInputs {
+        /// The SYNC's number and every drive's sample.
+        inputs: Inputs,
+        /// TPDO frames of this SYNC that did not come.
+        tpdo_missing: u8,
+    },
 }
 
 /// Counters of the frames that went through the master.
@@ -111,6 +122,12 @@ pub struct Master {
     counts: FrameCounts,
     /// Every frame sent and received, per SYNC period (the report's bus load).
     pub meter: protocol::busload::SyncMeter,
+    /// The cyclic exchange, once started ([`Master::start_cycling`]).
+    exchange: Option<Exchange>,
+    /// TPDOs missing or late, over every cycle of the run.
+    tpdo: TpdoStats,
+    /// TPDOs of a node missing more cycles in a row than allowed.
+    overrun: Option<MasterError>,
 }
 
 impl Master {
@@ -138,6 +155,9 @@ impl Master {
             booted: Vec::new(),
             counts: FrameCounts::default(),
             meter: protocol::busload::SyncMeter::new(CobId::SYNC, 4_000_000),
+            exchange: None,
+            tpdo: TpdoStats::default(),
+            overrun: None,
         }
     }
 
@@ -228,6 +248,9 @@ impl Master {
             self.heartbeat.poll_timeout(),
             self.losses.poll_timeout(),
             self.bringup.as_ref().and_then(Bringup::poll_timeout),
+            self.exchange
+                .as_ref()
+                .and_then(|x| x.open.then_some(x.deadline)),
         ]
         .into_iter()
         .flatten()
@@ -248,6 +271,13 @@ impl Master {
         self.drain_heartbeat_events(now);
         self.confirm_losses(now);
         self.advance_bringup(now);
+        if self
+            .exchange
+            .as_ref()
+            .is_some_and(|x| x.open && now >= x.deadline)
+        {
+            self.close_cycle(now);
+        }
     }
 
     /// A frame received at `now`; its parsed form for the caller (the cycle
@@ -273,6 +303,11 @@ impl Master {
                 if emcy.code.0 != 0 && self.index_of(*node).is_some() =>
             {
                 self.alarms.push(Alarm::Emcy(*node, emcy.code.0));
+            }
+            Some(Message::Tpdo { n, node, data }) => {
+                if let Some(k) = self.index_of(*node) {
+                    self.take_tpdo(now, k, usize::from(*n), data.as_slice());
+                }
             }
             _ => {}
         }
@@ -364,6 +399,187 @@ impl Master {
         self.bringup.is_some()
     }
 
+    /// Begin the cyclic exchange (after bring-up): from now on TPDO1 and
+    /// TPDO2 of every node are the cycle's measurements (docs/ARCHITECTURE.md,
+    /// "Time model").
+    pub fn start_cycling(&mut self, settings: CycleSettings) {
+        self.tpdo.max_missed_in_row = settings.max_missed_in_row;
+        self.exchange = Some(Exchange {
+            settings,
+            open: false,
+            deadline: Timestamp::from_micros(0),
+            cycle: 0,
+            got: [[false; 2]; DRIVES],
+            in_row: [0; DRIVES],
+            samples: [DriveSample::default(); DRIVES],
+            values: [[None; 4]; DRIVES],
+            prev_status: [0; DRIVES],
+            pending_read: [None; DRIVES],
+        });
+    }
+
+    /// Send SYNC (after anything queued: the last cycle's RPDOs in fast
+    /// pace) and open its cycle: its TPDOs are awaited until the deadline of
+    /// [`CycleSettings`]; [`MasterEvent::CycleInputs`] closes it. The
+    /// cycle's number is the SYNC's (every SYNC steps the lockstep world,
+    /// also those of a quick stop and a recovery, so the numbers stay those
+    /// of the truth log's rows). `None` when the exchange was not started.
+    pub fn begin_cycle(&mut self, now: Timestamp) -> Option<u64> {
+        let cycle = self.counts.syncs + self.queued_syncs();
+        let x = self.exchange.as_mut()?;
+        x.open = true;
+        x.cycle = cycle;
+        x.got = [[false; 2]; DRIVES];
+        x.deadline = now + x.settings.first_wait;
+        self.transmit(protocol::sync::SyncMessage::without_counter().emit());
+        Some(cycle)
+    }
+
+    /// End the cyclic exchange (the stop, a recovery's re-enable): TPDOs
+    /// are no longer measurements; the counters stay.
+    pub fn stop_cycling(&mut self) {
+        self.exchange = None;
+    }
+
+    /// TPDOs missing or late so far.
+    pub fn tpdo_stats(&self) -> &TpdoStats {
+        &self.tpdo
+    }
+
+    fn queued_syncs(&self) -> u64 {
+        self.transmit
+            .iter()
+            .filter(|f| !f.is_remote() && f.standard_id() == Some(CobId::SYNC.raw()))
+            .count() as u64
+    }
+
+    /// A TPDO of leg `k` into its sample; counted for the open cycle, or as
+    /// late between cycles.
+    fn take_tpdo(&mut self, now: Timestamp, k: usize, n: usize, data: &[u8]) {
+        let Some(x) = self.exchange.as_mut() else {
+            return;
+        };
+        let which = match n {
+            1 => {
+                let Ok(t) = Tpdo1::parse(data) else { return };
+                x.samples[k].position_counts = t.position;
+                x.samples[k].velocity_counts_per_s = t.velocity;
+                0
+            }
+            2 => {
+                let Ok(t) = Tpdo2::parse(data) else { return };
+                x.samples[k].statusword = t.statusword.0;
+                x.samples[k].digital_inputs = t.digital_inputs;
+                x.samples[k].probe_status = t.touch_probe_status.0;
+                1
+            }
+            _ => return,
+        };
+        if !x.open {
+            // After its cycle's deadline: it updates the held value, it
+            // does not count for the next SYNC. In lockstep the world
+            // waited for the drive, so its run of missing cycles ends here;
+            // one that never comes still stops the run.
+            self.tpdo.late_frames[k] += 1;
+            if x.settings.lockstep {
+                x.in_row[k] = 0;
+            }
+            return;
+        }
+        if x.settings.lockstep && x.got.iter().all(|g| !g[0] && !g[1]) {
+            // The world has stepped: every drive publishes now.
+            x.deadline = x.deadline.min(now + x.settings.grace);
+        }
+        x.got[k][which] = true;
+        if x.got.iter().all(|g| g[0] && g[1]) {
+            self.close_cycle(now);
+        }
+    }
+
+    /// Close the open cycle: count what is missing, raise
+    /// [`MasterError::TpdosMissing`] past the limit, read the touch-probe
+    /// values by SDO without blocking, and hand out the measurements.
+    fn close_cycle(&mut self, now: Timestamp) {
+        let Some(mut x) = self.exchange.take() else {
+            return;
+        };
+        x.open = false;
+        let mut missing_now = 0u8;
+        for k in 0..DRIVES {
+            let missed = x.got[k].iter().filter(|g| !**g).count();
+            if missed == 0 {
+                x.in_row[k] = 0;
+                continue;
+            }
+            missing_now += missed as u8;
+            self.tpdo.missing_frames[k] += missed as u64;
+            x.in_row[k] += 1;
+            self.tpdo.longest_run_cycles = self.tpdo.longest_run_cycles.max(x.in_row[k]);
+        }
+        if missing_now > 0 {
+            self.tpdo.cycles_with_missing += 1;
+            tracing::debug!(
+                cycle = x.cycle,
+                missing = missing_now,
+                "TPDOs missing, last values held"
+            );
+        }
+        if let Some(k) = (0..DRIVES).find(|k| x.in_row[*k] > x.settings.max_missed_in_row) {
+            self.overrun = Some(MasterError::TpdosMissing {
+                node: self.nodes[k].get(),
+                cycles: x.in_row[k],
+                cycle: x.cycle,
+            });
+        }
+        // Touch-probe values: drop cleared ones, take finished reads, start
+        // new ones (CiA 402-2 §60BA..60BD, read once their stored bit is set).
+        for k in 0..DRIVES.min(self.nodes.len()) {
+            let st = x.samples[k].probe_status;
+            for l in Latch::ALL {
+                let bit = l.status_bit();
+                if st & bit == 0 || x.prev_status[k] & bit == 0 && x.values[k][l as usize].is_some()
+                {
+                    x.values[k][l as usize] = None;
+                }
+            }
+            let node = self.nodes[k];
+            if let Some(r) = self.take_sdo(node)
+                && let Some(l) = x.pending_read[k].take()
+                && let Ok(Transfer::Uploaded { data, .. }) = r
+                && data.len() >= 4
+                && st & l.status_bit() != 0
+            {
+                let d = data.as_bytes();
+                x.values[k][l as usize] = Some(i32::from_le_bytes([d[0], d[1], d[2], d[3]]));
+            }
+            if x.pending_read[k].is_none() && !self.sdo_busy(node) {
+                let want = Latch::ALL
+                    .into_iter()
+                    .find(|l| st & l.status_bit() != 0 && x.values[k][*l as usize].is_none());
+                if let Some(l) = want
+                    && self.start_sdo(now, node, l.index(), 0, None, 1).is_ok()
+                {
+                    x.pending_read[k] = Some(l);
+                }
+            }
+            x.prev_status[k] = st;
+            x.samples[k].probe_values = x.values[k];
+        }
+        self.events.push_back(MasterEvent::CycleInputs {
+            inputs: Inputs {
+                cycle: x.cycle,
+                drives: x.samples,
+            },
+            tpdo_missing: missing_now,
+        });
+        self.exchange = Some(x);
+    }
+
+    /// The run stopped on TPDOs missing too many cycles in a row, once.
+    pub fn take_overrun(&mut self) -> Option<MasterError> {
+        self.overrun.take()
+    }
+
     fn begin(&mut self, now: Timestamp, k: usize, job: &SdoJob) -> Result<(), MasterError> {
         let (index, sub) = (Index(job.index), SubIndex(job.sub));
         let started = match &job.data {
@@ -443,6 +659,62 @@ impl Master {
             }
         }
     }
+}
+
+/// How the cyclic exchange waits for a SYNC's TPDOs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleSettings {
+    /// Lockstep world (`--pace fast`): the world steps when the drives
+    /// have the SYNC, then every drive publishes at once, so after the
+    /// first TPDO the others get `grace`; a late TPDO ends its node's run of
+    /// missing cycles.
+    pub lockstep: bool,
+    /// How long the first TPDO of a SYNC is awaited.
+    pub first_wait: Duration,
+    /// Lockstep: how long the others are awaited after the first.
+    pub grace: Duration,
+    /// More cycles in a row with a TPDO of one node missing stop the run.
+    pub max_missed_in_row: u32,
+}
+
+/// TPDOs that did not come by their cycle's deadline: held, counted, a stop
+/// only after more than `max_missed_in_row` cycles in a row.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TpdoStats {
+    /// TPDO frames missing, per leg.
+    pub missing_frames: [u64; DRIVES],
+    /// TPDO frames that came after their cycle's deadline, before the next
+    /// SYNC, per leg. In fast pace such a node is not missing: the lockstep
+    /// world waits for it, so a late TPDO is the host being slow, not a
+    /// lost drive.
+    pub late_frames: [u64; DRIVES],
+    /// Cycles in which at least one TPDO was missing.
+    pub cycles_with_missing: u64,
+    /// The longest run of cycles in a row with a TPDO of one node missing.
+    pub longest_run_cycles: u32,
+    /// `bus.max_missed_tpdo_cycles`: more in a row stop the run.
+    pub max_missed_in_row: u32,
+}
+
+/// The cyclic exchange's state (docs/ARCHITECTURE.md, "Time model").
+#[derive(Debug)]
+struct Exchange {
+    settings: CycleSettings,
+    /// A SYNC was sent and its TPDOs are awaited.
+    open: bool,
+    deadline: Timestamp,
+    cycle: u64,
+    /// Per leg: TPDO1, TPDO2 of the open cycle came.
+    got: [[bool; 2]; DRIVES],
+    /// Per leg: cycles in a row with a TPDO missing.
+    in_row: [u32; DRIVES],
+    /// The last values of every leg (held when a TPDO is missing).
+    samples: [DriveSample; DRIVES],
+    /// Touch-probe values read by SDO, per leg and latch.
+    values: [[Option<i32>; 4]; DRIVES],
+    prev_status: [u16; DRIVES],
+    /// The latch whose value is being read, per leg.
+    pending_read: [Option<Latch>; DRIVES],
 }
 
 /// Where bring-up is.

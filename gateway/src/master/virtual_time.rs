@@ -48,6 +48,8 @@ struct Pair {
     reports: Vec<Option<f64>>,
     /// Every frame the master sent.
     sent: Vec<Frame>,
+    /// Frames from the drives that reach the master (false: lost).
+    uplink: Box<dyn FnMut(&Frame) -> bool>,
 }
 
 const NODES: [u8; 4] = [1, 2, 3, 4];
@@ -93,6 +95,7 @@ impl Pair {
             to_master: VecDeque::new(),
             reports: vec![None; 4],
             sent: Vec::new(),
+            uplink: Box::new(|_| true),
         };
         // the drives' boot-ups, before the master begins
         while p.exchange() {}
@@ -142,7 +145,9 @@ impl Pair {
         }
         for d in self.drives.iter_mut().flatten() {
             while let Some(f) = d.poll_transmit() {
-                self.to_master.push_back(f);
+                if (self.uplink)(&f) {
+                    self.to_master.push_back(f);
+                }
             }
         }
         while let Some(f) = self.to_master.pop_front() {
@@ -216,7 +221,7 @@ impl Pair {
             match p.master.poll_event() {
                 Some(MasterEvent::BroughtUp(ids)) => result = Some(Ok(ids)),
                 Some(MasterEvent::BringupFailed(e)) => result = Some(Err(e)),
-                None => {}
+                Some(MasterEvent::CycleInputs { .. }) | None => {}
             }
             result.is_some()
         });
@@ -693,5 +698,159 @@ fn an_unexpected_boot_up_while_running_is_an_alarm() {
         p.master.alarms().contains(&Alarm::BootUp(node(3))),
         "{:?}",
         p.master.alarms()
+    );
+}
+
+/// One cycle of the exchange: the drives' RPDO1s (enabled, zero torque),
+/// SYNC, and the measurements the master hands out.
+fn cycle(p: &mut Pair) -> (crate::sequence::Inputs, u8) {
+    for n in NODES {
+        let rpdo = protocol::process_data::Rpdo1 {
+            controlword: protocol::cia402::Controlword(0x000F),
+            ..Default::default()
+        };
+        p.master.transmit(rpdo.frame(node(n)));
+    }
+    let now = p.now;
+    p.master.begin_cycle(now).expect("cycling");
+    let mut got = None;
+    let done = p.run_until(Duration::from_secs(2), |p| {
+        if let Some(MasterEvent::CycleInputs {
+            inputs,
+            tpdo_missing,
+        }) = p.master.poll_event()
+        {
+            got = Some((inputs, tpdo_missing));
+        }
+        got.is_some()
+    });
+    assert!(done, "the cycle did not close");
+    got.expect("inputs")
+}
+
+fn cycling(cfg: &Config, lockstep: bool) -> Pair {
+    let mut p = running(cfg);
+    p.master.start_cycling(super::machine::CycleSettings {
+        lockstep,
+        first_wait: Duration::from_millis(if lockstep { cfg.bus.tpdo_timeout_ms } else { 1 }),
+        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+    });
+    p
+}
+
+#[test]
+fn every_sync_gets_its_tpdos_and_the_numbers_of_the_syncs() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    for k in 0..20u64 {
+        let (inputs, missing) = cycle(&mut p);
+        assert_eq!(inputs.cycle, k, "the SYNC's number");
+        assert_eq!(missing, 0);
+        for d in &inputs.drives {
+            let sw = protocol::cia402::Statusword(d.statusword);
+            assert_eq!(sw.power_state(), Some(PowerState::OperationEnabled));
+        }
+    }
+    assert_eq!(p.world.cycle(), 20, "the plant stepped once a SYNC");
+    assert_eq!(p.master.tpdo_stats().cycles_with_missing, 0);
+    assert!(p.master.take_overrun().is_none());
+}
+
+#[test]
+fn tpdos_missing_in_more_cycles_in_a_row_than_allowed_stop_the_run() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    cycle(&mut p);
+    // node 2's TPDOs are lost from now on (a crashed drive's world goes on)
+    let tpdo1 = CobId::tpdo(1, node(2)).raw();
+    let tpdo2 = CobId::tpdo(2, node(2)).raw();
+    p.uplink =
+        Box::new(move |f| !matches!(f.standard_id(), Some(id) if id == tpdo1 || id == tpdo2));
+    let limit = cfg.bus.max_missed_tpdo_cycles;
+    for k in 1..=limit {
+        let (inputs, missing) = cycle(&mut p);
+        assert_eq!(missing, 2, "cycle {k}");
+        assert!(p.master.take_overrun().is_none(), "not yet at cycle {k}");
+        // the last values are held
+        assert_ne!(inputs.drives[1].statusword, 0);
+    }
+    cycle(&mut p);
+    match p.master.take_overrun() {
+        Some(MasterError::TpdosMissing {
+            node: 2, cycles, ..
+        }) => assert_eq!(cycles, limit + 1),
+        other => panic!("{other:?}"),
+    }
+    let st = p.master.tpdo_stats();
+    assert_eq!(st.missing_frames[1], 2 * u64::from(limit + 1));
+    assert_eq!(st.longest_run_cycles, limit + 1);
+}
+
+#[test]
+fn a_late_tpdo_in_lockstep_ends_its_nodes_run_of_missing_cycles() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    cycle(&mut p);
+    // node 4's TPDO2 is held back past the deadline, then delivered before
+    // the next SYNC: late, not lost
+    let tpdo2 = CobId::tpdo(2, node(4)).raw();
+    let held: std::rc::Rc<std::cell::RefCell<Vec<Frame>>> = Default::default();
+    let keep = held.clone();
+    p.uplink = Box::new(move |f| {
+        if f.standard_id() == Some(tpdo2) {
+            keep.borrow_mut().push(*f);
+            return false;
+        }
+        true
+    });
+    for _ in 0..(cfg.bus.max_missed_tpdo_cycles + 3) {
+        let (_, missing) = cycle(&mut p);
+        assert_eq!(missing, 1);
+        let now = p.now;
+        for f in held.borrow_mut().drain(..) {
+            let _ = p.master.handle_frame(now, &f);
+        }
+    }
+    assert!(
+        p.master.take_overrun().is_none(),
+        "late is not lost in lockstep"
+    );
+    let st = p.master.tpdo_stats();
+    assert_eq!(
+        st.late_frames[3],
+        u64::from(cfg.bus.max_missed_tpdo_cycles + 3)
+    );
+    assert_eq!(st.longest_run_cycles, 1);
+}
+
+#[test]
+fn in_realtime_a_late_tpdo_counts_as_missing() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, false);
+    cycle(&mut p);
+    let tpdo2 = CobId::tpdo(2, node(4)).raw();
+    let held: std::rc::Rc<std::cell::RefCell<Vec<Frame>>> = Default::default();
+    let keep = held.clone();
+    p.uplink = Box::new(move |f| {
+        if f.standard_id() == Some(tpdo2) {
+            keep.borrow_mut().push(*f);
+            return false;
+        }
+        true
+    });
+    for _ in 0..=cfg.bus.max_missed_tpdo_cycles {
+        cycle(&mut p);
+        let now = p.now;
+        for f in held.borrow_mut().drain(..) {
+            let _ = p.master.handle_frame(now, &f);
+        }
+    }
+    assert!(
+        matches!(
+            p.master.take_overrun(),
+            Some(MasterError::TpdosMissing { node: 4, .. })
+        ),
+        "a late value is as good as none"
     );
 }
