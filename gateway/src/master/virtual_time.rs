@@ -787,6 +787,30 @@ fn tpdos_missing_in_more_cycles_in_a_row_than_allowed_stop_the_run() {
     assert_eq!(st.longest_run_cycles, limit + 1);
 }
 
+/// Frames the drives send with `cob`, kept from the master (until
+/// [`deliver`]): a TPDO that comes after its cycle's deadline.
+fn hold_back(p: &mut Pair, cob: CobId) -> std::rc::Rc<std::cell::RefCell<Vec<Frame>>> {
+    let held: std::rc::Rc<std::cell::RefCell<Vec<Frame>>> = Default::default();
+    let keep = held.clone();
+    let id = cob.raw();
+    p.uplink = Box::new(move |f| {
+        if f.standard_id() == Some(id) {
+            keep.borrow_mut().push(*f);
+            return false;
+        }
+        true
+    });
+    held
+}
+
+/// The frames held back, to the master now (late, before the next SYNC).
+fn deliver(p: &mut Pair, held: &std::cell::RefCell<Vec<Frame>>) {
+    let now = p.now;
+    for f in held.borrow_mut().drain(..) {
+        let _ = p.master.handle_frame(now, &f);
+    }
+}
+
 #[test]
 fn a_late_tpdo_in_lockstep_ends_its_nodes_run_of_missing_cycles() {
     let cfg = gateway_config();
@@ -794,23 +818,11 @@ fn a_late_tpdo_in_lockstep_ends_its_nodes_run_of_missing_cycles() {
     cycle(&mut p);
     // node 4's TPDO2 is held back past the deadline, then delivered before
     // the next SYNC: late, not lost
-    let tpdo2 = CobId::tpdo(2, node(4)).raw();
-    let held: std::rc::Rc<std::cell::RefCell<Vec<Frame>>> = Default::default();
-    let keep = held.clone();
-    p.uplink = Box::new(move |f| {
-        if f.standard_id() == Some(tpdo2) {
-            keep.borrow_mut().push(*f);
-            return false;
-        }
-        true
-    });
+    let held = hold_back(&mut p, CobId::tpdo(2, node(4)));
     for _ in 0..(cfg.bus.max_missed_tpdo_cycles + 3) {
         let (_, missing) = cycle(&mut p);
         assert_eq!(missing, 1);
-        let now = p.now;
-        for f in held.borrow_mut().drain(..) {
-            let _ = p.master.handle_frame(now, &f);
-        }
+        deliver(&mut p, &held);
     }
     assert!(
         p.master.take_overrun().is_none(),
@@ -829,22 +841,10 @@ fn in_realtime_a_late_tpdo_counts_as_missing() {
     let cfg = gateway_config();
     let mut p = cycling(&cfg, false);
     cycle(&mut p);
-    let tpdo2 = CobId::tpdo(2, node(4)).raw();
-    let held: std::rc::Rc<std::cell::RefCell<Vec<Frame>>> = Default::default();
-    let keep = held.clone();
-    p.uplink = Box::new(move |f| {
-        if f.standard_id() == Some(tpdo2) {
-            keep.borrow_mut().push(*f);
-            return false;
-        }
-        true
-    });
+    let held = hold_back(&mut p, CobId::tpdo(2, node(4)));
     for _ in 0..=cfg.bus.max_missed_tpdo_cycles {
         cycle(&mut p);
-        let now = p.now;
-        for f in held.borrow_mut().drain(..) {
-            let _ = p.master.handle_frame(now, &f);
-        }
+        deliver(&mut p, &held);
     }
     assert!(
         matches!(
