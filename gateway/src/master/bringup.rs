@@ -136,12 +136,8 @@ impl Readings {
     /// bring-up before [`evaluate`] when one cannot be read, so a missing one
     /// here is a read plan that lacks it.
     fn required(&self, node: u8, index: u16, sub: u8) -> Result<&[u8], MasterError> {
-        self.get(index, sub).ok_or(MasterError::SdoTransport {
-            node,
-            index,
-            sub,
-            error: "required object not read".to_owned(),
-        })
+        self.get(index, sub)
+            .ok_or(MasterError::RequiredNotRead { node, index, sub })
     }
 }
 

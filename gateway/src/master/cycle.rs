@@ -12,17 +12,15 @@
 use std::time::Duration;
 
 use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
-use protocol::message::Message;
-use protocol::process_data::{Rpdo1, TouchProbeFunction, Tpdo1, Tpdo2};
-use protocol::sync::SyncMessage;
+use protocol::process_data::{Rpdo1, TouchProbeFunction};
 use protocol::{Frame, NodeId};
 use tokio::time::Instant;
 
 use super::link::Link;
-use super::machine::{CycleSettings, MasterEvent};
+use super::machine::CycleSettings;
 use super::{MasterError, Pace};
 use crate::config::Config;
-use crate::sequence::{DRIVES, DriveSample, Outputs, Sequencer, Status};
+use crate::sequence::{DRIVES, Outputs, Sequencer, Status};
 
 pub use crate::sequence::Row;
 
@@ -157,48 +155,9 @@ async fn cycles(
         if let Some(p) = pacer.as_mut() {
             p.tick().await;
         }
-        // Frames that came after the last cycle's deadline (late TPDOs)
-        // update the held values before this SYNC; they do not count for it.
-        loop {
-            match link.recv_until(Instant::now()).await {
-                Ok(Some(_)) => {}
-                Ok(None) => break,
-                Err(e) => return LoopEnd::Alarm(e),
-            }
-        }
-        if let Some(a) = link.alarms().first().copied() {
-            return LoopEnd::Alarm(a.error());
-        }
-        // The held RPDOs, then the SYNC, in one write.
-        for f in held.drain(..) {
-            link.master.transmit(f);
-        }
-        let now = link.now();
-        let Some(cycle) = link.master.begin_cycle(now) else {
-            return LoopEnd::Alarm(MasterError::UnknownNode(0));
-        };
-        if let Err(e) = link.send_all(&[]).await {
-            return LoopEnd::Alarm(e);
-        }
-        // The machine closes the cycle when every TPDO has come or at its
-        // deadline (its timer wakes the receive).
-        let (inputs, missing_now) = loop {
-            if let Some(MasterEvent::CycleInputs {
-                inputs,
-                tpdo_missing,
-            }) = link.master.poll_event()
-            {
-                break (inputs, tpdo_missing);
-            }
-            if let Err(e) = link
-                .recv_until(Instant::now() + Duration::from_secs(3600))
-                .await
-            {
-                return LoopEnd::Alarm(e);
-            }
-            if let Some(a) = link.alarms().first().copied() {
-                return LoopEnd::Alarm(a.error());
-            }
+        let (cycle, inputs, missing_now) = match link.exchange_cycle(held).await {
+            Ok(c) => c,
+            Err(e) => return LoopEnd::Alarm(e),
         };
         if let Some(e) = link.master.take_overrun() {
             return LoopEnd::Alarm(e);
@@ -240,49 +199,50 @@ async fn cycles(
     }
 }
 
-/// Recovery after a fault (docs/RELIABILITY.md): walk every drive from wherever it is
-/// (Fault, Quick stop active, …) to Operation enabled by RPDO1 (zero
-/// torque), one SYNC per step, so that the RPDOs keep flowing (a drive's
-/// RPDO event timer stays fed). Fault reset is the rising edge of
-/// controlword bit 7 (CiA 402 transition 15). Fails naming the first node
-/// not enabled within `bus.enable_timeout_ms`; a lost heartbeat or an EMCY
-/// meanwhile fails it too.
+/// Recovery after a fault (docs/RELIABILITY.md): walk every drive from
+/// wherever it is (Fault, Quick stop active, …) to Operation enabled by
+/// RPDO1 (zero torque), one SYNC of the cyclic exchange per step, so that
+/// the RPDOs keep flowing (a drive's RPDO event timer stays fed). Fault
+/// reset is the rising edge of controlword bit 7 (CiA 402 transition 15).
+/// Fails naming the first node not enabled within `bus.enable_timeout_ms`;
+/// a lost heartbeat or an EMCY meanwhile fails it too. TPDOs missing here
+/// are counted with the run's, but do not stop the walk.
 pub async fn reenable(
     link: &mut Link,
     cfg: &Config,
     nodes: &[NodeId; DRIVES],
+    pace: Pace,
 ) -> Result<(), MasterError> {
     let deadline = Instant::now() + Duration::from_millis(cfg.bus.enable_timeout_ms);
-    let wait = Duration::from_millis(cfg.bus.tpdo_timeout_ms);
-    let mut samples = [DriveSample::default(); DRIVES];
+    link.master.start_cycling(CycleSettings {
+        lockstep: pace == Pace::Fast,
+        first_wait: Duration::from_millis(cfg.bus.tpdo_timeout_ms),
+        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        max_missed_in_row: u32::MAX,
+    });
+    let result = walk_to_enabled(link, cfg, nodes, deadline).await;
+    link.master.stop_cycling();
+    result
+}
+
+async fn walk_to_enabled(
+    link: &mut Link,
+    cfg: &Config,
+    nodes: &[NodeId; DRIVES],
+    deadline: Instant,
+) -> Result<(), MasterError> {
     let mut cw = [Controlword(0); DRIVES];
+    let mut held = Vec::with_capacity(DRIVES);
     loop {
-        link.send(SyncMessage::without_counter().emit()).await?;
-        let mut got = [false; DRIVES];
-        let until = Instant::now() + wait;
-        while got.iter().any(|g| !g) && Instant::now() < until {
-            let msg = link.recv_until(until).await?;
-            if let Some(a) = link.alarms().first().copied() {
-                return Err(a.error());
-            }
-            if let Some(m) = msg
-                && let Some((k, 1)) = take_tpdo(&m, nodes, &mut samples)
-            {
-                got[k] = true;
-            }
-        }
+        let (_, inputs, missing) = link.exchange_cycle(&mut held).await?;
+        let samples = inputs.drives;
         let states = samples.map(|d| Statusword(d.statusword).power_state());
-        if got.iter().all(|g| *g)
-            && states
-                .iter()
-                .all(|s| *s == Some(PowerState::OperationEnabled))
-        {
+        let enabled = |k: usize| states[k] == Some(PowerState::OperationEnabled);
+        if missing == 0 && (0..DRIVES).all(enabled) {
             return Ok(());
         }
         if Instant::now() > deadline {
-            let k = (0..DRIVES)
-                .find(|k| states[*k] != Some(PowerState::OperationEnabled))
-                .unwrap_or(0);
+            let k = (0..DRIVES).find(|k| !enabled(*k)).unwrap_or(0);
             return Err(MasterError::NotEnabled {
                 node: nodes[k].get(),
                 statusword: samples[k].statusword,
@@ -298,39 +258,10 @@ pub async fn reenable(
                 controlword: cw[k],
                 ..Rpdo1::default()
             };
-            link.send(rpdo.frame(nodes[k])).await?;
+            held.push(rpdo.frame(nodes[k]));
         }
-    }
-}
-
-/// A TPDO1 (position, velocity) or TPDO2 (statusword, digital inputs,
-/// touch-probe status) of a configured node into its sample: which node
-/// (leg index) and which TPDO (0, 1). Other frames, and TPDOs of the wrong
-/// length, change nothing.
-fn take_tpdo(
-    msg: &Message,
-    nodes: &[NodeId; DRIVES],
-    samples: &mut [DriveSample; DRIVES],
-) -> Option<(usize, usize)> {
-    let Message::Tpdo { n, node, data } = msg else {
-        return None;
-    };
-    let k = nodes.iter().position(|x| x == node)?;
-    let d = data.as_slice();
-    match n {
-        1 => {
-            let t = Tpdo1::parse(d).ok()?;
-            samples[k].position_counts = t.position;
-            samples[k].velocity_counts_per_s = t.velocity;
-            Some((k, 0))
-        }
-        2 => {
-            let t = Tpdo2::parse(d).ok()?;
-            samples[k].statusword = t.statusword.0;
-            samples[k].digital_inputs = t.digital_inputs;
-            samples[k].probe_status = t.touch_probe_status.0;
-            Some((k, 1))
-        }
-        _ => None,
+        // Sent at once, not with the next SYNC: as in realtime pace.
+        link.send_all(&held).await?;
+        held.clear();
     }
 }

@@ -14,6 +14,7 @@ use super::MasterError;
 use super::bringup::{BringupOptions, Identity};
 use super::machine::{Alarm, Master, MasterEvent};
 use crate::config::Config;
+use crate::sequence::Inputs;
 
 /// SDO writes to several nodes in flight ([`Link::start_sdo_writes`]).
 #[derive(Debug)]
@@ -152,6 +153,49 @@ impl Link {
         }
         self.flush().await?;
         Ok(msg)
+    }
+
+    /// One cycle of the exchange (docs/ARCHITECTURE.md, "Time model"): the
+    /// frames that came after the last cycle's deadline first (late TPDOs
+    /// update the held values, they do not count for this SYNC), then
+    /// `held` (the last cycle's RPDOs) and the SYNC in one write, then the
+    /// cycle's TPDOs until the master closes the cycle (every TPDO came, or
+    /// its deadline: the master's timer wakes the receive). Answers the
+    /// SYNC's number, the inputs and the TPDO frames missing; an alarm
+    /// raised meanwhile is the error.
+    pub async fn exchange_cycle(
+        &mut self,
+        held: &mut Vec<Frame>,
+    ) -> Result<(u64, Inputs, u8), MasterError> {
+        while self.recv_until(Instant::now()).await?.is_some() {}
+        self.check_alarms()?;
+        for f in held.drain(..) {
+            self.master.transmit(f);
+        }
+        let now = self.now();
+        let cycle = self.master.begin_cycle(now)?;
+        self.flush().await?;
+        loop {
+            if let Some(MasterEvent::CycleInputs {
+                inputs,
+                tpdo_missing,
+            }) = self.master.poll_event()
+            {
+                return Ok((cycle, inputs, tpdo_missing));
+            }
+            // The master's timers wake this; the hour only bounds it.
+            self.recv_until(Instant::now() + Duration::from_secs(3600))
+                .await?;
+            self.check_alarms()?;
+        }
+    }
+
+    /// The oldest alarm not cleared, as the error.
+    fn check_alarms(&self) -> Result<(), MasterError> {
+        match self.alarms().first() {
+            Some(a) => Err(a.error()),
+            None => Ok(()),
+        }
     }
 
     /// Bring every node up ([`Master::start_bringup`]); the identities in

@@ -24,11 +24,12 @@ use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_control
 use protocol::heartbeat::{ConsumerEntry, HeartbeatConsumer, HeartbeatEvent};
 use protocol::message::Message;
 use protocol::nmt::{NmtCommand, NmtMessage, NmtTarget, NodeState};
-use protocol::sdo::{ClientEvent, SdoAbort, SdoClient, SdoError, Transfer, TransportError};
+use protocol::sdo::{SdoAbort, SdoError, Transfer, TransportError};
 use protocol::{CobId, Frame, Index, NodeId, SubIndex, Timestamp};
 
 use super::MasterError;
 use super::bringup::{self, BringupOptions, Identity, Need, ObjectRead, PlannedWrite, Readings};
+use super::sdo_pool::{SdoPool, StartError};
 use crate::config::Config;
 use crate::sequence::probe::Latch;
 use crate::sequence::{DRIVES, DriveSample, Inputs};
@@ -77,6 +78,11 @@ pub enum MasterEvent {
     },
 }
 
+/// A SYNC (CiA 301 §7.2.5: COB-ID 0x080, a data frame).
+fn is_sync(frame: &Frame) -> bool {
+    !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw())
+}
+
 /// Counters of the frames that went through the master.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FrameCounts {
@@ -88,31 +94,23 @@ pub struct FrameCounts {
     pub syncs: u64,
 }
 
-/// An SDO exchange in flight, retried on a timeout or a protocol violation
-/// up to `attempts` times; an abort (the drive's refusal) is final.
-#[derive(Debug, Clone)]
-struct SdoJob {
-    index: u16,
-    sub: u8,
-    /// `None`: an upload; the bytes of a download.
-    data: Option<Vec<u8>>,
-    attempt: u32,
-    attempts: u32,
-}
-
 /// The sans-I/O CANopen master: protocol state of every node, the bring-up.
 #[derive(Debug)]
 pub struct Master {
     nodes: Vec<NodeId>,
-    sdo: Vec<SdoClient>,
-    jobs: Vec<Option<SdoJob>>,
-    /// Finished SDO exchanges not yet taken, per node.
-    sdo_done: Vec<Option<Result<Transfer, MasterError>>>,
+    /// The SDO client of every node ([`SdoPool`]).
+    sdo: SdoPool,
     heartbeat: HeartbeatConsumer,
     /// Turns the consumer's overdue heartbeats into losses (at once, or in
     /// lockstep once SYNCs have gone on without the heartbeat).
     losses: LossWatch,
     transmit: VecDeque<Frame>,
+    /// SYNCs queued so far: the number the next SYNC will have.
+    syncs_queued: u64,
+    /// The SYNC producer (CiA 301 §7.2.5), without a counter (0x1019 = 0):
+    /// the cycle loop decides when (fast pace: when the cycle's work is
+    /// done; realtime: at its timer), [`Master::produce_sync`] sends.
+    sync: protocol::sync::SyncProducer,
     events: VecDeque<MasterEvent>,
     bringup: Option<Bringup>,
     /// Alarms not yet cleared ([`Master::alarms`]).
@@ -133,22 +131,15 @@ pub struct Master {
 impl Master {
     /// A master for `nodes` (leg order) with SDO timeout `sdo_timeout`.
     pub fn new(nodes: &[NodeId], sdo_timeout: Duration) -> Master {
-        let sdo = nodes
-            .iter()
-            .map(|n| {
-                let mut c = SdoClient::new(*n);
-                c.set_timeout(sdo_timeout);
-                c
-            })
-            .collect();
         Master {
             nodes: nodes.to_vec(),
-            sdo,
-            jobs: vec![None; nodes.len()],
-            sdo_done: (0..nodes.len()).map(|_| None).collect(),
+            sdo: SdoPool::new(nodes, sdo_timeout),
             heartbeat: HeartbeatConsumer::new(),
             losses: LossWatch::default(),
             transmit: VecDeque::new(),
+            syncs_queued: 0,
+            sync: protocol::sync::SyncProducer::new(Duration::ZERO, 0, Timestamp::from_micros(0))
+                .expect("0x1019 = 0 is a valid overflow"),
             events: VecDeque::new(),
             bringup: None,
             alarms: Vec::new(),
@@ -211,12 +202,23 @@ impl Master {
     /// not match the request in progress (late answers of timed-out
     /// requests, duplicated frames), summed over the nodes.
     pub fn sdo_stale_responses(&self) -> u64 {
-        self.sdo.iter().map(SdoClient::stale_responses).sum()
+        self.sdo.stale_responses()
     }
 
     /// Queue `frame` for sending (after what is queued already).
     pub fn transmit(&mut self, frame: Frame) {
+        if is_sync(&frame) {
+            self.syncs_queued += 1;
+        }
         self.transmit.push_back(frame);
+    }
+
+    /// Queue a SYNC from the producer (after what is queued already).
+    pub fn produce_sync(&mut self, now: Timestamp) {
+        self.sync.send_now(now);
+        while let Some(f) = self.sync.poll_transmit() {
+            self.transmit(f);
+        }
     }
 
     /// The next frame to send: the queued ones, then the SDO clients'.
@@ -224,9 +226,9 @@ impl Master {
         let frame = self
             .transmit
             .pop_front()
-            .or_else(|| self.sdo.iter_mut().find_map(SdoClient::poll_transmit))?;
+            .or_else(|| self.sdo.poll_transmit())?;
         self.counts.sent += 1;
-        if !frame.is_remote() && frame.standard_id() == Some(CobId::SYNC.raw()) {
+        if is_sync(&frame) {
             self.counts.syncs += 1;
             self.confirm_losses(now);
         }
@@ -242,7 +244,7 @@ impl Master {
     /// When [`Master::handle_timeout`] is due next: the SDO clients, the
     /// heartbeat consumer, a pending loss's fallback, the bring-up.
     pub fn poll_timeout(&self) -> Option<Timestamp> {
-        let sdo = self.sdo.iter().filter_map(SdoClient::poll_timeout).min();
+        let sdo = self.sdo.poll_timeout();
         [
             sdo,
             self.heartbeat.poll_timeout(),
@@ -259,12 +261,7 @@ impl Master {
 
     /// Run the timers due at `now`.
     pub fn handle_timeout(&mut self, now: Timestamp) {
-        for k in 0..self.sdo.len() {
-            if self.sdo[k].poll_timeout().is_some_and(|t| t <= now) {
-                self.sdo[k].handle_timeout(now);
-                self.collect_sdo(now, k);
-            }
-        }
+        self.sdo.handle_timeout(now);
         if self.heartbeat.poll_timeout().is_some_and(|t| t <= now) {
             self.heartbeat.handle_timeout(now);
         }
@@ -288,10 +285,7 @@ impl Master {
         let msg = Message::parse(frame).ok();
         match &msg {
             Some(Message::SdoResponse { node, .. }) => {
-                if let Some(k) = self.index_of(*node) {
-                    self.sdo[k].handle_frame(now, frame);
-                    self.collect_sdo(now, k);
-                }
+                self.sdo.handle_response(now, *node, frame);
             }
             Some(Message::Heartbeat { node, .. }) => {
                 let _ = self.heartbeat.handle_frame(now, frame);
@@ -328,48 +322,29 @@ impl Master {
         data: Option<&[u8]>,
         attempts: u32,
     ) -> Result<(), MasterError> {
-        let k = self
-            .index_of(node)
-            .ok_or(MasterError::UnknownNode(node.get()))?;
-        if self.jobs[k].is_some() || self.sdo[k].is_busy() {
-            return Err(MasterError::SdoBusy { node: node.get() });
-        }
-        self.sdo_done[k] = None;
-        let job = SdoJob {
-            index,
-            sub,
-            data: data.map(<[u8]>::to_vec),
-            attempt: 1,
-            attempts: attempts.max(1),
-        };
-        self.begin(now, k, &job)?;
-        self.jobs[k] = Some(job);
-        Ok(())
+        self.sdo
+            .start(now, node, (Index(index), SubIndex(sub)), data, attempts)
+            .map_err(|e| match e {
+                StartError::UnknownNode => MasterError::UnknownNode(node.get()),
+                StartError::Busy => MasterError::SdoBusy { node: node.get() },
+            })
     }
 
     /// Whether an SDO exchange with `node` is in flight.
     pub fn sdo_busy(&self, node: NodeId) -> bool {
-        self.index_of(node)
-            .is_some_and(|k| self.jobs[k].is_some() || self.sdo[k].is_busy())
+        self.sdo.busy(node)
     }
 
     /// Take the finished SDO exchange of `node`, if any.
     pub fn take_sdo(&mut self, node: NodeId) -> Option<Result<Transfer, MasterError>> {
-        let k = self.index_of(node)?;
-        self.sdo_done[k].take()
+        let f = self.sdo.take(node)?;
+        Some(sdo_result(node, f.index.0, f.sub.0, f.result))
     }
 
     /// Cancel `node`'s SDO exchange, if any (an abort frame goes out, CiA
     /// 301 §7.2.4.3.17); nothing is left to take.
     pub fn cancel_sdo(&mut self, node: NodeId, abort: SdoAbort) {
-        if let Some(k) = self.index_of(node) {
-            if self.sdo[k].is_busy() {
-                self.sdo[k].cancel(abort);
-            }
-            while self.sdo[k].poll_event().is_some() {}
-            self.jobs[k] = None;
-            self.sdo_done[k] = None;
-        }
+        self.sdo.cancel(node, abort);
     }
 
     /// Begin bring-up of every node with `cfg` ([`super::bringup`]); its end
@@ -423,16 +398,17 @@ impl Master {
     /// [`CycleSettings`]; [`MasterEvent::CycleInputs`] closes it. The
     /// cycle's number is the SYNC's (every SYNC steps the lockstep world,
     /// also those of a quick stop and a recovery, so the numbers stay those
-    /// of the truth log's rows). `None` when the exchange was not started.
-    pub fn begin_cycle(&mut self, now: Timestamp) -> Option<u64> {
-        let cycle = self.counts.syncs + self.queued_syncs();
-        let x = self.exchange.as_mut()?;
+    /// of the truth log's rows). Fails, sending nothing, when the exchange
+    /// was not started.
+    pub fn begin_cycle(&mut self, now: Timestamp) -> Result<u64, MasterError> {
+        let cycle = self.syncs_queued;
+        let x = self.exchange.as_mut().ok_or(MasterError::NotCycling)?;
         x.open = true;
         x.cycle = cycle;
         x.got = [[false; 2]; DRIVES];
         x.deadline = now + x.settings.first_wait;
-        self.transmit(protocol::sync::SyncMessage::without_counter().emit());
-        Some(cycle)
+        self.produce_sync(now);
+        Ok(cycle)
     }
 
     /// End the cyclic exchange (the stop, a recovery's re-enable): TPDOs
@@ -444,13 +420,6 @@ impl Master {
     /// TPDOs missing or late so far.
     pub fn tpdo_stats(&self) -> &TpdoStats {
         &self.tpdo
-    }
-
-    fn queued_syncs(&self) -> u64 {
-        self.transmit
-            .iter()
-            .filter(|f| !f.is_remote() && f.standard_id() == Some(CobId::SYNC.raw()))
-            .count() as u64
     }
 
     /// A TPDO of leg `k` into its sample; counted for the open cycle, or as
@@ -578,39 +547,6 @@ impl Master {
     /// The run stopped on TPDOs missing too many cycles in a row, once.
     pub fn take_overrun(&mut self) -> Option<MasterError> {
         self.overrun.take()
-    }
-
-    fn begin(&mut self, now: Timestamp, k: usize, job: &SdoJob) -> Result<(), MasterError> {
-        let (index, sub) = (Index(job.index), SubIndex(job.sub));
-        let started = match &job.data {
-            None => self.sdo[k].start_upload(now, index, sub),
-            Some(b) => self.sdo[k].start_download(now, index, sub, b),
-        };
-        started.map_err(|_| MasterError::SdoBusy {
-            node: self.nodes[k].get(),
-        })
-    }
-
-    fn collect_sdo(&mut self, now: Timestamp, k: usize) {
-        while let Some(ClientEvent::Completed(r)) = self.sdo[k].poll_event() {
-            let node = self.nodes[k];
-            let Some(mut job) = self.jobs[k].take() else {
-                continue;
-            };
-            match sdo_result(node, job.index, job.sub, r) {
-                Err(e)
-                    if !matches!(e, MasterError::SdoAbort { .. }) && job.attempt < job.attempts =>
-                {
-                    tracing::warn!(node = node.get(), attempt = job.attempt, "{e}");
-                    job.attempt += 1;
-                    match self.begin(now, k, &job) {
-                        Ok(()) => self.jobs[k] = Some(job),
-                        Err(e) => self.sdo_done[k] = Some(Err(e)),
-                    }
-                }
-                r => self.sdo_done[k] = Some(r),
-            }
-        }
     }
 
     fn drain_heartbeat_events(&mut self, now: Timestamp) {
@@ -1201,11 +1137,11 @@ fn sdo_result(
             index,
             sub,
         }),
-        Err(SdoError::Transport(t)) => Err(MasterError::SdoTransport {
+        Err(SdoError::Transport(error)) => Err(MasterError::SdoTransport {
             node: node.get(),
             index,
             sub,
-            error: format!("{t:?}"),
+            error,
         }),
     }
 }

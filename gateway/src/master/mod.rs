@@ -17,6 +17,7 @@ pub mod cycle;
 pub mod link;
 pub mod machine;
 pub mod pacer;
+pub mod sdo_pool;
 #[cfg(test)]
 mod virtual_time;
 
@@ -209,7 +210,7 @@ pub enum MasterError {
         abort: protocol::sdo::SdoAbort,
     },
     /// The exchange broke down.
-    #[error("node {node}: SDO {index:#06x}:{sub} failed: {error}")]
+    #[error("node {node}: SDO {index:#06x}:{sub} failed: {error:?}")]
     SdoTransport {
         /// Node-ID.
         node: u8,
@@ -218,11 +219,25 @@ pub enum MasterError {
         /// Sub-index.
         sub: u8,
         /// What happened.
-        error: String,
+        error: protocol::sdo::TransportError,
+    },
+    /// A required object missing from the identification's readings: the
+    /// read plan lacks it ([`bringup::READS`]).
+    #[error("node {node}: object {index:#06x}:{sub} is required but was not read")]
+    RequiredNotRead {
+        /// Node-ID.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
     },
     /// Not a node of the configuration.
     #[error("node {0} is not configured")]
     UnknownNode(u8),
+    /// A cycle was begun before the cyclic exchange was started.
+    #[error("a cycle was begun before the cyclic exchange was started")]
+    NotCycling,
     /// The realtime SYNC clock's thread could not be started.
     #[error("cannot start the SYNC clock thread: {0}")]
     Pacer(String),
@@ -483,7 +498,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         next.set_identify(seq.identifies());
         next.set_clock(Box::new(MonotonicClock::new()));
         link.master.clear_alarms();
-        let result = cycle::reenable(&mut link, &cfg, &nodes).await;
+        let result = cycle::reenable(&mut link, &cfg, &nodes, opts.pace).await;
         recoveries.push(serde_json::json!({
             "fault": fault,
             "phase": phase,
@@ -689,10 +704,9 @@ async fn quick_stop_rpdos(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
             tracing::warn!(node = n.get(), "quick-stop RPDO: {e}");
         }
     }
-    if let Err(e) = link
-        .send(protocol::sync::SyncMessage::without_counter().emit())
-        .await
-    {
+    let now = link.now();
+    link.master.produce_sync(now);
+    if let Err(e) = link.send_all(&[]).await {
         tracing::warn!("SYNC after the quick-stop RPDOs: {e}");
     }
 }

@@ -1,6 +1,6 @@
 //! The inspection tools' end of the bus: a thin tokio driver around the
-//! protocol crate's sans-IO [`SdoClient`] (CiA 301 §7.2.4), one client per
-//! node, so that `scan` can ask many nodes at once (each on its own
+//! master's sans-I/O SDO driver ([`SdoPool`]: one client per node, CiA 301
+//! §7.2.4), so that `scan` can ask many nodes at once (each on its own
 //! 0x600 + node-ID / 0x580 + node-ID pair) and `sdo read|write` can ask one.
 //! Heartbeats and boot-ups seen meanwhile (0x700 + node-ID) are recorded.
 //!
@@ -20,7 +20,9 @@ use std::time::Duration;
 use bus::{Bus, BusError, BusSpec};
 use protocol::message::Message;
 use protocol::nmt::NodeState;
-use protocol::sdo::{ClientEvent, SdoClient, SdoError, Transfer};
+use protocol::sdo::{SdoError, Transfer};
+
+use crate::master::sdo_pool::SdoPool;
 use protocol::{Frame, Index, NodeId, SubIndex, Timestamp};
 use tokio::time::Instant;
 
@@ -100,46 +102,37 @@ impl ToolLink {
         self.single(node, Job::Write(index, sub, bytes)).await
     }
 
-    /// Run each node's jobs in order, all nodes at once; returns every
-    /// job's outcome per node.
+    /// Run each node's jobs in order, all nodes at once, one attempt each
+    /// (the master's SDO driver, [`SdoPool`]); returns every job's outcome
+    /// per node.
     pub async fn run(
         &mut self,
         jobs: BTreeMap<NodeId, VecDeque<Job>>,
     ) -> Result<BTreeMap<NodeId, Vec<Outcome>>, BusError> {
-        let mut active: BTreeMap<NodeId, Pending> = BTreeMap::new();
+        let nodes: Vec<NodeId> = jobs.keys().copied().collect();
+        let mut pool = SdoPool::new(&nodes, self.timeout);
+        let mut queues = jobs;
+        let mut current: BTreeMap<NodeId, Job> = BTreeMap::new();
         let mut results: BTreeMap<NodeId, Vec<Outcome>> = BTreeMap::new();
-        let total_jobs: usize = jobs.values().map(VecDeque::len).sum();
+        let total_jobs: usize = queues.values().map(VecDeque::len).sum();
         let now = self.now();
-        for (node, queue) in jobs {
-            let mut client = SdoClient::new(node);
-            client.set_timeout(self.timeout);
-            let mut p = Pending {
-                client,
-                queue,
-                current: None,
-            };
-            if p.start_next(now).is_some() {
-                active.insert(node, p);
-            }
+        for (node, queue) in queues.iter_mut() {
+            start_next(&mut pool, now, *node, queue, &mut current);
         }
-        // Outer bound: every job at most twice its response timeout per
-        // segment round trip would be far more; this only stops a runaway.
+        // Outer bound: only stops a runaway (every transfer ends by its
+        // client's response timeout).
         let guard = Instant::now()
             + (self.timeout + Duration::from_millis(50)) * (total_jobs as u32).saturating_add(4)
             + Duration::from_secs(5);
         loop {
-            for p in active.values_mut() {
-                while let Some(f) = p.client.poll_transmit() {
-                    self.bus.send(f).await?;
-                }
+            while let Some(f) = pool.poll_transmit() {
+                self.bus.send(f).await?;
             }
-            if active.values().all(|p| p.current.is_none()) {
+            if current.is_empty() {
                 break;
             }
-            let next = active
-                .values()
-                .filter_map(|p| p.client.poll_timeout())
-                .min()
+            let next = pool
+                .poll_timeout()
                 .map(|t| self.epoch + t.since_epoch())
                 .unwrap_or(guard)
                 .min(guard);
@@ -152,19 +145,16 @@ impl ToolLink {
             let now = self.now();
             if let Some(rx) = got
                 && let Ok(Message::SdoResponse { node, .. }) = self.note(&rx.frame)
-                && let Some(p) = active.get_mut(&node)
             {
-                p.client.handle_frame(now, &rx.frame);
+                pool.handle_response(now, node, &rx.frame);
             }
-            for (node, p) in active.iter_mut() {
-                if p.client.poll_timeout().is_some_and(|t| t <= now) {
-                    p.client.handle_timeout(now);
-                }
-                while let Some(ClientEvent::Completed(r)) = p.client.poll_event() {
-                    if let Some(job) = p.current.take() {
-                        results.entry(*node).or_default().push((job, r));
-                    }
-                    p.start_next(now);
+            pool.handle_timeout(now);
+            for (node, queue) in queues.iter_mut() {
+                if let Some(done) = pool.take(*node)
+                    && let Some(job) = current.remove(node)
+                {
+                    results.entry(*node).or_default().push((job, done.result));
+                    start_next(&mut pool, now, *node, queue, &mut current);
                 }
             }
         }
@@ -209,28 +199,23 @@ impl ToolLink {
     }
 }
 
-/// One node's client and its remaining jobs.
-#[derive(Debug)]
-struct Pending {
-    client: SdoClient,
-    queue: VecDeque<Job>,
-    current: Option<Job>,
-}
-
-impl Pending {
-    /// Start the next job that the client accepts; `None` when none is left.
-    fn start_next(&mut self, now: Timestamp) -> Option<()> {
-        while let Some(job) = self.queue.pop_front() {
-            let started = match &job {
-                Job::Read(i, s) => self.client.start_upload(now, *i, *s),
-                Job::Write(i, s, b) => self.client.start_download(now, *i, *s, b),
-            };
-            if started.is_ok() {
-                self.current = Some(job);
-                return Some(());
-            }
+/// Start `node`'s next job that its client accepts, as its current one.
+fn start_next(
+    pool: &mut SdoPool,
+    now: Timestamp,
+    node: NodeId,
+    queue: &mut VecDeque<Job>,
+    current: &mut BTreeMap<NodeId, Job>,
+) {
+    while let Some(job) = queue.pop_front() {
+        let started = match &job {
+            Job::Read(i, s) => pool.start(now, node, (*i, *s), None, 1),
+            Job::Write(i, s, b) => pool.start(now, node, (*i, *s), Some(b), 1),
+        };
+        if started.is_ok() {
+            current.insert(node, job);
+            return;
         }
-        None
     }
 }
 
