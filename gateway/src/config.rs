@@ -7,7 +7,15 @@
 //! Guarantees: unknown fields, missing fields, wrong types and out-of-range
 //! values are refused with an error naming the file, the field (dotted path)
 //! and what was expected. Does not do: merge partial files.
+//!
+//! Durations: every one is a number whose unit is the suffix of its name.
+//! The bus timings (`[bus]`) are integers in the unit of the CiA 301 object
+//! they are written to or compared with (0x1006 in µs, 0x1017, 0x1016 and
+//! 0x1400:5 in ms) and are read as [`Duration`] through [`BusConfig`]'s
+//! accessors, nowhere else; the motion's timings (`*_s`) are seconds as
+//! `f64`, because they enter the laws and the paper's equations as seconds.
 
+use protocol::NodeId;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -82,7 +90,7 @@ pub struct Config {
 #[serde(deny_unknown_fields)]
 pub struct BusConfig {
     /// Node-IDs of the drives of legs 1..=4.
-    pub node_ids: [u8; DRIVES],
+    pub node_ids: [NodeId; DRIVES],
     /// SYNC period = 0x1006 communication cycle period written to the drives, µs.
     pub sync_period_us: u32,
     /// 0x1017 producer heartbeat time written to the drives, ms.
@@ -122,6 +130,41 @@ pub struct BusConfig {
     /// (`ip link set can0 type can bitrate …` does).
     #[serde(default = "default_bitrate_bps")]
     pub bitrate_bps: u32,
+}
+
+impl BusConfig {
+    /// `sync_period_us`: the SYNC period (0x1006).
+    pub fn sync_period(&self) -> Duration {
+        Duration::from_micros(u64::from(self.sync_period_us))
+    }
+    /// `heartbeat_producer_ms` (0x1017).
+    pub fn heartbeat_producer(&self) -> Duration {
+        Duration::from_millis(u64::from(self.heartbeat_producer_ms))
+    }
+    /// `heartbeat_timeout_ms`: the consumer time.
+    pub fn heartbeat_timeout(&self) -> Duration {
+        Duration::from_millis(u64::from(self.heartbeat_timeout_ms))
+    }
+    /// `boot_timeout_ms`.
+    pub fn boot_timeout(&self) -> Duration {
+        Duration::from_millis(self.boot_timeout_ms)
+    }
+    /// `sdo_timeout_ms`.
+    pub fn sdo_timeout(&self) -> Duration {
+        Duration::from_millis(self.sdo_timeout_ms)
+    }
+    /// `tpdo_timeout_ms`.
+    pub fn tpdo_timeout(&self) -> Duration {
+        Duration::from_millis(self.tpdo_timeout_ms)
+    }
+    /// `tpdo_grace_ms`.
+    pub fn tpdo_grace(&self) -> Duration {
+        Duration::from_millis(self.tpdo_grace_ms)
+    }
+    /// `enable_timeout_ms`.
+    pub fn enable_timeout(&self) -> Duration {
+        Duration::from_millis(self.enable_timeout_ms)
+    }
 }
 
 /// The default CAN bit rate, 1 Mbit/s.
@@ -588,7 +631,7 @@ impl TrackingConfig {
 #[serde(deny_unknown_fields)]
 pub struct CalibrationDatum {
     /// Node-ID of the drive.
-    pub node: u8,
+    pub node: NodeId,
     /// Leg length at the reference index pulse, m.
     pub reference_index_length_m: f64,
 }
@@ -714,9 +757,10 @@ impl Config {
     }
 
     /// The drive profile of leg `leg` (0-based, `bus.node_ids` order) and
-    /// the index of its `[[drives]]` entry (`None`: the built-in simulated one).
+    /// the index of its `[[drives]]` entry (`None`: the built-in simulated
+    /// one); `leg` < [`DRIVES`].
     pub fn drive_profile(&self, leg: usize) -> (crate::profile::DriveProfile, Option<usize>) {
-        let node = self.bus.node_ids.get(leg).copied().unwrap_or(0);
+        let node = self.bus.node_ids[leg];
         match self.drives.iter().position(|d| d.node == node) {
             Some(i) => (self.drives[i].clone(), Some(i)),
             None => (
@@ -782,10 +826,10 @@ impl Config {
             mapped_bytes(&Rpdo1::MAPPING)?,
         ];
         let per_sync: Vec<u8> = (0..DRIVES).flat_map(|_| per_drive).collect();
-        let heartbeats = [Duration::from_millis(u64::from(self.bus.heartbeat_producer_ms)); DRIVES];
+        let heartbeats = [self.bus.heartbeat_producer(); DRIVES];
         cycle_load(
             &CycleTraffic {
-                sync_period: Duration::from_micros(u64::from(self.bus.sync_period_us)),
+                sync_period: self.bus.sync_period(),
                 sync_data_bytes: 0,
                 per_sync_data_bytes: &per_sync,
                 heartbeat_periods: &heartbeats,
@@ -877,9 +921,10 @@ impl Config {
                 Err(bad(field, "expected a finite number ≥ 0"))
             }
         };
+        // Each is in 1..=127 (NodeId's deserializer); they must differ.
         let mut ids = self.bus.node_ids;
         ids.sort_unstable();
-        if ids.windows(2).any(|w| w[0] == w[1]) || ids.iter().any(|n| !(1..=127).contains(n)) {
+        if ids.windows(2).any(|w| w[0] == w[1]) {
             return Err(bad(
                 "bus.node_ids",
                 "expected four distinct node-IDs in 1..=127",
@@ -1438,6 +1483,16 @@ mod tests {
             field("node_ids = [1, 2, 3, 4]", "node_ids = [1, 2, 3, 4, 5]"),
             Some("bus.node_ids".into())
         );
+        // A node-ID outside 1..=127 names its element; equal ones the list.
+        for bad in ["node_ids = [1, 2, 0, 4]", "node_ids = [1, 2, 128, 4]"] {
+            let e = parse(&DEFAULT_TOML.replacen("node_ids = [1, 2, 3, 4]", bad, 1)).unwrap_err();
+            assert_eq!(e.field(), Some("bus.node_ids[2]"), "{e}");
+            assert!(e.to_string().contains("outside 1..=127"), "{e}");
+        }
+        assert_eq!(
+            field("node_ids = [1, 2, 3, 4]", "node_ids = [1, 2, 3, 3]"),
+            Some("bus.node_ids".into())
+        );
         assert_eq!(
             field(
                 "qu = [1.0, 1.0, 1.0, 1.0]",
@@ -1723,7 +1778,7 @@ mod tests {
         let mut c = parse(DEFAULT_TOML).unwrap();
         assert!(c.drives.is_empty());
         let (p, at) = c.drive_profile(1);
-        assert_eq!((p.node, at), (2, None));
+        assert_eq!((p.node, at), (NodeId::new(2).unwrap(), None));
         assert_eq!(p.product_code, Some(crate::profile::SIM_PRODUCT_CODE));
         assert_eq!(c.node_units(1).torque_permille(0.5), 500);
         c.set_rated_torque(1, 0.8);

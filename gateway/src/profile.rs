@@ -24,6 +24,7 @@
 use serde::{Deserialize, Serialize};
 
 use bus::BusSpec;
+use protocol::NodeId;
 
 /// How a drive is homed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -88,7 +89,7 @@ impl OperatingMode {
 #[serde(deny_unknown_fields)]
 pub struct DriveProfile {
     /// Node-ID (one of `bus.node_ids`).
-    pub node: u8,
+    pub node: NodeId,
     /// Expected 0x1018:1 vendor-ID; absent: not checked.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vendor_id: Option<u32>,
@@ -150,7 +151,7 @@ pub const SIM_PRODUCT_CODE: u32 = 0x0402;
 
 impl DriveProfile {
     /// The profile of drive-sim's default drive at `node`, scaled like `robot`.
-    pub fn simulated(node: u8, robot: &robot::RobotParams) -> DriveProfile {
+    pub fn simulated(node: NodeId, robot: &robot::RobotParams) -> DriveProfile {
         DriveProfile {
             node,
             vendor_id: Some(SIM_VENDOR_ID),
@@ -452,7 +453,7 @@ mod tests {
     }
 
     fn sim() -> DriveProfile {
-        DriveProfile::simulated(2, &robot())
+        DriveProfile::simulated(NodeId::new(2).unwrap(), &robot())
     }
 
     #[test]

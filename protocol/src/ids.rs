@@ -47,6 +47,23 @@ impl TryFrom<u8> for NodeId {
     }
 }
 
+/// A node-ID in a configuration file is its number; one outside 1..=127 is
+/// refused with [`InvalidNodeId`]'s message.
+#[cfg(feature = "serde")]
+impl serde::Serialize for NodeId {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u8(self.0)
+    }
+}
+
+#[cfg(feature = "serde")]
+impl<'de> serde::Deserialize<'de> for NodeId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let raw = <u8 as serde::Deserialize>::deserialize(d)?;
+        NodeId::new(raw).map_err(serde::de::Error::custom)
+    }
+}
+
 impl fmt::Display for NodeId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}", self.0)

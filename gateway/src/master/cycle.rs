@@ -9,7 +9,6 @@
 //! Any lost heartbeat, EMCY, fault or failed phase ends the loop; the caller
 //! then stops every drive.
 
-use std::time::Duration;
 
 use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
 use protocol::process_data::{Rpdo1, TouchProbeFunction};
@@ -122,21 +121,21 @@ async fn cycles(
     rows: &mut Recorder,
     held: &mut Vec<Frame>,
 ) -> LoopEnd {
-    let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+    let period = cfg.bus.sync_period();
     // The deadline for the TPDOs of a SYNC. Realtime: three quarters of the
     // SYNC period (at most bus.tpdo_timeout_ms) from the SYNC, the rest is
     // the cycle's work. Fast (lockstep): the world steps when the drives
     // have the SYNC, then every drive publishes at once; so up to
     // bus.tpdo_timeout_ms for the first TPDO, then bus.tpdo_grace_ms for
     // the rest (the state machine's exchange, master/machine.rs).
-    let tpdo_timeout = Duration::from_millis(cfg.bus.tpdo_timeout_ms);
+    let tpdo_timeout = cfg.bus.tpdo_timeout();
     link.master.start_cycling(CycleSettings {
         lockstep: pace == Pace::Fast,
         first_wait: match pace {
             Pace::Realtime => (period * 3 / 4).min(tpdo_timeout),
             Pace::Fast => tpdo_timeout,
         },
-        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
     });
     let units: [crate::config::Units; DRIVES] = std::array::from_fn(|k| cfg.node_units(k));
@@ -213,11 +212,11 @@ pub async fn reenable(
     nodes: &[NodeId; DRIVES],
     pace: Pace,
 ) -> Result<(), MasterError> {
-    let deadline = Instant::now() + Duration::from_millis(cfg.bus.enable_timeout_ms);
+    let deadline = Instant::now() + cfg.bus.enable_timeout();
     link.master.start_cycling(CycleSettings {
         lockstep: pace == Pace::Fast,
-        first_wait: Duration::from_millis(cfg.bus.tpdo_timeout_ms),
-        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        first_wait: cfg.bus.tpdo_timeout(),
+        grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: u32::MAX,
     });
     let result = walk_to_enabled(link, cfg, nodes, deadline).await;

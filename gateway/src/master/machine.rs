@@ -809,7 +809,7 @@ impl Bringup {
         for n in missing.iter() {
             m.transmit(NmtMessage::new(NmtCommand::ResetCommunication, NmtTarget::Node(*n)).emit());
         }
-        *deadline = now + Duration::from_millis(cfg.bus.boot_timeout_ms);
+        *deadline = now + cfg.bus.boot_timeout();
         Ok(false)
     }
 
@@ -944,7 +944,7 @@ impl Bringup {
         if missing.is_empty() {
             self.stage = Stage::Enable {
                 leg: 0,
-                deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
+                deadline: now + cfg.bus.enable_timeout(),
                 cw: Controlword(0),
                 step: EnableStep::Read,
             };
@@ -1039,7 +1039,7 @@ impl Bringup {
                     }
                     self.stage = Stage::Enable {
                         leg: next,
-                        deadline: now + Duration::from_millis(cfg.bus.enable_timeout_ms),
+                        deadline: now + cfg.bus.enable_timeout(),
                         cw: Controlword(0),
                         step: EnableStep::Read,
                     };

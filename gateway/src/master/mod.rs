@@ -400,15 +400,12 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         // replaced by the report; what stays if the gateway dies first
         crate::report::write_unfinished(&opts.report_dir, opts.plan)?;
     }
-    let mut nodes = [NodeId::MIN; DRIVES];
-    for (i, n) in cfg.bus.node_ids.iter().enumerate() {
-        nodes[i] = NodeId::new(*n).map_err(|e| anyhow::anyhow!("bus.node_ids: {e}"))?;
-    }
+    let nodes = cfg.bus.node_ids;
     tracing::info!(bus = %opts.bus, plan = ?opts.plan, pace = ?opts.pace, real_bus, dry_run = opts.dry_run, "opening the bus");
     let bus = bus::Bus::open_str(&opts.bus)
         .await
         .with_context(|| format!("opening bus {}", opts.bus))?;
-    let mut link = link::Link::new(bus, &nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms));
+    let mut link = link::Link::new(bus, &nodes, cfg.bus.sdo_timeout());
     // The sequencer (with the excitation design) is built before bring-up,
     // so that nothing slow happens once the drives are configured.
     let mut seq = Sequencer::with_tracking(opts.plan, cfg.clone(), setup)?;

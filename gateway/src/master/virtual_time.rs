@@ -86,11 +86,11 @@ impl Pair {
             .collect();
         let nodes: Vec<NodeId> = NODES.iter().map(|n| node(*n)).collect();
         let mut p = Pair {
-            master: Master::new(&nodes, Duration::from_millis(cfg.bus.sdo_timeout_ms)),
+            master: Master::new(&nodes, cfg.bus.sdo_timeout()),
             drives,
             world,
             now,
-            period: Duration::from_micros(u64::from(cfg.bus.sync_period_us)),
+            period: cfg.bus.sync_period(),
             filter: Box::new(|_, _| Action::Pass),
             to_master: VecDeque::new(),
             reports: vec![None; 4],
@@ -321,7 +321,7 @@ fn a_node_that_never_boots_fails_after_the_configured_attempts() {
         }
         other => panic!("{other:?}"),
     }
-    let each = Duration::from_millis(cfg.bus.boot_timeout_ms);
+    let each = cfg.bus.boot_timeout();
     assert!(took >= each * cfg.bus.boot_attempts, "{took:?}");
     assert!(took < each * (cfg.bus.boot_attempts + 1), "{took:?}");
     // every attempt resets only the silent node once the others answered
@@ -348,10 +348,7 @@ fn a_node_booted_late_is_found_by_the_next_reset() {
     });
     let (r, took) = p.bring_up(&cfg, opts());
     r.expect("bring-up");
-    assert!(
-        took >= Duration::from_millis(cfg.bus.boot_timeout_ms),
-        "{took:?}"
-    );
+    assert!(took >= cfg.bus.boot_timeout(), "{took:?}");
 }
 
 #[test]
@@ -418,10 +415,7 @@ fn a_drive_that_never_enables_fails_after_the_enable_timeout() {
         }
         other => panic!("{other:?}"),
     }
-    assert!(
-        took >= Duration::from_millis(cfg.bus.enable_timeout_ms),
-        "{took:?}"
-    );
+    assert!(took >= cfg.bus.enable_timeout(), "{took:?}");
     // (node 1, enabled first, has meanwhile faulted on its own RPDO
     // watchdog: no RPDO comes during bring-up; the stop follows)
     assert_ne!(p.drive(2).power_state(), PowerState::OperationEnabled);
@@ -550,7 +544,7 @@ fn an_unanswered_sdo_is_retried_then_times_out() {
         "{r:?}"
     );
     assert_eq!(p.requests(2, 0x6076), cfg.bus.sdo_attempts as usize);
-    let timeout = Duration::from_millis(cfg.bus.sdo_timeout_ms);
+    let timeout = cfg.bus.sdo_timeout();
     assert!(took >= timeout * cfg.bus.sdo_attempts, "{took:?}");
 }
 
@@ -646,15 +640,12 @@ fn a_lost_heartbeat_is_an_alarm_after_the_consumer_time() {
     let mut p = running(&cfg);
     let stopped = p.now;
     p.drives[3].as_mut().unwrap().stop_heartbeat();
-    let limit = Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms)) * 3;
+    let limit = cfg.bus.heartbeat_timeout() * 3;
     let lost = p.run_until(limit, |p| !p.master.alarms().is_empty());
     assert!(lost, "no alarm");
     assert_eq!(p.master.alarms(), [Alarm::HeartbeatLost(node(4))]);
     let after = p.now.since_epoch() - stopped.since_epoch();
-    assert!(
-        after <= Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms)),
-        "{after:?}"
-    );
+    assert!(after <= cfg.bus.heartbeat_timeout(), "{after:?}");
 }
 
 #[test]
@@ -663,7 +654,7 @@ fn in_lockstep_a_lost_heartbeat_is_confirmed_by_syncs() {
     let mut p = running(&cfg);
     p.master.set_lockstep_supervision(true);
     p.drives[0].as_mut().unwrap().stop_heartbeat();
-    let hb = Duration::from_millis(u64::from(cfg.bus.heartbeat_timeout_ms));
+    let hb = cfg.bus.heartbeat_timeout();
     p.run_until(hb * 2, |_| false);
     assert!(p.master.alarms().is_empty(), "overdue, not yet confirmed");
     let mut syncs = 0;
@@ -733,7 +724,7 @@ fn cycling(cfg: &Config, lockstep: bool) -> Pair {
     p.master.start_cycling(super::machine::CycleSettings {
         lockstep,
         first_wait: Duration::from_millis(if lockstep { cfg.bus.tpdo_timeout_ms } else { 1 }),
-        grace: Duration::from_millis(cfg.bus.tpdo_grace_ms),
+        grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
     });
     p

@@ -83,7 +83,7 @@ pub fn windows(
 
 /// The bus-load report of a run with `cfg` whose frames `meter` counted.
 pub fn report(cfg: &Config, meter: &SyncMeter) -> BusReport {
-    let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+    let period = cfg.bus.sync_period();
     let period_s = period.as_secs_f64();
     let rate = cfg.bus.bitrate_bps;
     let w = windows(meter.periods(), period, WINDOW, rate);

@@ -255,7 +255,7 @@ pub fn run(
     let mut world = World::new(cfg, seed, start);
     let mut cfg = cfg.clone();
     cfg.calibration_data = world.calibration_data(&cfg);
-    let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+    let period = cfg.bus.sync_period();
     let mut seq = Sequencer::with_tracking(plan, cfg, setup).expect("valid model");
     let mut out = Outputs::default();
     let mut status = Status::Running;

@@ -435,7 +435,7 @@ impl TrackingSetup {
         controllers: &[Controller],
         gcode: Option<&str>,
     ) -> Result<Self, TrackingError> {
-        let ts = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+        let ts = cfg.bus.sync_period();
         let path = match gcode {
             Some(text) => control::Path::from_gcode(text, &cfg.tracking.profile_limits(), ts)?,
             None => control::Path::nine_segment(ts)?,
@@ -1086,7 +1086,7 @@ mod tests {
     ) -> Outcome {
         let mut world = World::new(cfg, seed, start);
         let cal = calibration(cfg, &world);
-        let period = Duration::from_micros(u64::from(cfg.bus.sync_period_us));
+        let period = cfg.bus.sync_period();
         let mut t = Tracking::new(
             &cfg.tracking,
             cfg.limits.torque_limit_nm,
