@@ -48,7 +48,7 @@ use std::time::{Duration, Instant};
 use protocol::candump::LogLine;
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port};
+use common::{Guard, Summary, bin_dir, build_binaries, free_port, homed};
 
 /// Near home: a short homing, in motion from the first cycles.
 const NEAR_HOME: &str = "0.003,-0.002,0.01";
@@ -145,7 +145,7 @@ impl World {
     }
 
     /// `gateway home --pace fast`; its exit status, summary.json and stderr.
-    fn gateway_home(&self) -> (ExitStatus, serde_json::Value, String) {
+    fn gateway_home(&self) -> (ExitStatus, Summary, String) {
         self.gateway_home_with(&[], |_, _| false)
     }
 
@@ -155,7 +155,7 @@ impl World {
         &self,
         extra: &[&str],
         mut poke: impl FnMut(u32, &str) -> bool,
-    ) -> (ExitStatus, serde_json::Value, String) {
+    ) -> (ExitStatus, Summary, String) {
         let report = self.dir.join("report");
         let log = self.dir.join("gateway.log");
         let gw = Command::new(self.bins.join("gateway"))
@@ -185,9 +185,7 @@ impl World {
             );
             std::thread::sleep(Duration::from_millis(100));
         };
-        let text =
-            std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
-        let summary = serde_json::from_str(&text).expect("summary.json is JSON");
+        let summary = common::summary(&report);
         let stderr = std::fs::read_to_string(&log).unwrap_or_default();
         (status, summary, stderr)
     }
@@ -412,17 +410,17 @@ fn drive_crash_during_homing_stops_all_drives_and_names_the_node() {
         "the gateway must fail ({})",
         w.dir.display()
     );
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("node 2"),
         "failure names node 2: {failure:?}"
     );
     assert!(stderr.contains("node 2"), "stderr names node 2");
     assert!(!stderr.contains("panicked"), "no panic");
-    assert_eq!(s["homing"]["success"], false);
+    assert!(!homed(&s));
     // the crash came during motion: leg velocities at the last truth rows
     // before it are not zero
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     assert!((140..=400).contains(&cycles), "cycles {cycles}");
     w.check_logs(cycles);
     let fault_at = frames
@@ -459,13 +457,13 @@ fn emcy_fault_during_homing_stops_all_drives_and_names_it() {
         "the gateway must fail ({})",
         w.dir.display()
     );
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("node 3") && failure.contains("0x2310"),
         "failure names node 3 and EMCY 0x2310: {failure:?}"
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     w.check_logs(cycles);
     let emcy = frames
         .iter()
@@ -571,10 +569,10 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
     assert!(
         status.success(),
         "the run goes on despite the bad clients: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
-    assert_eq!(s["homing"]["success"], true);
+    assert!(homed(&s));
     let flood = frames.iter().filter(|l| id(l) == 0x6E0).count();
     assert!(
         flood >= 5_000,
@@ -594,7 +592,7 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
         .and_then(|n| n.parse::<u64>().ok())
         .unwrap_or_else(|| panic!("hub counters in its log: {hub_log}"));
     assert!(refused >= 2, "clients refused: {refused}");
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     w.check_logs(cycles);
     eprintln!("MEASURED flood: {flood} flood frames forwarded, {refused} clients refused, run ok");
 }
@@ -609,13 +607,13 @@ fn lost_heartbeat_during_homing_stops_all_drives_and_names_the_node() {
         "the gateway must fail ({})",
         w.dir.display()
     );
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("node 1") && failure.contains("heartbeat"),
         "failure names node 1's heartbeat: {failure:?}"
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     w.check_logs(cycles);
     // heartbeats of node 1 are 100 ms apart (0x1017 from the gateway's
     // configuration); the fault is the first one that did not come
@@ -670,11 +668,11 @@ fn reordered_and_delayed_frames_do_not_stop_the_run() {
     assert!(
         status.success(),
         "the run tolerates reordering and 5 ms delays: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
     check_rpdo_event_timers(&frames);
-    assert_eq!(s["homing"]["success"], true);
+    assert!(homed(&s));
     let count = |name: &str| {
         hub_log
             .split(&format!("{name}: "))
@@ -688,7 +686,7 @@ fn reordered_and_delayed_frames_do_not_stop_the_run() {
         reordered > 100 && delayed > 100,
         "{reordered} reordered, {delayed} delayed"
     );
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     w.check_logs(cycles);
     eprintln!("MEASURED reorder/delay: {reordered} reordered, {delayed} delayed, run ok");
 }
@@ -705,8 +703,8 @@ fn counter(log: &str, name: &str) -> u64 {
 
 /// The TPDO counters of summary.json: frames missing (sum over the legs),
 /// cycles with one missing; and the sum of telemetry's tpdo_missing column.
-fn tpdo_counts(w: &World, s: &serde_json::Value) -> (u64, u64, u64) {
-    let t = &s["reliability"]["tpdo"];
+fn tpdo_counts(w: &World, s: &Summary) -> (u64, u64, u64) {
+    let t = &s.reliability["tpdo"];
     let frames: u64 = t["missing_frames"]
         .as_array()
         .expect("reliability.tpdo.missing_frames")
@@ -738,11 +736,11 @@ fn dropped_frames_are_held_and_counted_and_the_run_goes_on() {
     assert!(
         status.success(),
         "the run goes on with 1 % of the frames dropped: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    assert_eq!(s["homing"]["success"], true);
+    assert!(homed(&s));
     let dropped = counter(&hub_log, "dropped");
     let (frames, cycles, column) = tpdo_counts(&w, &s);
     assert!(dropped > 50, "the hub dropped {dropped} frames");
@@ -751,15 +749,15 @@ fn dropped_frames_are_held_and_counted_and_the_run_goes_on() {
         "missing TPDOs counted: {frames} in {cycles} cycles"
     );
     assert_eq!(frames, column, "summary and telemetry agree");
-    let run = s["reliability"]["tpdo"]["longest_run_cycles"]
+    let run = s.reliability["tpdo"]["longest_run_cycles"]
         .as_u64()
         .expect("longest_run_cycles");
     assert!(run <= 3, "no node missed more than 3 SYNCs in a row: {run}");
-    w.check_logs(s["run"]["cycles"].as_u64().expect("run.cycles"));
+    w.check_logs(s.run.cycles);
     eprintln!(
         "MEASURED drop 1 %: {dropped} frames dropped by the hub, {frames} TPDOs missing in \
          {cycles} cycles (held), longest run {run}, wall {:.1} s, run ok",
-        s["run"]["wall_time_s"].as_f64().unwrap_or(f64::NAN)
+        s.run.wall_time_s
     );
 }
 
@@ -780,7 +778,7 @@ fn tpdos_missing_more_cycles_in_a_row_than_allowed_stop_the_run() {
     let (frames, _hub) = w.stop_hub();
     assert!(!status.success(), "the run stops ({})", w.dir.display());
     assert!(!stderr.contains("panicked"), "no panic");
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("TPDOs missing in 1 SYNCs in a row"),
         "failure names the missing TPDOs: {failure:?}"
@@ -805,7 +803,7 @@ fn tpdos_missing_more_cycles_in_a_row_than_allowed_stop_the_run() {
             .count();
         assert!(sent >= 2, "node {n}: {sent} quick-stop commands on the bus");
     }
-    w.check_logs(s["run"]["cycles"].as_u64().expect("run.cycles"));
+    w.check_logs(s.run.cycles);
     eprintln!("MEASURED drop in a row: stopped with {failure:?} after {cycles} cycle(s)");
 }
 
@@ -827,23 +825,19 @@ fn sigterm_during_homing_stops_all_drives_and_writes_the_report() {
     assert!(sent_at.is_some(), "homing started ({})", w.dir.display());
     assert!(!status.success(), "exit non-zero after SIGTERM");
     assert!(!stderr.contains("panicked"), "no panic");
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("SIGTERM"),
         "the report names the signal: {failure:?}"
     );
-    assert_eq!(
-        s["failed_phase"],
-        serde_json::Value::Null,
-        "no phase failed by itself"
-    );
+    assert_eq!(s.failed_phase, None, "no phase failed by itself");
     let first_stop = frames
         .iter()
         .find(|l| quick_stop_to(l).is_some())
         .map(|l| l.timestamp)
         .expect("quick stops on the bus");
     check_quick_stops(&frames, first_stop, &[1, 2, 3, 4]);
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     assert!(cycles > 0, "the cycle loop ran");
     w.check_logs(cycles);
     eprintln!(
@@ -895,11 +889,8 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
     // what the killed gateway left: a summary saying the run did not
     // finish, and the telemetry streamed up to its last flush
     let killed = w.dir.join("report-killed");
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(killed.join("summary.json")).expect("summary.json left"),
-    )
-    .expect("summary.json is JSON");
-    assert_eq!(summary["finished"], false, "{summary}");
+    let summary = common::summary(&killed);
+    assert!(!summary.finished, "{summary:?}");
     let tel = std::fs::read_to_string(killed.join("telemetry.csv")).expect("telemetry.csv left");
     let complete: Vec<&str> = tel
         .split_inclusive('\n')
@@ -930,11 +921,11 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
     assert!(
         status.success(),
         "the second run homes: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    assert_eq!(s["homing"]["success"], true);
+    assert!(homed(&s));
     let sim = std::fs::read_to_string(w.dir.join("drive-sim.log")).unwrap_or_default();
     assert!(
         sim.contains("the plant ticks it"),
@@ -968,14 +959,14 @@ fn a_stalled_gateway_in_fast_pace_is_not_a_lost_heartbeat() {
     assert!(
         status.success(),
         "the run goes on after the stall: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
     assert!(
         !stderr.contains("heartbeat lost"),
         "no false heartbeat loss"
     );
-    assert_eq!(s["homing"]["success"], true);
+    assert!(homed(&s));
 }
 
 #[test]
@@ -989,13 +980,13 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
     let _ = w.stop_hub();
     assert!(!status.success(), "bring-up fails ({})", w.dir.display());
     assert!(!stderr.contains("panicked"), "no panic");
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("node 1: SDO 0x1000:0 timed out"),
         "timeout naming node 1 and 0x1000:0: {failure:?}"
     );
-    assert_eq!(s["failed_phase"], "bring-up");
-    assert_eq!(s["run"]["cycles"], 0);
+    assert_eq!(s.failed_phase.as_deref(), Some("bring-up"));
+    assert_eq!(s.run.cycles, 0);
     eprintln!(
         "MEASURED slow SDO: bring-up failed with {failure:?} after {:.1} s",
         took.as_secs_f64()
@@ -1015,13 +1006,13 @@ fn a_leg_jammed_while_seeking_is_a_stall_naming_the_drive() {
         "the gateway must fail ({})",
         w.dir.display()
     );
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
         failure.contains("drive 1: stalled"),
         "failure names drive 1 and the stall: {failure:?}"
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    let cycles = s["run"]["cycles"].as_u64().expect("run.cycles");
+    let cycles = s.run.cycles;
     w.check_logs(cycles);
     let simulated = cycles as f64 * 0.002;
     assert!(
@@ -1051,12 +1042,12 @@ fn after_an_emcy_fault_the_gateway_recovers_and_homes_again() {
     assert!(
         status.success(),
         "recovered and homed: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         w.dir.display()
     );
     assert!(!stderr.contains("panicked"), "no panic");
-    assert_eq!(s["homing"]["success"], true);
-    let rec = s["reliability"]["recoveries"]
+    assert!(homed(&s));
+    let rec = s.reliability["recoveries"]
         .as_array()
         .expect("reliability.recoveries");
     assert_eq!(rec.len(), 1, "one recovery: {rec:?}");
@@ -1082,7 +1073,7 @@ fn after_an_emcy_fault_the_gateway_recovers_and_homes_again() {
         .iter()
         .any(|l| l.timestamp > reset && id(l) == 0x283 && l.frame.data()[0] & 0x6F == 0x27);
     assert!(enabled_again, "node 3 Operation enabled after the reset");
-    w.check_logs(s["run"]["cycles"].as_u64().expect("run.cycles"));
+    w.check_logs(s.run.cycles);
     eprintln!(
         "MEASURED recovery: EMCY → fault reset {:.1} ms, homing success after one recovery",
         (reset - emcy).as_secs_f64() * 1e3
@@ -1137,13 +1128,13 @@ fn a_bad_truth_log_is_refused_before_motion_and_a_garbled_one_keeps_the_report()
     let (status, s, stderr) =
         w.gateway_home_with(&["--truth", bad.to_str().unwrap()], |_, _| false);
     assert!(!status.success(), "{stderr}");
-    assert_eq!(s["homing"]["success"], true, "the run itself succeeded");
-    let why = s["run"]["truth_error"].as_str().unwrap_or_default();
+    assert!(homed(&s), "the run itself succeeded");
+    let why = s.run.truth_error.as_deref().unwrap_or_default();
     assert!(
         why.contains("garbled.csv") && why.contains("row 2"),
         "{why}"
     );
-    assert!(s["run"]["world"].is_null(), "no truth-based part");
+    assert!(s.run.world.is_none(), "no truth-based part");
     assert!(
         stderr.contains("evaluation against the truth log failed"),
         "{stderr}"

@@ -14,8 +14,8 @@ use std::time::Duration;
 
 mod common;
 use common::{
-    Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_drives,
-    wait_for_file,
+    Guard, bin_dir, build_binaries, calibration, free_port, homed, homing, num, summary,
+    verification, wait_exit, wait_for_drives, wait_for_file,
 };
 
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
@@ -93,20 +93,21 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     assert!(
         status.success(),
         "gateway failed: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         dir.display()
     );
-    assert_eq!(s["homing"]["success"], true);
-    assert_eq!(s["safety"]["limit_hit"], false);
-    assert!(num(&s, &["homing", "time_s"]) > 0.0);
-    assert!(num(&s, &["homing", "integrator_growth"]).is_finite());
+    assert!(homed(&s));
+    assert_eq!(s.safety.limit_hit, Some(false));
+    assert!(homing(&s).time_s > 0.0);
+    assert!(homing(&s).integrator_growth.is_finite());
     for i in 0..4 {
-        let origin = s["calibration"]["origin_error_counts"][i]
-            .as_f64()
-            .expect("origin error");
-        let reference = s["calibration"]["reference_error_counts"][i]
-            .as_f64()
-            .expect("reference error");
+        let origin = calibration(&s)
+            .origin_error_counts
+            .as_ref()
+            .expect("origin error")[i];
+        let reference = calibration(&s)
+            .reference_error_counts
+            .expect("reference error")[i];
         assert!(
             origin.abs() <= reference.abs() + 1.0,
             "drive {}: origin error {origin} counts > reference error {reference} + 1",
@@ -121,13 +122,17 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     // pose reconstructed over the nominal geometry 0.37 mm off (anchors σ 1 mm,
     // marks σ 0.5 mm: the geometry, not the calibration, dominates it), the
     // inconsistency at the start 6.4 counts (backlash and deflections).
-    let ret = num(&s, &["verification", "return_error_mm"]);
+    let ret = verification(&s)
+        .return_error_mm
+        .expect("verification.return_error_mm");
     println!("return error {ret:.4} mm");
     assert!(ret <= 0.011, "return error {ret} mm");
-    let start = num(&s, &["verification", "start_pose_error_mm"]);
+    let start = verification(&s)
+        .start_pose_error_mm
+        .expect("verification.start_pose_error_mm");
     println!("reconstructed start pose error {start:.3} mm");
     assert!(start <= 0.75, "reconstructed start pose error {start} mm");
-    let inconsistency = num(&s, &["verification", "inconsistency_counts"]);
+    let inconsistency = verification(&s).inconsistency_counts;
     println!("inconsistency at the start {inconsistency:.2} counts");
     assert!(inconsistency <= 12.0);
     assert!(
@@ -141,7 +146,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     assert!(!html.contains("<script"));
     // Tracking: the five rows in order, every field present, the errors on
     // every SYNC of the truth log.
-    let t = &s["tracking"];
+    let t = &s.tracking;
     const ROWS: [&str; 5] = [
         "mpc",
         "mpc_fast",
@@ -150,7 +155,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         "pi_projected_ts20",
     ];
     assert_eq!(t["rows"], serde_json::json!(ROWS), "the rows run, in order");
-    let world = s["run"]["world"].as_str().expect("run.world");
+    let world = s.run.world.as_deref().expect("run.world");
     assert!(
         world == "realistic" || world == "ideal",
         "run.world {world}"
@@ -263,7 +268,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     // budget of SYNC + PDOs (heartbeats come at wall-clock rate in fast
     // pace; touch-probe SDO reads add a little), and the peak window is
     // not below the mean.
-    let b = &s["bus_load"];
+    let b = &s.bus_load;
     let budget = num(b, &["configured", "worst_case_percent"]);
     let mean = num(b, &["measured", "mean_percent"]);
     let peak = num(b, &["measured", "peak_percent"]);
@@ -277,7 +282,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     );
     assert!(peak >= mean && peak < 100.0, "peak {peak} %, mean {mean} %");
     let periods = num(b, &["measured", "sync_periods"]);
-    let cycles = num(&s, &["run", "cycles"]);
+    let cycles = s.run.cycles as f64;
     assert!(
         periods >= cycles && periods <= cycles + 4.0,
         "{periods} metered SYNC periods for {cycles} cycles (plus the stop's SYNCs)"

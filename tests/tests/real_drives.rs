@@ -21,7 +21,10 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, summary, wait_exit, wait_for_file};
+use common::{
+    Guard, bin_dir, build_binaries, calibration, free_port, homed, summary, wait_exit,
+    wait_for_file,
+};
 
 fn gateway(bins: &Path, args: &[&str]) -> Output {
     Command::new(bins.join("gateway"))
@@ -270,13 +273,13 @@ fn a_mixed_set_of_default_and_quirky_drives() {
     assert!(
         status.success(),
         "gateway failed: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         dir.display()
     );
-    assert_eq!(s["homing"]["success"], true, "{}", s["homing"]);
-    assert_eq!(s["safety"]["limit_hit"], false);
+    assert!(homed(&s), "{:?}", s.homing);
+    assert_eq!(s.safety.limit_hit, Some(false));
     for i in 0..4 {
-        let b = &s["drives"][i]["bringup"];
+        let b = &s.drives[i]["bringup"];
         let quirky = i == 1 || i == 3;
         let rated = b["rated_torque_nm"].as_f64().expect("rated torque");
         let expected = if quirky { 0.8 } else { 1.0 };
@@ -307,7 +310,7 @@ fn a_mixed_set_of_default_and_quirky_drives() {
             .expect("0x1800:1 checked");
         assert_eq!(tpdo1["found"], format!("0x{:08x}", 0x4000_0180 + i + 1));
     }
-    assert_eq!(s["tracking_success"], true, "{}", s["tracking"]);
+    assert_eq!(s.tracking_success, Some(true), "{}", s.tracking);
     for c in [
         "mpc",
         "mpc_fast",
@@ -315,7 +318,7 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         "pi_raw",
         "pi_projected_ts20",
     ] {
-        let t = &s["tracking"][c];
+        let t = &s.tracking[c];
         let peak = t["peak_torque_nm"].as_f64().expect("peak torque");
         // 1 N·m configured: 1250 ‰ of 0.8 N·m on the quirky nodes, 1000 ‰ of
         // 1 N·m on the others; a wrong scaling shows here or in the errors.
@@ -323,13 +326,13 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         let rms = t["rms_error_mm"].as_f64().expect("rms error");
         assert!(rms.is_finite() && rms < 20.0, "{c}: rms error {rms} mm");
     }
-    let mpc = s["tracking"]["mpc"]["rms_error_mm"]
+    let mpc = s.tracking["mpc"]["rms_error_mm"]
         .as_f64()
         .unwrap_or(f64::NAN);
     // Against the paper-literal PI (Ts 20 ms, no feed-forward): the fair PI
     // at the SYNC rate with feed-forward can match the MPC, this one has not
     // in any run measured.
-    let pi = s["tracking"]["pi_projected_ts20"]["rms_error_mm"]
+    let pi = s.tracking["pi_projected_ts20"]["rms_error_mm"]
         .as_f64()
         .unwrap_or(f64::NAN);
     assert!(
@@ -337,12 +340,13 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         "MPC {mpc} mm not better than the paper-literal projected PI {pi} mm"
     );
     for i in 0..4 {
-        let origin = s["calibration"]["origin_error_counts"][i]
-            .as_f64()
-            .expect("origin error");
-        let reference = s["calibration"]["reference_error_counts"][i]
-            .as_f64()
-            .expect("reference error");
+        let origin = calibration(&s)
+            .origin_error_counts
+            .as_ref()
+            .expect("origin error")[i];
+        let reference = calibration(&s)
+            .reference_error_counts
+            .expect("reference error")[i];
         assert!(
             origin.abs() <= reference.abs() + 1.0,
             "drive {}: origin error {origin} counts > reference error {reference} + 1",

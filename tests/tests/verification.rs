@@ -22,8 +22,8 @@ use std::time::Duration;
 
 mod common;
 use common::{
-    Guard, bin_dir, build_binaries, free_port, num, summary, wait_exit, wait_for_drives,
-    wait_for_file,
+    Guard, Summary, bin_dir, build_binaries, calibration, free_port, num, summary, verification,
+    wait_exit, wait_for_drives, wait_for_file,
 };
 
 const SEED: &str = "7";
@@ -35,7 +35,7 @@ const SHORT_PATH: &str = "G21 G90 G17\nF6000\nG1 X20 Y0\nG1 X0 Y0\nM2\n";
 struct Run {
     dir: PathBuf,
     status: ExitStatus,
-    summary: serde_json::Value,
+    summary: Summary,
 }
 
 /// `drive-sim up` with `sim_args`, the calibration data edited by `edit`,
@@ -119,13 +119,17 @@ fn shift_drive_1(text: &str, delta_m: f64) -> String {
     )
 }
 
-fn counts(s: &serde_json::Value, key: &str) -> Vec<f64> {
-    s["calibration"][key]
-        .as_array()
-        .unwrap_or_else(|| panic!("calibration.{key}"))
-        .iter()
-        .map(|v| v.as_f64().expect("a number"))
-        .collect()
+/// The calibration's origin errors and the calibration data's errors,
+/// counts per drive (from the truth log).
+fn truth_counts(s: &Summary) -> (Vec<f64>, [f64; 4]) {
+    let c = calibration(s);
+    (
+        c.origin_error_counts
+            .clone()
+            .expect("calibration.origin_error_counts"),
+        c.reference_error_counts
+            .expect("calibration.reference_error_counts"),
+    )
 }
 
 #[test]
@@ -136,14 +140,15 @@ fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_
     assert!(
         r.status.success(),
         "gateway failed: {} ({})",
-        s["failure"],
+        s.failure.as_deref().unwrap_or("null"),
         r.dir.display()
     );
-    assert_eq!(s["verification"]["success"], true);
-    let ret = num(s, &["verification", "return_error_mm"]);
-    let inconsistency = num(s, &["verification", "inconsistency_counts"]);
-    let origin = counts(s, "origin_error_counts");
-    let reference = counts(s, "reference_error_counts");
+    assert!(verification(s).success);
+    let ret = verification(s)
+        .return_error_mm
+        .expect("verification.return_error_mm");
+    let inconsistency = verification(s).inconsistency_counts;
+    let (origin, reference) = truth_counts(s);
     println!(
         "datum +50 µm: return error {ret:.4} mm, inconsistency {inconsistency:.1} counts, \
          drive 1 origin error {:.2} counts against its datum error {:.2}",
@@ -154,9 +159,9 @@ fn a_wrong_calibration_datum_passes_the_verification_and_shows_only_against_the_
     // grows (1.86 µm here against 0.055 µm for seed 7 without the error),
     // but correct runs of the realistic world reach 1.35 µm (seeds 1–10,
     // docs/results/evidence), so no threshold on it is a check.
-    let residual = num(s, &["identification", "residual_rms_um"]);
+    let residual = num(&s.identification, &["residual_rms_um"]);
     println!("datum +50 µm: identification residual {residual:.2} µm");
-    assert_eq!(s["identification"]["success"], true);
+    assert_eq!(s.identification["success"], true);
     assert!(residual < 4.0, "identification residual {residual} µm");
     // raw counts replayed: back at the start to a few µm, nothing inconsistent
     assert!(ret < 0.01, "return error {ret} mm");
@@ -195,7 +200,7 @@ fn encoder_counts_lost_after_calibrating_fail_the_verification_as_inconsistent()
         "the verification passed ({})",
         r.dir.display()
     );
-    let failure = s["failure"].as_str().unwrap_or_default();
+    let failure = s.failure.as_deref().unwrap_or_default();
     println!("40 counts lost on drive 1: {failure}");
     assert!(
         failure.contains("cannot be reached in counts"),
@@ -211,6 +216,6 @@ fn encoder_counts_lost_after_calibrating_fail_the_verification_as_inconsistent()
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("no count in {failure}"));
     assert!((30.0..=50.0).contains(&n), "{n} counts");
-    assert_eq!(s["calibration"]["success"], true);
+    assert!(calibration(s).success);
     assert!(Path::new(&r.dir).join("report/summary.json").exists());
 }

@@ -9,7 +9,6 @@
 //! Any lost heartbeat, EMCY, fault or failed phase ends the loop; the caller
 //! then stops every drive.
 
-
 use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
 use protocol::process_data::{Rpdo1, TouchProbeFunction};
 use protocol::{Frame, NodeId};

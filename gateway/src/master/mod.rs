@@ -649,21 +649,14 @@ fn write_bringup_failure(
     frames: (u64, u64),
     wall: Duration,
 ) -> anyhow::Result<()> {
-    let summary = serde_json::json!({
-        "finished": true,
-        "plan": opts.plan.name(),
-        "success": false,
-        "failure": why,
-        "failed_phase": "bring-up",
-        "safety": { "fault": why },
-        "reliability": { "sdo_stale_responses": sdo_stale_responses },
-        "run": {
-            "cycles": 0,
-            "wall_time_s": wall.as_secs_f64(),
-            "frames_sent": frames.0,
-            "frames_received": frames.1,
-        },
-    });
+    let mut summary =
+        crate::report::summary::Summary::without_cycles(opts.plan.name(), true, why.to_owned());
+    summary.failed_phase = Some("bring-up".to_owned());
+    summary.safety.fault = Some(why.to_owned());
+    summary.reliability = serde_json::json!({ "sdo_stale_responses": sdo_stale_responses });
+    summary.run.wall_time_s = wall.as_secs_f64();
+    summary.run.frames_sent = frames.0;
+    summary.run.frames_received = frames.1;
     let p = opts.report_dir.join("summary.json");
     let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
     std::fs::write(&p, &text).with_context(|| format!("{}: cannot write", p.display()))?;

@@ -588,14 +588,14 @@ impl TelemetryStream {
 /// at its end, it stays when the gateway is killed, crashes or runs out of
 /// memory before, and says so (`finished: false`).
 pub fn write_unfinished(dir: &Path, plan: Plan) -> anyhow::Result<()> {
-    let summary = json!({
-        "finished": false,
-        "success": false,
-        "plan": plan.name(),
-        "failure": "the run did not finish: the gateway stopped before writing its report \
-                    (killed, crashed or out of memory); telemetry.csv holds the cycles \
-                    recorded up to its last flush (at most one simulated second before)",
-    });
+    let summary = Summary::without_cycles(
+        plan.name(),
+        false,
+        "the run did not finish: the gateway stopped before writing its report \
+         (killed, crashed or out of memory); telemetry.csv holds the cycles \
+         recorded up to its last flush (at most one simulated second before)"
+            .to_owned(),
+    );
     let p = dir.join("summary.json");
     std::fs::write(&p, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("{}: cannot write", p.display()))

@@ -71,6 +71,32 @@ pub struct Summary {
     pub drives: serde_json::Value,
 }
 
+impl Summary {
+    /// The summary of a run that recorded no cycle (a failed bring-up, a
+    /// gateway killed before its report): the top-level fields, every
+    /// section with its default.
+    pub fn without_cycles(plan: &str, finished: bool, failure: String) -> Summary {
+        Summary {
+            finished,
+            plan: plan.to_owned(),
+            success: false,
+            failure: Some(failure),
+            failed_phase: None,
+            homing: Section::default(),
+            calibration: Section::default(),
+            verification: Section::default(),
+            identification: serde_json::Value::Null,
+            tracking_success: None,
+            tracking: serde_json::Value::Null,
+            bus_load: serde_json::Value::Null,
+            safety: Safety::default(),
+            reliability: serde_json::Value::Null,
+            run: Run::default(),
+            drives: serde_json::Value::Null,
+        }
+    }
+}
+
 /// A phase's section: its results, or why there are none.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]

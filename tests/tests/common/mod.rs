@@ -15,6 +15,8 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 
+pub use gateway::report::summary::{Calibration, Homing, Summary, Verification};
+
 /// A child process killed (and reaped) when dropped.
 pub struct Guard(pub Child);
 
@@ -125,10 +127,38 @@ pub fn wait_exit(child: &mut Guard, limit: std::time::Duration, logs: &Path) -> 
     }
 }
 
-/// The report's `summary.json`, parsed.
-pub fn summary(report: &Path) -> serde_json::Value {
+/// The report's `summary.json`, read as the gateway's typed [`Summary`]
+/// (so every system test also checks its schema).
+pub fn summary(report: &Path) -> Summary {
     let text = std::fs::read_to_string(report.join("summary.json")).expect("summary.json written");
-    serde_json::from_str(&text).expect("summary.json is JSON")
+    serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("summary.json does not match the typed summary: {e}\n{text}"))
+}
+
+/// Homing finished and succeeded.
+pub fn homed(s: &Summary) -> bool {
+    s.homing.done().is_some_and(|h| h.success)
+}
+
+/// The homing section of a run whose homing finished.
+pub fn homing(s: &Summary) -> &Homing {
+    s.homing
+        .done()
+        .unwrap_or_else(|| panic!("homing did not finish: {:?}", s.homing))
+}
+
+/// The calibration section of a run whose calibration finished.
+pub fn calibration(s: &Summary) -> &Calibration {
+    s.calibration
+        .done()
+        .unwrap_or_else(|| panic!("calibration did not finish: {:?}", s.calibration))
+}
+
+/// The verification section of a run whose verification finished.
+pub fn verification(s: &Summary) -> &Verification {
+    s.verification
+        .done()
+        .unwrap_or_else(|| panic!("verification did not finish: {:?}", s.verification))
 }
 
 /// The number at `path` in a summary; panics naming the path otherwise.
