@@ -9,10 +9,9 @@
 //! Any lost heartbeat, EMCY, fault or failed phase ends the loop; the caller
 //! then stops every drive.
 
-use protocol::cia402::{Controlword, PowerState, Statusword, Target, next_controlword};
+use protocol::cia402::Controlword;
 use protocol::process_data::{Rpdo1, TouchProbeFunction};
 use protocol::{Frame, NodeId};
-use tokio::time::Instant;
 
 use super::link::Link;
 use super::machine::CycleSettings;
@@ -197,69 +196,39 @@ async fn cycles(
     }
 }
 
-/// Recovery after a fault (docs/RELIABILITY.md): walk every drive from
-/// wherever it is (Fault, Quick stop active, …) to Operation enabled by
-/// RPDO1 (zero torque), one SYNC of the cyclic exchange per step, so that
-/// the RPDOs keep flowing (a drive's RPDO event timer stays fed). Fault
-/// reset is the rising edge of controlword bit 7 (CiA 402 transition 15).
-/// Fails naming the first node not enabled within `bus.enable_timeout_ms`;
-/// a lost heartbeat or an EMCY meanwhile fails it too. TPDOs missing here
-/// are counted with the run's, but do not stop the walk.
-pub async fn reenable(
-    link: &mut Link,
-    cfg: &Config,
-    nodes: &[NodeId; DRIVES],
-    pace: Pace,
-) -> Result<(), MasterError> {
-    let deadline = Instant::now() + cfg.bus.enable_timeout();
-    link.master.start_cycling(CycleSettings {
+/// Recovery after a fault (docs/RELIABILITY.md): the master's walk of
+/// every drive from wherever it is (Fault, Quick stop active, …) to
+/// Operation enabled by RPDO1 (zero torque), one SYNC of the cyclic
+/// exchange per step, so that the RPDOs keep flowing (a drive's RPDO event
+/// timer stays fed) ([`super::machine::Master::recovery_step`]). Fails
+/// naming the first node not enabled within `bus.enable_timeout_ms`; a lost
+/// heartbeat or an EMCY meanwhile fails it too.
+pub async fn reenable(link: &mut Link, cfg: &Config, pace: Pace) -> Result<(), MasterError> {
+    let now = link.now();
+    let settings = CycleSettings {
         lockstep: pace == Pace::Fast,
         first_wait: cfg.bus.tpdo_timeout(),
         grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: u32::MAX,
-    });
-    let result = walk_to_enabled(link, cfg, nodes, deadline).await;
-    link.master.stop_cycling();
-    result
-}
-
-async fn walk_to_enabled(
-    link: &mut Link,
-    cfg: &Config,
-    nodes: &[NodeId; DRIVES],
-    deadline: Instant,
-) -> Result<(), MasterError> {
-    let mut cw = [Controlword(0); DRIVES];
-    let mut held = Vec::with_capacity(DRIVES);
+    };
+    link.master
+        .start_recovery(now, settings, cfg.bus.enable_timeout());
+    let mut none = Vec::new();
     loop {
-        let (_, inputs, missing) = link.exchange_cycle(&mut held).await?;
-        let samples = inputs.drives;
-        let states = samples.map(|d| Statusword(d.statusword).power_state());
-        let enabled = |k: usize| states[k] == Some(PowerState::OperationEnabled);
-        if missing == 0 && (0..DRIVES).all(enabled) {
-            return Ok(());
-        }
-        if Instant::now() > deadline {
-            let k = (0..DRIVES).find(|k| !enabled(*k)).unwrap_or(0);
-            return Err(MasterError::NotEnabled {
-                node: nodes[k].get(),
-                statusword: samples[k].statusword,
-                timeout_ms: cfg.bus.enable_timeout_ms,
-                error_code: None,
-            });
-        }
-        for k in 0..DRIVES {
-            if let Some(state) = states[k] {
-                cw[k] = next_controlword(state, Target::OperationEnabled, cw[k]);
+        let step = match link.exchange_cycle(&mut none).await {
+            Ok((_, inputs, missing)) => {
+                let now = link.now();
+                link.master.recovery_step(now, &inputs, missing)
             }
-            let rpdo = Rpdo1 {
-                controlword: cw[k],
-                ..Rpdo1::default()
-            };
-            held.push(rpdo.frame(nodes[k]));
+            Err(e) => Some(Err(e)),
+        };
+        match step {
+            // The next controlwords, sent at once (not with the next SYNC).
+            None => link.send_all(&[]).await?,
+            Some(r) => {
+                link.master.stop_cycling();
+                return r;
+            }
         }
-        // Sent at once, not with the next SYNC: as in realtime pace.
-        link.send_all(&held).await?;
-        held.clear();
     }
 }

@@ -126,6 +126,17 @@ pub struct Master {
     tpdo: TpdoStats,
     /// TPDOs of a node missing more cycles in a row than allowed.
     overrun: Option<MasterError>,
+    /// The recovery's walk back to Operation enabled, once started.
+    recovery: Option<Recovery>,
+}
+
+/// The recovery's CiA 402 walk (docs/RELIABILITY.md): the controlword sent
+/// to each drive last, and when to give up.
+#[derive(Debug, Clone)]
+struct Recovery {
+    controlword: [Controlword; DRIVES],
+    deadline: Timestamp,
+    timeout: Duration,
 }
 
 impl Master {
@@ -149,6 +160,7 @@ impl Master {
             exchange: None,
             tpdo: TpdoStats::default(),
             overrun: None,
+            recovery: None,
         }
     }
 
@@ -415,6 +427,7 @@ impl Master {
     /// are no longer measurements; the counters stay.
     pub fn stop_cycling(&mut self) {
         self.exchange = None;
+        self.recovery = None;
     }
 
     /// TPDOs missing or late so far.
@@ -542,6 +555,76 @@ impl Master {
             tpdo_missing: missing_now,
         });
         self.exchange = Some(x);
+    }
+
+    /// Begin the recovery after a fault (docs/RELIABILITY.md): the cyclic
+    /// exchange with `settings` (a TPDO missing here is counted but does
+    /// not stop it), and the CiA 402 walk of every drive to Operation
+    /// enabled by RPDO1 with zero torque, one step per cycle
+    /// ([`Master::recovery_step`]), within `timeout`.
+    pub fn start_recovery(&mut self, now: Timestamp, settings: CycleSettings, timeout: Duration) {
+        self.start_cycling(CycleSettings {
+            max_missed_in_row: u32::MAX,
+            ..settings
+        });
+        self.recovery = Some(Recovery {
+            controlword: [Controlword(0); DRIVES],
+            deadline: now + timeout,
+            timeout,
+        });
+    }
+
+    /// One step of the recovery's walk, with a cycle's inputs: `Some(Ok)`
+    /// when every drive's TPDOs came and show Operation enabled, an error
+    /// naming the first drive not enabled past the timeout, else `None`
+    /// with each drive's next controlword queued in RPDO1 (CiA 402-2
+    /// §6.3.2; a fault reset is the rising edge of bit 7, transition 15).
+    /// The exchange ends with the walk.
+    pub fn recovery_step(
+        &mut self,
+        now: Timestamp,
+        inputs: &Inputs,
+        tpdo_missing: u8,
+    ) -> Option<Result<(), MasterError>> {
+        let r = self.recovery.as_mut()?;
+        let states = inputs
+            .drives
+            .map(|d| Statusword(d.statusword).power_state());
+        let enabled = |k: usize| states[k] == Some(PowerState::OperationEnabled);
+        let end = if tpdo_missing == 0 && (0..DRIVES).all(enabled) {
+            Some(Ok(()))
+        } else if now > r.deadline {
+            let k = (0..DRIVES).find(|k| !enabled(*k)).unwrap_or(0);
+            Some(Err(MasterError::NotEnabled {
+                node: self.nodes.get(k).map_or(0, |n| n.get()),
+                statusword: inputs.drives[k].statusword,
+                timeout_ms: r.timeout.as_millis() as u64,
+                error_code: None,
+            }))
+        } else {
+            None
+        };
+        if end.is_some() {
+            self.recovery = None;
+            self.stop_cycling();
+            return end;
+        }
+        let mut frames = Vec::with_capacity(DRIVES);
+        for (k, node) in self.nodes.iter().enumerate().take(DRIVES) {
+            if let Some(state) = states[k] {
+                r.controlword[k] =
+                    next_controlword(state, Target::OperationEnabled, r.controlword[k]);
+            }
+            let rpdo = protocol::process_data::Rpdo1 {
+                controlword: r.controlword[k],
+                ..Default::default()
+            };
+            frames.push(rpdo.frame(*node));
+        }
+        for f in frames {
+            self.transmit(f);
+        }
+        None
     }
 
     /// The run stopped on TPDOs missing too many cycles in a row, once.

@@ -495,7 +495,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         next.set_identify(seq.identifies());
         next.set_clock(Box::new(MonotonicClock::new()));
         link.master.clear_alarms();
-        let result = cycle::reenable(&mut link, &cfg, &nodes, opts.pace).await;
+        let result = cycle::reenable(&mut link, &cfg, opts.pace).await;
         recoveries.push(serde_json::json!({
             "fault": fault,
             "phase": phase,

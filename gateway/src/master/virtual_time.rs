@@ -845,3 +845,119 @@ fn in_realtime_a_late_tpdo_counts_as_missing() {
         "a late value is as good as none"
     );
 }
+
+/// The recovery's walk: cycles until [`Master::recovery_step`] ends it;
+/// the steps taken and the end.
+fn recover(p: &mut Pair, cfg: &Config) -> (usize, Result<(), MasterError>) {
+    let now = p.now;
+    p.master.start_recovery(
+        now,
+        super::machine::CycleSettings {
+            lockstep: true,
+            first_wait: cfg.bus.tpdo_timeout(),
+            grace: cfg.bus.tpdo_grace(),
+            max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+        },
+        cfg.bus.enable_timeout(),
+    );
+    // one step a SYNC period, as the realtime pace would
+    for step in 1..=10_000 {
+        let now = p.now;
+        let next = now + p.period;
+        p.master.begin_cycle(now).expect("cycling");
+        let mut got = None;
+        let closed = p.run_until(Duration::from_secs(2), |p| {
+            if let Some(MasterEvent::CycleInputs {
+                inputs,
+                tpdo_missing,
+            }) = p.master.poll_event()
+            {
+                got = Some((inputs, tpdo_missing));
+            }
+            got.is_some()
+        });
+        assert!(closed, "the cycle did not close");
+        let (inputs, missing) = got.expect("inputs");
+        let now = p.now;
+        if let Some(end) = p.master.recovery_step(now, &inputs, missing) {
+            return (step, end);
+        }
+        let left = next.since_epoch().saturating_sub(p.now.since_epoch());
+        p.run_until(left, |_| false);
+    }
+    panic!("the recovery did not end");
+}
+
+#[test]
+fn after_a_fault_the_recovery_walks_every_drive_back_to_operation_enabled() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    for _ in 0..5 {
+        cycle(&mut p);
+    }
+    let now = p.now;
+    p.drives[2].as_mut().unwrap().inject_fault(now, 0x2310);
+    let (inputs, _) = cycle(&mut p);
+    assert_eq!(p.master.alarms(), [Alarm::Emcy(node(3), 0x2310)]);
+    let sw = protocol::cia402::Statusword(inputs.drives[2].statusword);
+    assert_eq!(sw.power_state(), Some(PowerState::Fault));
+    p.master.stop_cycling();
+    p.master.clear_alarms();
+    let (steps, end) = recover(&mut p, &cfg);
+    end.expect("recovered");
+    // fault reset (bit 7's rising edge), shutdown, switch on, enable: a
+    // few cycles, not the timeout's
+    assert!((2..=8).contains(&steps), "{steps} steps");
+    for k in 0..4 {
+        let d = p.drive(k);
+        assert_eq!(
+            d.power_state(),
+            PowerState::OperationEnabled,
+            "drive {}",
+            k + 1
+        );
+    }
+    let resets = p
+        .sent
+        .iter()
+        .filter(|f| f.standard_id() == Some(CobId::rpdo(1, node(3)).raw()))
+        .filter(|f| f.data()[0] & 0x80 != 0)
+        .count();
+    assert!(resets >= 1, "a fault reset went to node 3");
+}
+
+#[test]
+fn a_drive_that_does_not_take_the_fault_reset_fails_the_recovery_naming_it() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    cycle(&mut p);
+    let now = p.now;
+    p.drives[1].as_mut().unwrap().inject_fault(now, 0x5000);
+    cycle(&mut p);
+    p.master.stop_cycling();
+    p.master.clear_alarms();
+    // node 2's RPDOs are lost: it stays in Fault
+    let rpdo = CobId::rpdo(1, node(2)).raw();
+    p.filter = Box::new(move |_, f| {
+        if f.standard_id() == Some(rpdo) {
+            Action::Drop
+        } else {
+            Action::Pass
+        }
+    });
+    let t0 = p.now;
+    let (_, end) = recover(&mut p, &cfg);
+    let took = p.now.since_epoch() - t0.since_epoch();
+    match end {
+        Err(MasterError::NotEnabled {
+            node: 2,
+            statusword,
+            ..
+        }) => assert_eq!(
+            protocol::cia402::Statusword(statusword).power_state(),
+            Some(PowerState::Fault)
+        ),
+        e => panic!("{e:?}"),
+    }
+    assert!(took >= cfg.bus.enable_timeout(), "{took:?}");
+}
