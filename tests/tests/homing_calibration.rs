@@ -14,8 +14,8 @@ use std::time::Duration;
 
 mod common;
 use common::{
-    Guard, bin_dir, build_binaries, calibration, free_port, homed, homing, num, summary,
-    verification, wait_exit, wait_for_drives, wait_for_file,
+    Guard, assert_origin_within_calibration_data_error, bin_dir, build_binaries, free_port, homed,
+    homing, num, summary, verification, wait_exit, wait_for_drives, wait_for_file,
 };
 
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
@@ -100,20 +100,7 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
     assert_eq!(s.safety.limit_hit, Some(false));
     assert!(homing(&s).time_s > 0.0);
     assert!(homing(&s).integrator_growth.is_finite());
-    for i in 0..4 {
-        let origin = calibration(&s)
-            .origin_error_counts
-            .as_ref()
-            .expect("origin error")[i];
-        let reference = calibration(&s)
-            .reference_error_counts
-            .expect("reference error")[i];
-        assert!(
-            origin.abs() <= reference.abs() + 1.0,
-            "drive {}: origin error {origin} counts > reference error {reference} + 1",
-            i + 1
-        );
-    }
+    assert_origin_within_calibration_data_error(&s);
     // Bounds about twice what the realistic world measures over the hub:
     // return error 0.0024 mm on seed 77 in this test's debug build, up to
     // 0.0052 mm in CI and 0.0055 mm over seeds 1-10 (docs/results/evidence/

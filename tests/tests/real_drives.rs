@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 
 mod common;
 use common::{
-    Guard, bin_dir, build_binaries, calibration, free_port, homed, summary, wait_exit,
-    wait_for_file,
+    Guard, assert_origin_within_calibration_data_error, bin_dir, build_binaries, free_port, homed,
+    summary, wait_exit, wait_for_file,
 };
 
 fn gateway(bins: &Path, args: &[&str]) -> Output {
@@ -339,20 +339,7 @@ fn a_mixed_set_of_default_and_quirky_drives() {
         mpc < pi,
         "MPC {mpc} mm not better than the paper-literal projected PI {pi} mm"
     );
-    for i in 0..4 {
-        let origin = calibration(&s)
-            .origin_error_counts
-            .as_ref()
-            .expect("origin error")[i];
-        let reference = calibration(&s)
-            .reference_error_counts
-            .expect("reference error")[i];
-        assert!(
-            origin.abs() <= reference.abs() + 1.0,
-            "drive {}: origin error {origin} counts > reference error {reference} + 1",
-            i + 1
-        );
-    }
+    assert_origin_within_calibration_data_error(&s);
 }
 
 #[test]

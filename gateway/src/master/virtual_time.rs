@@ -702,6 +702,12 @@ fn cycle(p: &mut Pair) -> (crate::sequence::Inputs, u8) {
         };
         p.master.transmit(rpdo.frame(node(n)));
     }
+    begin_and_await(p)
+}
+
+/// Begin a cycle and run until the master closes it: its inputs and the
+/// TPDOs missing.
+fn begin_and_await(p: &mut Pair) -> (crate::sequence::Inputs, u8) {
     let now = p.now;
     p.master.begin_cycle(now).expect("cycling");
     let mut got = None;
@@ -862,22 +868,8 @@ fn recover(p: &mut Pair, cfg: &Config) -> (usize, Result<(), MasterError>) {
     );
     // one step a SYNC period, as the realtime pace would
     for step in 1..=10_000 {
-        let now = p.now;
-        let next = now + p.period;
-        p.master.begin_cycle(now).expect("cycling");
-        let mut got = None;
-        let closed = p.run_until(Duration::from_secs(2), |p| {
-            if let Some(MasterEvent::CycleInputs {
-                inputs,
-                tpdo_missing,
-            }) = p.master.poll_event()
-            {
-                got = Some((inputs, tpdo_missing));
-            }
-            got.is_some()
-        });
-        assert!(closed, "the cycle did not close");
-        let (inputs, missing) = got.expect("inputs");
+        let next = p.now + p.period;
+        let (inputs, missing) = begin_and_await(p);
         let now = p.now;
         if let Some(end) = p.master.recovery_step(now, &inputs, missing) {
             return (step, end);

@@ -170,3 +170,24 @@ pub fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
     x.as_f64()
         .unwrap_or_else(|| panic!("summary: {} is not a number: {x}", path.join(".")))
 }
+
+/// Each drive's calibrated origin is off (against the truth) by no more
+/// than the error of its calibration datum plus one count.
+pub fn assert_origin_within_calibration_data_error(s: &Summary) {
+    let c = calibration(s);
+    let origin = c
+        .origin_error_counts
+        .as_ref()
+        .expect("calibration.origin_error_counts");
+    let reference = c
+        .reference_error_counts
+        .expect("calibration.reference_error_counts");
+    for (i, (o, r)) in origin.iter().zip(reference).enumerate() {
+        assert!(
+            o.abs() <= r.abs() + 1.0,
+            "drive {}: origin error {o} counts > reference error {r} + 1",
+            i + 1
+        );
+    }
+    assert_eq!(origin.len(), 4, "an origin error per drive");
+}
