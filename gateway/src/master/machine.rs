@@ -225,6 +225,20 @@ impl Master {
         self.transmit.push_back(frame);
     }
 
+    /// Queue the quick stop of every drive: RPDO1 with controlword 0x0002
+    /// (Quick stop, CiA 402-2 §6.3.2) and zero torque to each node, then a
+    /// SYNC (synchronous RPDOs act at the next SYNC).
+    pub fn queue_quick_stop(&mut self, now: Timestamp) {
+        for k in 0..self.nodes.len() {
+            let rpdo = protocol::process_data::Rpdo1 {
+                controlword: Controlword(0x0002),
+                ..Default::default()
+            };
+            self.transmit(rpdo.frame(self.nodes[k]));
+        }
+        self.produce_sync(now);
+    }
+
     /// Queue a SYNC from the producer (after what is queued already).
     pub fn produce_sync(&mut self, now: Timestamp) {
         self.sync.send_now(now);

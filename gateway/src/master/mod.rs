@@ -671,9 +671,9 @@ fn write_bringup_failure(
 /// SDO answers collected with one deadline (the SDO timeout).
 pub async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
     let quick_stop = 0x0002u16.to_le_bytes();
-    quick_stop_rpdos(link, nodes).await;
+    quick_stop_rpdos(link).await;
     let batch = link.start_sdo_writes(nodes, 0x6040, 0, &quick_stop).await;
-    quick_stop_rpdos(link, nodes).await;
+    quick_stop_rpdos(link).await;
     for (n, r) in link.finish_sdo_writes(batch).await {
         if let Err(e) = r {
             tracing::warn!(node = n.get(), "quick stop by SDO: {e}");
@@ -682,22 +682,12 @@ pub async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
     tracing::info!("all drives: zero torque, quick stop");
 }
 
-/// RPDO1 with controlword 0x0002 (quick stop) and zero torque to every
-/// node, then a SYNC (synchronous RPDOs act at the next SYNC).
-async fn quick_stop_rpdos(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
-    for n in nodes {
-        let rpdo = protocol::process_data::Rpdo1 {
-            controlword: protocol::cia402::Controlword(0x0002),
-            ..Default::default()
-        };
-        if let Err(e) = link.send(rpdo.frame(*n)).await {
-            tracing::warn!(node = n.get(), "quick-stop RPDO: {e}");
-        }
-    }
+/// The master's quick stop ([`machine::Master::queue_quick_stop`]), sent.
+async fn quick_stop_rpdos(link: &mut link::Link) {
     let now = link.now();
-    link.master.produce_sync(now);
+    link.master.queue_quick_stop(now);
     if let Err(e) = link.send_all(&[]).await {
-        tracing::warn!("SYNC after the quick-stop RPDOs: {e}");
+        tracing::warn!("quick-stop RPDOs and SYNC: {e}");
     }
 }
 

@@ -953,3 +953,24 @@ fn a_drive_that_does_not_take_the_fault_reset_fails_the_recovery_naming_it() {
     }
     assert!(took >= cfg.bus.enable_timeout(), "{took:?}");
 }
+
+#[test]
+fn the_quick_stop_reaches_every_drive_at_the_next_sync() {
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    cycle(&mut p);
+    p.master.stop_cycling();
+    let now = p.now;
+    p.master.queue_quick_stop(now);
+    let until = p.now + p.period;
+    while p.exchange() {}
+    p.run_until(until.since_epoch() - p.now.since_epoch(), |_| false);
+    for k in 0..4 {
+        assert_eq!(
+            p.drive(k).power_state(),
+            PowerState::QuickStopActive,
+            "drive {}",
+            k + 1
+        );
+    }
+}
