@@ -36,9 +36,14 @@ trap 'rm -f "$log"' EXIT
 total=0
 for t in "${targets[@]}"; do
     mkdir -p "corpus/$t"
+    # fuzz/seeds/TARGET (committed): valid inputs of each kind and the
+    # inputs of earlier findings, read first; new inputs go to the
+    # working corpus fuzz/corpus/TARGET (not committed).
+    seeds=()
+    [ -d "seeds/$t" ] && seeds=("seeds/$t")
     echo "fuzz.sh: $t for ${secs}s" >&2
     rc=0
-    cargo fuzz run -O "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 \
+    cargo fuzz run -O "$t" "corpus/$t" "${seeds[@]}" -- -max_total_time="$secs" -print_final_stats=1 \
         > "$log" 2>&1 || rc=$?
     grep -E '^(Done|stat::number_of_executed_units)|ERROR|panicked|SUMMARY' "$log" || true
     if [ -n "$(ls -A "artifacts/$t" 2>/dev/null)" ]; then
