@@ -1,0 +1,196 @@
+//! The plans from the command line, one after the other on one simulated
+//! world (the realistic one, seed 31, started near home so that each plan's
+//! homing is short), as a user runs them (without a truth log: the report's
+//! errors are the estimate's):
+//! - `gateway calibrate`: homed and calibrated;
+//! - `gateway identify`: the excitation run and the geometric
+//!   identification write `identified_geometry.toml`;
+//! - `gateway track --geometry identified_geometry.toml`: the controller's
+//!   model is that file's (the report says so), the path is tracked;
+//! - `gateway compare --rows pi_projected,mpc_fast`: exactly those rows, in
+//!   that order, on the same path;
+//!
+//! Each plan does its own bring-up, homing and calibration from wherever the
+//! last left the robot.
+//!
+//! And on a world of its own, `gateway home --pace realtime`: a short run at
+//! the SYNC period of the wall clock. Nothing about its timing is asserted
+//! (the host's load sets it); it finishes and writes its report, and if it
+//! fails, it is for the only reason the host's timing can cause: TPDOs that
+//! missed their cycle's deadline too many cycles in a row.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::Duration;
+
+use common::{Guard, Summary, bin_dir, build_binaries, free_port, homed, summary, wait_exit};
+
+/// Near home: short homings.
+const NEAR_HOME: &str = "0.003,-0.002,0.01";
+
+/// A two-segment path (15 mm out and back).
+const SHORT_PATH: &str = "G21 G90 G17\nF6000\nG1 X15 Y5\nG1 X0 Y0\nM2\n";
+
+struct World {
+    bins: PathBuf,
+    dir: PathBuf,
+    bus: String,
+    calibration: PathBuf,
+    path: PathBuf,
+    _sim: Guard,
+}
+
+impl World {
+    fn start(name: &str) -> World {
+        let bins = bin_dir();
+        build_binaries(&bins);
+        let dir =
+            std::env::temp_dir().join(format!("moving-slide-plans-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+        let calibration = dir.join("calibration.toml");
+        let sim = Command::new(bins.join("drive-sim"))
+            .args([
+                "up",
+                "--bus",
+                &bus,
+                "--seed",
+                "31",
+                "--initial-pose",
+                NEAR_HOME,
+            ])
+            .arg("--calibration")
+            .arg(&calibration)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
+            .spawn()
+            .expect("drive-sim up starts");
+        let sim = Guard(sim);
+        common::wait_for_file(&calibration, Duration::from_secs(30), "drive-sim up");
+        common::wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
+        let path = dir.join("short.ngc");
+        std::fs::write(&path, SHORT_PATH).expect("path written");
+        World {
+            bins,
+            dir,
+            bus,
+            calibration,
+            path,
+            _sim: sim,
+        }
+    }
+
+    /// `gateway PLAN` with `args` (fast pace unless they say otherwise);
+    /// its exit status, report directory and summary.
+    fn gateway(&self, plan: &str, args: &[&str]) -> (ExitStatus, PathBuf, Summary) {
+        let report = self.dir.join(format!("report-{plan}"));
+        let log = self.dir.join(format!("gateway-{plan}.log"));
+        let mut cmd = Command::new(self.bins.join("gateway"));
+        cmd.args([plan, "--bus", &self.bus]);
+        if !args.contains(&"--pace") {
+            cmd.args(["--pace", "fast"]);
+        }
+        let gw = cmd
+            .arg("--calibration-data")
+            .arg(&self.calibration)
+            .arg("--report-dir")
+            .arg(&report)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).expect("log file"))
+            .spawn()
+            .expect("gateway starts");
+        let mut gw = Guard(gw);
+        let status = wait_exit(&mut gw, Duration::from_secs(900), &self.dir);
+        let s = summary(&report);
+        (status, report, s)
+    }
+
+    fn path(&self) -> &str {
+        self.path.to_str().expect("a UTF-8 temp path")
+    }
+}
+
+fn ok(what: &str, status: ExitStatus, s: &Summary, dir: &Path) {
+    assert!(
+        status.success() && s.success,
+        "{what} failed: {} (logs in {})",
+        s.failure.as_deref().unwrap_or("no failure named"),
+        dir.display()
+    );
+    assert!(homed(s), "{what}: homed");
+    assert!(
+        s.calibration.done().is_some_and(|c| c.success),
+        "{what}: calibrated"
+    );
+}
+
+#[test]
+fn calibrate_identify_track_with_the_identified_geometry_and_compare() {
+    let w = World::start("plans");
+
+    let (status, _, s) = w.gateway("calibrate", &[]);
+    ok("calibrate", status, &s, &w.dir);
+    assert_eq!(s.plan, "calibrate");
+
+    let (status, report, s) = w.gateway("identify", &[]);
+    ok("identify", status, &s, &w.dir);
+    assert_eq!(s.identification["success"], true, "{}", s.identification);
+    let geometry = report.join("identified_geometry.toml");
+    let text = std::fs::read_to_string(&geometry).expect("identified_geometry.toml written");
+    assert!(text.contains("base_anchors"), "{text}");
+
+    let g = geometry.to_str().expect("a UTF-8 temp path");
+    let (status, _, s) = w.gateway("track", &["--geometry", g, "--path", w.path()]);
+    ok("track --geometry", status, &s, &w.dir);
+    assert_eq!(s.tracking_success, Some(true));
+    let model = s.tracking["model"].as_str().unwrap_or_default();
+    assert!(
+        model.contains("geometry file") && model.contains("identified_geometry.toml"),
+        "the controller's model is the identified one: {model:?}"
+    );
+
+    let (status, _, s) = w.gateway(
+        "compare",
+        &["--rows", "pi_projected,mpc_fast", "--path", w.path()],
+    );
+    ok("compare", status, &s, &w.dir);
+    assert_eq!(
+        s.tracking["rows"],
+        serde_json::json!(["pi_projected", "mpc_fast"]),
+        "the rows asked for, in order"
+    );
+    for row in ["pi_projected", "mpc_fast"] {
+        let rms = s.tracking[row]["rms_error_mm"].as_f64();
+        assert!(
+            rms.is_some_and(|e| e.is_finite() && e < 2.0),
+            "{row}: {rms:?}"
+        );
+    }
+
+    let (status, _, s) = w.gateway("home", &["--pace", "realtime"]);
+    let missing = &s.reliability["tpdo"];
+    eprintln!(
+        "MEASURED realtime home: success {}, {} cycles, wall {:.2} s for {:.2} s simulated, TPDOs missing in {} cycles",
+        s.success,
+        s.run.cycles,
+        s.run.wall_time_s,
+        s.run.simulated_time_s,
+        missing["cycles_with_missing"]
+    );
+    assert!(s.finished, "the realtime run wrote its report");
+    assert_eq!(s.plan, "home");
+    if !status.success() {
+        let why = s.failure.as_deref().unwrap_or_default();
+        assert!(
+            why.contains("TPDO"),
+            "a realtime run fails only on its TPDO deadlines here: {why} (logs in {})",
+            w.dir.display()
+        );
+    } else {
+        assert!(homed(&s));
+    }
+}
