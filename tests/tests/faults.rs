@@ -691,6 +691,38 @@ fn reordered_and_delayed_frames_do_not_stop_the_run() {
     eprintln!("MEASURED reorder/delay: {reordered} reordered, {delayed} delayed, run ok");
 }
 
+#[test]
+fn duplicated_frames_do_not_stop_the_run() {
+    // 1 % of the frames forwarded twice, as a CAN controller's automatic
+    // retransmission after a lost acknowledgement can: a second SDO answer
+    // is stale for the client, a second RPDO or TPDO repeats the same value
+    // (a duplicated SYNC steps the lockstep world once more, and its TPDOs
+    // come late for the master).
+    let mut w = World::start(
+        "duplicate",
+        &["--duplicate", "0.01", "--fault-seed", "4"],
+        &[],
+    );
+    let (status, s, stderr) = w.gateway_home();
+    let (_frames, hub_log) = w.stop_hub();
+    assert!(
+        status.success(),
+        "the run goes on with 1 % of the frames duplicated: {} ({})",
+        s.failure.as_deref().unwrap_or("null"),
+        w.dir.display()
+    );
+    assert!(!stderr.contains("panicked"), "no panic");
+    assert!(homed(&s));
+    let duplicated = counter(&hub_log, "duplicated");
+    assert!(duplicated > 50, "the hub duplicated {duplicated} frames");
+    let stale = s.reliability["sdo_stale_responses"].as_u64().unwrap_or(0);
+    eprintln!(
+        "MEASURED duplicate 1 %: {duplicated} frames duplicated by the hub, {stale} stale SDO \
+         answers ignored, {} late TPDO frames, run ok",
+        s.reliability["tpdo"]["late_frames"]
+    );
+}
+
 /// A counter `name: N` in a log, its last occurrence (the hub prints the
 /// clients' queue counters, with the same names, before its fault counters).
 fn counter(log: &str, name: &str) -> u64 {

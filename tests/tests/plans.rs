@@ -163,14 +163,19 @@ fn calibrate_identify_track_with_the_identified_geometry_and_compare() {
         serde_json::json!(["pi_projected", "mpc_fast"]),
         "the rows asked for, in order"
     );
+    // no truth log here: the errors are the estimate's
     for row in ["pi_projected", "mpc_fast"] {
-        let rms = s.tracking[row]["rms_error_mm"].as_f64();
+        let rms = s.tracking[row]["estimate"]["rms_error_mm"].as_f64();
         assert!(
             rms.is_some_and(|e| e.is_finite() && e < 2.0),
             "{row}: {rms:?}"
         );
     }
+}
 
+#[test]
+fn a_short_realtime_run_finishes_and_writes_its_report() {
+    let w = World::start("realtime");
     let (status, _, s) = w.gateway("home", &["--pace", "realtime"]);
     let missing = &s.reliability["tpdo"];
     eprintln!(
