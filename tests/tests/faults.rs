@@ -512,6 +512,7 @@ fn expect(s: &mut TcpStream, want: &str) {
 fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
     let mut w = World::start("flood", &[], &[]);
     let port = w.port;
+    let gateway_log = w.dir.join("gateway.log");
     let bad = std::thread::spawn(move || {
         // 1. garbage right away
         let mut g = raw(port);
@@ -532,20 +533,42 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
         m.write_all(b"< rawmode >").expect("write");
         expect(&mut m, "< ok >");
         let _ = m.write_all(b"< send XYZ 9 zz >");
-        // 4. a flood of 10000 frames of an unused COB-ID (0x6E0), in bursts
-        // of 500 every 20 ms (25 000 frames/s, a quarter of a saturated
-        // 1 Mbit/s bus), from a client that never reads. (20 000 in bursts of
-        // 1000 failed once in a parallel run on the loaded 2-core machine,
-        // cause not caught; every frame reaches every drive process, and
-        // the hub has no arbitration to give the PDOs priority, as a CAN
-        // bus would.)
+        // 4. once bring-up is done (the gateway logs its first phase), a
+        // flood of 20 000 frames of an unused COB-ID (0x6E0) in bursts of
+        // 250 every 20 ms (12 500 frames/s for 1.6 s) from a client that
+        // never reads. A 1 Mbit/s bus carries some 7 400 frames of 8 bytes
+        // a second, and would starve this low-priority identifier by
+        // arbitration; the hub has no arbitration and forwards everything,
+        // first in first out, to every client. So a flood far beyond a
+        // bus's capacity puts every process thousands of frames behind:
+        // with bursts of 1000 (50 000 frames/s) during bring-up, an SDO
+        // request waited behind the backlog past its 300 ms timeout three
+        // times ("bring-up failed: node 1: SDO 0x1000:0 timed out", one run
+        // in six with three worlds and two busy loops on the 2-core
+        // machine); with bursts of 500 after bring-up a drive's TPDOs fell
+        // behind the others' by more than the lockstep grace four cycles
+        // in a row (one in six likewise). This rate, after bring-up, held
+        // in six of six under that load.
+        let started = Instant::now();
+        loop {
+            let so_far = std::fs::read_to_string(&gateway_log).unwrap_or_default();
+            if so_far.contains("phase=\"homing\"") {
+                break;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(120),
+                "the gateway did not log its first phase in 120 s ({})",
+                gateway_log.display()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
         let mut f = raw(port);
         expect(&mut f, "< hi >");
         f.write_all(b"< open can0 >").expect("write");
         expect(&mut f, "< ok >");
         f.write_all(b"< rawmode >").expect("write");
         expect(&mut f, "< ok >");
-        let burst: String = (0..500)
+        let burst: String = (0..250)
             .map(|k| {
                 format!(
                     "< send 6E0 8 de ad be ef 00 00 {:02x} {:02x} >",
@@ -554,7 +577,7 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
                 )
             })
             .collect();
-        for _ in 0..20 {
+        for _ in 0..80 {
             if f.write_all(burst.as_bytes()).is_err() {
                 break;
             }
@@ -575,7 +598,7 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
     assert!(homed(&s));
     let flood = frames.iter().filter(|l| id(l) == 0x6E0).count();
     assert!(
-        flood >= 5_000,
+        flood >= 10_000,
         "the flood went through the hub: {flood} frames"
     );
     assert!(
