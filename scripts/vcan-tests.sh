@@ -11,7 +11,7 @@ cd "$repo"
 out=${VCAN_OUT:-$repo/out/vcan}
 rm -rf "$out"; mkdir -p "$out"
 
-echo "vcan-tests: building the SocketCAN test binary and the release binaries" >&2
+echo "vcan-tests: building the SocketCAN test binary and the release binaries the guest runs (drive-sim, gateway)" >&2
 bus_test=$(cargo test -p bus --features vcan-tests --test vcan --no-run --locked \
     --message-format=json 2>/dev/null \
     | "$(command -v python3)" -c 'import json,sys
@@ -22,7 +22,7 @@ for line in sys.stdin:
 [ -x "$bus_test" ] || { echo "vcan-tests: could not build the bus vcan test binary" >&2; exit 1; }
 # The same command as scripts/test.sh's build stage: another set of
 # packages or targets unifies other features and rebuilds (100 s in CI).
-cargo build --workspace --release --locked --bins --examples
+cargo build --release --locked -p drive-sim -p gateway --bins
 python=$(bash scripts/python-env.sh | tail -n 1)
 
 cat > "$out/env.sh" <<ENV
