@@ -5,7 +5,10 @@
 #     interface="socketcand" connects to `drive-sim hub`,
 #   - receives frames sent by the project's client (bus example interop_peer),
 #   - sends frames the project's client receives and checks,
-#   - reads the hub's candump log with CanutilsLogReader and finds the same frames.
+#   - reads the hub's candump log with CanutilsLogReader and finds the same frames,
+#   - writes a log with python-can's CanutilsLogWriter (direction suffixes, a
+#     remote, an extended, an error and a CAN FD frame) that `gateway decode`
+#     reads with no bad line.
 # Exits non-zero on any mismatch. Works offline once the venv exists (pip needs
 # PyPI on the first run). Usage: scripts/interop.sh   (from anywhere)
 set -euo pipefail
@@ -19,15 +22,17 @@ if [ -n "${MOVING_SLIDE_BINS:-}" ]; then
     # prebuilt (scripts/test.sh): the debug binaries and examples of one build
     HUB_BIN="$MOVING_SLIDE_BINS/drive-sim"
     PEER_BIN="$MOVING_SLIDE_BINS/examples/interop_peer"
-    for b in "$HUB_BIN" "$PEER_BIN"; do
+    GATEWAY_BIN="$MOVING_SLIDE_BINS/gateway"
+    for b in "$HUB_BIN" "$PEER_BIN" "$GATEWAY_BIN"; do
         [ -x "$b" ] || { echo "interop: MOVING_SLIDE_BINS=$MOVING_SLIDE_BINS: no $b" >&2; exit 1; }
     done
 else
     echo "interop: building drive-sim and the interop peer" >&2
-    cargo build --quiet -p drive-sim -p bus --example interop_peer
+    cargo build --quiet -p drive-sim -p gateway --bins -p bus --example interop_peer
     TARGET_DIR="$(cargo metadata --format-version 1 --no-deps | "$PY" -c 'import json,sys; print(json.load(sys.stdin)["target_directory"])')"
     HUB_BIN="$TARGET_DIR/debug/drive-sim"
     PEER_BIN="$TARGET_DIR/debug/examples/interop_peer"
+    GATEWAY_BIN="$TARGET_DIR/debug/gateway"
 fi
 
 WORK="$(mktemp -d "${TMPDIR:-/tmp}/interop.XXXXXX")"
@@ -88,8 +93,17 @@ wait "$HUB_PID" || hub_rc=$?
 HUB_PID=""
 grep -q "hub stopped" "$WORK/hub.err" || { echo "interop: hub did not report a clean stop" >&2; hub_rc=1; }
 
-echo "interop: python=$py_rc rust_peer=$peer_rc hub=$hub_rc" >&2
-if [ "$py_rc" -ne 0 ] || [ "$peer_rc" -ne 0 ] || [ "$hub_rc" -ne 0 ]; then
+# A log python-can writes: `gateway decode` reads every line of it.
+decode_rc=0
+"$PY" scripts/interop/canutils_writer.py "$WORK/python-can.log" >&2 || decode_rc=$?
+if [ "$decode_rc" -eq 0 ]; then
+    "$GATEWAY_BIN" decode "$WORK/python-can.log" > "$WORK/decoded.txt" || decode_rc=$?
+    cat "$WORK/decoded.txt" >&2
+    grep -q "summary: 11 frames, 0 bad lines, 1 error frames, 1 CAN FD frames" "$WORK/decoded.txt" \
+        || { echo "interop: gateway decode did not read python-can's log as 11 frames, 0 bad lines, 1 error frame, 1 CAN FD frame" >&2; decode_rc=1; }
+fi
+echo "interop: python=$py_rc rust_peer=$peer_rc hub=$hub_rc decode=$decode_rc" >&2
+if [ "$py_rc" -ne 0 ] || [ "$peer_rc" -ne 0 ] || [ "$hub_rc" -ne 0 ] || [ "$decode_rc" -ne 0 ]; then
     exit 1
 fi
 echo "interop: OK" >&2

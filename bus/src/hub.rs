@@ -523,6 +523,7 @@ impl Table {
                 timestamp: at,
                 interface: channel.to_string(),
                 frame,
+                direction: None,
             }
             .to_string();
             if tx.send(line).await.is_err() {

@@ -3,9 +3,13 @@
 //!
 //! Standard identifiers are written as 3 hex digits, extended ones as 8, data
 //! as contiguous upper-case hex pairs — the spelling python-can's
-//! `CanutilsLogReader` and can-utils' `canplayer` read. CAN FD lines (`##`) and
-//! error frames (identifier with the 0x20000000 error flag) are recognised and
-//! refused with their own error, never misread.
+//! `CanutilsLogReader` and can-utils' `canplayer` read. A direction suffix
+//! ` R` (received) or ` T` (transmitted), as python-can's `CanutilsLogWriter`
+//! and `candump -L -x` write it, is read and written back. CAN FD lines
+//! (`ID##FDATA`: a flags digit, then up to 64 bytes) and error frames
+//! (identifier with the 0x20000000 error flag) are read for what they are and
+//! returned as their own error, with what they carry, never misread as
+//! classic frames.
 
 use core::fmt;
 use core::time::Duration;
@@ -21,6 +25,17 @@ pub struct LogLine {
     pub interface: String,
     /// The frame.
     pub frame: Frame,
+    /// The direction suffix, when the line has one.
+    pub direction: Option<Direction>,
+}
+
+/// A log line's direction suffix.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Direction {
+    /// ` R`: received by the logging interface.
+    Rx,
+    /// ` T`: transmitted by it.
+    Tx,
 }
 
 /// Why a candump line could not be read. Carries the offending text so that
@@ -39,8 +54,17 @@ pub enum ParseError {
     BadData(String),
     /// The remote-frame length after `R` is not 0..=8.
     BadRemoteLength(String),
-    /// A CAN FD frame (`##`); classic CAN only.
-    CanFd,
+    /// A CAN FD frame (`ID##FDATA`), well formed; classic CAN only.
+    CanFd {
+        /// Its identifier (11 or 29 bits).
+        id: u32,
+        /// The flags digit (bit 0 bit-rate switch, bit 1 error state).
+        flags: u8,
+        /// Its data length, bytes.
+        len: usize,
+    },
+    /// A malformed CAN FD frame.
+    BadFd(String),
     /// A CAN error frame (identifier with the error flag).
     ErrorFrame(u32),
     /// Extra fields after the frame.
@@ -66,7 +90,10 @@ impl fmt::Display for ParseError {
             }
             ParseError::BadData(s) => write!(f, "data {s:?} is not 0..=8 bytes of hex pairs"),
             ParseError::BadRemoteLength(s) => write!(f, "remote frame length {s:?} is not 0..=8"),
-            ParseError::CanFd => f.write_str("CAN FD frames are not supported"),
+            ParseError::CanFd { id, len, .. } => {
+                write!(f, "CAN FD frame {id:03X} of {len} bytes (classic CAN only)")
+            }
+            ParseError::BadFd(s) => write!(f, "malformed CAN FD frame {s:?}"),
             ParseError::ErrorFrame(id) => write!(f, "CAN error frame (class 0x{id:08X})"),
             ParseError::TrailingInput(s) => write!(f, "unexpected text after the frame: {s:?}"),
         }
@@ -94,6 +121,12 @@ impl LogLine {
         let frame_text = fields
             .next()
             .ok_or_else(|| ParseError::MissingSeparator(String::new()))?;
+        let direction = match fields.next() {
+            None => None,
+            Some("R") => Some(Direction::Rx),
+            Some("T") => Some(Direction::Tx),
+            Some(extra) => return Err(ParseError::TrailingInput(extra.to_owned())),
+        };
         if let Some(extra) = fields.next() {
             return Err(ParseError::TrailingInput(extra.to_owned()));
         }
@@ -102,12 +135,14 @@ impl LogLine {
             timestamp: ts,
             interface: interface.to_owned(),
             frame,
+            direction,
         })
     }
 }
 
 impl fmt::Display for LogLine {
-    /// The line without terminator: `(1700000000.123456) vcan0 123#DEADBEEF`.
+    /// The line without terminator: `(1700000000.123456) vcan0 123#DEADBEEF`,
+    /// with its direction suffix if it has one.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
@@ -116,7 +151,12 @@ impl fmt::Display for LogLine {
             self.timestamp.subsec_micros(),
             self.interface,
             self.frame
-        )
+        )?;
+        match self.direction {
+            None => Ok(()),
+            Some(Direction::Rx) => f.write_str(" R"),
+            Some(Direction::Tx) => f.write_str(" T"),
+        }
     }
 }
 
@@ -126,8 +166,8 @@ pub fn parse_frame(text: &str) -> Result<Frame, ParseError> {
     let (id_text, data_text) = text
         .split_once('#')
         .ok_or_else(|| ParseError::MissingSeparator(text.to_owned()))?;
-    if data_text.starts_with('#') {
-        return Err(ParseError::CanFd);
+    if let Some(fd) = data_text.strip_prefix('#') {
+        return Err(parse_fd(id_text, fd, text));
     }
     let id = parse_id(id_text)?;
     if let Some(len_text) = data_text.strip_prefix('R') {
@@ -154,6 +194,30 @@ pub fn parse_frame(text: &str) -> Result<Frame, ParseError> {
         data[i] = hi << 4 | lo;
     }
     Frame::new(id, &data[..bytes.len() / 2]).map_err(|_| ParseError::BadData(data_text.to_owned()))
+}
+
+/// What a CAN FD frame `ID##FDATA` carries, as [`ParseError::CanFd`], or
+/// why it is malformed (ISO 11898-1: lengths 0..=8, 12, 16, 20, 24, 32, 48,
+/// 64).
+fn parse_fd(id_text: &str, rest: &str, text: &str) -> ParseError {
+    let bad = || ParseError::BadFd(text.to_owned());
+    let id = match parse_id(id_text) {
+        Ok(CanId::Standard(v)) => u32::from(v),
+        Ok(CanId::Extended(v)) => v,
+        Err(_) => return bad(),
+    };
+    // the flags digit is ASCII, so slicing after it is on a char boundary
+    let Some(flags) = rest.bytes().next().and_then(hex_digit) else {
+        return bad();
+    };
+    let data = &rest[1..];
+    let len = data.len() / 2;
+    let valid_len = matches!(len, 0..=8 | 12 | 16 | 20 | 24 | 32 | 48 | 64);
+    if !data.len().is_multiple_of(2) || !valid_len || !data.bytes().all(|b| hex_digit(b).is_some())
+    {
+        return bad();
+    }
+    ParseError::CanFd { id, flags, len }
 }
 
 fn split_timestamp(line: &str) -> Result<(Duration, &str), ParseError> {
@@ -261,11 +325,30 @@ mod tests {
             ("(17.123456) vcan0 123#R9", |e| {
                 matches!(e, BadRemoteLength(_))
             }),
-            ("(17.123456) vcan0 123##100", |e| matches!(e, CanFd)),
+            ("(17.123456) vcan0 123##100", |e| {
+                matches!(
+                    e,
+                    CanFd {
+                        id: 0x123,
+                        flags: 1,
+                        len: 1
+                    }
+                )
+            }),
+            ("(17.123456) vcan0 123##1000102030405060708090A0B R", |e| {
+                matches!(e, CanFd { len: 12, .. })
+            }),
+            ("(17.123456) vcan0 123##10001020304050607080", |e| {
+                matches!(e, BadFd(_))
+            }),
+            ("(17.123456) vcan0 123##X00", |e| matches!(e, BadFd(_))),
             ("(17.123456) vcan0 20000004#0000000000000000", |e| {
                 matches!(e, ErrorFrame(4))
             }),
-            ("(17.123456) vcan0 123#00 T", |e| {
+            ("(17.123456) vcan0 123#00 X", |e| {
+                matches!(e, TrailingInput(_))
+            }),
+            ("(17.123456) vcan0 123#00 T T", |e| {
                 matches!(e, TrailingInput(_))
             }),
         ];
@@ -274,6 +357,25 @@ mod tests {
             assert!(ok(&err), "{line:?} gave {err:?}");
             assert!(!err.to_string().is_empty());
         }
+    }
+
+    #[test]
+    fn python_cans_direction_suffix_is_read_and_written_back() {
+        // as python-can 4.6's CanutilsLogWriter writes them
+        let rx = LogLine::parse("(1.500000) vcan0 181#0001020304050607 R").unwrap();
+        assert_eq!(rx.direction, Some(Direction::Rx));
+        assert_eq!(rx.frame.data(), &[0, 1, 2, 3, 4, 5, 6, 7]);
+        assert_eq!(rx.to_string(), "(1.500000) vcan0 181#0001020304050607 R");
+        let tx = LogLine::parse("(1.600000) vcan0 601#4000100000000000 T").unwrap();
+        assert_eq!(tx.direction, Some(Direction::Tx));
+        let remote = LogLine::parse("(1.700000) vcan0 701#R R").unwrap();
+        assert!(remote.frame.is_remote());
+        assert_eq!(remote.direction, Some(Direction::Rx));
+        assert_eq!(remote.to_string(), "(1.700000) vcan0 701#R R");
+        assert_eq!(
+            LogLine::parse("(1.900000) vcan0 20000080#0000000000000000"),
+            Err(ParseError::ErrorFrame(0x80))
+        );
     }
 
     proptest! {
@@ -285,10 +387,12 @@ mod tests {
             raw in any::<u32>(),
             remote in any::<bool>(),
             data in proptest::collection::vec(any::<u8>(), 0..=8),
+            dir in 0u8..3,
         ) {
             let id = if ext { CanId::Extended(raw & 0x1FFF_FFFF) } else { CanId::Standard((raw & 0x7FF) as u16) };
             let frame = if remote { Frame::remote(id, data.len() as u8).unwrap() } else { Frame::new(id, &data).unwrap() };
-            let line = LogLine { timestamp: Duration::new(secs, micros * 1000), interface: "vcan0".into(), frame };
+            let direction = [None, Some(Direction::Rx), Some(Direction::Tx)][usize::from(dir)];
+            let line = LogLine { timestamp: Duration::new(secs, micros * 1000), interface: "vcan0".into(), frame, direction };
             prop_assert_eq!(LogLine::parse(&line.to_string()).unwrap(), line);
         }
 

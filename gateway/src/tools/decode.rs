@@ -442,6 +442,9 @@ pub struct Stats {
     pub bad_lines: u64,
     /// Error frames (live) or error-frame lines (logs).
     pub error_frames: u64,
+    /// CAN FD frame lines (logs): read, not decoded (CANopen here is classic
+    /// CAN).
+    pub fd_frames: u64,
     /// Earliest and latest timestamp.
     pub span: Option<(Duration, Duration)>,
     /// Sum of worst-case bits on the wire (ISO 11898-1 stuffing).
@@ -482,10 +485,11 @@ impl Stats {
         let span = self.span.map(|(a, b)| b.saturating_sub(a));
         let _ = writeln!(
             s,
-            "summary: {} frames, {} bad lines, {} error frames, {}",
+            "summary: {} frames, {} bad lines, {} error frames, {} CAN FD frames, {}",
             self.total,
             self.bad_lines,
             self.error_frames,
+            self.fd_frames,
             match (self.span, span) {
                 (Some((a, b)), Some(d)) => format!(
                     "{:.3} s from {}.{:06} to {}.{:06}",
@@ -605,6 +609,10 @@ pub fn decode_log(
                     out,
                     "line {number}: CAN error frame (class 0x{class:08X}): {text}"
                 )?;
+            }
+            Err(e @ protocol::candump::ParseError::CanFd { .. }) => {
+                stats.fd_frames += 1;
+                writeln!(out, "line {number}: {e}, not decoded: {}", echo(text))?;
             }
             Err(e) => {
                 stats.bad_lines += 1;
@@ -1100,6 +1108,32 @@ mod tests {
         let s = stats.summary(1_000_000);
         assert!(s.contains("3 frames, 2 bad lines"), "{s}");
         assert!(s.contains("1.000 s"), "{s}");
+    }
+
+    #[test]
+    fn a_log_written_by_python_can_has_no_bad_line() {
+        // python-can 4.6.1's CanutilsLogWriter: direction suffixes, a remote
+        // frame, an extended frame, an error frame, a CAN FD frame
+        let log = "(1.500000) vcan0 181#0001020304050607 R\n\
+                   (1.600000) vcan0 601#4000100000000000 T\n\
+                   (1.700000) vcan0 701#R R\n\
+                   (1.800000) vcan0 12345678#01 R\n\
+                   (1.900000) vcan0 20000080#0000000000000000\n\
+                   (2.000000) vcan0 181##1000102030405060708090A0B R\n";
+        let mut out = Vec::new();
+        let stats = decode_log(log.as_bytes(), &mut out, &mut Decoder::new()).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        assert_eq!(stats.bad_lines, 0, "{out}");
+        assert_eq!(
+            (stats.total, stats.error_frames, stats.fd_frames),
+            (4, 1, 1),
+            "{out}"
+        );
+        assert!(
+            out.contains("line 6: CAN FD frame 181 of 12 bytes (classic CAN only), not decoded"),
+            "{out}"
+        );
+        assert!(stats.summary(1_000_000).contains("1 CAN FD frames"));
     }
 
     #[test]
