@@ -60,7 +60,7 @@ else
     cargo test --workspace --locked --no-fail-fast
 fi
 
-for s in scripts/interop.sh scripts/interop-canopen.sh; do
+for s in scripts/interop.sh scripts/interop-canopen.sh scripts/interop-eds.sh; do
     stage "interop: $s"
     bash "$s"
 done

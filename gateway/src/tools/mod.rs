@@ -23,6 +23,7 @@
 //! virtual here — name the real interface instead to get the `--yes` check.
 
 pub mod decode;
+pub mod eds;
 pub mod link;
 mod remote;
 
@@ -55,6 +56,10 @@ pub enum ToolCommand {
     ///
     /// Example: gateway sdo --bus vcan0 read 1 0x1018:1
     Sdo(SdoArgs),
+    /// What an EDS or DCF (CiA 306-1) describes: every object, named and typed.
+    ///
+    /// Example: gateway eds show drive.eds --format json
+    Eds(eds::EdsArgs),
     /// Send an NMT command to a node or to all nodes.
     ///
     /// Example: gateway nmt --bus vcan0 reset-comm all
@@ -244,6 +249,7 @@ pub struct NodeSet(pub Vec<u8>);
 pub fn main(cmd: ToolCommand) -> ExitCode {
     let result = match cmd {
         ToolCommand::Decode(a) => decode_file(&a),
+        ToolCommand::Eds(a) => eds::main(&a),
         ToolCommand::Config(a) => config(&a),
         ToolCommand::Monitor(a) => block_on(monitor(a)),
         ToolCommand::Scan(a) => block_on(remote::scan(a)),
