@@ -104,6 +104,9 @@ pub struct Present {
     pub home_offset: bool,
     /// Bit 30 clear (RTR allowed) in 0x1800, 0x1801, 0x1400, 0x1401 sub 1 as read.
     pub rtr_allowed: [bool; 4],
+    /// RPDO1's event timer 0x1400:5 (0x1400:0, the highest sub-index, is at
+    /// least 5, or could not be read).
+    pub rpdo_event_timer: bool,
 }
 
 fn mode_name<S: serde::Serializer>(m: &OperatingMode, s: S) -> Result<S::Ok, S::Error> {

@@ -105,6 +105,7 @@ pub const READS: &[ObjectRead] = &[
     read(0x1801, 1, Need::Required),
     read(0x1400, 1, Need::Required),
     read(0x1401, 1, Need::Required),
+    read(0x1400, 0, Need::Optional),
 ];
 
 /// What the identification's uploads found at one node: the bytes of every
@@ -504,6 +505,34 @@ fn judge_optional(
     rec: &mut NodeBringup,
     present: &mut Present,
 ) -> Result<(), MasterError> {
+    // RPDO1's highest sub-index (CiA 301 §7.5.2.35): the event timer is
+    // sub-index 5, which a drive whose 0x1400 ends earlier does not have.
+    match r.get(0x1400, 0).and_then(|d| d.first().copied()) {
+        Some(highest) if highest < 5 => {
+            present.rpdo_event_timer = false;
+            workaround(
+                rec,
+                "0x1400:5",
+                &format!(
+                    "0x1400:0 = {highest}: RPDO1 has no event timer, not written; the drive \
+                     has no watchdog of its own on a lost master (the gateway's heartbeat \
+                     consumer and quick stop still guard the run)"
+                ),
+            );
+        }
+        found => {
+            present.rpdo_event_timer = true;
+            check(
+                rec,
+                "0x1400:0",
+                found.map_or_else(|| "not read".to_owned(), |h| h.to_string()),
+                &format!(
+                    "RPDO1 event timer 0x1400:5 set to bus.rpdo_event_timer_ms = {} ms",
+                    cfg.bus.rpdo_event_timer_ms
+                ),
+            );
+        }
+    }
     // Optional objects.
     match r.get(0x607C, 0) {
         Some(d) => {
@@ -769,15 +798,17 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
     // The drive's own watchdog on a lost master (CiA 301 deadline
     // monitoring of RPDO1): it faults and quick-stops by itself when no RPDO
     // comes for this long (docs/RELIABILITY.md). RPDO2 is disabled: no 0x1401:5.
-    w.write(
-        0x1400,
-        5,
-        &cfg.bus.rpdo_event_timer_ms.to_le_bytes(),
-        &format!(
-            "RPDO1 event timer: {} ms (the drive's watchdog on a lost master)",
-            cfg.bus.rpdo_event_timer_ms
-        ),
-    );
+    if p.rpdo_event_timer {
+        w.write(
+            0x1400,
+            5,
+            &cfg.bus.rpdo_event_timer_ms.to_le_bytes(),
+            &format!(
+                "RPDO1 event timer: {} ms (the drive's watchdog on a lost master)",
+                cfg.bus.rpdo_event_timer_ms
+            ),
+        );
+    }
     w.write(
         0x1017,
         0,

@@ -444,6 +444,47 @@ fn an_absent_optional_object_is_worked_around_and_recorded() {
 }
 
 #[test]
+fn a_drive_without_rpdo1s_event_timer_is_brought_up_without_writing_it() {
+    let cfg = gateway_config();
+    // node 3's 0x1400 ends at sub-index 2: its answer to the upload of
+    // 0x1400:0 says so (expedited, one byte)
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if n.get() == 3 && is_request(f, n, 0x1400) && f.data()[0] == 0x40 && f.data()[3] == 0 {
+            let d = [0x4F, 0x00, 0x14, 0x00, 2, 0, 0, 0];
+            return Action::Answer(Frame::new(CobId::sdo_tx(n), &d).unwrap());
+        }
+        if n.get() == 3 && is_request(f, n, 0x1400) && f.data()[3] == 5 {
+            return Action::Answer(abort_of(n, f, SdoAbort::SubIndexDoesNotExist));
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up succeeds without the event timer");
+    let w = &ids[2].bringup.workarounds;
+    assert!(
+        w.iter().any(|x| x.starts_with("0x1400:5: 0x1400:0 = 2")),
+        "{w:?}"
+    );
+    let writes_of = |n: u8| {
+        p.sent
+            .iter()
+            .filter(|f| {
+                is_request(f, node(n), 0x1400) && f.data()[0] & 0xE0 == 0x20 && f.data()[3] == 5
+            })
+            .count()
+    };
+    assert_eq!(writes_of(3), 0, "no write of 0x1400:5 to node 3");
+    assert_eq!(writes_of(1), 1, "the others get theirs");
+    assert!(
+        !ids[0]
+            .bringup
+            .workarounds
+            .iter()
+            .any(|x| x.starts_with("0x1400"))
+    );
+}
+
+#[test]
 fn the_quirky_drive_is_brought_up_with_its_workarounds() {
     let mut cfg = gateway_config();
     // the profiles of the quirky family, as docs/REAL-DRIVES.md writes them
