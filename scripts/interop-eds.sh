@@ -36,5 +36,23 @@ for f in "${files[@]}"; do
     "$BIN/gateway" eds show "$f" --format json > "$WORK/show.json"
     "$PY" scripts/interop/eds_compare.py "$f" "$WORK/show.json" 2>"$WORK/py.err" || rc=1
 done
+# The checker's exit status: 0 for drive-sim's own EDS, 2 for a file that
+# does not read, 1 for python canopen's sample (a test file without object
+# lists, with SubNumbers that differ from its sub-objects).
+check() { # expected-status file
+    local st=0
+    "$BIN/gateway" eds check "$2" > "$WORK/check.txt" 2>&1 || st=$?
+    if [ "$st" -ne "$1" ]; then
+        echo "interop-eds: gateway eds check $2 exited $st, expected $1:" >&2
+        cat "$WORK/check.txt" >&2
+        rc=1
+    else
+        tail -n 1 "$WORK/check.txt" >&2
+    fi
+}
+check 0 "$WORK/drive-sim.eds"
+printf '[1000]\nParameterName=Device type\nDataType=0x0007\n' > "$WORK/broken.eds"
+check 2 "$WORK/broken.eds"
+[ -d "$FIXTURES" ] && check 1 "$FIXTURES/python-canopen-sample.eds"
 [ "$rc" -eq 0 ] && echo "interop-eds: OK (${#files[@]} files)" >&2
 exit "$rc"

@@ -138,6 +138,122 @@ impl Eds {
     }
 }
 
+/// Something `Eds::problems` found: where, and what.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// The line of the object's section (0: the file).
+    pub line: usize,
+    /// `XXXX` or `XXXX:YY`, empty for the file.
+    pub object: String,
+    /// What is wrong.
+    pub problem: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line > 0 {
+            write!(f, "line {}: ", self.line)?;
+        }
+        if !self.object.is_empty() {
+            write!(f, "{}: ", self.object)?;
+        }
+        f.write_str(&self.problem)
+    }
+}
+
+/// The highest standard data type code (CiA 301 Table 44; above it the
+/// file defines its own at 0x0040..=0x025F).
+const LAST_STANDARD_TYPE: u16 = 0x001B;
+
+impl Eds {
+    /// What a checker reports (CiA 306-1, CiA 301): mandatory objects
+    /// missing (0x1000, 0x1001, 0x1018), listed objects without a section
+    /// and object sections in no list, a SubNumber that differs from the
+    /// sub-objects given, data types neither standard nor defined in the
+    /// file, and integer default values that do not read as numbers.
+    pub fn problems(&self) -> Vec<Problem> {
+        let mut out = Vec::new();
+        let mut push = |line: usize, object: String, problem: String| {
+            out.push(Problem {
+                line,
+                object,
+                problem,
+            });
+        };
+        for (index, what) in [
+            (0x1000u16, "device type"),
+            (0x1001, "error register"),
+            (0x1018, "identity object"),
+        ] {
+            if !self.objects.contains_key(&index) {
+                push(
+                    0,
+                    format!("{index:04X}"),
+                    format!("the mandatory {what} is missing"),
+                );
+            }
+        }
+        for index in &self.listed {
+            if !self.objects.contains_key(index) {
+                push(
+                    0,
+                    format!("{index:04X}"),
+                    "listed, but has no section".into(),
+                );
+            }
+        }
+        for o in self.objects.values() {
+            let dummy = o.index < 0x0020;
+            if !dummy && !self.listed.is_empty() && !self.listed.contains(&o.index) {
+                push(
+                    o.line,
+                    format!("{:04X}", o.index),
+                    "has a section, but is in no object list".into(),
+                );
+            }
+            if let Some(n) = o.sub_number
+                && matches!(o.object_type, ARRAY | RECORD)
+                && usize::from(n) != o.entries.len()
+            {
+                push(
+                    o.line,
+                    format!("{:04X}", o.index),
+                    format!("SubNumber={n}, but {} sub-objects", o.entries.len()),
+                );
+            }
+            for (sub, e) in &o.entries {
+                let at = format!("{:04X}:{sub:02X}", o.index);
+                if e.data_type > LAST_STANDARD_TYPE && !self.objects.contains_key(&e.data_type) {
+                    push(
+                        e.line,
+                        at.clone(),
+                        format!(
+                            "data type {:#06x} is neither standard nor defined in the file",
+                            e.data_type
+                        ),
+                    );
+                }
+                let integer = matches!(e.data_type, 0x0001..=0x0007 | 0x0015 | 0x001B);
+                if let Some(d) = &e.default
+                    && integer
+                    && !d.is_empty()
+                    && !integer_text(d)
+                {
+                    push(e.line, at, format!("default value {d:?} is not an integer"));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// An integer default as CiA 306 allows it (with `$NODEID`, or negative).
+fn integer_text(d: &str) -> bool {
+    let t = d.trim();
+    let t = t.strip_prefix('-').unwrap_or(t);
+    parse_number(t, Some(1)).is_some()
+}
+
 /// A section: its name as written, line, keys (lower case) with value and
 /// line.
 #[derive(Debug, Default)]
@@ -661,6 +777,43 @@ Dummy0005=1
         assert_eq!(eds.entry(0x0005, 0).unwrap().name, "Dummy0005");
         assert!(eds.entry(0x0001, 0).is_none());
         assert_eq!(eds.entries().count(), 1 + 1 + 2 + 2 + 4);
+    }
+
+    #[test]
+    fn the_checker_finds_what_is_missing_or_inconsistent() {
+        let eds = parse(SMALL).unwrap();
+        let found: Vec<String> = eds.problems().iter().map(ToString::to_string).collect();
+        // 1001 is not in the file; 1600 has a section but is in no list
+        assert_eq!(found.len(), 2, "{found:#?}");
+        assert_eq!(found[0], "1001: the mandatory error register is missing");
+        assert!(
+            found[1].ends_with("1600: has a section, but is in no object list"),
+            "{found:#?}"
+        );
+        let broken = SMALL
+            .replace("SubNumber=2\n[1018sub0]", "SubNumber=3\n[1018sub0]")
+            .replace("DATATYPE=7", "DATATYPE=0x0099")
+            .replace("DefaultValue=0x00020192", "DefaultValue=twelve");
+        let found: Vec<String> = parse(&broken)
+            .unwrap()
+            .problems()
+            .iter()
+            .map(|p| p.problem.clone())
+            .collect();
+        assert!(
+            found.contains(&"SubNumber=3, but 2 sub-objects".to_owned()),
+            "{found:#?}"
+        );
+        assert!(
+            found
+                .iter()
+                .any(|p| p.contains("0x0099 is neither standard")),
+            "{found:#?}"
+        );
+        assert!(
+            found.contains(&"default value \"twelve\" is not an integer".to_owned()),
+            "{found:#?}"
+        );
     }
 
     #[test]

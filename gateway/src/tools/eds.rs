@@ -36,6 +36,16 @@ enum EdsCommand {
         #[arg(long, value_enum, default_value_t = Format::Text)]
         format: Format,
     },
+    /// Check the file: it reads (errors name line, section and key), and what
+    /// a checker reports (mandatory objects, object lists, SubNumber, data
+    /// types, integer defaults). Exit status 0: no problem; 1: problems, each
+    /// on a line; 2: the file does not read.
+    ///
+    /// Example: gateway eds check drive.eds
+    Check {
+        /// The EDS or DCF.
+        file: PathBuf,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -55,6 +65,31 @@ pub fn main(a: &EdsArgs) -> anyhow::Result<ExitCode> {
             };
             print!("{out}");
             Ok(ExitCode::SUCCESS)
+        }
+        EdsCommand::Check { file } => {
+            let eds = match load(file) {
+                Ok(e) => e,
+                Err(e) => {
+                    eprintln!("gateway: {e:#}");
+                    return Ok(ExitCode::from(2));
+                }
+            };
+            let problems = eds.problems();
+            for p in &problems {
+                println!("{}: {p}", file.display());
+            }
+            println!(
+                "{}: {} objects, {} entries, {} problems",
+                file.display(),
+                eds.objects.len(),
+                eds.entries().count(),
+                problems.len()
+            );
+            Ok(if problems.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
         }
     }
 }
