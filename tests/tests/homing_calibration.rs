@@ -14,8 +14,8 @@ use std::time::Duration;
 
 mod common;
 use common::{
-    Guard, assert_origin_within_calibration_data_error, bin_dir, build_binaries, free_port, homed,
-    homing, num, summary, verification, wait_exit, wait_for_drives, wait_for_file,
+    Guard, assert_origin_within_calibration_data_error, bin_dir, build_binaries, homed, homing,
+    num, start_sim, summary, test_dir, verification, wait_exit,
 };
 
 /// Per row: bounds on the true rms and max error (mm, every SYNC of the
@@ -43,37 +43,23 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
         .and_then(|s| s.parse().ok())
         // 77, the demo's seed (the bounds below are measured on it)
         .unwrap_or(77);
-    let dir = std::env::temp_dir().join(format!(
-        "moving-slide-systest-{}-{seed}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let port = free_port();
-    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let dir = test_dir(&format!("systest-{seed}"));
     let truth = dir.join("truth.csv");
-    let cal = dir.join("calibration.toml");
-    let sim = Command::new(bins.join("drive-sim"))
-        .args([
-            "up",
-            "--bus",
-            &bus,
+    let seed_text = seed.to_string();
+    let truth_arg = truth.to_str().expect("a UTF-8 temp path");
+    let sim = start_sim(
+        &bins,
+        &dir,
+        &[
             "--seed",
-            &seed.to_string(),
+            &seed_text,
             "--initial-pose",
             "random",
-        ])
-        .arg("--truth")
-        .arg(&truth)
-        .arg("--calibration")
-        .arg(&cal)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-        .spawn()
-        .expect("drive-sim up starts");
-    let _sim = Guard(sim);
-    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
+            "--truth",
+            truth_arg,
+        ],
+    );
+    let (bus, cal) = (sim.bus.clone(), sim.calibration.clone());
     let report = dir.join("report");
     let gw = Command::new(bins.join("gateway"))
         .args(["run", "--bus", &bus, "--pace", "fast"])

@@ -25,7 +25,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::Duration;
 
-use common::{Guard, Summary, bin_dir, build_binaries, free_port, homed, summary, wait_exit};
+use common::{
+    Guard, Summary, bin_dir, build_binaries, homed, start_sim, summary, test_dir, wait_exit,
+};
 
 /// Near home: short homings.
 const NEAR_HOME: &str = "0.003,-0.002,0.01";
@@ -39,38 +41,16 @@ struct World {
     bus: String,
     calibration: PathBuf,
     path: PathBuf,
-    _sim: Guard,
+    _sim: common::Sim,
 }
 
 impl World {
     fn start(name: &str) -> World {
         let bins = bin_dir();
         build_binaries(&bins);
-        let dir =
-            std::env::temp_dir().join(format!("moving-slide-plans-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
-        let calibration = dir.join("calibration.toml");
-        let sim = Command::new(bins.join("drive-sim"))
-            .args([
-                "up",
-                "--bus",
-                &bus,
-                "--seed",
-                "31",
-                "--initial-pose",
-                NEAR_HOME,
-            ])
-            .arg("--calibration")
-            .arg(&calibration)
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-            .spawn()
-            .expect("drive-sim up starts");
-        let sim = Guard(sim);
-        common::wait_for_file(&calibration, Duration::from_secs(30), "drive-sim up");
-        common::wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
+        let dir = test_dir(&format!("plans-{name}"));
+        let sim = start_sim(&bins, &dir, &["--seed", "31", "--initial-pose", NEAR_HOME]);
+        let (bus, calibration) = (sim.bus.clone(), sim.calibration.clone());
         let path = dir.join("short.ngc");
         std::fs::write(&path, SHORT_PATH).expect("path written");
         World {

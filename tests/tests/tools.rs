@@ -11,7 +11,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{Guard, bin_dir, build_binaries, free_port, wait_for_file};
+use common::{Guard, bin_dir, build_binaries, free_port, start_sim, test_dir, wait_for_file};
 
 /// Run `gateway ARGS` to completion (at most 20 s).
 fn gateway(bins: &Path, args: &[&str]) -> Output {
@@ -40,33 +40,22 @@ fn stdout(o: &Output) -> String {
 fn scan_sdo_monitor_and_nmt_against_the_simulation() {
     let bins = bin_dir();
     build_binaries(&bins);
-    let dir = std::env::temp_dir().join(format!("moving-slide-tools-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let port = free_port();
-    let bus = format!("socketcand://127.0.0.1:{port}/can0");
-    let cal = dir.join("calibration.toml");
+    let dir = test_dir("tools");
     let dump = dir.join("bus.candump");
-    let sim = Command::new(bins.join("drive-sim"))
-        .args([
-            "up",
-            "--bus",
-            &bus,
+    let dump_arg = dump.to_str().expect("a UTF-8 temp path");
+    let sim = start_sim(
+        &bins,
+        &dir,
+        &[
             "--seed",
             "5",
             "--initial-pose",
             "random",
-        ])
-        .arg("--calibration")
-        .arg(&cal)
-        .arg("--candump")
-        .arg(&dump)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-        .spawn()
-        .expect("drive-sim up starts");
-    let _sim = Guard(sim);
-    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
+            "--candump",
+            dump_arg,
+        ],
+    );
+    let bus = sim.bus.clone();
     // The drives boot after the plant: wait until all four answer.
     let t0 = Instant::now();
     let scan = loop {

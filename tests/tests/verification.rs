@@ -22,8 +22,8 @@ use std::time::Duration;
 
 mod common;
 use common::{
-    Guard, Summary, bin_dir, build_binaries, calibration, free_port, num, summary, verification,
-    wait_exit, wait_for_drives, wait_for_file,
+    Guard, Summary, bin_dir, build_binaries, calibration, num, start_sim, summary, test_dir,
+    verification, wait_exit,
 };
 
 const SEED: &str = "7";
@@ -43,37 +43,20 @@ struct Run {
 fn run(name: &str, sim_args: &[&str], gw_args: &[&str], edit: impl Fn(&str) -> String) -> Run {
     let bins = bin_dir();
     build_binaries(&bins);
-    let dir = std::env::temp_dir().join(format!(
-        "moving-slide-verification-{name}-{}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+    let dir = test_dir(&format!("verification-{name}"));
     let truth = dir.join("truth.csv");
-    let cal = dir.join("calibration.toml");
-    let sim = Command::new(bins.join("drive-sim"))
-        .args([
-            "up",
-            "--bus",
-            &bus,
-            "--seed",
-            SEED,
-            "--initial-pose",
-            "random",
-        ])
-        .arg("--truth")
-        .arg(&truth)
-        .arg("--calibration")
-        .arg(&cal)
-        .args(sim_args)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("drive-sim.log")).expect("log file"))
-        .spawn()
-        .expect("drive-sim up starts");
-    let _sim = Guard(sim);
-    wait_for_file(&cal, Duration::from_secs(30), "drive-sim up");
-    wait_for_drives(&dir.join("drive-sim.log"), 4, Duration::from_secs(30));
+    let truth_arg = truth.to_str().expect("a UTF-8 temp path");
+    let mut args = vec![
+        "--seed",
+        SEED,
+        "--initial-pose",
+        "random",
+        "--truth",
+        truth_arg,
+    ];
+    args.extend_from_slice(sim_args);
+    let sim = start_sim(&bins, &dir, &args);
+    let (bus, cal) = (sim.bus.clone(), sim.calibration.clone());
     let used = dir.join("calibration.used.toml");
     let text = std::fs::read_to_string(&cal).expect("calibration data");
     std::fs::write(&used, edit(&text)).expect("calibration data written");

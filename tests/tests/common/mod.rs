@@ -191,3 +191,52 @@ pub fn assert_origin_within_calibration_data_error(s: &Summary) {
     }
     assert_eq!(origin.len(), 4, "an origin error per drive");
 }
+
+/// A fresh directory for a test's files: `moving-slide-NAME-PID` in the
+/// temp directory, emptied first.
+pub fn test_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("moving-slide-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// A simulated world (`drive-sim up`: hub, plant, four drives) on a free
+/// loopback port; stopped when dropped.
+pub struct Sim {
+    /// The bus for the gateway, `socketcand://127.0.0.1:PORT/can0`.
+    pub bus: String,
+    /// The mechanical calibration data it wrote.
+    pub calibration: PathBuf,
+    _process: Guard,
+}
+
+/// Start `drive-sim up --bus BUS --calibration DIR/calibration.toml ARGS…`
+/// (its log DIR/drive-sim.log) and wait until it has written the
+/// calibration data and all four drives are on the bus.
+pub fn start_sim<S: AsRef<std::ffi::OsStr>>(bins: &Path, dir: &Path, args: &[S]) -> Sim {
+    let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+    let calibration = dir.join("calibration.toml");
+    let log = dir.join("drive-sim.log");
+    let child = Command::new(bins.join("drive-sim"))
+        .args(["up", "--bus", &bus])
+        .arg("--calibration")
+        .arg(&calibration)
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("log file"))
+        .spawn()
+        .expect("drive-sim up starts");
+    let process = Guard(child);
+    wait_for_file(
+        &calibration,
+        std::time::Duration::from_secs(30),
+        "drive-sim up",
+    );
+    wait_for_drives(&log, 4, std::time::Duration::from_secs(30));
+    Sim {
+        bus,
+        calibration,
+        _process: process,
+    }
+}
