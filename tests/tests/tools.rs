@@ -103,6 +103,39 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
         stdout(&o).contains("abort 0x06020000 Object does not exist in the object dictionary"),
         "{o:?}"
     );
+    // With the drive's EDS (drive-sim eds): named, typed from the file, and
+    // a write to a read-only object refused before anything is sent.
+    let eds = dir.join("drive.eds");
+    let o = Command::new(bins.join("drive-sim"))
+        .args(["eds", "--out"])
+        .arg(&eds)
+        .output()
+        .expect("drive-sim eds runs");
+    assert!(o.status.success(), "{o:?}");
+    let eds_arg = format!("2={}", eds.display());
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "--eds", &eds_arg, "read", "2", "0x1008",
+        ],
+    );
+    assert!(o.status.success(), "{o:?}");
+    let line = stdout(&o);
+    assert!(
+        line.starts_with("node 2 0x1008:0x00 (") && line.contains("= \""),
+        "the name from the EDS, the value as a VISIBLE_STRING: {line}"
+    );
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "--eds", &eds_arg, "write", "2", "0x1000", "1",
+        ],
+    );
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("in the EDS: not written"),
+        "{o:?}"
+    );
     // A node that is not there: no answer, non-zero exit.
     let o = gateway(
         &bins,

@@ -123,6 +123,11 @@ pub struct SdoArgs {
     /// SDO response timeout.
     #[arg(long, global = true, default_value = "500ms", value_parser = parse_duration)]
     pub timeout: Duration,
+    /// The node's EDS or DCF (CiA 306-1), `FILE` or `NODE=FILE`: the object
+    /// is named, its type taken from it when --type is absent, and a write
+    /// to a read-only object refused before anything is sent.
+    #[arg(long, global = true)]
+    pub eds: Option<String>,
     /// Read or write.
     #[command(subcommand)]
     pub op: SdoOp,
@@ -168,7 +173,8 @@ pub enum SdoOp {
     },
 }
 
-/// The type of an SDO value on the command line (CiA 301 §7.1.6 basic types).
+/// The type of an SDO value on the command line (CiA 301 §7.1.6 basic
+/// types; the CiA 309 names `r32`, `r64`, `vs`, `os`, `d` are accepted too).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ValueType {
     /// UNSIGNED8.
@@ -188,11 +194,39 @@ pub enum ValueType {
     /// INTEGER64.
     I64,
     /// REAL32.
+    #[value(alias = "r32")]
     F32,
+    /// REAL64.
+    #[value(alias = "r64")]
+    F64,
     /// VISIBLE_STRING.
+    #[value(alias = "vs")]
     Str,
-    /// DOMAIN, as hex bytes (0102FF).
+    /// OCTET_STRING or DOMAIN, as hex bytes (0102FF).
+    #[value(alias = "os", alias = "d")]
     Hex,
+}
+
+impl ValueType {
+    /// The type of a CiA 301 data type code (an EDS's DataType), if it is
+    /// one of the basic ones.
+    pub fn of_data_type(code: u16) -> Option<ValueType> {
+        Some(match code {
+            0x0001 | 0x0005 => ValueType::U8,
+            0x0002 => ValueType::I8,
+            0x0003 => ValueType::I16,
+            0x0004 => ValueType::I32,
+            0x0006 => ValueType::U16,
+            0x0007 => ValueType::U32,
+            0x0008 => ValueType::F32,
+            0x0009 => ValueType::Str,
+            0x000A | 0x000F => ValueType::Hex,
+            0x0011 => ValueType::F64,
+            0x0015 => ValueType::I64,
+            0x001B => ValueType::U64,
+            _ => return None,
+        })
+    }
 }
 
 /// `gateway nmt`.
@@ -516,6 +550,12 @@ pub fn encode_value(ty: ValueType, value: &str) -> Result<Vec<u8>, String> {
             .map_err(|_| bad())?
             .to_le_bytes()
             .to_vec(),
+        ValueType::F64 => value
+            .trim()
+            .parse::<f64>()
+            .map_err(|_| bad())?
+            .to_le_bytes()
+            .to_vec(),
         ValueType::Str => value.as_bytes().to_vec(),
         ValueType::Hex => {
             let h: String = value.chars().filter(|c| !c.is_whitespace()).collect();
@@ -565,6 +605,7 @@ pub fn show_value(ty: ValueType, b: &[u8]) -> Option<String> {
             fixed(4)?;
             format!("{}", f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         }
+        ValueType::F64 => format!("{}", f64::from_le_bytes(b.try_into().ok()?)),
         ValueType::Str => format!("{:?}", String::from_utf8_lossy(b)),
         ValueType::Hex => b.iter().map(|x| format!("{x:02X}")).collect(),
     })

@@ -135,11 +135,33 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
     if let SdoOp::Write { yes, .. } = &a.op {
         confirm_write(&spec, bus, *yes, "write an object by SDO")?;
     }
+    let (node, object) = match &a.op {
+        SdoOp::Read { node, object, .. } | SdoOp::Write { node, object, .. } => (*node, *object),
+    };
+    let described = describe(a.eds.as_deref(), node, object)?;
+    if let (SdoOp::Write { .. }, Some(d)) = (&a.op, &described)
+        && matches!(d.access_type.as_str(), "ro" | "const")
+    {
+        anyhow::bail!(
+            "{:#06x}:{} ({}) is {} in the EDS: not written",
+            object.0,
+            object.1,
+            d.name,
+            d.access_type
+        );
+    }
+    let eds_type = described
+        .as_ref()
+        .and_then(|d| super::ValueType::of_data_type(d.data_type));
+    let label = described
+        .as_ref()
+        .map_or_else(String::new, |d| format!(" ({})", d.name));
     let mut link = ToolLink::open(&spec, a.timeout).await?;
     let code = match a.op {
         SdoOp::Read { node, object, ty } => {
             let n = NodeId::new(node).map_err(|e| anyhow::anyhow!("{e}"))?;
             let (index, sub) = (Index(object.0), SubIndex(object.1));
+            let ty = ty.or(eds_type);
             match link.read(n, index, sub).await? {
                 Ok(Transfer::Uploaded { data, .. }) => {
                     let shown = match ty {
@@ -152,7 +174,7 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
                         })?,
                         None => show_raw(&data),
                     };
-                    println!("node {node} {index}:{sub} = {shown}");
+                    println!("node {node} {index}:{sub}{label} = {shown}");
                     ExitCode::SUCCESS
                 }
                 Ok(Transfer::Downloaded { .. }) => ExitCode::FAILURE,
@@ -168,7 +190,7 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
         } => {
             let n = NodeId::new(node).map_err(|e| anyhow::anyhow!("{e}"))?;
             let (index, sub) = (Index(object.0), SubIndex(object.1));
-            let ty = match ty {
+            let ty = match ty.or(eds_type) {
                 Some(t) => t,
                 // Learn the length from the current value.
                 None => match link.read(n, index, sub).await? {
@@ -192,7 +214,7 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
             let bytes = encode_value(ty, &value).map_err(|e| anyhow::anyhow!(e))?;
             match link.write(n, index, sub, bytes).await? {
                 Ok(_) => {
-                    println!("node {node} {index}:{sub} := {value} ({ty:?}) confirmed");
+                    println!("node {node} {index}:{sub}{label} := {value} ({ty:?}) confirmed");
                     ExitCode::SUCCESS
                 }
                 Err(e) => failed(node, index, sub, e),
@@ -201,6 +223,33 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
     };
     link.close().await;
     Ok(code)
+}
+
+/// The EDS entry of `object` for `node` from `--eds FILE` or
+/// `--eds NODE=FILE` (`None`: no EDS for this node). An object the EDS
+/// does not describe is an error: the file is the node's, so a typo in the
+/// object is likelier than a gap in the file.
+fn describe(
+    eds: Option<&str>,
+    node: u8,
+    (index, sub): (u16, u8),
+) -> anyhow::Result<Option<protocol::eds::Entry>> {
+    let Some(arg) = eds else { return Ok(None) };
+    let (for_node, file) = match arg.split_once('=') {
+        Some((n, f)) => (
+            Some(super::parse_node(n).map_err(|e| anyhow::anyhow!("--eds {arg}: {e}"))?),
+            f,
+        ),
+        None => (None, arg),
+    };
+    if for_node.is_some_and(|n| n != node) {
+        return Ok(None);
+    }
+    let path = std::path::Path::new(file);
+    let file = super::eds::load(path)?;
+    file.entry(index, sub).cloned().map(Some).ok_or_else(|| {
+        anyhow::anyhow!("{}: describes no object {index:#06x}:{sub}", path.display())
+    })
 }
 
 pub(super) async fn nmt(a: NmtArgs) -> anyhow::Result<ExitCode> {
