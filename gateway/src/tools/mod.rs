@@ -727,6 +727,26 @@ mod tests {
     }
 
     #[test]
+    fn types_by_cia_309_name_and_by_eds_data_type() {
+        for (name, ty) in [
+            ("r32", ValueType::F32),
+            ("r64", ValueType::F64),
+            ("vs", ValueType::Str),
+            ("os", ValueType::Hex),
+            ("d", ValueType::Hex),
+            ("u16", ValueType::U16),
+        ] {
+            assert_eq!(ValueType::from_str(name, true), Ok(ty), "{name}");
+        }
+        assert_eq!(ValueType::of_data_type(0x0007), Some(ValueType::U32));
+        assert_eq!(ValueType::of_data_type(0x0009), Some(ValueType::Str));
+        assert_eq!(ValueType::of_data_type(0x0011), Some(ValueType::F64));
+        assert_eq!(ValueType::of_data_type(0x0040), None);
+        let b = encode_value(ValueType::F64, "-2.5").unwrap();
+        assert_eq!(show_value(ValueType::F64, &b).as_deref(), Some("-2.5"));
+    }
+
+    #[test]
     fn values_encode_little_endian() {
         assert_eq!(encode_value(ValueType::U16, "100"), Ok(vec![0x64, 0x00]));
         assert_eq!(
