@@ -102,6 +102,8 @@ pub struct Decoded {
 /// controlword per node (for the fault-reset edge, CiA 402-2 §6.3.1).
 #[derive(Debug, Clone, Default)]
 pub struct Decoder {
+    /// Object names per node from its EDS ([`Decoder::with_eds`]).
+    eds: BTreeMap<u8, protocol::eds::Eds>,
     /// Layouts learned from confirmed mapping writes: (node, PDO) → entries.
     learned: BTreeMap<(u8, Pdo), Vec<MappingEntry>>,
     /// Mapping entries written but not yet activated (sub 0 = count).
@@ -129,6 +131,25 @@ impl Decoder {
     /// A decoder with the project's default PDO layouts.
     pub fn new() -> Decoder {
         Decoder::default()
+    }
+
+    /// Name `node`'s objects in SDO lines from its EDS (CiA 306-1),
+    /// manufacturer objects included; the built-in names stay for objects
+    /// the file does not describe.
+    pub fn with_eds(mut self, node: NodeId, eds: protocol::eds::Eds) -> Decoder {
+        self.eds.insert(node.get(), eds);
+        self
+    }
+
+    /// The name of `node`'s `index:sub`: its EDS's, else the built-in one.
+    fn name(&self, node: NodeId, index: Index, sub: SubIndex) -> String {
+        self.eds
+            .get(&node.get())
+            .and_then(|e| e.entry(index.0, sub.0))
+            .map_or_else(
+                || object_name(index).to_owned(),
+                |e| format!("{:?}", e.name),
+            )
     }
 
     /// Decode one frame.
@@ -185,7 +206,7 @@ impl Decoder {
                 sub,
                 data: d,
             }) => {
-                let mut s = format!("write {} {index}:{sub}", object_name(index));
+                let mut s = format!("write {} {index}:{sub}", self.name(node, index, sub));
                 match d {
                     InitiateData::Expedited(x) => {
                         let mut b = [0u8; 4];
@@ -219,7 +240,7 @@ impl Decoder {
                 segment_text(data.data())
             ),
             Ok(SdoRequest::InitiateUpload { index, sub }) => {
-                format!("read {} {index}:{sub}", object_name(index))
+                format!("read {} {index}:{sub}", self.name(node, index, sub))
             }
             Ok(SdoRequest::UploadSegment { toggle }) => {
                 format!("upload segment request toggle {}", u8::from(toggle))
@@ -240,7 +261,10 @@ impl Decoder {
                 if let Some((b, len)) = self.pending_write.remove(&(node.get(), index, sub)) {
                     self.learn(node, index, sub, &b[..len]);
                 }
-                format!("write {} {index}:{sub} confirmed", object_name(index))
+                format!(
+                    "write {} {index}:{sub} confirmed",
+                    self.name(node, index, sub)
+                )
             }
             Ok(SdoResponse::DownloadSegment { toggle }) => {
                 format!("download segment toggle {} confirmed", u8::from(toggle))
@@ -250,7 +274,7 @@ impl Decoder {
                 sub,
                 data: d,
             }) => {
-                let mut s = format!("read {} {index}:{sub} =", object_name(index));
+                let mut s = format!("read {} {index}:{sub} =", self.name(node, index, sub));
                 match d {
                     InitiateData::Expedited(x) => {
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
@@ -1108,6 +1132,34 @@ mod tests {
         let s = stats.summary(1_000_000);
         assert!(s.contains("3 frames, 2 bad lines"), "{s}");
         assert!(s.contains("1.000 s"), "{s}");
+    }
+
+    #[test]
+    fn an_eds_names_the_nodes_objects_manufacturer_ones_included() {
+        let eds = protocol::eds::parse(
+            "[2050]\nParameterName=Brake release delay\nDataType=0x0006\nAccessType=rw\n\
+             [1008]\nParameterName=Manufacturer device name\nDataType=0x0009\nAccessType=const\n",
+        )
+        .unwrap();
+        let n2 = NodeId::new(2).unwrap();
+        let mut d = Decoder::new().with_eds(n2, eds);
+        let req = |node: u8, index: u16| {
+            let b = index.to_le_bytes();
+            Frame::new(
+                protocol::CanId::Standard(0x600 + u16::from(node)),
+                &[0x40, b[0], b[1], 0, 0, 0, 0, 0],
+            )
+            .unwrap()
+        };
+        let t = d.decode(&req(2, 0x2050)).text;
+        assert!(t.contains("read \"Brake release delay\" 0x2050:"), "{t}");
+        let t = d.decode(&req(2, 0x1008)).text;
+        assert!(t.contains("\"Manufacturer device name\""), "{t}");
+        // another node, or an object the file lacks: the built-in names
+        let t = d.decode(&req(3, 0x2050)).text;
+        assert!(t.contains("read object 0x2050:"), "{t}");
+        let t = d.decode(&req(2, 0x1017)).text;
+        assert!(t.contains("read producer heartbeat time"), "{t}");
     }
 
     #[test]

@@ -75,6 +75,9 @@ pub enum ToolCommand {
 pub struct DecodeArgs {
     /// The candump -L log; `-` reads standard input.
     pub file: PathBuf,
+    /// Name a node's objects from its EDS or DCF: NODE=FILE (repeatable).
+    #[arg(long, value_parser = parse_eds_arg)]
+    pub eds: Vec<(u8, PathBuf)>,
     /// Bit rate for the bus load estimate, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     pub bitrate: u32,
@@ -95,6 +98,27 @@ pub struct MonitorArgs {
     /// Bit rate for the bus load estimate, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     pub bitrate: u32,
+    /// Name a node's objects from its EDS or DCF: NODE=FILE (repeatable).
+    #[arg(long, value_parser = parse_eds_arg)]
+    pub eds: Vec<(u8, PathBuf)>,
+}
+
+/// `NODE=FILE` of `--eds`.
+fn parse_eds_arg(text: &str) -> Result<(u8, PathBuf), String> {
+    let (n, f) = text
+        .split_once('=')
+        .ok_or_else(|| format!("{text:?}: expected NODE=FILE"))?;
+    Ok((parse_node(n)?, PathBuf::from(f)))
+}
+
+/// A decoder naming the objects of the nodes `eds` gives files for.
+fn decoder_with(eds: &[(u8, PathBuf)]) -> anyhow::Result<Decoder> {
+    let mut d = Decoder::new();
+    for (node, file) in eds {
+        let n = protocol::NodeId::new(*node).map_err(|e| anyhow::anyhow!("--eds: {e}"))?;
+        d = d.with_eds(n, eds::load(file)?);
+    }
+    Ok(d)
 }
 
 /// `gateway scan`.
@@ -335,7 +359,8 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let stats = decode::decode_log(input, &mut out, &mut Decoder::new())?;
+    let mut decoder = decoder_with(&a.eds)?;
+    let stats = decode::decode_log(input, &mut out, &mut decoder)?;
     write!(out, "{}", stats.summary(a.bitrate))?;
     out.flush()?;
     // Nothing decoded is a failure (a wrong file, a log in another format).
@@ -372,10 +397,10 @@ fn config(a: &ConfigArgs) -> anyhow::Result<ExitCode> {
 
 async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     let spec = parse_bus(&a.bus)?;
+    let mut decoder = decoder_with(&a.eds)?;
     let mut bus = Bus::open(&spec).await?;
     eprintln!("monitor: listening on {} (transmitting nothing)", a.bus);
     let end = a.duration.map(|d| tokio::time::Instant::now() + d);
-    let mut decoder = Decoder::new();
     let mut stats = Stats::default();
     let stdout = std::io::stdout();
     let ctrl_c = tokio::signal::ctrl_c();
