@@ -25,6 +25,7 @@
 
 pub mod config;
 pub mod control;
+pub mod exit;
 pub mod identity;
 pub mod master;
 pub mod profile;

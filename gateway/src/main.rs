@@ -14,6 +14,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use gateway::exit::Exit;
+
 use clap::{Args, Parser, Subcommand};
 use gateway::master::{Pace, RunOptions};
 use gateway::sequence::{Controller, Plan};
@@ -279,7 +281,7 @@ fn main() -> ExitCode {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("gateway: {e:#}");
-                    ExitCode::FAILURE
+                    Exit::of_error(&e).into()
                 }
             };
         }
@@ -294,14 +296,21 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("gateway: {e:#}");
-                    ExitCode::FAILURE
+                    Exit::of_error(&e).into()
                 }
             };
         }
     };
     if let Err(e) = motion_allowed(&args.bus, args.enable_motion || args.dry_run) {
         eprintln!("gateway: {e}");
-        return ExitCode::FAILURE;
+        // a --bus that does not read is usage; a real bus without the flag
+        // is the safety check's refusal
+        return if args.bus.parse::<bus::BusSpec>().is_err() {
+            Exit::Usage
+        } else {
+            Exit::Refused
+        }
+        .into();
     }
     let opts = RunOptions {
         plan,
@@ -333,7 +342,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("gateway: {e:#}");
-            ExitCode::FAILURE
+            Exit::of_error(&e).into()
         }
     }
 }

@@ -98,7 +98,7 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
     let o = gateway(&bins, &["sdo", "--bus", &bus, "read", "1", "0x1000"]);
     assert!(stdout(&o).contains("= 0x00020192 (131474)"), "{o:?}");
     let o = gateway(&bins, &["sdo", "--bus", &bus, "read", "1", "0x2999:0"]);
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(4), "an SDO abort exits 4");
     assert!(
         stdout(&o).contains("abort 0x06020000 Object does not exist in the object dictionary"),
         "{o:?}"
@@ -131,7 +131,7 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
             "sdo", "--bus", &bus, "--eds", &eds_arg, "write", "2", "0x1000", "1",
         ],
     );
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(6), "refused by a check: exits 6");
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("in the EDS: not written"),
         "{o:?}"
@@ -150,7 +150,7 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
             "0x1000",
         ],
     );
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(5), "no answer in time exits 5");
     assert!(stdout(&o).contains("no answer"), "{o:?}");
 
     // Monitor (transmits nothing) while node 3 is told to send heartbeats.
@@ -276,13 +276,47 @@ fn write_commands_refuse_a_real_bus_without_yes() {
         ][..],
     ] {
         let o = gateway(&bins, args);
-        assert!(!o.status.success(), "{args:?}");
+        assert_eq!(o.status.code(), Some(6), "{args:?}: refused, exits 6");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(
             err.contains("not a virtual bus") && err.contains("--yes"),
             "{err}"
         );
     }
+}
+
+#[test]
+fn exit_statuses_for_usage_and_an_unreachable_bus() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    // bad arguments (clap), and a --bus that does not read
+    let o = gateway(&bins, &["sdo", "--bus", "mem", "read", "300", "0x1000"]);
+    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    let o = gateway(&bins, &["scan", "--bus", "nonsense://x"]);
+    assert_eq!(o.status.code(), Some(2), "{o:?}");
+    // nobody listens on a free port: the bus is unreachable
+    let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+    let o = gateway(&bins, &["scan", "--bus", &bus]);
+    assert_eq!(o.status.code(), Some(3), "{o:?}");
+    let dir = common::test_dir("exit-statuses");
+    let report = dir.join("report");
+    let report = report.to_str().expect("a UTF-8 temp path");
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--pace",
+            "fast",
+            "--report-dir",
+            report,
+        ],
+    );
+    assert_eq!(o.status.code(), Some(3), "{o:?}");
+    // a real bus without --enable-motion: refused before it is opened
+    let o = gateway(&bins, &["home", "--bus", "can0"]);
+    assert_eq!(o.status.code(), Some(6), "{o:?}");
 }
 
 #[test]
@@ -307,7 +341,11 @@ fn config_print_default_and_check() {
     )
     .expect("write");
     let o = gateway(&bins, &["config", "--check", bad.to_str().expect("UTF-8")]);
-    assert!(!o.status.success());
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "a file that does not read is usage: 2"
+    );
     let text = stdout(&o);
     assert!(
         text.contains("bad.toml") && text.contains("sync_period_us"),

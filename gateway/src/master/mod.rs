@@ -434,7 +434,9 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
                 return Err(anyhow::anyhow!("dry run: {why}"));
             }
             write_bringup_failure(&opts, &why, stale, frames, started.elapsed())?;
-            return Err(anyhow::anyhow!("{why}: all drives stopped"));
+            // the master's error stays in the chain: its kind is the exit
+            // status (crate::exit)
+            return Err(anyhow::Error::new(e).context("bring-up failed, all drives stopped"));
         }
     };
     if opts.dry_run {

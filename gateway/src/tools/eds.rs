@@ -96,9 +96,9 @@ pub fn main(a: &EdsArgs) -> anyhow::Result<ExitCode> {
 
 /// Read and parse `file`; errors name it.
 pub fn load(file: &std::path::Path) -> anyhow::Result<Eds> {
-    let text = std::fs::read_to_string(file)
-        .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", file.display()))?;
-    eds::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))
+    let bad = |what: String| crate::exit::BadInput(format!("{}: {what}", file.display()));
+    let text = std::fs::read_to_string(file).map_err(|e| bad(format!("cannot read: {e}")))?;
+    Ok(eds::parse(&text).map_err(|e| bad(e.to_string()))?)
 }
 
 /// A default value with `$NODEID` resolved when `node` is given (as a

@@ -318,7 +318,7 @@ pub fn main(cmd: ToolCommand) -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("gateway: {e:#}");
-            ExitCode::FAILURE
+            crate::exit::Exit::of_error(&e).into()
         }
     }
 }
@@ -330,10 +330,11 @@ fn confirm_write(spec: &BusSpec, text: &str, yes: bool, what: &str) -> anyhow::R
     if is_virtual(spec) || yes {
         return Ok(());
     }
-    anyhow::bail!(
+    Err(crate::exit::Refused(format!(
         "refusing to {what} on {text}, which is not a virtual bus: on a real machine this \
          can move an axis. Check that it is safe and repeat with --yes"
-    )
+    ))
+    .into())
 }
 
 fn parse_bus(text: &str) -> anyhow::Result<BusSpec> {
@@ -390,7 +391,7 @@ fn config(a: &ConfigArgs) -> anyhow::Result<ExitCode> {
         }
         Err(e) => {
             println!("{e}");
-            Ok(ExitCode::FAILURE)
+            Ok(crate::exit::Exit::Usage.into())
         }
     }
 }
@@ -451,7 +452,7 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
         None => Ok(ExitCode::SUCCESS),
         Some(e) => {
             eprintln!("monitor: the bus failed, the summary above is up to then: {e:#}");
-            Ok(ExitCode::FAILURE)
+            Ok(crate::exit::Exit::BusUnreachable.into())
         }
     }
 }

@@ -142,13 +142,11 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
     if let (SdoOp::Write { .. }, Some(d)) = (&a.op, &described)
         && matches!(d.access_type.as_str(), "ro" | "const")
     {
-        anyhow::bail!(
+        return Err(crate::exit::Refused(format!(
             "{:#06x}:{} ({}) is {} in the EDS: not written",
-            object.0,
-            object.1,
-            d.name,
-            d.access_type
-        );
+            object.0, object.1, d.name, d.access_type
+        ))
+        .into());
     }
     let eds_type = described
         .as_ref()
@@ -314,7 +312,13 @@ fn failed(node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
         ),
         SdoError::Transport(t) => println!("node {node} {index}:{sub}: no answer ({t:?})"),
     }
-    ExitCode::FAILURE
+    use crate::exit::Exit;
+    match e {
+        SdoError::Aborted(_) => Exit::SdoAbort,
+        SdoError::Transport(protocol::sdo::TransportError::Timeout) => Exit::Timeout,
+        SdoError::Transport(_) => Exit::Failed,
+    }
+    .into()
 }
 
 fn u32_of(b: &[u8]) -> Option<u32> {
