@@ -1033,7 +1033,12 @@ fn a_drive_too_slow_for_the_sdo_timeout_fails_bring_up_naming_node_and_object_wi
     let (status, s, stderr) = w.gateway_home();
     let took = t0.elapsed();
     let _ = w.stop_hub();
-    assert!(!status.success(), "bring-up fails ({})", w.dir.display());
+    assert_eq!(
+        status.code(),
+        Some(5),
+        "bring-up fails on the timeout, exit 5 ({})",
+        w.dir.display()
+    );
     assert!(!stderr.contains("panicked"), "no panic");
     let failure = s.failure.as_deref().unwrap_or_default();
     assert!(
@@ -1164,7 +1169,11 @@ fn a_bad_truth_log_is_refused_before_motion_and_a_garbled_one_keeps_the_report()
         .output()
         .expect("gateway runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an input file that does not read"
+    );
     assert!(
         stderr.contains("--truth") && stderr.contains("nonexistent/truth.csv"),
         "{stderr}"

@@ -439,7 +439,7 @@ fn monitor_prints_its_summary_when_the_hub_goes_away() {
     };
     let out = std::fs::read_to_string(&out_path).unwrap_or_default();
     let err = std::fs::read_to_string(&err_path).unwrap_or_default();
-    assert_eq!(status.code(), Some(1), "{err}");
+    assert_eq!(status.code(), Some(3), "the bus lost: exits 3: {err}");
     assert!(out.contains("summary: "), "the summary printed: {out}");
     assert!(err.contains("the bus failed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -388,7 +388,8 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     // Every input file is checked before the bus is opened: the truth log is
     // read only after the run, when a bad one would cost the evaluation.
     if let (Some(t), false) = (&opts.truth, opts.dry_run) {
-        crate::report::truth::check_header(t).context("--truth")?;
+        crate::report::truth::check_header(t)
+            .map_err(|e| crate::exit::BadInput(format!("--truth: {e:#}")))?;
     }
     if !opts.dry_run {
         std::fs::create_dir_all(&opts.report_dir).with_context(|| {
