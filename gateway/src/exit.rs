@@ -4,6 +4,7 @@
 //! ([`Refused`], [`BadInput`], the bus's, the master's); [`Exit::of_error`]
 //! reads it.
 
+use protocol::sdo::{SdoError, TransportError, TransportError::Timeout};
 use std::process::ExitCode;
 
 /// How a command ended.
@@ -51,13 +52,29 @@ impl Exit {
                 use crate::master::MasterError as M;
                 match m {
                     M::Bus(_) => return Exit::BusUnreachable,
-                    M::SdoAbort { .. } => return Exit::SdoAbort,
-                    M::SdoTimeout { .. } | M::NoBootUp { .. } => return Exit::Timeout,
+                    M::SdoAbort { abort, .. } => return Exit::from(&SdoError::Aborted(*abort)),
+                    M::SdoTimeout { .. } => return Exit::from(&SdoError::Transport(Timeout)),
+                    M::SdoTransport { error, .. } => {
+                        return Exit::from(&SdoError::Transport(*error));
+                    }
+                    M::NoBootUp { .. } => return Exit::Timeout,
                     _ => {}
                 }
             }
         }
         Exit::Failed
+    }
+}
+
+/// One SDO transfer's failure: the drive's refusal (4), no answer in time
+/// (5), or a broken protocol (1: the job failed, the drive answered).
+impl From<&SdoError> for Exit {
+    fn from(e: &SdoError) -> Exit {
+        match e {
+            SdoError::Aborted(_) => Exit::SdoAbort,
+            SdoError::Transport(Timeout) => Exit::Timeout,
+            SdoError::Transport(TransportError::Protocol(_)) => Exit::Failed,
+        }
     }
 }
 

@@ -14,7 +14,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use gateway::exit::Exit;
+use gateway::exit::{BadInput, Exit, Refused};
 
 use clap::{Args, Parser, Subcommand};
 use gateway::master::{Pace, RunOptions};
@@ -302,15 +302,8 @@ fn main() -> ExitCode {
         }
     };
     if let Err(e) = motion_allowed(&args.bus, args.enable_motion || args.dry_run) {
-        eprintln!("gateway: {e}");
-        // a --bus that does not read is usage; a real bus without the flag
-        // is the safety check's refusal
-        return if args.bus.parse::<bus::BusSpec>().is_err() {
-            Exit::Usage
-        } else {
-            Exit::Refused
-        }
-        .into();
+        eprintln!("gateway: {e:#}");
+        return Exit::of_error(&e).into();
     }
     let opts = RunOptions {
         plan,
@@ -349,21 +342,27 @@ fn main() -> ExitCode {
 
 /// The motion gate: the sequence enables drives, so a bus that is not
 /// virtual (see [`gateway::tools::is_virtual`]) needs `--enable-motion`.
-fn motion_allowed(bus: &str, enable_motion: bool) -> Result<(), String> {
-    let spec: bus::BusSpec = bus.parse().map_err(|e| format!("--bus {bus}: {e}"))?;
+/// A `--bus` that does not read is usage ([`BadInput`], exit 2); a real
+/// bus without the flag is the safety check's refusal ([`Refused`], exit 6).
+fn motion_allowed(bus: &str, enable_motion: bool) -> anyhow::Result<()> {
+    let spec: bus::BusSpec = bus
+        .parse()
+        .map_err(|e| BadInput(format!("--bus {bus}: {e}")))?;
     if enable_motion || gateway::tools::is_virtual(&spec) {
         return Ok(());
     }
-    Err(format!(
+    Err(Refused(format!(
         "refusing to enable drives on {bus}, which is not a virtual bus: on a real machine \
          this moves the robot. Go through docs/REAL-DRIVES.md's safety checklist first, \
          then repeat with --enable-motion (or look first with --dry-run)"
     ))
+    .into())
 }
 
 #[cfg(test)]
 mod tests {
     use super::motion_allowed;
+    use gateway::exit::Exit;
 
     #[test]
     fn a_real_bus_needs_enable_motion() {
@@ -376,12 +375,16 @@ mod tests {
             "socketcand://192.168.1.20:29536/can0",
         ] {
             let e = motion_allowed(real, false).expect_err(real);
-            assert!(e.contains("--enable-motion") && e.contains(real), "{e}");
+            let text = e.to_string();
+            assert!(
+                text.contains("--enable-motion") && text.contains(real),
+                "{text}"
+            );
+            assert_eq!(Exit::of_error(&e), Exit::Refused);
             assert!(motion_allowed(real, true).is_ok(), "{real}");
         }
-        assert!(
-            motion_allowed("nonsense://", true).is_err(),
-            "a bad --bus is named"
-        );
+        let e = motion_allowed("nonsense://", true).expect_err("a bad --bus");
+        assert!(e.to_string().contains("--bus nonsense://"), "{e}");
+        assert_eq!(Exit::of_error(&e), Exit::Usage);
     }
 }

@@ -264,13 +264,21 @@ struct Section {
 }
 
 impl Section {
+    /// A key's value. Keys are looked up regardless of case (CiA 306-1
+    /// §4.3); callers name them as the standard spells them, and errors
+    /// repeat that spelling.
     fn get(&self, key: &str) -> Option<&str> {
-        self.keys.get(key).map(|(v, _)| v.as_str())
+        self.keys
+            .get(&key.to_ascii_lowercase())
+            .map(|(v, _)| v.as_str())
     }
 
     fn error(&self, key: &str, problem: impl Into<String>) -> EdsError {
         EdsError {
-            line: self.keys.get(key).map_or(self.line, |(_, l)| *l),
+            line: self
+                .keys
+                .get(&key.to_ascii_lowercase())
+                .map_or(self.line, |(_, l)| *l),
             section: self.name.clone(),
             key: key.to_owned(),
             problem: problem.into(),
@@ -426,15 +434,15 @@ fn sub_section(name: &str) -> Option<(u16, u8)> {
 /// One entry from its section.
 fn entry(sec: &Section, object_type: u8) -> Result<Entry, EdsError> {
     let name = sec
-        .get("parametername")
+        .get("ParameterName")
         .ok_or_else(|| sec.error("ParameterName", "missing"))?;
     let data_type = sec
-        .number("datatype")?
+        .number("DataType")?
         .ok_or_else(|| sec.error("DataType", "missing"))?;
     let data_type = u16::try_from(data_type)
-        .map_err(|_| sec.error("datatype", format!("{data_type:#x} is not a data type")))?;
+        .map_err(|_| sec.error("DataType", format!("{data_type:#x} is not a data type")))?;
     let access = sec
-        .get("accesstype")
+        .get("AccessType")
         .ok_or_else(|| sec.error("AccessType", "missing"))?
         .to_ascii_lowercase();
     if !matches!(
@@ -442,24 +450,24 @@ fn entry(sec: &Section, object_type: u8) -> Result<Entry, EdsError> {
         "ro" | "wo" | "rw" | "rwr" | "rww" | "const"
     ) {
         return Err(sec.error(
-            "accesstype",
+            "AccessType",
             format!("{access:?} is none of ro, wo, rw, rwr, rww, const"),
         ));
     }
-    let pdo_mapping = match sec.number("pdomapping")? {
+    let pdo_mapping = match sec.number("PDOMapping")? {
         None | Some(0) => false,
         Some(1) => true,
-        Some(v) => return Err(sec.error("pdomapping", format!("{v} is neither 0 nor 1"))),
+        Some(v) => return Err(sec.error("PDOMapping", format!("{v} is neither 0 nor 1"))),
     };
     Ok(Entry {
         name: name.to_owned(),
         object_type,
         data_type,
         access_type: access,
-        default: sec.get("defaultvalue").map(str::to_owned),
-        parameter_value: sec.get("parametervalue").map(str::to_owned),
-        low_limit: sec.get("lowlimit").map(str::to_owned),
-        high_limit: sec.get("highlimit").map(str::to_owned),
+        default: sec.get("DefaultValue").map(str::to_owned),
+        parameter_value: sec.get("ParameterValue").map(str::to_owned),
+        low_limit: sec.get("LowLimit").map(str::to_owned),
+        high_limit: sec.get("HighLimit").map(str::to_owned),
         pdo_mapping,
         line: sec.line,
     })
@@ -471,7 +479,7 @@ pub fn parse(text: &str) -> Result<Eds, EdsError> {
     let mut eds = Eds::default();
     for list in ["mandatoryobjects", "optionalobjects", "manufacturerobjects"] {
         let Some(sec) = secs.get(list) else { continue };
-        let n = sec.number("supportedobjects")?.unwrap_or(0);
+        let n = sec.number("SupportedObjects")?.unwrap_or(0);
         for k in 1..=n.min(0xFFFF) {
             let key = k.to_string();
             let index = sec
@@ -491,17 +499,17 @@ pub fn parse(text: &str) -> Result<Eds, EdsError> {
     }
     if let Some(sec) = secs.get("devicecomissioning") {
         let node_id = sec
-            .number("nodeid")?
+            .number("NodeID")?
             .map(|n| {
                 u8::try_from(n)
                     .ok()
                     .filter(|n| (1..=127).contains(n))
-                    .ok_or_else(|| sec.error("nodeid", format!("{n} is not a node-ID 1..=127")))
+                    .ok_or_else(|| sec.error("NodeID", format!("{n} is not a node-ID 1..=127")))
             })
             .transpose()?;
         let baudrate_kbps = sec
-            .number("baudrate")?
-            .map(|b| u32::try_from(b).map_err(|_| sec.error("baudrate", "out of range")))
+            .number("BaudRate")?
+            .map(|b| u32::try_from(b).map_err(|_| sec.error("BaudRate", "out of range")))
             .transpose()?;
         eds.commissioning = Some(Commissioning {
             node_id,
@@ -545,18 +553,18 @@ pub fn parse(text: &str) -> Result<Eds, EdsError> {
         let Some(index) = object_index(lower) else {
             continue;
         };
-        let object_type = match sec.number("objecttype")? {
+        let object_type = match sec.number("ObjectType")? {
             None => VAR,
             Some(t) => u8::try_from(t)
-                .map_err(|_| sec.error("objecttype", format!("{t:#x} is not an object type")))?,
+                .map_err(|_| sec.error("ObjectType", format!("{t:#x} is not an object type")))?,
         };
         let name = sec
-            .get("parametername")
+            .get("ParameterName")
             .ok_or_else(|| sec.error("ParameterName", "missing"))?
             .to_owned();
         let sub_number = sec
-            .number("subnumber")?
-            .map(|n| u8::try_from(n).map_err(|_| sec.error("subnumber", "more than 255")))
+            .number("SubNumber")?
+            .map(|n| u8::try_from(n).map_err(|_| sec.error("SubNumber", "more than 255")))
             .transpose()?;
         let mut entries = BTreeMap::new();
         match object_type {
@@ -564,13 +572,13 @@ pub fn parse(text: &str) -> Result<Eds, EdsError> {
                 entries.insert(0, entry(sec, object_type)?);
             }
             ARRAY | RECORD => {
-                if let Some(n) = sec.number("compactsubobj")? {
+                if let Some(n) = sec.number("CompactSubObj")? {
                     compact(&secs, sec, lower, n, &mut entries)?;
                 }
             }
             t => {
                 return Err(sec.error(
-                    "objecttype",
+                    "ObjectType",
                     format!("{t:#x} is not a variable (7), domain (2), array (8) or record (9)"),
                 ));
             }
@@ -627,7 +635,7 @@ fn compact(
     let n = u8::try_from(n)
         .ok()
         .filter(|n| *n >= 1 && *n <= 254)
-        .ok_or_else(|| sec.error("compactsubobj", format!("{n} is not 1..=254")))?;
+        .ok_or_else(|| sec.error("CompactSubObj", format!("{n} is not 1..=254")))?;
     let template = entry(sec, VAR)?;
     let names = secs.get(&format!("{lower}name"));
     let values = secs.get(&format!("{lower}value"));
@@ -647,7 +655,7 @@ fn compact(
         let key = s.to_string();
         let mut e = template.clone();
         e.name = names.and_then(|t| t.get(&key)).map_or_else(
-            || format!("{}{s}", sec.get("parametername").unwrap_or("")),
+            || format!("{}{s}", sec.get("ParameterName").unwrap_or("")),
             str::to_owned,
         );
         if let Some(v) = values.and_then(|t| t.get(&key)) {
@@ -834,7 +842,7 @@ Dummy0005=1
         let bad_access = SMALL.replace("AccessType=RO", "AccessType=maybe");
         let err = e(&bad_access);
         assert_eq!((err.line, err.section.as_str()), (17, "1000"), "{err}");
-        assert!(err.to_string().contains("[1000] accesstype"), "{err}");
+        assert!(err.to_string().contains("[1000] AccessType"), "{err}");
         let err = e("Key=1\n");
         assert_eq!(err.line, 1);
         assert!(err.problem.contains("outside any section"));
@@ -845,7 +853,7 @@ Dummy0005=1
         let err = e("[2000sub1]\nParameterName=x\nDataType=7\nAccessType=ro\n");
         assert!(err.problem.contains("no section"), "{err}");
         let err = e("[2000]\nParameterName=x\nDataType=0x\nAccessType=ro\n");
-        assert_eq!(err.key, "datatype");
+        assert_eq!(err.key, "DataType");
         let err = e("[DeviceComissioning]\nNodeID=0\n");
         assert!(err.problem.contains("node-ID"), "{err}");
         let err = e("[2000\n");

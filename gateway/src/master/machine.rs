@@ -619,24 +619,26 @@ impl Master {
             None
         };
         if end.is_some() {
-            self.recovery = None;
+            // Ends the walk too (`stop_cycling` clears `recovery`).
             self.stop_cycling();
             return end;
         }
-        let mut frames = Vec::with_capacity(DRIVES);
-        for (k, node) in self.nodes.iter().enumerate().take(DRIVES) {
-            if let Some(state) = states[k] {
+        for (k, state) in states.iter().enumerate() {
+            if let Some(state) = *state {
                 r.controlword[k] =
                     next_controlword(state, Target::OperationEnabled, r.controlword[k]);
             }
+        }
+        let controlwords = r.controlword;
+        for (k, controlword) in controlwords.into_iter().enumerate() {
+            let Some(node) = self.nodes.get(k).copied() else {
+                break;
+            };
             let rpdo = protocol::process_data::Rpdo1 {
-                controlword: r.controlword[k],
+                controlword,
                 ..Default::default()
             };
-            frames.push(rpdo.frame(*node));
-        }
-        for f in frames {
-            self.transmit(f);
+            self.transmit(rpdo.frame(node));
         }
         None
     }

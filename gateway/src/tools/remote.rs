@@ -312,13 +312,7 @@ fn failed(node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
         ),
         SdoError::Transport(t) => println!("node {node} {index}:{sub}: no answer ({t:?})"),
     }
-    use crate::exit::Exit;
-    match e {
-        SdoError::Aborted(_) => Exit::SdoAbort,
-        SdoError::Transport(protocol::sdo::TransportError::Timeout) => Exit::Timeout,
-        SdoError::Transport(_) => Exit::Failed,
-    }
-    .into()
+    crate::exit::Exit::from(&e).into()
 }
 
 fn u32_of(b: &[u8]) -> Option<u32> {
