@@ -130,6 +130,26 @@ pub struct BusConfig {
     /// (`ip link set can0 type can bitrate …` does).
     #[serde(default = "default_bitrate_bps")]
     pub bitrate_bps: u32,
+    /// TPDO2's transmission type 0x1801:2 (statusword, digital inputs,
+    /// touch-probe status): 255 or 254, event-driven (sent when a mapped value
+    /// changes, CiA 301 §7.2.2.2), or 1, on every SYNC. Optional, default
+    /// 255: the values change seldom, and a TPDO2 on every SYNC alone is a
+    /// quarter of the default cycle's bus load.
+    #[serde(default = "default_tpdo2_transmission_type")]
+    pub tpdo2_transmission_type: u8,
+    /// Event-driven TPDO2: its inhibit time 0x1801:3, µs (a multiple of
+    /// 100, at least 100): at most one TPDO2 per drive in this time, which
+    /// bounds its bus load. A change inside it is sent when it ends.
+    /// Optional, default 10 000 (five 2 ms SYNC periods).
+    #[serde(default = "default_tpdo2_inhibit_us")]
+    pub tpdo2_inhibit_us: u32,
+    /// Event-driven TPDO2: its event timer 0x1801:5, ms, at least the
+    /// inhibit time: sent at least this often with no change. The gateway
+    /// stops all drives when a drive's TPDO2 has not come for three
+    /// event-timer periods plus `max_missed_tpdo_cycles` SYNC periods, and a
+    /// recovery waits for a TPDO2 sent after it began. Optional, default 100.
+    #[serde(default = "default_tpdo2_event_timer_ms")]
+    pub tpdo2_event_timer_ms: u16,
 }
 
 impl BusConfig {
@@ -165,6 +185,36 @@ impl BusConfig {
     pub fn enable_timeout(&self) -> Duration {
         Duration::from_millis(self.enable_timeout_ms)
     }
+    /// TPDO2 is event-driven (`tpdo2_transmission_type` 254 or 255).
+    pub fn tpdo2_event_driven(&self) -> bool {
+        self.tpdo2_transmission_type >= 254
+    }
+    /// `tpdo2_inhibit_us` in the 100 µs units of 0x1801:3 (validated to fit).
+    pub fn tpdo2_inhibit_100us(&self) -> u16 {
+        u16::try_from(self.tpdo2_inhibit_us / 100).unwrap_or(u16::MAX)
+    }
+    /// `tpdo2_inhibit_us`.
+    pub fn tpdo2_inhibit(&self) -> Duration {
+        Duration::from_micros(u64::from(self.tpdo2_inhibit_us))
+    }
+    /// `tpdo2_event_timer_ms`.
+    pub fn tpdo2_event_timer(&self) -> Duration {
+        Duration::from_millis(u64::from(self.tpdo2_event_timer_ms))
+    }
+    /// An event-driven TPDO2 is overdue after three event-timer periods
+    /// plus `max_missed_tpdo_cycles`, in SYNC periods (None: synchronous).
+    pub fn tpdo2_deadline_cycles(&self) -> Option<u32> {
+        if !self.tpdo2_event_driven() || self.tpdo2_event_timer_ms == 0 {
+            return None;
+        }
+        let periods = (3 * self.tpdo2_event_timer().as_micros())
+            .div_ceil(u128::from(self.sync_period_us.max(1)));
+        Some(
+            u32::try_from(periods)
+                .unwrap_or(u32::MAX)
+                .saturating_add(self.max_missed_tpdo_cycles),
+        )
+    }
 }
 
 /// The default CAN bit rate, 1 Mbit/s.
@@ -172,6 +222,18 @@ pub const DEFAULT_BITRATE_BPS: u32 = 1_000_000;
 
 fn default_bitrate_bps() -> u32 {
     DEFAULT_BITRATE_BPS
+}
+
+fn default_tpdo2_transmission_type() -> u8 {
+    255
+}
+
+fn default_tpdo2_inhibit_us() -> u32 {
+    10_000
+}
+
+fn default_tpdo2_event_timer_ms() -> u16 {
+    100
 }
 
 /// Above this worst-case share of the bus the gateway warns (BENCHMARKS.md).
@@ -810,22 +872,36 @@ impl Config {
     }
 
     /// The bus-load budget of the configured cycle (BENCHMARKS.md): per SYNC
-    /// period the SYNC (no counter), each drive's TPDO1, TPDO2 and RPDO1 with
-    /// the gateway's mappings (all synchronous, transmission type 1), plus
-    /// each drive's heartbeat every `bus.heartbeat_producer_ms`, at
-    /// `bus.bitrate_bps`. Touch-probe SDO reads (a few frames per homing mark)
-    /// and bring-up are not part of the cycle.
+    /// period the SYNC (no counter), each drive's TPDO1 and RPDO1 with the
+    /// gateway's mappings (synchronous, transmission type 1), and TPDO2:
+    /// synchronous too, or event-driven at its fastest, once per inhibit time
+    /// `bus.tpdo2_inhibit_us`; plus each drive's heartbeat every
+    /// `bus.heartbeat_producer_ms`, at `bus.bitrate_bps`. Touch-probe SDO
+    /// reads (a few frames per homing mark) and bring-up are not part of the
+    /// cycle.
     pub fn bus_load(
         &self,
     ) -> Result<protocol::busload::CycleLoad, protocol::busload::BusLoadError> {
-        use protocol::busload::{CycleTraffic, cycle_load, mapped_bytes};
+        use protocol::busload::{CycleTraffic, EventPdo, cycle_load, mapped_bytes};
         use protocol::process_data::{Rpdo1, Tpdo1, Tpdo2};
-        let per_drive = [
+        let tpdo2 = mapped_bytes(&Tpdo2::MAPPING)?;
+        let mut per_drive = vec![
             mapped_bytes(&Tpdo1::MAPPING)?,
-            mapped_bytes(&Tpdo2::MAPPING)?,
             mapped_bytes(&Rpdo1::MAPPING)?,
         ];
-        let per_sync: Vec<u8> = (0..DRIVES).flat_map(|_| per_drive).collect();
+        let mut events = Vec::new();
+        if self.bus.tpdo2_event_driven() {
+            events = vec![
+                EventPdo {
+                    data_bytes: tpdo2,
+                    inhibit: self.bus.tpdo2_inhibit(),
+                };
+                DRIVES
+            ];
+        } else {
+            per_drive.push(tpdo2);
+        }
+        let per_sync: Vec<u8> = (0..DRIVES).flat_map(|_| per_drive.clone()).collect();
         let heartbeats = [self.bus.heartbeat_producer(); DRIVES];
         cycle_load(
             &CycleTraffic {
@@ -833,6 +909,7 @@ impl Config {
                 sync_data_bytes: 0,
                 per_sync_data_bytes: &per_sync,
                 heartbeat_periods: &heartbeats,
+                event_pdos: &events,
             },
             self.bus.bitrate_bps,
         )
@@ -961,6 +1038,33 @@ impl Config {
                 "expected at least 1 ms and at most bus.tpdo_timeout_ms",
             ));
         }
+        match self.bus.tpdo2_transmission_type {
+            1 | 254 | 255 => {}
+            _ => {
+                return Err(bad(
+                    "bus.tpdo2_transmission_type",
+                    "expected 1 (every SYNC), 254 or 255 (event-driven)",
+                ));
+            }
+        }
+        if self.bus.tpdo2_event_driven() {
+            let us = self.bus.tpdo2_inhibit_us;
+            if us == 0 || !us.is_multiple_of(100) || us / 100 > u32::from(u16::MAX) {
+                return Err(bad(
+                    "bus.tpdo2_inhibit_us",
+                    "expected a multiple of 100 µs in 100..=6553500 (0x1801:3 counts 100 µs; \
+                     an event-driven TPDO2 needs one to bound its bus load)",
+                ));
+            }
+            let timer_us = u64::from(self.bus.tpdo2_event_timer_ms) * 1000;
+            if timer_us < u64::from(us) {
+                return Err(bad(
+                    "bus.tpdo2_event_timer_ms",
+                    "expected at least bus.tpdo2_inhibit_us: the event timer refreshes an \
+                     unchanged TPDO2, which tells the gateway its held values are current",
+                ));
+            }
+        }
         if !(10_000..=1_000_000).contains(&self.bus.bitrate_bps) {
             return Err(bad(
                 "bus.bitrate_bps",
@@ -976,7 +1080,8 @@ impl Config {
                 self.bus.sync_period_us,
                 self.bus.heartbeat_producer_ms,
             );
-            // The shortest period within the limit: bits/T + heartbeats ≤ 90 % of the rate.
+            // The shortest period within the limit: bits/T + heartbeats and
+            // event PDOs ≤ 90 % of the rate.
             let heartbeat_bits_per_s = load.bits_per_s_worst_case
                 - f64::from(load.sync_cycle_bits_worst_case) * 1e6
                     / f64::from(self.bus.sync_period_us);
@@ -1364,9 +1469,18 @@ fn bus_load_text(
     sync_period_us: u32,
     heartbeat_ms: u16,
 ) -> String {
+    let events = if l.event_frames_per_s > 0.0 {
+        format!(
+            ", plus event-driven PDOs at most {:.0} frames/s",
+            l.event_frames_per_s
+        )
+    } else {
+        String::new()
+    };
     format!(
         "{:.1} % of {} kbit/s worst case ({:.1} % without stuff bits): {} frames of {} bits \
-         (worst-case stuffing; {} unstuffed) per {} µs SYNC period, plus {} heartbeats every {} ms",
+         (worst-case stuffing; {} unstuffed) per {} µs SYNC period{events}, plus {} heartbeats \
+         every {} ms",
         l.worst_case() * 100.0,
         l.bitrate_bps / 1000,
         l.unstuffed() * 100.0,
@@ -1435,6 +1549,58 @@ mod tests {
             "the cycle may go tpdo_timeout_ms without an RPDO"
         );
         assert!(with("rpdo_event_timer_ms = 1000", "rpdo_event_timer_ms = 0").is_ok());
+        for (value, why) in [
+            (
+                "tpdo2_transmission_type = 2",
+                "every second SYNC: the cycle needs each",
+            ),
+            ("tpdo2_transmission_type = 0", "acyclic synchronous"),
+        ] {
+            assert_eq!(
+                field(with("tpdo2_transmission_type = 255", value)),
+                Some("bus.tpdo2_transmission_type".into()),
+                "{why}"
+            );
+        }
+        for value in [
+            "tpdo2_inhibit_us = 0",
+            "tpdo2_inhibit_us = 150",
+            "tpdo2_inhibit_us = 7000000",
+        ] {
+            assert_eq!(
+                field(with("tpdo2_inhibit_us = 10000", value)),
+                Some("bus.tpdo2_inhibit_us".into()),
+                "{value}"
+            );
+        }
+        assert_eq!(
+            field(with(
+                "tpdo2_event_timer_ms = 100",
+                "tpdo2_event_timer_ms = 5"
+            )),
+            Some("bus.tpdo2_event_timer_ms".into()),
+            "an event timer shorter than the inhibit time"
+        );
+        assert_eq!(
+            field(with(
+                "tpdo2_event_timer_ms = 100",
+                "tpdo2_event_timer_ms = 0"
+            )),
+            Some("bus.tpdo2_event_timer_ms".into()),
+            "an event-driven TPDO2 needs its event timer"
+        );
+        // a synchronous TPDO2 ignores the event settings
+        assert!(
+            parse(
+                &DEFAULT_TOML
+                    .replace(
+                        "tpdo2_transmission_type = 255",
+                        "tpdo2_transmission_type = 1"
+                    )
+                    .replace("tpdo2_inhibit_us = 10000", "tpdo2_inhibit_us = 0")
+            )
+            .is_ok()
+        );
         // the stall check is on by default
         assert!(DEFAULT_TOML.contains("\nstall_time_s = 1.0\n"));
         assert_eq!(
@@ -1697,21 +1863,36 @@ mod tests {
     }
 
     #[test]
-    fn the_default_bus_load_is_accepted_with_a_warning_margin() {
+    fn the_default_bus_load_is_below_the_warning() {
         let c = parse(DEFAULT_TOML).unwrap();
         assert_eq!(c.bus.bitrate_bps, 1_000_000);
+        assert!(c.bus.tpdo2_event_driven());
         let l = c.bus_load().unwrap();
-        // SYNC (55 bits worst case) + 4 × (TPDO1 8 bytes 135 + TPDO2 8 bytes
-        // 135 + RPDO1 6 bytes 115) per 2 ms; 4 heartbeats of 65 bits per 100 ms.
-        assert_eq!(l.frames_per_sync, 13);
-        assert_eq!(l.sync_cycle_bits_worst_case, 55 + 4 * (135 + 135 + 115));
-        assert_eq!(l.sync_cycle_bits_unstuffed, 47 + 4 * (111 + 111 + 95));
-        let expect = (1595.0 * 500.0 + 4.0 * 10.0 * 65.0) / 1e6;
+        // SYNC (55 bits worst case) + 4 × (TPDO1 8 bytes 135 + RPDO1 6 bytes
+        // 115) per 2 ms; 4 event-driven TPDO2s of 8 bytes (135 bits) at most
+        // once per 10 ms inhibit time; 4 heartbeats of 65 bits per 100 ms.
+        assert_eq!(l.frames_per_sync, 9);
+        assert_eq!(l.sync_cycle_bits_worst_case, 55 + 4 * (135 + 115));
+        assert_eq!(l.sync_cycle_bits_unstuffed, 47 + 4 * (111 + 95));
+        assert!((l.event_frames_per_s - 400.0).abs() < 1e-9);
+        let expect = (1055.0 * 500.0 + 400.0 * 135.0 + 4.0 * 10.0 * 65.0) / 1e6;
         assert!(
             (l.worst_case() - expect).abs() < 1e-12,
             "{}",
             l.worst_case()
         );
+        assert!(l.worst_case() < BUS_LOAD_WARN, "58.4 %: no warning");
+        // TPDO2 on every SYNC, as before: 13 frames, 80 %, warned.
+        let c = parse(&DEFAULT_TOML.replace(
+            "tpdo2_transmission_type = 255",
+            "tpdo2_transmission_type = 1",
+        ))
+        .unwrap();
+        let l = c.bus_load().unwrap();
+        assert_eq!(l.frames_per_sync, 13);
+        assert_eq!(l.sync_cycle_bits_worst_case, 55 + 4 * (135 + 135 + 115));
+        let expect = (1595.0 * 500.0 + 4.0 * 10.0 * 65.0) / 1e6;
+        assert!((l.worst_case() - expect).abs() < 1e-12);
         assert!(l.worst_case() > BUS_LOAD_WARN && l.worst_case() < BUS_LOAD_REFUSE);
         // Without the field the default bit rate applies.
         let c = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000\n", "")).unwrap();
@@ -1728,21 +1909,37 @@ mod tests {
 
     #[test]
     fn an_overloaded_bus_is_refused_with_the_numbers() {
-        // 125 kbit/s at 2 ms with the full PDO set: (1595 · 500 + 4 · 10 · 65)
-        // bit/s of 125 000: 640.1 %.
+        // 125 kbit/s at 2 ms: (1055 · 500 + 400 · 135 + 4 · 10 · 65) bit/s of
+        // 125 000: 467.3 %.
         let e = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000", "bitrate_bps = 125000"))
             .unwrap_err();
         assert_eq!(e.field(), Some("bus.sync_period_us"), "{e}");
         let m = e.to_string();
+        assert!(m.contains("467.3 % of 125 kbit/s"), "{m}");
+        assert!(m.contains("9 frames of 1055 bits"), "{m}");
+        assert!(m.contains("event-driven PDOs at most 400 frames/s"), "{m}");
+        assert!(m.contains("at most 90 %"), "{m}");
+        // 1055 / (0.9 × 125000 − 400 × 135 − 4 × 10 × 65) s = 18 873.0 µs.
+        assert!(m.contains("at least 18873 µs"), "{m}");
+        // With TPDO2 on every SYNC: (1595 · 500 + 4 · 10 · 65) / 125 000 =
+        // 640.1 %, 1595 / (0.9 × 125000 − 4 × 10 × 65) s = 14 513.2 µs.
+        let e = parse(
+            &DEFAULT_TOML
+                .replace("bitrate_bps = 1000000", "bitrate_bps = 125000")
+                .replace(
+                    "tpdo2_transmission_type = 255",
+                    "tpdo2_transmission_type = 1",
+                ),
+        )
+        .unwrap_err();
+        let m = e.to_string();
         assert!(m.contains("640.1 % of 125 kbit/s"), "{m}");
         assert!(m.contains("13 frames of 1595 bits"), "{m}");
-        assert!(m.contains("at most 90 %"), "{m}");
-        // 1595 / (0.9 × 125000 − 4 × 10 × 65) s = 14 513.2 µs.
         assert!(m.contains("at least 14514 µs"), "{m}");
-        // 500 µs at 1 Mbit/s.
+        // 500 µs at 1 Mbit/s: 1055 / (900 000 − 54 000 − 2600) s = 1250.9 µs.
         let e = parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = 500"))
             .unwrap_err();
-        assert!(e.to_string().contains("at least 1778 µs"), "{e}");
+        assert!(e.to_string().contains("at least 1251 µs"), "{e}");
         let e = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000", "bitrate_bps = 2000000"))
             .unwrap_err();
         assert_eq!(e.field(), Some("bus.bitrate_bps"), "{e}");

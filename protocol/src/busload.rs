@@ -114,6 +114,20 @@ pub struct CycleTraffic<'a> {
     /// The producer heartbeat time (0x1017) of every heartbeat producer; each
     /// sends a 1-byte frame per period.
     pub heartbeat_periods: &'a [Duration],
+    /// The event-driven PDOs (transmission type 254/255), each at its
+    /// fastest: once per inhibit time (CiA 301 §7.2.2.2; the event timer
+    /// only refreshes a value, never sooner than the inhibit time allows).
+    pub event_pdos: &'a [EventPdo],
+}
+
+/// One event-driven PDO in a [`CycleTraffic`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventPdo {
+    /// Its mapped data bytes.
+    pub data_bytes: u8,
+    /// Its inhibit time (sub-index 3): the least time between two frames.
+    /// Zero leaves the rate unbounded, which [`cycle_load`] refuses.
+    pub inhibit: Duration,
 }
 
 /// The load of a [`CycleTraffic`] at a bit rate.
@@ -127,6 +141,8 @@ pub struct CycleLoad {
     pub sync_cycle_bits_unstuffed: u32,
     /// Bits per SYNC period of SYNC and PDOs, worst-case stuffing.
     pub sync_cycle_bits_worst_case: u32,
+    /// Event-driven PDO frames per second, at most.
+    pub event_frames_per_s: f64,
     /// Bits per second of everything (heartbeats too), no stuff bits.
     pub bits_per_s_unstuffed: f64,
     /// Bits per second of everything, worst-case stuffing.
@@ -157,6 +173,8 @@ pub enum BusLoadError {
         /// Mapped bits.
         bits: u32,
     },
+    /// An event-driven PDO without an inhibit time: its rate has no bound.
+    UnboundedEvent,
 }
 
 impl fmt::Display for BusLoadError {
@@ -166,6 +184,12 @@ impl fmt::Display for BusLoadError {
             BusLoadError::ZeroPeriod => write!(f, "a SYNC or heartbeat period of 0"),
             BusLoadError::MappingTooLong { bits } => {
                 write!(f, "PDO mapping of {bits} bits (at most 64)")
+            }
+            BusLoadError::UnboundedEvent => {
+                write!(
+                    f,
+                    "an event-driven PDO with inhibit time 0 has no bounded rate"
+                )
             }
         }
     }
@@ -191,21 +215,34 @@ pub fn cycle_load(traffic: &CycleTraffic<'_>, bitrate_bps: u32) -> Result<CycleL
         max = max.saturating_add(frame_bits_worst_case(sid, bytes));
         n = n.saturating_add(1);
     }
+    if traffic.event_pdos.iter().any(|e| e.inhibit.is_zero()) {
+        return Err(BusLoadError::UnboundedEvent);
+    }
     let per_s = 1.0 / traffic.sync_period.as_secs_f64();
     let heartbeats_per_s: f64 = traffic
         .heartbeat_periods
         .iter()
         .map(|p| 1.0 / p.as_secs_f64())
         .sum();
+    let (mut event_min, mut event_max, mut event_frames) = (0.0, 0.0, 0.0);
+    for e in traffic.event_pdos {
+        let rate = 1.0 / e.inhibit.as_secs_f64();
+        event_frames += rate;
+        event_min += rate * f64::from(frame_bits_unstuffed(sid, e.data_bytes));
+        event_max += rate * f64::from(frame_bits_worst_case(sid, e.data_bytes));
+    }
     Ok(CycleLoad {
         bitrate_bps,
         frames_per_sync: n,
         sync_cycle_bits_unstuffed: min,
         sync_cycle_bits_worst_case: max,
+        event_frames_per_s: event_frames,
         bits_per_s_unstuffed: f64::from(min) * per_s
-            + heartbeats_per_s * f64::from(frame_bits_unstuffed(sid, 1)),
+            + heartbeats_per_s * f64::from(frame_bits_unstuffed(sid, 1))
+            + event_min,
         bits_per_s_worst_case: f64::from(max) * per_s
-            + heartbeats_per_s * f64::from(frame_bits_worst_case(sid, 1)),
+            + heartbeats_per_s * f64::from(frame_bits_worst_case(sid, 1))
+            + event_max,
     })
 }
 
@@ -357,6 +394,7 @@ mod tests {
             sync_data_bytes: 0,
             per_sync_data_bytes: &eight,
             heartbeat_periods: &[],
+            event_pdos: &[],
         };
         let l = cycle_load(&t, 1_000_000).unwrap();
         assert_eq!(l.frames_per_sync, 9);
@@ -379,6 +417,7 @@ mod tests {
             sync_data_bytes: 1,
             per_sync_data_bytes: &[],
             heartbeat_periods: &hb,
+            event_pdos: &[],
         };
         let l = cycle_load(&t, 125_000).unwrap();
         // SYNC with counter 65 bits × 100/s + 4 × 10/s × 65 bits = 9100 bit/s.
@@ -388,12 +427,43 @@ mod tests {
     }
 
     #[test]
+    fn event_pdos_count_once_per_inhibit_time() {
+        let ev = [EventPdo {
+            data_bytes: 8,
+            inhibit: Duration::from_millis(10),
+        }; 4];
+        let t = CycleTraffic {
+            sync_period: Duration::from_millis(2),
+            sync_data_bytes: 0,
+            per_sync_data_bytes: &[],
+            heartbeat_periods: &[],
+            event_pdos: &ev,
+        };
+        let l = cycle_load(&t, 1_000_000).unwrap();
+        assert_eq!(l.frames_per_sync, 1, "the SYNC only");
+        assert!((l.event_frames_per_s - 400.0).abs() < 1e-9);
+        // SYNC 55 bits × 500/s + 4 × 100/s × 135 bits.
+        assert!((l.bits_per_s_worst_case - (55.0 * 500.0 + 400.0 * 135.0)).abs() < 1e-6);
+        assert!((l.bits_per_s_unstuffed - (47.0 * 500.0 + 400.0 * 111.0)).abs() < 1e-6);
+        let unbounded = [EventPdo {
+            data_bytes: 8,
+            inhibit: Duration::ZERO,
+        }];
+        let t = CycleTraffic {
+            event_pdos: &unbounded,
+            ..t
+        };
+        assert_eq!(cycle_load(&t, 1_000_000), Err(BusLoadError::UnboundedEvent));
+    }
+
+    #[test]
     fn incomputable_loads_are_errors() {
         let mut t = CycleTraffic {
             sync_period: Duration::ZERO,
             sync_data_bytes: 0,
             per_sync_data_bytes: &[],
             heartbeat_periods: &[],
+            event_pdos: &[],
         };
         assert_eq!(cycle_load(&t, 1_000_000), Err(BusLoadError::ZeroPeriod));
         t.sync_period = Duration::from_millis(1);

@@ -22,6 +22,8 @@ use crate::frame::CanId;
 use crate::ids::{Index, NodeId, SubIndex};
 use crate::od::{DataType, Entry, ObjectDictionary, OdBuilder, OdError, Value, WriteValidator};
 use crate::sdo::SdoAbort;
+use crate::time::Timestamp;
+use core::time::Duration;
 
 /// At most 64 objects can be mapped into one PDO (one bit each).
 pub const MAX_MAPPED: usize = 64;
@@ -716,6 +718,89 @@ impl SyncTpdoSchedule {
     }
 }
 
+/// Decides when an event-driven TPDO (transmission type 254/255, CiA 301
+/// §7.2.2.2, §7.5.2.35 sub-indices 3 and 5) is sent: on a change of its
+/// mapped bytes, but not sooner than the inhibit time after the last one,
+/// and at the latest one event-timer period after it. A pure state machine:
+/// the producer offers the PDO's current bytes with [`EventTpdoSchedule::offer`]
+/// whenever it has evaluated them (its application cycle, an asynchronous
+/// change) and asks [`EventTpdoSchedule::poll_timeout`] when an inhibited or
+/// timer-driven PDO comes due.
+///
+/// The first offer after [`EventTpdoSchedule::reset`] (entering NMT
+/// operational) is sent: the consumer has no value yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventTpdoSchedule {
+    inhibit: Duration,
+    event_timer: Option<Duration>,
+    last_sent: Option<(Timestamp, [u8; 8], u8)>,
+    /// Bytes that changed while the inhibit time ran.
+    pending: bool,
+}
+
+impl EventTpdoSchedule {
+    /// A schedule with the inhibit time (sub 3, 100 µs units) and the
+    /// event timer (sub 5, ms; 0 = off).
+    pub fn new(inhibit_time_100us: u16, event_timer_ms: u16) -> EventTpdoSchedule {
+        EventTpdoSchedule {
+            inhibit: Duration::from_micros(100 * u64::from(inhibit_time_100us)),
+            event_timer: (event_timer_ms > 0)
+                .then(|| Duration::from_millis(u64::from(event_timer_ms))),
+            last_sent: None,
+            pending: false,
+        }
+    }
+
+    /// From a PDO's communication parameters.
+    pub fn from_params(p: &CommParams) -> EventTpdoSchedule {
+        EventTpdoSchedule::new(p.inhibit_time_100us, p.event_timer_ms)
+    }
+
+    /// Forgets what was sent: the next offer is sent.
+    pub fn reset(&mut self) {
+        self.last_sent = None;
+        self.pending = false;
+    }
+
+    /// The PDO's current bytes at `now`; true when they are to be sent now
+    /// (the caller sends exactly these bytes). Bytes longer than 8 are
+    /// never sent.
+    pub fn offer(&mut self, now: Timestamp, data: &[u8]) -> bool {
+        let len = match u8::try_from(data.len()) {
+            Ok(n) if n <= 8 => n,
+            _ => return false,
+        };
+        let send = match self.last_sent {
+            None => true,
+            Some((at, ref bytes, n)) => {
+                let changed = &bytes[..usize::from(n)] != data;
+                let inhibited = now < at + self.inhibit;
+                let timer_due = self.event_timer.is_some_and(|t| now >= at + t);
+                if changed && inhibited {
+                    self.pending = true;
+                }
+                (changed || self.pending || timer_due) && !inhibited
+            }
+        };
+        if send {
+            let mut bytes = [0u8; 8];
+            bytes[..data.len()].copy_from_slice(data);
+            self.last_sent = Some((now, bytes, len));
+            self.pending = false;
+        }
+        send
+    }
+
+    /// When the producer should offer the bytes again: the end of the
+    /// inhibit time of a pending change, or the event timer's expiry.
+    pub fn poll_timeout(&self) -> Option<Timestamp> {
+        let (at, _, _) = self.last_sent?;
+        let inhibit_end = self.pending.then(|| at + self.inhibit);
+        let timer = self.event_timer.map(|t| at + t.max(self.inhibit));
+        inhibit_end.into_iter().chain(timer).min()
+    }
+}
+
 fn mask(bits: u8) -> u64 {
     if bits >= 64 {
         u64::MAX
@@ -758,6 +843,85 @@ fn validate_entry(od: &ObjectDictionary, kind: PdoKind, e: MappingEntry) -> Resu
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    fn at_ms(ms: u64) -> Timestamp {
+        Timestamp::ZERO + Duration::from_millis(ms)
+    }
+
+    #[test]
+    fn event_tpdo_sends_changes_no_sooner_than_the_inhibit_time() {
+        // inhibit 10 ms (100 × 100 µs), event timer 100 ms
+        let mut s = EventTpdoSchedule::new(100, 100);
+        assert!(
+            s.offer(at_ms(0), &[1]),
+            "the first offer after reset is sent"
+        );
+        assert!(!s.offer(at_ms(2), &[1]), "unchanged");
+        assert_eq!(s.poll_timeout(), Some(at_ms(100)), "the event timer");
+        assert!(!s.offer(at_ms(4), &[2]), "changed, but inhibited");
+        assert_eq!(
+            s.poll_timeout(),
+            Some(at_ms(10)),
+            "pending until the inhibit ends"
+        );
+        assert!(
+            !s.offer(at_ms(8), &[1]),
+            "back to the sent value, still pending"
+        );
+        assert!(
+            s.offer(at_ms(10), &[1]),
+            "a change inside the inhibit time is not lost"
+        );
+        assert!(!s.offer(at_ms(12), &[1]));
+        assert!(
+            s.offer(at_ms(20), &[3]),
+            "a change after the inhibit: at once"
+        );
+        assert!(!s.offer(at_ms(119), &[3]));
+        assert!(
+            s.offer(at_ms(120), &[3]),
+            "the event timer refreshes an unchanged value"
+        );
+        assert!(
+            !s.offer(at_ms(121), &[3; 9]),
+            "more than 8 bytes is never a PDO"
+        );
+        s.reset();
+        assert!(
+            s.offer(at_ms(121), &[3]),
+            "after reset the value is sent again"
+        );
+    }
+
+    #[test]
+    fn event_tpdo_without_timer_or_inhibit() {
+        let mut s = EventTpdoSchedule::new(0, 0);
+        assert!(s.offer(at_ms(0), &[1, 2]));
+        assert_eq!(s.poll_timeout(), None, "nothing to come without a change");
+        assert!(!s.offer(at_ms(50), &[1, 2]));
+        assert!(s.offer(at_ms(50), &[1, 3]), "no inhibit: every change");
+    }
+
+    proptest! {
+        #[test]
+        fn event_tpdo_spacing_is_at_least_the_inhibit_time(
+            inhibit in 1u16..200,
+            steps in proptest::collection::vec((0u64..3_000, any::<u8>()), 1..200),
+        ) {
+            let mut s = EventTpdoSchedule::new(inhibit, 0);
+            let mut now = Timestamp::ZERO;
+            let mut last: Option<Timestamp> = None;
+            for (dt_us, byte) in steps {
+                now += Duration::from_micros(dt_us);
+                if s.offer(now, &[byte]) {
+                    if let Some(l) = last {
+                        prop_assert!(now - l >= Duration::from_micros(100 * u64::from(inhibit)));
+                    }
+                    last = Some(now);
+                }
+            }
+        }
+    }
 
     fn node() -> NodeId {
         NodeId::new(1).unwrap()

@@ -46,8 +46,15 @@ def main(run_dir: pathlib.Path, decoded: "pathlib.Path | None") -> int:
         maps = [m for m in msgs if m.arbitration_id == 0x600 + n and len(m.data) == 8
                 and (m.data[0] & 0xE0) == 0x20 and m.data[2] in (0x16, 0x1A)]
         expect(len(maps) >= 3, f"node {n}: {len(maps)} PDO mapping writes by SDO")
-        for base, name in ((0x180, "TPDO1"), (0x280, "TPDO2"), (0x200, "RPDO1")):
+        for base, name in ((0x180, "TPDO1"), (0x200, "RPDO1")):
             expect(by_id[base + n] > 500, f"node {n}: {by_id[base + n]} {name} frames")
+        # TPDO2 is event-driven (gateway/config/default.toml): at least one
+        # per 100 ms event timer (50 SYNCs) on most of the captured cycles, at
+        # most one per 10 ms inhibit time (5 SYNCs).
+        syncs = by_id[0x080]
+        tpdo2 = by_id[0x280 + n]
+        expect(syncs / 100 <= tpdo2 <= syncs / 5 + 10,
+               f"node {n}: {tpdo2} TPDO2 frames for {syncs} SYNCs (event-driven: {syncs // 100}..{syncs // 5 + 10})")
     expect(by_id[0x080] > 500, f"{by_id[0x080]} SYNC frames")
     expect(any(m.arbitration_id == 0 and len(m.data) == 2 and m.data[0] == 0x01 for m in msgs),
            "NMT start")
@@ -97,6 +104,7 @@ def check_decoded(text, frames, expect):
 
     expect(count("NMT start all nodes") >= 1, "gateway decode: NMT start all nodes")
     expect(count(" SYNC") > 500, f"gateway decode: {count(' SYNC')} SYNC")
+    syncs = count(" SYNC")
     for n in NODES:
         for needle, least in ((f"boot-up node {n}", 1),
                               (f"heartbeat node {n}: operational", 1),
@@ -104,7 +112,7 @@ def check_decoded(text, frames, expect):
                               (f"SDO client->server node {n}: write TPDO mapping 0x1A00:0x01", 1),
                               (f"SDO server->client node {n}: write ", 5),
                               (f"TPDO1 node {n}: position ", 500),
-                              (f"TPDO2 node {n}: statusword 0x", 500),
+                              (f"TPDO2 node {n}: statusword 0x", syncs // 100),
                               (f"RPDO1 node {n}: controlword 0x", 500)):
             c = count(needle)
             expect(c >= least, f"gateway decode: {c} x {needle!r}")

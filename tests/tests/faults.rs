@@ -367,21 +367,29 @@ fn check_quick_stops(frames: &[LogLine], fault_at: Duration, alive: &[u8]) -> Du
             id(l) == 0x580 + u16::from(*n) && l.frame.data()[..4] == [0x60, 0x40, 0x60, 0x00]
         });
         assert!(sdo_ack, "node {n}: quick stop by SDO not acknowledged");
-        // its last statusword (TPDO2 bytes 0..2) after the stop: Quick stop
-        // active (xxxx xxxx x00x 0111), Switch on disabled (x1xx 0000), or,
-        // for the drive that raised the fault, Fault reaction active
-        // (x0xx 1111) or Fault (x0xx 1000): no drive is left enabled
+        // its last statusword after the stop (TPDO2 bytes 0..2, or the
+        // gateway's read-back of 0x6041 by SDO, which an event-driven TPDO2
+        // held back by its inhibit time comes after): Quick stop active
+        // (xxxx xxxx x00x 0111), Switch on disabled (x1xx 0000), or, for the
+        // drive that raised the fault, Fault reaction active (x0xx 1111) or
+        // Fault (x0xx 1000): no drive is left enabled
         let sw = after
             .iter()
             .rev()
-            .filter(|l| id(l) == 0x280 + u16::from(*n) && l.timestamp > first)
+            .filter(|l| l.timestamp > first)
             .find_map(|l| {
-                l.frame
-                    .data()
-                    .get(..2)
-                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                let d = l.frame.data();
+                if id(l) == 0x280 + u16::from(*n) {
+                    d.get(..2).map(|b| u16::from_le_bytes([b[0], b[1]]))
+                } else if id(l) == 0x580 + u16::from(*n)
+                    && d.get(..4) == Some(&[0x4B, 0x41, 0x60, 0x00])
+                {
+                    d.get(4..6).map(|b| u16::from_le_bytes([b[0], b[1]]))
+                } else {
+                    None
+                }
             })
-            .unwrap_or_else(|| panic!("node {n}: no TPDO2 after the quick stop"));
+            .unwrap_or_else(|| panic!("node {n}: no statusword after the quick stop"));
         assert!(
             sw & 0x6F == 0x07 || [0x40, 0x0F, 0x08].contains(&(sw & 0x4F)),
             "node {n}: statusword 0x{sw:04X} after the quick stop"
@@ -786,7 +794,20 @@ fn tpdo_counts(w: &World, s: &Summary) -> (u64, u64, u64) {
 #[test]
 fn dropped_frames_are_held_and_counted_and_the_run_goes_on() {
     let mut w = World::start("drop", &["--drop", "0.01", "--fault-seed", "1"], &[]);
-    let (status, s, stderr) = w.gateway_home();
+    // The default heartbeat timeout (2.5 producer periods) tolerates one lost
+    // heartbeat frame: at 1 % loss, two in a row of one drive come about
+    // once in 10 000 heartbeats, so in one run out of a hundred, and then
+    // the gateway is right to stop. This run is about held and counted
+    // PDOs, so it tolerates three in a row (4.5 periods: once in a million).
+    let cfg = w.dir.join("gateway.toml");
+    let default = Path::new(env!("CARGO_MANIFEST_DIR")).join("../gateway/config/default.toml");
+    let text = std::fs::read_to_string(&default)
+        .expect("gateway/config/default.toml")
+        .replace("heartbeat_timeout_ms = 250", "heartbeat_timeout_ms = 450");
+    assert!(text.contains("heartbeat_timeout_ms = 450"));
+    std::fs::write(&cfg, text).expect("config written");
+    let cfg_arg = cfg.display().to_string();
+    let (status, s, stderr) = w.gateway_home_with(&["--config", &cfg_arg], |_, _| false);
     let (_frames, hub_log) = w.stop_hub();
     assert!(
         status.success(),

@@ -237,23 +237,28 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             "{c}: solve time max {max} below p99"
         );
     }
-    // Bus load (BENCHMARKS.md): the measured mean lies near the configured
-    // budget of SYNC + PDOs (heartbeats come at wall-clock rate in fast
-    // pace; touch-probe SDO reads add a little), and the peak window is
-    // not below the mean.
+    // Bus load (BENCHMARKS.md): the configured budget (TPDO2 event-driven,
+    // counted at its fastest: once per inhibit time) is under the 60 %
+    // warning; the measured mean lies between the synchronous part alone
+    // (SYNC, TPDO1 and RPDO1 every SYNC) and the budget (heartbeats come
+    // at wall-clock rate in fast pace; touch-probe SDO reads add a little),
+    // and the peak window is not below the mean.
     let b = &s.bus_load;
     let budget = num(b, &["configured", "worst_case_percent"]);
     let mean = num(b, &["measured", "mean_percent"]);
     let peak = num(b, &["measured", "peak_percent"]);
+    let period_bits = num(b, &["configured", "sync_cycle_bits_worst_case"]);
+    let period_s = num(b, &["configured", "sync_period_us"]) * 1e-6;
+    let synchronous = period_bits / period_s / num(b, &["bitrate_bps"]) * 100.0;
+    assert!(budget < 60.0, "configured budget {budget} %");
     assert!(
-        budget > 60.0 && budget < 90.0,
-        "configured budget {budget} %"
+        mean > synchronous - 1.0 && mean < budget + 2.0,
+        "measured mean {mean} % vs synchronous part {synchronous} % and budget {budget} %"
     );
     assert!(
-        (mean - budget).abs() < 2.0,
-        "measured mean {mean} % vs configured {budget} %"
+        peak >= mean && peak < budget + 3.0,
+        "peak {peak} %, mean {mean} %"
     );
-    assert!(peak >= mean && peak < 100.0, "peak {peak} %, mean {mean} %");
     let periods = num(b, &["measured", "sync_periods"]);
     let cycles = s.run.cycles as f64;
     assert!(

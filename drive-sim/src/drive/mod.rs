@@ -72,7 +72,10 @@ use protocol::emcy::{Emcy, EmcyProducer, ErrorCode, ErrorRegister};
 use protocol::heartbeat::HeartbeatProducer;
 use protocol::nmt::{NmtEvent, NmtSlave, NodeState};
 use protocol::od::ObjectDictionary;
-use protocol::pdo::{CommParams, PdoCobId, PdoKind, PdoMapping, SyncTpdoSchedule};
+use protocol::pdo::{
+    CommParams, EventTpdoSchedule, PdoCobId, PdoKind, PdoMapping, SyncTpdoSchedule,
+    TransmissionType,
+};
 use protocol::sdo::SdoServer;
 use protocol::sync::SyncMessage;
 use protocol::{CanId, CobId, Frame, Index, NodeId, SubIndex, Timestamp};
@@ -131,7 +134,19 @@ enum Homing {
 struct Tpdo {
     cob: CanId,
     mapping: PdoMapping,
-    schedule: SyncTpdoSchedule,
+    trigger: TpdoTrigger,
+}
+
+/// When a TPDO is sent: on SYNC (types 0..=240), or on a change of its
+/// mapped values (types 254/255) with its inhibit time and event timer on
+/// the drive's clock. The drive evaluates its event TPDOs whenever it has
+/// updated its objects (its cycle, an SDO-written controlword, a fault
+/// between cycles), so an inhibited change goes out in the first cycle
+/// after the inhibit time (docs/ARCHITECTURE.md, "Time model").
+#[derive(Debug, Clone)]
+enum TpdoTrigger {
+    Sync(SyncTpdoSchedule),
+    Event(EventTpdoSchedule),
 }
 
 #[derive(Debug, Clone)]
@@ -495,7 +510,8 @@ impl Drive {
         if nmt_op {
             for k in 0..2 {
                 if let Some(t) = self.tpdo[k].as_mut()
-                    && t.schedule.on_sync(counter)
+                    && let TpdoTrigger::Sync(schedule) = &mut t.trigger
+                    && schedule.on_sync(counter)
                 {
                     let mut buf = [0u8; 8];
                     if let Ok(n) = t.mapping.pack(self.sdo.od(), &mut buf)
@@ -1152,6 +1168,32 @@ impl Drive {
                 self.touch.value(usize::from(k)).into(),
             );
         }
+        self.offer_event_tpdos();
+    }
+
+    /// Event-driven TPDOs (types 254/255) whose mapped values changed, in
+    /// NMT operational: queued now, so that on a SYNC they go before the
+    /// synchronous TPDOs of the same cycle.
+    fn offer_event_tpdos(&mut self) {
+        if self.nmt.state() != NodeState::Operational {
+            return;
+        }
+        let now = Timestamp::ZERO + self.sim_time;
+        for k in 0..2 {
+            let Some(t) = self.tpdo[k].as_mut() else {
+                continue;
+            };
+            let TpdoTrigger::Event(schedule) = &mut t.trigger else {
+                continue;
+            };
+            let mut buf = [0u8; 8];
+            if let Ok(n) = t.mapping.pack(self.sdo.od(), &mut buf)
+                && schedule.offer(now, &buf[..n])
+                && let Ok(f) = Frame::new(t.cob, &buf[..n])
+            {
+                self.tx.push_back(f);
+            }
+        }
     }
 
     fn statusword(&self) -> u16 {
@@ -1315,10 +1357,20 @@ impl Drive {
                     .and_then(|c| {
                         let cob = valid_cob(c.cob_id)?;
                         let mapping = PdoMapping::read(od, PdoKind::Transmit, n).ok()?;
-                        (c.transmission.is_synchronous() && mapping.byte_len() > 0).then(|| Tpdo {
+                        let trigger = match c.transmission {
+                            TransmissionType::EventManufacturer
+                            | TransmissionType::EventProfile => {
+                                TpdoTrigger::Event(EventTpdoSchedule::from_params(&c))
+                            }
+                            t if t.is_synchronous() => {
+                                TpdoTrigger::Sync(SyncTpdoSchedule::from_params(&c))
+                            }
+                            _ => return None,
+                        };
+                        (mapping.byte_len() > 0).then_some(Tpdo {
                             cob,
                             mapping,
-                            schedule: SyncTpdoSchedule::from_params(&c),
+                            trigger,
                         })
                     });
             self.rpdo[usize::from(k)] =

@@ -106,6 +106,7 @@ pub const READS: &[ObjectRead] = &[
     read(0x1400, 1, Need::Required),
     read(0x1401, 1, Need::Required),
     read(0x1400, 0, Need::Optional),
+    read(0x1801, 0, Need::Optional),
 ];
 
 /// What the identification's uploads found at one node: the bytes of every
@@ -533,6 +534,36 @@ fn judge_optional(
             );
         }
     }
+    // TPDO2's highest sub-index: an event-driven TPDO2 needs its inhibit
+    // time (sub-index 3) and event timer (sub-index 5).
+    let tpdo2_highest = r.get(0x1801, 0).and_then(|d| d.first().copied());
+    if cfg.bus.tpdo2_event_driven() {
+        if let Some(h) = tpdo2_highest.filter(|h| *h < 5) {
+            tracing::error!(
+                node,
+                "0x1801:0 = {h}: TPDO2 has no inhibit time and event timer"
+            );
+            return Err(ProfileRefusal::Required {
+                node,
+                object: 0x1801,
+                what: "TPDO2 inhibit time and event timer (sub-indices 3 and 5)",
+                why: "an event-driven TPDO2 needs them to bound its bus load; \
+                      with bus.tpdo2_transmission_type = 1 TPDO2 goes on every SYNC instead",
+            }
+            .into());
+        }
+        check(
+            rec,
+            "0x1801:0",
+            tpdo2_highest.map_or_else(|| "not read".to_owned(), |h| h.to_string()),
+            &format!(
+                "TPDO2 event-driven (type {}): inhibit time {} µs, event timer {} ms",
+                cfg.bus.tpdo2_transmission_type,
+                cfg.bus.tpdo2_inhibit_us,
+                cfg.bus.tpdo2_event_timer_ms
+            ),
+        );
+    }
     // Optional objects.
     match r.get(0x607C, 0) {
         Some(d) => {
@@ -689,8 +720,11 @@ impl Writer {
     }
 
     /// The CiA 301 remapping procedure for one PDO: disable (COB-ID bit 31),
-    /// transmission type, mapping count 0, entries, count n, enable. Bit 30
-    /// (RTR not allowed) is written as the drive had it.
+    /// transmission type (and for an event-driven TPDO its inhibit time and
+    /// event timer, which may only be written while it is disabled, CiA 301
+    /// §7.5.2.35), mapping count 0, entries, count n, enable. Bit 30 (RTR not
+    /// allowed) is written as the drive had it.
+    #[allow(clippy::too_many_arguments)]
     fn map_pdo(
         &mut self,
         what: &str,
@@ -699,6 +733,7 @@ impl Writer {
         cob: CobId,
         rtr_allowed: bool,
         entries: &[MappingEntry],
+        send: PdoSend,
     ) {
         let valid = PdoCobId {
             valid: true,
@@ -718,7 +753,42 @@ impl Writer {
             &invalid.to_le_bytes(),
             &format!("{what} COB-ID: disabled for remapping"),
         );
-        self.write(comm, 2, &[1u8], &format!("{what}: synchronous, every SYNC"));
+        match send {
+            PdoSend::EverySync => {
+                self.write(comm, 2, &[1u8], &format!("{what}: synchronous, every SYNC"));
+            }
+            PdoSend::Event {
+                transmission_type,
+                inhibit_100us,
+                event_timer_ms,
+            } => {
+                self.write(
+                    comm,
+                    2,
+                    &[transmission_type],
+                    &format!("{what}: event-driven, sent when a mapped value changes"),
+                );
+                self.write(
+                    comm,
+                    3,
+                    &inhibit_100us.to_le_bytes(),
+                    &format!(
+                        "{what} inhibit time: {} µs between two at least",
+                        u32::from(inhibit_100us) * 100
+                    ),
+                );
+                self.write(
+                    comm,
+                    5,
+                    &event_timer_ms.to_le_bytes(),
+                    &if event_timer_ms == 0 {
+                        format!("{what} event timer: off")
+                    } else {
+                        format!("{what} event timer: sent at least every {event_timer_ms} ms")
+                    },
+                );
+            }
+        }
         self.write(mapping, 0, &[0u8], &format!("{what} mapping: cleared"));
         for (i, e) in entries.iter().enumerate() {
             self.write(
@@ -749,6 +819,19 @@ impl Writer {
     }
 }
 
+/// When a PDO configured by [`Writer::map_pdo`] is sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum PdoSend {
+    /// Transmission type 1.
+    EverySync,
+    /// Transmission type 254/255 with 0x1800+:3 and :5.
+    Event {
+        transmission_type: u8,
+        inhibit_100us: u16,
+        event_timer_ms: u16,
+    },
+}
+
 /// The SDO writes that configure node `n` (CiA 301 §7.5.2.35 PDO mapping
 /// procedure, heartbeat, cycle period, CiA 402 limits and mode), in order,
 /// from what [`evaluate`] found in `rec`.
@@ -765,6 +848,7 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         CobId::tpdo(1, n),
         p.rtr_allowed[0],
         &Tpdo1::MAPPING,
+        PdoSend::EverySync,
     );
     w.map_pdo(
         "TPDO2",
@@ -773,6 +857,15 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         CobId::tpdo(2, n),
         p.rtr_allowed[1],
         &Tpdo2::MAPPING,
+        if cfg.bus.tpdo2_event_driven() {
+            PdoSend::Event {
+                transmission_type: cfg.bus.tpdo2_transmission_type,
+                inhibit_100us: cfg.bus.tpdo2_inhibit_100us(),
+                event_timer_ms: cfg.bus.tpdo2_event_timer_ms,
+            }
+        } else {
+            PdoSend::EverySync
+        },
     );
     w.map_pdo(
         "RPDO1",
@@ -781,6 +874,7 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         CobId::rpdo(1, n),
         p.rtr_allowed[2],
         &Rpdo1::MAPPING,
+        PdoSend::EverySync,
     );
     // RPDO2 unused: disabled.
     let rpdo2 = PdoCobId {

@@ -135,6 +135,8 @@ async fn cycles(
         },
         grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+        tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+        tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
     });
     let units: [crate::config::Units; DRIVES] = std::array::from_fn(|k| cfg.node_units(k));
     let mut out = Outputs::default();
@@ -210,6 +212,8 @@ pub async fn reenable(link: &mut Link, cfg: &Config, pace: Pace) -> Result<(), M
         first_wait: cfg.bus.tpdo_timeout(),
         grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: u32::MAX,
+        tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+        tpdo2_deadline_cycles: None,
     };
     link.master
         .start_recovery(now, settings, cfg.bus.enable_timeout());

@@ -23,7 +23,7 @@ pub struct SdoBatch {
     sub: u8,
     /// Nodes still unanswered.
     pending: Vec<NodeId>,
-    results: Vec<(NodeId, Result<(), MasterError>)>,
+    results: Vec<(NodeId, Result<Transfer, MasterError>)>,
     deadline: Instant,
 }
 
@@ -251,6 +251,22 @@ impl Link {
         sub: u8,
         bytes: &[u8],
     ) -> SdoBatch {
+        self.start_sdo_batch(nodes, index, sub, Some(bytes)).await
+    }
+
+    /// As [`Link::start_sdo_writes`], reading `index:sub` of every node;
+    /// [`Link::finish_sdo_reads`] collects the values.
+    pub async fn start_sdo_reads(&mut self, nodes: &[NodeId], index: u16, sub: u8) -> SdoBatch {
+        self.start_sdo_batch(nodes, index, sub, None).await
+    }
+
+    async fn start_sdo_batch(
+        &mut self,
+        nodes: &[NodeId],
+        index: u16,
+        sub: u8,
+        bytes: Option<&[u8]>,
+    ) -> SdoBatch {
         let now = self.now();
         let mut batch = SdoBatch {
             index,
@@ -261,7 +277,7 @@ impl Link {
         };
         for n in nodes {
             self.master.cancel_sdo(*n, SdoAbort::GeneralError);
-            match self.master.start_sdo(now, *n, index, sub, Some(bytes), 1) {
+            match self.master.start_sdo(now, *n, index, sub, bytes, 1) {
                 Ok(()) => batch.pending.push(*n),
                 Err(e) => batch.results.push((*n, Err(e))),
             }
@@ -276,14 +292,44 @@ impl Link {
     /// each), waiting at most the SDO timeout from the start.
     pub async fn finish_sdo_writes(
         &mut self,
-        mut batch: SdoBatch,
+        batch: SdoBatch,
     ) -> Vec<(NodeId, Result<(), MasterError>)> {
+        self.finish_sdo_batch(batch)
+            .await
+            .into_iter()
+            .map(|(n, r)| (n, r.map(|_| ())))
+            .collect()
+    }
+
+    /// The values of [`Link::start_sdo_reads`], one per node, as
+    /// [`Link::finish_sdo_writes`].
+    pub async fn finish_sdo_reads(
+        &mut self,
+        batch: SdoBatch,
+    ) -> Vec<(NodeId, Result<Vec<u8>, MasterError>)> {
+        self.finish_sdo_batch(batch)
+            .await
+            .into_iter()
+            .map(|(n, r)| {
+                let bytes = r.map(|t| match t {
+                    Transfer::Uploaded { data, .. } => data.as_bytes().to_vec(),
+                    _ => Vec::new(),
+                });
+                (n, bytes)
+            })
+            .collect()
+    }
+
+    async fn finish_sdo_batch(
+        &mut self,
+        mut batch: SdoBatch,
+    ) -> Vec<(NodeId, Result<Transfer, MasterError>)> {
         let (index, sub) = (batch.index, batch.sub);
         loop {
             let mut still = Vec::with_capacity(batch.pending.len());
             for n in batch.pending.drain(..) {
                 match self.master.take_sdo(n) {
-                    Some(r) => batch.results.push((n, r.map(|_| ()))),
+                    Some(r) => batch.results.push((n, r)),
                     None => still.push(n),
                 }
             }

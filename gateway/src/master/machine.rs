@@ -128,6 +128,10 @@ pub struct Master {
     overrun: Option<MasterError>,
     /// The recovery's walk back to Operation enabled, once started.
     recovery: Option<Recovery>,
+    /// The last TPDO2 of every leg, kept across cyclic exchanges: an
+    /// event-driven TPDO2 is sent only when its values change, so a new
+    /// exchange (after a stop, for a recovery) starts from these.
+    tpdo2_held: [Option<Tpdo2>; DRIVES],
 }
 
 /// The recovery's CiA 402 walk (docs/RELIABILITY.md): the controlword sent
@@ -161,6 +165,7 @@ impl Master {
             tpdo: TpdoStats::default(),
             overrun: None,
             recovery: None,
+            tpdo2_held: [None; DRIVES],
         }
     }
 
@@ -405,6 +410,12 @@ impl Master {
     /// "Time model").
     pub fn start_cycling(&mut self, settings: CycleSettings) {
         self.tpdo.max_missed_in_row = settings.max_missed_in_row;
+        let mut samples = [DriveSample::default(); DRIVES];
+        for (sample, held) in samples.iter_mut().zip(self.tpdo2_held) {
+            if let Some(t) = held {
+                sample.take_tpdo2(&t);
+            }
+        }
         self.exchange = Some(Exchange {
             settings,
             open: false,
@@ -412,7 +423,9 @@ impl Master {
             cycle: 0,
             got: [[false; 2]; DRIVES],
             in_row: [0; DRIVES],
-            samples: [DriveSample::default(); DRIVES],
+            since_tpdo2: [0; DRIVES],
+            fresh_tpdo2: [false; DRIVES],
+            samples,
             values: [[None; 4]; DRIVES],
             prev_status: [0; DRIVES],
             pending_read: [None; DRIVES],
@@ -450,23 +463,39 @@ impl Master {
     }
 
     /// A TPDO of leg `k` into its sample; counted for the open cycle, or as
-    /// late between cycles.
+    /// late between cycles. An event-driven TPDO2 counts for no cycle: it
+    /// updates the held values whenever it comes.
     fn take_tpdo(&mut self, now: Timestamp, k: usize, n: usize, data: &[u8]) {
+        let tpdo2 = match n {
+            2 => match Tpdo2::parse(data) {
+                Ok(t) => {
+                    self.tpdo2_held[k] = Some(t);
+                    Some(t)
+                }
+                Err(_) => return,
+            },
+            _ => None,
+        };
         let Some(x) = self.exchange.as_mut() else {
             return;
         };
-        let which = match n {
-            1 => {
+        let which = match (n, tpdo2) {
+            (1, _) => {
                 let Ok(t) = Tpdo1::parse(data) else { return };
                 x.samples[k].position_counts = t.position;
                 x.samples[k].velocity_counts_per_s = t.velocity;
                 0
             }
-            2 => {
-                let Ok(t) = Tpdo2::parse(data) else { return };
-                x.samples[k].statusword = t.statusword.0;
-                x.samples[k].digital_inputs = t.digital_inputs;
-                x.samples[k].probe_status = t.touch_probe_status.0;
+            (2, Some(t)) => {
+                x.samples[k].take_tpdo2(&t);
+                x.since_tpdo2[k] = 0;
+                x.fresh_tpdo2[k] = true;
+                if !x.settings.tpdo2_every_sync {
+                    if x.open {
+                        x.got[k][1] = true;
+                    }
+                    return;
+                }
                 1
             }
             _ => return,
@@ -487,7 +516,8 @@ impl Master {
             x.deadline = x.deadline.min(now + x.settings.grace);
         }
         x.got[k][which] = true;
-        if x.got.iter().all(|g| g[0] && g[1]) {
+        let every_sync = x.settings.tpdo2_every_sync;
+        if x.got.iter().all(|g| g[0] && (g[1] || !every_sync)) {
             self.close_cycle(now);
         }
     }
@@ -501,8 +531,12 @@ impl Master {
         };
         x.open = false;
         let mut missing_now = 0u8;
+        let expected = [true, x.settings.tpdo2_every_sync];
         for k in 0..DRIVES {
-            let missed = x.got[k].iter().filter(|g| !**g).count();
+            if !x.got[k][1] {
+                x.since_tpdo2[k] = x.since_tpdo2[k].saturating_add(1);
+            }
+            let missed = (0..2).filter(|p| expected[*p] && !x.got[k][*p]).count();
             if missed == 0 {
                 x.in_row[k] = 0;
                 continue;
@@ -524,6 +558,16 @@ impl Master {
             self.overrun = Some(MasterError::TpdosMissing {
                 node: self.nodes[k].get(),
                 cycles: x.in_row[k],
+                cycle: x.cycle,
+            });
+        } else if let Some(limit) = x.settings.tpdo2_deadline_cycles
+            && let Some(k) = (0..DRIVES).find(|k| x.since_tpdo2[*k] > limit)
+        {
+            // An event-driven TPDO2 refreshed by its event timer that
+            // stopped coming: its held values can no longer be trusted.
+            self.overrun = Some(MasterError::TpdosMissing {
+                node: self.nodes[k].get(),
+                cycles: x.since_tpdo2[k],
                 cycle: x.cycle,
             });
         }
@@ -600,11 +644,17 @@ impl Master {
         inputs: &Inputs,
         tpdo_missing: u8,
     ) -> Option<Result<(), MasterError>> {
+        // An event-driven TPDO2 holds a changed statusword back for its
+        // inhibit time: a drive counts as enabled only on a TPDO2 sent since
+        // the walk began (its event timer brings one when nothing changes).
+        let fresh = self.exchange.as_ref().map_or([false; DRIVES], |x| {
+            std::array::from_fn(|k| x.settings.tpdo2_every_sync || x.fresh_tpdo2[k])
+        });
         let r = self.recovery.as_mut()?;
         let states = inputs
             .drives
             .map(|d| Statusword(d.statusword).power_state());
-        let enabled = |k: usize| states[k] == Some(PowerState::OperationEnabled);
+        let enabled = |k: usize| fresh[k] && states[k] == Some(PowerState::OperationEnabled);
         let end = if tpdo_missing == 0 && (0..DRIVES).all(enabled) {
             Some(Ok(()))
         } else if now > r.deadline {
@@ -710,6 +760,12 @@ pub struct CycleSettings {
     pub grace: Duration,
     /// More cycles in a row with a TPDO of one node missing stop the run.
     pub max_missed_in_row: u32,
+    /// TPDO2 comes on every SYNC (transmission type 1) and is awaited with
+    /// TPDO1; otherwise it is event-driven, and its last values are held.
+    pub tpdo2_every_sync: bool,
+    /// Event-driven TPDO2 with an event timer: more SYNCs than this without
+    /// a drive's TPDO2 stop the run (None: no event timer, no deadline).
+    pub tpdo2_deadline_cycles: Option<u32>,
 }
 
 /// TPDOs that did not come by their cycle's deadline: held, counted, a stop
@@ -743,6 +799,11 @@ struct Exchange {
     got: [[bool; 2]; DRIVES],
     /// Per leg: cycles in a row with a TPDO missing.
     in_row: [u32; DRIVES],
+    /// Per leg: cycles closed since its last TPDO2.
+    since_tpdo2: [u32; DRIVES],
+    /// Per leg: a TPDO2 came since the exchange started (its values are
+    /// not the ones held from before).
+    fresh_tpdo2: [bool; DRIVES],
     /// The last values of every leg (held when a TPDO is missing).
     samples: [DriveSample; DRIVES],
     /// Touch-probe values read by SDO, per leg and latch.
@@ -1128,6 +1189,11 @@ impl Bringup {
                 };
                 let b = transfer_bytes(r?);
                 let sw = Statusword(u16::try_from(u32_of(&b) & 0xFFFF).unwrap_or(0));
+                // The newest statusword of the drive, by SDO here: an
+                // event-driven TPDO2 may still hold an older one back for
+                // its inhibit time, and the cyclic exchange starts from it.
+                let held = m.tpdo2_held[*leg].get_or_insert_with(Default::default);
+                held.statusword = sw;
                 let state = sw.power_state();
                 if state == Some(PowerState::OperationEnabled) {
                     tracing::info!(node = node.get(), "operation enabled (CST)");

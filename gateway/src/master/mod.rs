@@ -671,7 +671,9 @@ fn write_bringup_failure(
 /// node does not delay the others: RPDO1 (controlword 0x0002, zero torque)
 /// to every node and a SYNC, the SDO writes 0x6040 := 0x0002 to every node
 /// back to back, RPDO1 and SYNC again (in case a frame was lost), then the
-/// SDO answers collected with one deadline (the SDO timeout).
+/// SDO answers collected with one deadline (the SDO timeout); last every
+/// drive's statusword 0x6041 read back the same way and logged (an error for
+/// one still in Operation enabled).
 pub async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
     let quick_stop = 0x0002u16.to_le_bytes();
     quick_stop_rpdos(link).await;
@@ -680,6 +682,31 @@ pub async fn stop_all(link: &mut link::Link, nodes: &[NodeId; DRIVES]) {
     for (n, r) in link.finish_sdo_writes(batch).await {
         if let Err(e) = r {
             tracing::warn!(node = n.get(), "quick stop by SDO: {e}");
+        }
+    }
+    // Confirm by SDO that no drive is left enabled: the statusword is the
+    // drive's own word for it, and an event-driven TPDO2 may hold the
+    // change back for its inhibit time (no further SYNC comes to end it).
+    let batch = link.start_sdo_reads(nodes, 0x6041, 0).await;
+    for (n, r) in link.finish_sdo_reads(batch).await {
+        match r {
+            Ok(b) if b.len() >= 2 => {
+                let sw = protocol::cia402::Statusword(u16::from_le_bytes([b[0], b[1]]));
+                match sw.power_state() {
+                    Some(protocol::cia402::PowerState::OperationEnabled) => tracing::error!(
+                        node = n.get(),
+                        "still Operation enabled after the quick stop (statusword {:#06x})",
+                        sw.0
+                    ),
+                    state => tracing::info!(
+                        node = n.get(),
+                        "after the quick stop: {state:?} (statusword {:#06x})",
+                        sw.0
+                    ),
+                }
+            }
+            Ok(b) => tracing::warn!(node = n.get(), "statusword of {} bytes", b.len()),
+            Err(e) => tracing::warn!(node = n.get(), "statusword after the quick stop: {e}"),
         }
     }
     tracing::info!("all drives: zero torque, quick stop");

@@ -48,6 +48,8 @@ struct Pair {
     reports: Vec<Option<f64>>,
     /// Every frame the master sent.
     sent: Vec<Frame>,
+    /// Every frame the master received.
+    delivered: Vec<Frame>,
     /// Frames from the drives that reach the master (false: lost).
     uplink: Box<dyn FnMut(&Frame) -> bool>,
 }
@@ -95,6 +97,7 @@ impl Pair {
             to_master: VecDeque::new(),
             reports: vec![None; 4],
             sent: Vec::new(),
+            delivered: Vec::new(),
             uplink: Box::new(|_| true),
         };
         // the drives' boot-ups, before the master begins
@@ -153,6 +156,7 @@ impl Pair {
         while let Some(f) = self.to_master.pop_front() {
             moved = true;
             let _ = self.master.handle_frame(self.now, &f);
+            self.delivered.push(f);
         }
         moved
     }
@@ -773,6 +777,8 @@ fn cycling(cfg: &Config, lockstep: bool) -> Pair {
         first_wait: Duration::from_millis(if lockstep { cfg.bus.tpdo_timeout_ms } else { 1 }),
         grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+        tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+        tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
     });
     p
 }
@@ -806,9 +812,11 @@ fn tpdos_missing_in_more_cycles_in_a_row_than_allowed_stop_the_run() {
     p.uplink =
         Box::new(move |f| !matches!(f.standard_id(), Some(id) if id == tpdo1 || id == tpdo2));
     let limit = cfg.bus.max_missed_tpdo_cycles;
+    // TPDO1 is awaited every SYNC; the event-driven TPDO2 is not
+    let expected = 1 + u8::from(!cfg.bus.tpdo2_event_driven());
     for k in 1..=limit {
         let (inputs, missing) = cycle(&mut p);
-        assert_eq!(missing, 2, "cycle {k}");
+        assert_eq!(missing, expected, "cycle {k}");
         assert!(p.master.take_overrun().is_none(), "not yet at cycle {k}");
         // the last values are held
         assert_ne!(inputs.drives[1].statusword, 0);
@@ -821,7 +829,10 @@ fn tpdos_missing_in_more_cycles_in_a_row_than_allowed_stop_the_run() {
         other => panic!("{other:?}"),
     }
     let st = p.master.tpdo_stats();
-    assert_eq!(st.missing_frames[1], 2 * u64::from(limit + 1));
+    assert_eq!(
+        st.missing_frames[1],
+        u64::from(expected) * u64::from(limit + 1)
+    );
     assert_eq!(st.longest_run_cycles, limit + 1);
 }
 
@@ -854,9 +865,9 @@ fn a_late_tpdo_in_lockstep_ends_its_nodes_run_of_missing_cycles() {
     let cfg = gateway_config();
     let mut p = cycling(&cfg, true);
     cycle(&mut p);
-    // node 4's TPDO2 is held back past the deadline, then delivered before
+    // node 4's TPDO1 is held back past the deadline, then delivered before
     // the next SYNC: late, not lost
-    let held = hold_back(&mut p, CobId::tpdo(2, node(4)));
+    let held = hold_back(&mut p, CobId::tpdo(1, node(4)));
     for _ in 0..(cfg.bus.max_missed_tpdo_cycles + 3) {
         let (_, missing) = cycle(&mut p);
         assert_eq!(missing, 1);
@@ -875,11 +886,95 @@ fn a_late_tpdo_in_lockstep_ends_its_nodes_run_of_missing_cycles() {
 }
 
 #[test]
+fn an_event_driven_tpdo2_comes_on_a_change_within_its_inhibit_time() {
+    let cfg = gateway_config();
+    assert!(cfg.bus.tpdo2_event_driven(), "the default configuration");
+    let mut p = cycling(&cfg, true);
+    let tpdo2s = |p: &Pair, from: usize| {
+        p.delivered[from..]
+            .iter()
+            .filter(|f| matches!(f.standard_id(), Some(0x281..=0x284)))
+            .count()
+    };
+    for _ in 0..10 {
+        let (_, missing) = cycle(&mut p);
+        assert_eq!(missing, 0, "cycles close on TPDO1 alone");
+    }
+    // unchanged values: no TPDO2 but the event timer's
+    let from = p.delivered.len();
+    let cycles = 200u32;
+    for _ in 0..cycles {
+        cycle(&mut p);
+    }
+    let per_drive =
+        cycles * cfg.bus.sync_period_us / 1000 / u32::from(cfg.bus.tpdo2_event_timer_ms);
+    let n = tpdo2s(&p, from);
+    assert!(
+        n <= 4 * (per_drive as usize + 1) && n >= 4 * (per_drive as usize - 1),
+        "{n} TPDO2s in {cycles} SYNCs"
+    );
+    // a fault changes the statusword: the master sees it within the inhibit
+    // time, held meanwhile
+    let now = p.now;
+    p.drives[2].as_mut().unwrap().inject_fault(now, 0x2310);
+    cycles_until_state(&mut p, &cfg, 2, PowerState::Fault);
+    assert!(p.master.take_overrun().is_none());
+}
+
+/// Cycles until leg `k`'s statusword shows `state`: within TPDO2's inhibit
+/// time (and one cycle) of the change; the cycles taken.
+fn cycles_until_state(p: &mut Pair, cfg: &Config, k: usize, state: PowerState) -> usize {
+    let inhibit_cycles = (cfg.bus.tpdo2_inhibit().as_micros() / p.period.as_micros()) as usize;
+    for n in 1..=inhibit_cycles + 1 {
+        let (inputs, _) = cycle(p);
+        let sw = protocol::cia402::Statusword(inputs.drives[k].statusword);
+        if sw.power_state() == Some(state) {
+            return n;
+        }
+    }
+    panic!("leg {} not {state:?} within {inhibit_cycles} cycles", k + 1);
+}
+
+#[test]
+fn a_silent_event_driven_tpdo2_stops_the_run_after_its_deadline() {
+    let cfg = gateway_config();
+    let limit = cfg.bus.tpdo2_deadline_cycles().expect("event-driven");
+    let mut p = cycling(&cfg, true);
+    cycle(&mut p);
+    let tpdo2 = CobId::tpdo(2, node(3)).raw();
+    p.uplink = Box::new(move |f| f.standard_id() != Some(tpdo2));
+    let mut stopped = None;
+    for k in 1..=limit + 60 {
+        let (_, missing) = cycle(&mut p);
+        assert_eq!(missing, 0, "TPDO1 still comes");
+        if let Some(e) = p.master.take_overrun() {
+            stopped = Some((k, e));
+            break;
+        }
+    }
+    match stopped {
+        Some((
+            k,
+            MasterError::TpdosMissing {
+                node: 3, cycles, ..
+            },
+        )) => {
+            assert_eq!(cycles, limit + 1);
+            // counted from the last TPDO2, which came up to one event
+            // timer before the loss began
+            let timer = cfg.bus.tpdo2_event_timer_ms as u32 * 1000 / cfg.bus.sync_period_us;
+            assert!(k <= limit + 1 && k + timer >= limit, "after {k} cycles");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn in_realtime_a_late_tpdo_counts_as_missing() {
     let cfg = gateway_config();
     let mut p = cycling(&cfg, false);
     cycle(&mut p);
-    let held = hold_back(&mut p, CobId::tpdo(2, node(4)));
+    let held = hold_back(&mut p, CobId::tpdo(1, node(4)));
     for _ in 0..=cfg.bus.max_missed_tpdo_cycles {
         cycle(&mut p);
         deliver(&mut p, &held);
@@ -904,6 +999,8 @@ fn recover(p: &mut Pair, cfg: &Config) -> (usize, Result<(), MasterError>) {
             first_wait: cfg.bus.tpdo_timeout(),
             grace: cfg.bus.tpdo_grace(),
             max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+            tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+            tpdo2_deadline_cycles: None,
         },
         cfg.bus.enable_timeout(),
     );
@@ -930,17 +1027,28 @@ fn after_a_fault_the_recovery_walks_every_drive_back_to_operation_enabled() {
     }
     let now = p.now;
     p.drives[2].as_mut().unwrap().inject_fault(now, 0x2310);
-    let (inputs, _) = cycle(&mut p);
+    cycle(&mut p);
     assert_eq!(p.master.alarms(), [Alarm::Emcy(node(3), 0x2310)]);
-    let sw = protocol::cia402::Statusword(inputs.drives[2].statusword);
-    assert_eq!(sw.power_state(), Some(PowerState::Fault));
+    cycles_until_state(&mut p, &cfg, 2, PowerState::Fault);
     p.master.stop_cycling();
     p.master.clear_alarms();
     let (steps, end) = recover(&mut p, &cfg);
     end.expect("recovered");
     // fault reset (bit 7's rising edge), shutdown, switch on, enable: a
-    // few cycles, not the timeout's
-    assert!((2..=8).contains(&steps), "{steps} steps");
+    // few cycles each, as long as TPDO2's inhibit time holds each new
+    // statusword back; the drives that did not fault are enabled on their
+    // first TPDO2 since the walk began, at the latest their event timer's.
+    // Not the timeout's.
+    let cycles_of = |d: Duration| (d.as_micros() / p.period.as_micros()) as usize;
+    let bound = (cycles_of(cfg.bus.tpdo2_event_timer()) + 2)
+        .max(4 * (cycles_of(cfg.bus.tpdo2_inhibit()) + 2));
+    assert!(
+        (2..=bound).contains(&steps),
+        "{steps} steps, at most {bound}"
+    );
+    assert!(
+        steps * p.period.as_micros() as usize <= cfg.bus.enable_timeout().as_micros() as usize / 4
+    );
     for k in 0..4 {
         let d = p.drive(k);
         assert_eq!(

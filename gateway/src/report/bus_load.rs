@@ -205,25 +205,33 @@ mod tests {
         let cfg = Config::load(None).unwrap();
         let mut m = SyncMeter::new(CobId::SYNC, 1000);
         let sync = Frame::new(CobId::SYNC, &[]).unwrap();
-        // 100 SYNC periods of the configured traffic (4 × TPDO1, TPDO2 8 bytes, RPDO1 6 bytes).
-        for _ in 0..100 {
+        // 100 SYNC periods of the configured traffic (4 × TPDO1 8 bytes and
+        // RPDO1 6 bytes every SYNC, the event-driven TPDO2 of 8 bytes at its
+        // fastest, every 5th SYNC: its 10 ms inhibit time).
+        let every =
+            (cfg.bus.tpdo2_inhibit().as_micros() / cfg.bus.sync_period().as_micros()) as usize;
+        assert_eq!(every, 5);
+        for k in 0..100 {
             m.record(&sync);
             for n in 1..=4 {
                 let node = NodeId::new(n).unwrap();
                 m.record(&Frame::new(CobId::tpdo(1, node), &[0; 8]).unwrap());
-                m.record(&Frame::new(CobId::tpdo(2, node), &[0; 8]).unwrap());
+                if k % every == 0 {
+                    m.record(&Frame::new(CobId::tpdo(2, node), &[0; 8]).unwrap());
+                }
                 m.record(&Frame::new(CobId::rpdo(1, node), &[0; 6]).unwrap());
             }
         }
         let r = report(&cfg, &m);
         let s = &r.summary;
         let budget = cfg.bus_load().unwrap();
-        let per_sync = f64::from(budget.sync_cycle_bits_worst_case);
-        let expect = per_sync / (cfg.cycle_period_s() * f64::from(cfg.bus.bitrate_bps)) * 100.0;
+        let heartbeats = 4.0 * 10.0 * 65.0;
+        let expect =
+            (budget.bits_per_s_worst_case - heartbeats) / f64::from(cfg.bus.bitrate_bps) * 100.0;
         let mean = s["measured"]["mean_percent"].as_f64().unwrap();
         assert!((mean - expect).abs() < 1e-9, "{mean} vs {expect}");
-        assert_eq!(s["measured"]["frames"], 1300);
-        assert_eq!(s["configured"]["frames_per_sync"], 13);
+        assert_eq!(s["measured"]["frames"], 900 + 80);
+        assert_eq!(s["configured"]["frames_per_sync"], 9);
         let peak = s["measured"]["peak_percent"].as_f64().unwrap();
         assert!((peak - expect).abs() < 1e-9);
         assert!(r.svg.contains("Fig. 10") && r.svg.contains("<polyline"));

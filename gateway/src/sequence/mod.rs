@@ -79,6 +79,13 @@ pub struct DriveSample {
 }
 
 impl DriveSample {
+    /// Takes a TPDO2's values (statusword, digital inputs, probe status).
+    pub fn take_tpdo2(&mut self, t: &protocol::process_data::Tpdo2) {
+        self.statusword = t.statusword.0;
+        self.digital_inputs = t.digital_inputs;
+        self.probe_status = t.touch_probe_status.0;
+    }
+
     /// The homing mark (0x60FD bit 2): `true` = "1".
     pub fn mark(&self) -> bool {
         self.digital_inputs & 0b100 != 0
