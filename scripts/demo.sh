@@ -120,6 +120,18 @@ if s.get("failure"):
     print(f"  failure: {s['failure']}")
 sys.exit(0 if s.get("success") else 1)
 PY
+# The report's first screen as a picture, when Chromium is installed
+# (Debian's `chromium`; nothing is installed for it).
+for browser in chromium chromium-browser; do
+    if command -v "$browser" >/dev/null; then
+        "$browser" --headless --no-sandbox --disable-gpu --hide-scrollbars --window-size=1400,900 \
+            --screenshot="$out/report-first-screen.png" "file://$(realpath "$out")/report.html" \
+            >/dev/null 2>&1 \
+            && echo "demo: first screen of the report in $out/report-first-screen.png" \
+            || echo "demo: $browser took no screenshot"
+        break
+    fi
+done
 echo
 echo "demo: report in $out/ (report.html, summary.json, tracking.csv, figures fig6_homing_xy.svg, fig7_homing_calibration.svg, fig8a_path_xy.svg, fig8b_torques.svg, fig8c_tracking_error.svg, fig9_solve_time.svg, fig10_bus_load.svg, bus.candump)"
 [ "$rc" = 0 ] && echo "demo: every phase succeeded" || echo "demo: FAILED (exit $rc); see $out/gateway.log"

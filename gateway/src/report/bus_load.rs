@@ -164,6 +164,7 @@ pub fn report(cfg: &Config, meter: &SyncMeter) -> BusReport {
             y_label: "bus load [%]".into(),
             series,
             equal_axes: false,
+            bands: Vec::new(),
         }],
         1000.0,
         380.0,

@@ -23,27 +23,28 @@ fn rows_table(h: &mut String, summary: &Value) {
     let world = summary["run"]["world"].as_str().unwrap_or("no truth log");
     let _ = writeln!(
         h,
-        "<h2>tracking rows</h2>\n<p>World: <b>{}</b>. Errors: {}.</p>",
+        "<p>World: <b>{}</b>. Errors: {}.</p>",
         esc(world),
         esc(t["error_basis"].as_str().unwrap_or("?"))
     );
-    let cols: [(&str, &str, usize); 13] = [
-        ("Ts [ms]", "ts_s", 1000),
-        ("rms [mm]", "rms_error_mm", 1),
-        ("max [mm]", "max_error_mm", 1),
-        ("contour rms [mm]", "contour_rms_error_mm", 1),
-        ("contour max [mm]", "contour_max_error_mm", 1),
-        ("φ rms [mrad]", "phi_rms_error_mrad", 1),
-        ("energy [N²m²s]", "energy_nm2s", 1),
-        ("antagonism", "antagonism_share", 1),
-        ("peak [N·m]", "peak_torque_nm", 1),
-        ("step p50 [µs]", "solve_time_us_p50", 1),
-        ("step p99 [µs]", "solve_time_us_p99", 1),
-        ("step max [µs]", "solve_time_us_max", 1),
-        ("fallbacks", "fallback_cycles", 1),
+    // (head, key, scale, decimals)
+    let cols: [(&str, &str, f64, usize); 13] = [
+        ("Ts [ms]", "ts_s", 1000.0, 0),
+        ("RMS [mm]", "rms_error_mm", 1.0, 3),
+        ("max [mm]", "max_error_mm", 1.0, 3),
+        ("contour RMS [mm]", "contour_rms_error_mm", 1.0, 3),
+        ("contour max [mm]", "contour_max_error_mm", 1.0, 3),
+        ("φ RMS [mrad]", "phi_rms_error_mrad", 1.0, 3),
+        ("energy [N²m²s]", "energy_nm2s", 1.0, 5),
+        ("antagonism [%]", "antagonism_share", 100.0, 2),
+        ("peak torque [N·m]", "peak_torque_nm", 1.0, 3),
+        ("step p50 [µs]", "solve_time_us_p50", 1.0, 1),
+        ("step p99 [µs]", "solve_time_us_p99", 1.0, 1),
+        ("step max [µs]", "solve_time_us_max", 1.0, 0),
+        ("fallbacks", "fallback_cycles", 1.0, 0),
     ];
-    h.push_str("<table><tr><th>row</th><th>law</th>");
-    for (head, _, _) in cols {
+    h.push_str("<div class=\"wide\"><table class=\"num\"><tr><th>controller row</th><th>law</th>");
+    for (head, ..) in cols {
         let _ = write!(h, "<th>{}</th>", esc(head));
     }
     h.push_str("</tr>\n");
@@ -56,66 +57,443 @@ fn rows_table(h: &mut String, summary: &Value) {
             esc(name),
             esc(v["law"].as_str().unwrap_or("?"))
         );
-        for (_, key, scale) in cols {
-            let cell = match v[key].as_f64() {
-                Some(x) => format!("{:.4}", x * scale as f64),
-                None => "—".to_owned(),
-            };
-            let _ = write!(h, "<td>{}</td>", esc(&cell));
+        for (_, key, scale, decimals) in cols {
+            let _ = write!(
+                h,
+                "<td>{}</td>",
+                esc(&fixed(v[key].as_f64().map(|x| x * scale), decimals))
+            );
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table></div>\n");
+}
+
+/// A number with `decimals` places, "—" for none.
+fn fixed(x: Option<f64>, decimals: usize) -> String {
+    match x {
+        Some(x) if x.is_finite() => format!("{x:.decimals$}"),
+        _ => "—".to_owned(),
+    }
+}
+
+/// A per-drive table of a section: one row per drive, one column per
+/// `(head, key, scale, decimals)` whose value is an array of one number per
+/// drive; columns the section lacks are left out.
+fn per_drive(h: &mut String, section: &Value, cols: &[(&str, &str, f64, usize)]) {
+    let present: Vec<_> = cols
+        .iter()
+        .filter(|c| section[c.1].as_array().is_some())
+        .collect();
+    if present.is_empty() {
+        return;
+    }
+    h.push_str("<table class=\"num\"><tr><th>drive</th>");
+    for (head, ..) in &present {
+        let _ = write!(h, "<th>{}</th>", esc(head));
+    }
+    h.push_str("</tr>\n");
+    for i in 0..4 {
+        let _ = write!(h, "<tr><td>{}</td>", i + 1);
+        for (_, key, scale, decimals) in &present {
+            let x = section[*key]
+                .get(i)
+                .and_then(Value::as_f64)
+                .map(|x| x * scale);
+            let _ = write!(h, "<td>{}</td>", esc(&fixed(x, *decimals)));
         }
         h.push_str("</tr>\n");
     }
     h.push_str("</table>\n");
 }
 
-/// The page for `summary` with `figures` (title, SVG text) in this order.
-pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
-    let mut h = String::with_capacity(64 * 1024);
+/// A two-column table of the named fields of a section that it has
+/// (`(label, key, decimals)`); numbers rounded, arrays on one line.
+fn facts(h: &mut String, section: &Value, fields: &[(&str, &str, usize)]) {
+    let mut rows = String::new();
+    for (label, key, decimals) in fields {
+        let v = &section[*key];
+        let text = match v {
+            Value::Null => continue,
+            Value::Number(n) => fixed(n.as_f64(), *decimals),
+            Value::Array(a) => a
+                .iter()
+                .map(|x| match x.as_f64() {
+                    Some(f) => fixed(Some(f), *decimals),
+                    None => cell(x),
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+            other => cell(other),
+        };
+        let _ = writeln!(
+            rows,
+            "<tr><th>{}</th><td>{}</td></tr>",
+            esc(label),
+            esc(&text)
+        );
+    }
+    if !rows.is_empty() {
+        let _ = write!(h, "<table>\n{rows}</table>\n");
+    }
+}
+
+/// Figures whose caption starts with `prefix` ("Fig. 8"), side by side.
+fn figures_of(h: &mut String, figures: &[(&str, &str)], prefix: &str) {
+    let with: Vec<_> = figures
+        .iter()
+        .filter(|(t, _)| t.starts_with(prefix) && !t[prefix.len()..].starts_with(char::is_numeric))
+        .collect();
+    if with.is_empty() {
+        return;
+    }
+    h.push_str("<div class=\"figs\">\n");
+    for (title, svg) in with {
+        let _ = writeln!(
+            h,
+            "<figure>{}<figcaption>{}</figcaption></figure>",
+            strip_prolog(svg),
+            esc(title)
+        );
+    }
+    h.push_str("</div>\n");
+}
+
+/// The verdict line and the phase timeline (`phases`): a bar per phase, its
+/// width its share of the simulated time.
+fn verdict(h: &mut String, summary: &Value) {
     let ok = summary.get("success").and_then(Value::as_bool) == Some(true);
     let plan = summary.get("plan").and_then(Value::as_str).unwrap_or("?");
+    let failed = summary["failed_phase"].as_str();
+    let why = summary["failure"].as_str();
+    let _ = writeln!(
+        h,
+        "<p class=\"verdict {}\">Plan <b>{}</b>: {}</p>",
+        if ok { "ok" } else { "bad" },
+        esc(plan),
+        if ok {
+            "every phase succeeded.".to_owned()
+        } else {
+            format!(
+                "FAILED{}{}",
+                failed
+                    .map(|p| format!(" in {}", esc(p)))
+                    .unwrap_or_default(),
+                why.map(|w| format!(": {}", esc(w))).unwrap_or_default()
+            )
+        }
+    );
+    let Some(phases) = summary["phases"].as_array().filter(|p| !p.is_empty()) else {
+        return;
+    };
+    let total: f64 = phases.iter().filter_map(|p| p["duration_s"].as_f64()).sum();
+    h.push_str("<div class=\"timeline\">");
+    for (k, p) in phases.iter().enumerate() {
+        let d = p["duration_s"].as_f64().unwrap_or(0.0);
+        let _ = write!(
+            h,
+            "<span style=\"flex:{:.4} 1 0;background:{}\" title=\"{} {:.1} s\"></span>",
+            d.max(total * 0.004),
+            PHASE_COLOURS[k % PHASE_COLOURS.len()],
+            esc(p["phase"].as_str().unwrap_or("?")),
+            d
+        );
+    }
+    h.push_str("</div>\n<table class=\"num\"><tr><th>phase</th><th>SYNCs</th><th>from [s]</th><th>duration [s]</th></tr>\n");
+    let dt = summary["run"]["cycle_period_s"].as_f64().unwrap_or(0.0);
+    for (k, p) in phases.iter().enumerate() {
+        let start = p["start_cycle"].as_u64().unwrap_or(0);
+        let end = p["end_cycle"].as_u64().unwrap_or(start);
+        let _ = writeln!(
+            h,
+            "<tr><td><span class=\"key\" style=\"background:{}\"></span>{}</td><td>{}–{}</td><td>{:.2}</td><td>{:.2}</td></tr>",
+            PHASE_COLOURS[k % PHASE_COLOURS.len()],
+            esc(p["phase"].as_str().unwrap_or("?")),
+            start,
+            end,
+            start as f64 * dt,
+            p["duration_s"].as_f64().unwrap_or(0.0)
+        );
+    }
+    h.push_str("</table>\n");
+}
+
+const PHASE_COLOURS: [&str; 8] = [
+    "#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#9c755f",
+];
+
+/// The drives as one table: a row per object bring-up judged, a column per
+/// node, the value found (what bring-up did with it on hover); a
+/// work-around is marked ⚠ and listed below.
+fn drives_table(h: &mut String, drives: &Value) {
+    let Some(list) = drives.as_array().filter(|l| !l.is_empty()) else {
+        return;
+    };
+    let mut objects: Vec<String> = Vec::new();
+    for d in list {
+        for o in d["bringup"]["objects"].as_array().into_iter().flatten() {
+            if let Some(name) = o["object"].as_str()
+                && !objects.iter().any(|x| x == name)
+            {
+                objects.push(name.to_owned());
+            }
+        }
+    }
+    h.push_str("<div class=\"wide\"><table><tr><th>object</th>");
+    for d in list {
+        let _ = write!(h, "<th>node {}</th>", cell(&d["node"]));
+    }
+    h.push_str("</tr>\n");
+    for (label, key) in [("name", "name"), ("profile", "profile"), ("mode", "mode")] {
+        let _ = write!(h, "<tr><th>{label}</th>");
+        for d in list {
+            let v = if d[key].is_null() {
+                &d["bringup"][key]
+            } else {
+                &d[key]
+            };
+            let _ = write!(h, "<td>{}</td>", esc(&cell(v)));
+        }
+        h.push_str("</tr>\n");
+    }
+    for name in &objects {
+        let _ = write!(h, "<tr><th>{}</th>", esc(name));
+        for d in list {
+            let o = d["bringup"]["objects"]
+                .as_array()
+                .and_then(|os| os.iter().find(|o| o["object"].as_str() == Some(name)));
+            let worked_around = d["bringup"]["workarounds"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(Value::as_str)
+                .any(|w| {
+                    w.starts_with(&format!("{name}:"))
+                        || w.starts_with(&format!("{}:", name.split(':').next().unwrap_or(name)))
+                });
+            match o {
+                Some(o) => {
+                    let _ = write!(
+                        h,
+                        "<td title=\"{}\"{}>{}{}</td>",
+                        esc(o["handling"].as_str().unwrap_or("")),
+                        if worked_around { " class=\"warn\"" } else { "" },
+                        if worked_around { "⚠ " } else { "" },
+                        esc(&cell(&o["found"]))
+                    );
+                }
+                None => h.push_str("<td>—</td>"),
+            }
+        }
+        h.push_str("</tr>\n");
+    }
+    h.push_str("</table></div>\n");
+    let mut notes = String::new();
+    for d in list {
+        for w in d["bringup"]["workarounds"].as_array().into_iter().flatten() {
+            let _ = writeln!(
+                notes,
+                "<li>node {}: {}</li>",
+                cell(&d["node"]),
+                esc(&cell(w))
+            );
+        }
+    }
+    if !notes.is_empty() {
+        let _ = writeln!(h, "<p>Work-arounds (⚠):</p><ul>\n{notes}</ul>");
+    }
+}
+
+/// The page for `summary` with `figures` (caption, SVG text): a document
+/// read top to bottom. The verdict and the phase timeline; the paper's
+/// results, each with its figure beside its numbers (homing with Fig. 6 and
+/// 7, calibration per drive, verification, identification, the tracking
+/// comparison with Fig. 8 and 9); the bus with Fig. 10; the drives as one
+/// table; the run's facts; the raw summary collapsed.
+pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
+    let mut h = String::with_capacity(64 * 1024);
     h.push_str(
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
          <title>Moving Slide gateway report</title>\n<style>\
-         body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}\
-         table{border-collapse:collapse;margin:0.5em 0 1.5em}\
+         body{font-family:sans-serif;max-width:1360px;margin:1.5em auto;padding:0 1em;color:#222;line-height:1.4}\
+         h2{border-bottom:1px solid #ddd;padding-bottom:0.2em;margin-top:1.6em}\
+         table{border-collapse:collapse;margin:0.5em 0 1em}\
          td,th{border:1px solid #ccc;padding:2px 8px;text-align:left;vertical-align:top;font-size:90%}\
-         th{background:#f3f3f3}.ok{color:#1a7f37}.bad{color:#b3261e}\
-         figure{margin:1em 0}figcaption{font-size:90%;color:#555}\
+         th{background:#f3f3f3;font-weight:600}\
+         table.num td{text-align:right;font-variant-numeric:tabular-nums}\
+         .ok{color:#1a7f37}.bad{color:#b3261e}.warn{background:#fff4ce}\
+         .verdict{font-size:120%}\
+         .timeline{display:flex;height:14px;margin:0.3em 0;border:1px solid #ccc}\
+         .key{display:inline-block;width:10px;height:10px;margin-right:6px}\
+         .wide{overflow-x:auto}\
+         .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}\
+         figure{margin:0.5em 0;flex:1 1 560px;min-width:0}\
+         figure svg{max-width:100%;height:auto}\
+         figcaption{font-size:90%;color:#555}\
+         details{margin:2em 0}\
          </style></head><body>\n",
     );
+    h.push_str("<h1>Moving Slide gateway report</h1>\n");
+    verdict(&mut h, summary);
     let _ = writeln!(
         h,
-        "<h1>Moving Slide gateway report</h1>\n<p>Plan <b>{}</b>: <b class=\"{}\">{}</b>{}</p>",
-        esc(plan),
-        if ok { "ok" } else { "bad" },
-        if ok {
-            "every phase succeeded"
-        } else {
-            "FAILED"
-        },
-        summary
-            .get("failure")
-            .and_then(Value::as_str)
-            .map(|f| format!(" — {}", esc(f)))
-            .unwrap_or_default()
-    );
-    let _ = writeln!(
-        h,
-        "<p>gateway {} · the numbers against the truth come from the simulator's truth log, \
-         read only for this evaluation.</p>",
+        "<p>gateway {} · numbers against the truth come from the simulator's truth log, \
+         read only for this evaluation; those marked estimate come from the gateway's \
+         own measurements.</p>",
         esc(env!("CARGO_PKG_VERSION"))
     );
-    rows_table(&mut h, summary);
+
+    let homing = &summary["homing"];
+    if homing["run"] != Value::Bool(false) && !homing.is_null() {
+        h.push_str("<h2>Homing (paper §2)</h2>\n");
+        facts(
+            &mut h,
+            homing,
+            &[
+                ("succeeded", "success", 0),
+                ("time [s]", "time_s", 2),
+                ("latched by the touch probe", "latched_by_probe", 0),
+                ("home position [counts]", "home_counts", 0),
+                (
+                    "integrator growth while holding [N·m]",
+                    "integrator_growth",
+                    4,
+                ),
+            ],
+        );
+        figures_of(&mut h, figures, "Fig. 6");
+        figures_of(&mut h, figures, "Fig. 7");
+    }
+    let cal = &summary["calibration"];
+    if cal["run"] != Value::Bool(false) && !cal.is_null() {
+        h.push_str("<h2>Calibration on the index pulses (paper §3)</h2>\n");
+        per_drive(
+            &mut h,
+            cal,
+            &[
+                ("origin error [counts]", "origin_error_counts", 1.0, 2),
+                ("reference error [counts]", "reference_error_counts", 1.0, 2),
+                ("origin error [µm]", "origin_error_um", 1.0, 2),
+                ("reference length [mm]", "reference_length_m", 1000.0, 3),
+                ("offset [counts]", "offset_counts", 1.0, 1),
+            ],
+        );
+        facts(
+            &mut h,
+            cal,
+            &[
+                ("succeeded", "success", 0),
+                ("origin error against", "origin_error_basis", 0),
+            ],
+        );
+    }
+    let ver = &summary["verification"];
+    if ver["run"] != Value::Bool(false) && !ver.is_null() {
+        h.push_str("<h2>Backward verification (paper §3.1)</h2>\n");
+        let fields: Vec<(String, String)> = ver
+            .as_object()
+            .into_iter()
+            .flatten()
+            .map(|(k, _)| (k.replace('_', " "), k.clone()))
+            .collect();
+        let refs: Vec<(&str, &str, usize)> = fields
+            .iter()
+            .map(|(l, k)| (l.as_str(), k.as_str(), 4))
+            .collect();
+        facts(&mut h, ver, &refs);
+    }
+    let id = &summary["identification"];
+    if id["run"] == Value::Bool(true) {
+        h.push_str("<h2>Geometric identification</h2>\n");
+        facts(
+            &mut h,
+            id,
+            &[
+                ("succeeded", "success", 0),
+                ("records", "records", 0),
+                ("parameters", "parameters", 0),
+                ("rank", "rank", 0),
+                ("not observable (directions)", "unobservable_directions", 0),
+                ("condition number", "condition_number", 1),
+                ("residual RMS [µm]", "residual_rms_um", 3),
+                ("nominal residual RMS [µm]", "nominal_residual_rms_um", 3),
+                (
+                    "anchor error RMS against the truth [µm]",
+                    "anchor_error_rms_um",
+                    2,
+                ),
+                ("anchor σ RMS [µm]", "anchor_sigma_rms_um", 2),
+                ("leg length offsets [µm]", "length_offsets_um", 2),
+                ("written to", "geometry_file", 0),
+                ("error", "error", 0),
+            ],
+        );
+    }
+    if summary["tracking"].get("rows").is_some() {
+        h.push_str(
+            "<h2>Tracking: centralised MPC against projected decentralised PI (paper §4)</h2>\n",
+        );
+        rows_table(&mut h, summary);
+        figures_of(&mut h, figures, "Fig. 8");
+        figures_of(&mut h, figures, "Fig. 9");
+    }
+    h.push_str("<h2>Bus</h2>\n");
+    let bus = &summary["bus_load"];
+    facts(
+        &mut h,
+        &serde_json::json!({
+            "budget": bus["configured"]["worst_case_percent"],
+            "unstuffed": bus["configured"]["unstuffed_percent"],
+            "frames_per_sync": bus["configured"]["frames_per_sync"],
+            "mean": bus["measured"]["mean_percent"],
+            "peak": bus["measured"]["peak_percent"],
+            "frames": bus["measured"]["frames"],
+            "kbit": bus["bitrate_bps"].as_f64().map(|b| b / 1000.0),
+        }),
+        &[
+            ("bit rate [kbit/s]", "kbit", 0),
+            ("configured, worst case [%]", "budget", 1),
+            ("configured, without stuff bits [%]", "unstuffed", 1),
+            ("frames per SYNC (event PDOs apart)", "frames_per_sync", 0),
+            ("measured mean [%]", "mean", 1),
+            ("measured peak 100 ms window [%]", "peak", 1),
+            ("frames", "frames", 0),
+        ],
+    );
+    figures_of(&mut h, figures, "Fig. 10");
+    h.push_str("<h2>Drives</h2>\n");
+    drives_table(&mut h, &summary["drives"]);
+    h.push_str("<h2>Run</h2>\n");
+    facts(
+        &mut h,
+        &summary["run"],
+        &[
+            ("world", "world", 0),
+            ("SYNCs", "cycles", 0),
+            ("SYNC period [s]", "cycle_period_s", 3),
+            ("simulated time [s]", "simulated_time_s", 2),
+            ("wall time [s]", "wall_time_s", 2),
+            ("frames sent", "frames_sent", 0),
+            ("frames received", "frames_received", 0),
+            ("truth log", "truth_error", 0),
+        ],
+    );
+    facts(
+        &mut h,
+        &summary["safety"],
+        &[("fault", "fault", 0), ("limit hit", "limit_hit", 0)],
+    );
+    h.push_str("<details><summary>The whole summary.json</summary>\n");
     if let Value::Object(map) = summary {
         for (section, v) in map {
             match v {
                 Value::Object(_) => {
-                    let _ = writeln!(h, "<h2>{}</h2>", esc(section));
+                    let _ = writeln!(h, "<h3>{}</h3>", esc(section));
                     table(&mut h, v);
                 }
-                // `drives`: one table per node (what bring-up found and did).
                 Value::Array(items) if items.iter().all(|i| matches!(i, Value::Object(_))) => {
-                    let _ = writeln!(h, "<h2>{}</h2>", esc(section));
+                    let _ = writeln!(h, "<h3>{}</h3>", esc(section));
                     for i in items {
                         table(&mut h, i);
                     }
@@ -124,18 +502,7 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
             }
         }
     }
-    if !figures.is_empty() {
-        h.push_str("<h2>Figures</h2>\n");
-    }
-    for (title, svg) in figures {
-        let _ = writeln!(
-            h,
-            "<figure>{}<figcaption>{}</figcaption></figure>",
-            strip_prolog(svg),
-            esc(title)
-        );
-    }
-    h.push_str("</body></html>\n");
+    h.push_str("</details>\n</body></html>\n");
     h
 }
 
@@ -248,9 +615,10 @@ mod tests {
         assert!(!p.contains("<?xml"));
         assert!(p.contains("3.01235"), "{p}");
         assert!(p.contains("1, 2, 3, 4"));
-        assert!(p.contains("<h2>tracking</h2>"));
-        assert!(p.contains("<h2>drives</h2>"));
+        assert!(p.contains("<h3>tracking</h3>"), "in the raw summary");
+        assert!(p.contains("<h2>Drives</h2>"));
         assert!(p.contains("0x607C: absent"));
+        assert!(p.contains("FAILED"));
         // Nothing is fetched: no script, no external reference but the SVG namespace.
         assert!(!p.contains("<script"));
         assert!(!p.contains("src="));

@@ -265,6 +265,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
             truth_error,
         },
         drives: serde_json::to_value(ctx.identities)?,
+        phases: summary::PhaseSpan::of(ctx.rows.iter().map(|r| (r.cycle, r.phase)), dt),
     };
     let summary_json = serde_json::to_value(&summary)?;
     let write_file = |name: &str, text: &str| {
@@ -400,6 +401,7 @@ pub fn homing_xy_svg(runs: &[Vec<Series>]) -> String {
         y_label: "y [mm]".into(),
         series,
         equal_axes: true,
+        bands: Vec::new(),
     };
     svg::figure(
         "Fig. 6 — XY homing paths from unknown start poses",
@@ -420,6 +422,15 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             })
             .collect()
     };
+    // The phases as shaded bands on every panel.
+    let bands: Vec<svg::Band> = summary::PhaseSpan::of(rows.iter().map(|r| (r.cycle, r.phase)), dt)
+        .into_iter()
+        .map(|p| svg::Band {
+            from: p.start_cycle as f64 * dt,
+            to: (p.end_cycle + 1) as f64 * dt,
+            label: p.phase,
+        })
+        .collect();
     let origin: [f64; DRIVES] = rows
         .first()
         .map(|r| r.inputs.drives.map(|d| f64::from(d.position_counts)))
@@ -433,6 +444,7 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
                 (f64::from(r.inputs.drives[i].position_counts) - origin[i]) * mpc * 1e3
             }),
             equal_axes: false,
+            bands: bands.clone(),
         },
         Panel {
             title: "Homing marks (0/1, offset per drive)".into(),
@@ -442,6 +454,7 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
                 f64::from(u8::from(r.inputs.drives[i].mark())) + 1.5 * i as f64
             }),
             equal_axes: false,
+            bands: bands.clone(),
         },
         Panel {
             title: "Efforts (motor torques)".into(),
@@ -449,6 +462,7 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             y_label: "torque [N·m]".into(),
             series: per_drive(&|r, i| r.outputs.torque_nm[i]),
             equal_axes: false,
+            bands: bands.clone(),
         },
         Panel {
             title: "Integrators (I/S channels) of the active laws".into(),
@@ -456,10 +470,11 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             y_label: "integrator [N·m]".into(),
             series: per_drive(&|r, i| r.outputs.integrator_nm[i]),
             equal_axes: false,
+            bands: bands.clone(),
         },
     ];
     svg::figure(
-        "Fig. 7 — Time history of homing and calibration",
+        "Fig. 7 — Time history of homing and calibration (shaded: the phases)",
         &panels,
         1000.0,
         260.0,

@@ -69,6 +69,46 @@ pub struct Summary {
     /// Per drive, what bring-up found ([`crate::identity::Identity`]).
     #[serde(default)]
     pub drives: serde_json::Value,
+    /// The phases in the order they ran, from the telemetry rows (the
+    /// report's timeline); empty when no cycle ran.
+    #[serde(default)]
+    pub phases: Vec<PhaseSpan>,
+}
+
+/// One phase of the run: a run of consecutive SYNCs with the same phase.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhaseSpan {
+    /// `homing`, `calibration`, `verification`, `identification`, a
+    /// tracking row's phase, …
+    pub phase: String,
+    /// Its first SYNC.
+    pub start_cycle: u64,
+    /// Its last SYNC.
+    pub end_cycle: u64,
+    /// Simulated time from its first SYNC to the one after its last, s.
+    pub duration_s: f64,
+}
+
+impl PhaseSpan {
+    /// The spans of `(cycle, phase)` in order, with `dt_s` per SYNC.
+    pub fn of<'a>(rows: impl IntoIterator<Item = (u64, &'a str)>, dt_s: f64) -> Vec<PhaseSpan> {
+        let mut out: Vec<PhaseSpan> = Vec::new();
+        for (cycle, phase) in rows {
+            match out.last_mut() {
+                Some(last) if last.phase == phase => last.end_cycle = cycle,
+                _ => out.push(PhaseSpan {
+                    phase: phase.to_owned(),
+                    start_cycle: cycle,
+                    end_cycle: cycle,
+                    duration_s: 0.0,
+                }),
+            }
+        }
+        for p in &mut out {
+            p.duration_s = (p.end_cycle + 1 - p.start_cycle) as f64 * dt_s;
+        }
+        out
+    }
 }
 
 impl Summary {
@@ -93,6 +133,7 @@ impl Summary {
             reliability: serde_json::Value::Null,
             run: Run::default(),
             drives: serde_json::Value::Null,
+            phases: Vec::new(),
         }
     }
 }
@@ -361,7 +402,27 @@ mod tests {
                 ..Run::default()
             },
             drives: serde_json::json!([]),
+            phases: Vec::new(),
         }
+    }
+
+    #[test]
+    fn phase_spans_follow_the_rows() {
+        let rows = [
+            (10, "homing"),
+            (11, "homing"),
+            (12, "calibration"),
+            (13, "calibration"),
+            (14, "calibration"),
+            (15, "mpc"),
+        ];
+        let p = PhaseSpan::of(rows, 0.002);
+        let names: Vec<&str> = p.iter().map(|s| s.phase.as_str()).collect();
+        assert_eq!(names, ["homing", "calibration", "mpc"]);
+        assert_eq!((p[1].start_cycle, p[1].end_cycle), (12, 14));
+        assert!((p[1].duration_s - 0.006).abs() < 1e-12);
+        assert!((p[2].duration_s - 0.002).abs() < 1e-12);
+        assert!(PhaseSpan::of([], 0.002).is_empty());
     }
 
     #[test]

@@ -29,12 +29,28 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Same scale on both axes (XY paths).
     pub equal_axes: bool,
+    /// Shaded spans of x with a label (the phases of a run over time).
+    pub bands: Vec<Band>,
+}
+
+/// A shaded span of a panel's x axis.
+#[derive(Debug, Clone)]
+pub struct Band {
+    /// From x.
+    pub from: f64,
+    /// To x.
+    pub to: f64,
+    /// Its name, written at its top when it is wide enough.
+    pub label: String,
 }
 
 /// Colours for series 1..
 pub const COLOURS: [&str; 8] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
 ];
+
+/// Fills of the bands, in turn.
+const BAND_COLOURS: [&str; 4] = ["#4e79a7", "#f28e2b", "#59a14f", "#b07aa1"];
 
 /// Panels stacked vertically, `width` × `panel_height` each.
 pub fn figure(title: &str, panels: &[Panel], width: f64, panel_height: f64) -> String {
@@ -259,7 +275,16 @@ fn histogram_panel(s: &mut String, p: &Histogram, y0: f64, w: f64, h: f64) {
 }
 
 fn panel(s: &mut String, p: &Panel, x0: f64, y0: f64, w: f64, h: f64) {
-    let (ml, mr, mt, mb) = (70.0, 150.0, 22.0, 38.0);
+    // The legend's room right of the plot: its longest label at about 6.2
+    // px a character of the 11 px font, so that none is cut off.
+    let longest = p
+        .series
+        .iter()
+        .map(|s| s.label.chars().count())
+        .max()
+        .unwrap_or(0);
+    let mr = (40.0 + 6.2 * longest as f64).clamp(150.0, 0.45 * w);
+    let (ml, mt, mb) = (70.0, 22.0, 38.0);
     let (pw, ph) = (w - ml - mr, h - mt - mb);
     let pts = p
         .series
@@ -344,6 +369,29 @@ fn panel(s: &mut String, p: &Panel, x0: f64, y0: f64, w: f64, h: f64) {
         y0 + mt + ph / 2.0,
         esc(&p.y_label)
     );
+    for (k, b) in p.bands.iter().enumerate() {
+        let (a, z) = (px(b.from.max(xmin)), px(b.to.min(xmin + pw / sx)));
+        if !(a.is_finite() && z.is_finite()) || z <= a {
+            continue;
+        }
+        let _ = writeln!(
+            s,
+            "<rect x=\"{a:.2}\" y=\"{}\" width=\"{:.2}\" height=\"{ph}\" fill=\"{}\" fill-opacity=\"0.10\"/>",
+            y0 + mt,
+            z - a,
+            BAND_COLOURS[k % BAND_COLOURS.len()]
+        );
+        // a label only where it fits (about 6 px a character at 10 px)
+        if z - a > 6.0 * b.label.chars().count() as f64 + 4.0 {
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.2}\" y=\"{}\" font-size=\"10\" fill=\"#555\">{}</text>",
+                a + 2.0,
+                y0 + mt + 11.0,
+                esc(&b.label)
+            );
+        }
+    }
     for (k, ser) in p.series.iter().enumerate() {
         let mut d = String::new();
         // Decimate to at most ~2000 points per series.
@@ -425,6 +473,7 @@ mod tests {
                 colour: COLOURS[0],
             }],
             equal_axes: true,
+            bands: Vec::new(),
         };
         let s = figure("f", &[p.clone(), p], 600.0, 250.0);
         assert!(s.starts_with("<svg") && s.ends_with("</svg>\n"));

@@ -392,6 +392,7 @@ pub fn report(
                 })
                 .collect(),
             equal_axes: false,
+            bands: Vec::new(),
         });
         let err = |s: &TrackingSample| {
             (s.actual.x - s.reference.x).hypot(s.actual.y - s.reference.y) * 1e3
@@ -422,6 +423,7 @@ pub fn report(
                     y_label: "y [mm]".into(),
                     series: xy,
                     equal_axes: true,
+                    bands: Vec::new(),
                 }],
                 820.0,
                 700.0,
@@ -447,6 +449,7 @@ pub fn report(
                         y_label: "error [mm]".into(),
                         series: error_series,
                         equal_axes: false,
+                        bands: Vec::new(),
                     },
                     Panel {
                         title: "contour error: distance from (x, y) to the path's curve".into(),
@@ -454,6 +457,7 @@ pub fn report(
                         y_label: "error [mm]".into(),
                         series: contour_series,
                         equal_axes: false,
+                        bands: Vec::new(),
                     },
                 ],
                 1000.0,
