@@ -51,7 +51,11 @@ pub struct Window {
 }
 
 /// Groups `periods` (one per SYNC, `period` each) into windows of `window`
-/// (rounded to whole periods, at least one) at `bitrate_bps`.
+/// (rounded to whole periods, at least one) at `bitrate_bps`. A last
+/// window shorter than half of one joins the window before: the frames
+/// after the run's last SYNC (the stop's SDO exchanges) count in the last
+/// period, and a window of a few periods would show them as a burst the bus
+/// never had.
 pub fn windows(
     periods: &[FrameCount],
     period: Duration,
@@ -63,8 +67,15 @@ pub fn windows(
     }
     let period_s = period.as_secs_f64();
     let per = ((window.as_secs_f64() / period_s).round() as usize).max(1);
-    periods
-        .chunks(per)
+    let mut chunks: Vec<&[FrameCount]> = periods.chunks(per).collect();
+    if chunks.len() >= 2 && chunks[chunks.len() - 1].len() * 2 < per {
+        let n = chunks.len();
+        let start = (n - 2) * per;
+        chunks.truncate(n - 2);
+        chunks.push(&periods[start..]);
+    }
+    chunks
+        .into_iter()
         .enumerate()
         .map(|(k, c)| {
             let frames = c.iter().map(|p| u64::from(p.frames)).sum();
@@ -185,7 +196,7 @@ mod tests {
                 frames: 10,
                 bits: 1000
             };
-            120
+            130
         ];
         let (ms2, ms100) = (Duration::from_millis(2), Duration::from_millis(100));
         let w = windows(&p, ms2, ms100, 1_000_000);
@@ -193,9 +204,24 @@ mod tests {
         assert_eq!(w[0].frames, 500);
         assert!((w[0].load - 0.5).abs() < 1e-12);
         assert!((w[1].start_s - 0.1).abs() < 1e-12);
-        // The last window holds 20 periods, still 50 %.
-        assert!((w[2].length_s - 0.04).abs() < 1e-12);
+        // The last window holds 30 periods, still 50 %.
+        assert!((w[2].length_s - 0.06).abs() < 1e-12);
         assert!((w[2].load - 0.5).abs() < 1e-12);
+        // 110 periods: the last 10 (less than half a window) join the
+        // window before, and a burst in the very last period is spread
+        // over 60 periods, not 10.
+        let mut q = vec![
+            FrameCount {
+                frames: 10,
+                bits: 1000
+            };
+            110
+        ];
+        q[109].bits = 11_000;
+        let w = windows(&q, ms2, ms100, 1_000_000);
+        assert_eq!(w.len(), 2);
+        assert!((w[1].length_s - 0.12).abs() < 1e-12);
+        assert!((w[1].load - (60.0 * 1000.0 + 10_000.0) / 120_000.0).abs() < 1e-12);
         assert!(windows(&p, Duration::ZERO, ms100, 1_000_000).is_empty());
         assert!(windows(&p, ms2, ms100, 0).is_empty());
         assert!(windows(&[], ms2, ms100, 1_000_000).is_empty());

@@ -53,7 +53,7 @@ fn rows_table(h: &mut String, summary: &Value) {
         let v = &t[name];
         let _ = write!(
             h,
-            "<tr><td>{}</td><td>{}</td>",
+            "<tr><td class=\"t\">{}</td><td class=\"t\">{}</td>",
             esc(name),
             esc(v["law"].as_str().unwrap_or("?"))
         );
@@ -138,11 +138,16 @@ fn facts(h: &mut String, section: &Value, fields: &[(&str, &str, usize)]) {
     }
 }
 
-/// Figures whose caption starts with `prefix` ("Fig. 8"), side by side.
-fn figures_of(h: &mut String, figures: &[(&str, &str)], prefix: &str) {
+/// Figures whose caption starts with one of `prefixes` ("Fig. 8"), side
+/// by side as the width allows.
+fn figures_of(h: &mut String, figures: &[(&str, &str)], prefixes: &[&str]) {
     let with: Vec<_> = figures
         .iter()
-        .filter(|(t, _)| t.starts_with(prefix) && !t[prefix.len()..].starts_with(char::is_numeric))
+        .filter(|(t, _)| {
+            prefixes
+                .iter()
+                .any(|p| t.starts_with(p) && !t[p.len()..].starts_with(char::is_numeric))
+        })
         .collect();
     if with.is_empty() {
         return;
@@ -160,8 +165,9 @@ fn figures_of(h: &mut String, figures: &[(&str, &str)], prefix: &str) {
 }
 
 /// The verdict line and the phase timeline (`phases`): a bar per phase, its
-/// width its share of the simulated time.
-fn verdict(h: &mut String, summary: &Value) {
+/// width its share of the simulated time, and the phases' table, left in an
+/// open `pair` for what goes beside it (true when it was opened).
+fn verdict(h: &mut String, summary: &Value) -> bool {
     let ok = summary.get("success").and_then(Value::as_bool) == Some(true);
     let plan = summary.get("plan").and_then(Value::as_str).unwrap_or("?");
     let failed = summary["failed_phase"].as_str();
@@ -184,36 +190,159 @@ fn verdict(h: &mut String, summary: &Value) {
         }
     );
     let Some(phases) = summary["phases"].as_array().filter(|p| !p.is_empty()) else {
-        return;
+        return false;
     };
-    let total: f64 = phases.iter().filter_map(|p| p["duration_s"].as_f64()).sum();
-    h.push_str("<div class=\"timeline\">");
-    for (k, p) in phases.iter().enumerate() {
-        let d = p["duration_s"].as_f64().unwrap_or(0.0);
-        let _ = write!(
-            h,
-            "<span style=\"flex:{:.4} 1 0;background:{}\" title=\"{} {:.1} s\"></span>",
-            d.max(total * 0.004),
-            PHASE_COLOURS[k % PHASE_COLOURS.len()],
-            esc(p["phase"].as_str().unwrap_or("?")),
-            d
-        );
+    // The phases as the sequence names them (`calibration-index`, …),
+    // grouped by their first word for the timeline.
+    struct Major {
+        name: String,
+        start: u64,
+        end: u64,
+        duration_s: f64,
+        steps: usize,
     }
-    h.push_str("</div>\n<table class=\"num\"><tr><th>phase</th><th>SYNCs</th><th>from [s]</th><th>duration [s]</th></tr>\n");
-    let dt = summary["run"]["cycle_period_s"].as_f64().unwrap_or(0.0);
-    for (k, p) in phases.iter().enumerate() {
+    let mut majors: Vec<Major> = Vec::new();
+    for p in phases {
+        let name = p["phase"].as_str().unwrap_or("?");
+        let major = name.split('-').next().unwrap_or(name);
         let start = p["start_cycle"].as_u64().unwrap_or(0);
         let end = p["end_cycle"].as_u64().unwrap_or(start);
+        let d = p["duration_s"].as_f64().unwrap_or(0.0);
+        match majors.last_mut() {
+            Some(m) if m.name == major => {
+                m.end = end;
+                m.duration_s += d;
+                m.steps += 1;
+            }
+            _ => majors.push(Major {
+                name: major.to_owned(),
+                start,
+                end,
+                duration_s: d,
+                steps: 1,
+            }),
+        }
+    }
+    let total: f64 = majors.iter().map(|m| m.duration_s).sum();
+    h.push_str("<div class=\"timeline\">");
+    for (k, m) in majors.iter().enumerate() {
+        let _ = write!(
+            h,
+            "<span style=\"flex:{:.4} 1 0;background:{}\" title=\"{} {:.1} s\">{}</span>",
+            m.duration_s.max(total * 0.004),
+            PHASE_COLOURS[k % PHASE_COLOURS.len()],
+            esc(&m.name),
+            m.duration_s,
+            if m.duration_s > total * 0.06 {
+                esc(&m.name)
+            } else {
+                String::new()
+            }
+        );
+    }
+    h.push_str("</div>\n<div class=\"pair\"><div>\n<table class=\"num\"><tr><th>phase</th><th>steps</th><th>SYNCs</th><th>from [s]</th><th>duration [s]</th></tr>\n");
+    let dt = summary["run"]["cycle_period_s"].as_f64().unwrap_or(0.0);
+    for (k, m) in majors.iter().enumerate() {
         let _ = writeln!(
             h,
-            "<tr><td><span class=\"key\" style=\"background:{}\"></span>{}</td><td>{}–{}</td><td>{:.2}</td><td>{:.2}</td></tr>",
+            "<tr><td style=\"text-align:left\"><span class=\"key\" style=\"background:{}\"></span>{}</td><td>{}</td><td>{}–{}</td><td>{:.2}</td><td>{:.2}</td></tr>",
             PHASE_COLOURS[k % PHASE_COLOURS.len()],
+            esc(&m.name),
+            m.steps,
+            m.start,
+            m.end,
+            m.start as f64 * dt,
+            m.duration_s
+        );
+    }
+    h.push_str("</table>\n<details><summary>Every step of the sequence</summary>\n<table class=\"num\"><tr><th>step</th><th>SYNCs</th><th>duration [s]</th></tr>\n");
+    for p in phases {
+        let _ = writeln!(
+            h,
+            "<tr><td style=\"text-align:left\">{}</td><td>{}–{}</td><td>{:.2}</td></tr>",
             esc(p["phase"].as_str().unwrap_or("?")),
-            start,
-            end,
-            start as f64 * dt,
+            p["start_cycle"].as_u64().unwrap_or(0),
+            p["end_cycle"].as_u64().unwrap_or(0),
             p["duration_s"].as_f64().unwrap_or(0.0)
         );
+    }
+    h.push_str("</table></details>\n</div>\n");
+    true
+}
+
+/// The results at a glance: one line per phase of the paper that ran.
+fn glance(h: &mut String, s: &Value) {
+    let mut rows: Vec<(String, String)> = Vec::new();
+    let max_abs = |v: &Value| {
+        v.as_array().map(|a| {
+            a.iter()
+                .filter_map(Value::as_f64)
+                .fold(0.0f64, |m, x| m.max(x.abs()))
+        })
+    };
+    let hom = &s["homing"];
+    if let Some(t) = hom["time_s"].as_f64() {
+        rows.push(("homing".into(), format!("on the marks in {t:.2} s")));
+    }
+    let cal = &s["calibration"];
+    if let (Some(o), Some(r)) = (
+        max_abs(&cal["origin_error_counts"]),
+        max_abs(&cal["reference_error_counts"]),
+    ) {
+        rows.push((
+            "calibration".into(),
+            format!("origin error at most {o:.1} counts (the reference data's own: {r:.1})"),
+        ));
+    } else if cal["success"] == Value::Bool(true) {
+        rows.push(("calibration".into(), "done (no truth log: no error)".into()));
+    }
+    if let Some(e) = s["verification"]["return_error_mm"].as_f64() {
+        rows.push(("verification".into(), format!("return error {e:.3} mm")));
+    }
+    let id = &s["identification"];
+    if id["run"] == Value::Bool(true) {
+        let text = match (
+            id["anchor_error_rms_um"].as_f64(),
+            id["nominal_anchor_error_rms_um"].as_f64(),
+        ) {
+            (Some(a), Some(n)) => format!("anchors {a:.0} µm RMS (nominal {n:.0} µm)"),
+            _ => format!(
+                "residual {:.2} µm RMS",
+                id["residual_rms_um"].as_f64().unwrap_or(f64::NAN)
+            ),
+        };
+        rows.push(("identification".into(), text));
+    }
+    let t = &s["tracking"];
+    for r in t["rows"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(Value::as_str)
+    {
+        let v = &t[r];
+        let (rms, contour, basis) = match v["rms_error_mm"].as_f64() {
+            Some(x) => (x, v["contour_rms_error_mm"].as_f64(), "true"),
+            None => (
+                v["estimate"]["rms_error_mm"].as_f64().unwrap_or(f64::NAN),
+                v["estimate"]["contour_rms_error_mm"].as_f64(),
+                "estimate",
+            ),
+        };
+        rows.push((
+            format!("tracking {r}"),
+            format!(
+                "RMS {rms:.3} mm, contour {} mm ({basis})",
+                fixed(contour, 3)
+            ),
+        ));
+    }
+    if rows.is_empty() {
+        return;
+    }
+    h.push_str("<table><tr><th colspan=\"2\">at a glance</th></tr>\n");
+    for (k, v) in rows {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{}</td></tr>", esc(&k), esc(&v));
     }
     h.push_str("</table>\n");
 }
@@ -321,21 +450,30 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
          table{border-collapse:collapse;margin:0.5em 0 1em}\
          td,th{border:1px solid #ccc;padding:2px 8px;text-align:left;vertical-align:top;font-size:90%}\
          th{background:#f3f3f3;font-weight:600}\
-         table.num td{text-align:right;font-variant-numeric:tabular-nums}\
+         table.num td{text-align:right;font-variant-numeric:tabular-nums}table.num td.t{text-align:left}\
          .ok{color:#1a7f37}.bad{color:#b3261e}.warn{background:#fff4ce}\
          .verdict{font-size:120%}\
-         .timeline{display:flex;height:14px;margin:0.3em 0;border:1px solid #ccc}\
+         .timeline{display:flex;height:20px;margin:0.3em 0;border:1px solid #ccc;font-size:80%;color:#fff;line-height:20px;overflow:hidden}\
+         .timeline span{padding-left:4px;white-space:nowrap;overflow:hidden}\
          .key{display:inline-block;width:10px;height:10px;margin-right:6px}\
          .wide{overflow-x:auto}\
-         .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}\
+         .figs{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start;flex:1 1 640px;min-width:0}\
+         .pair{display:flex;flex-wrap:wrap;gap:1.5em;align-items:flex-start}\
+         .pair>div:first-child{flex:0 1 auto;min-width:0}\
          figure{margin:0.5em 0;flex:1 1 560px;min-width:0}\
          figure svg{max-width:100%;height:auto}\
          figcaption{font-size:90%;color:#555}\
-         details{margin:2em 0}\
+         details{margin:0.5em 0 1em}\
          </style></head><body>\n",
     );
     h.push_str("<h1>Moving Slide gateway report</h1>\n");
-    verdict(&mut h, summary);
+    if verdict(&mut h, summary) {
+        h.push_str("<div>\n");
+        glance(&mut h, summary);
+        h.push_str("</div></div>\n");
+    } else {
+        glance(&mut h, summary);
+    }
     let _ = writeln!(
         h,
         "<p>gateway {} · numbers against the truth come from the simulator's truth log, \
@@ -346,7 +484,7 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
 
     let homing = &summary["homing"];
     if homing["run"] != Value::Bool(false) && !homing.is_null() {
-        h.push_str("<h2>Homing (paper §2)</h2>\n");
+        h.push_str("<h2 id=\"homing\">Homing (paper §2)</h2>\n<div class=\"pair\"><div>\n");
         facts(
             &mut h,
             homing,
@@ -362,12 +500,13 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
                 ),
             ],
         );
-        figures_of(&mut h, figures, "Fig. 6");
-        figures_of(&mut h, figures, "Fig. 7");
+        h.push_str("</div>\n");
+        figures_of(&mut h, figures, &["Fig. 6", "Fig. 7"]);
+        h.push_str("</div>\n");
     }
     let cal = &summary["calibration"];
     if cal["run"] != Value::Bool(false) && !cal.is_null() {
-        h.push_str("<h2>Calibration on the index pulses (paper §3)</h2>\n");
+        h.push_str("<h2 id=\"calibration\">Calibration on the index pulses (paper §3)</h2>\n");
         per_drive(
             &mut h,
             cal,
@@ -390,22 +529,45 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
     }
     let ver = &summary["verification"];
     if ver["run"] != Value::Bool(false) && !ver.is_null() {
-        h.push_str("<h2>Backward verification (paper §3.1)</h2>\n");
-        let fields: Vec<(String, String)> = ver
-            .as_object()
-            .into_iter()
-            .flatten()
-            .map(|(k, _)| (k.replace('_', " "), k.clone()))
-            .collect();
-        let refs: Vec<(&str, &str, usize)> = fields
-            .iter()
-            .map(|(l, k)| (l.as_str(), k.as_str(), 4))
-            .collect();
-        facts(&mut h, ver, &refs);
+        h.push_str("<h2 id=\"verification\">Backward verification (paper §3.1)</h2>\n");
+        facts(
+            &mut h,
+            ver,
+            &[
+                ("succeeded", "success", 0),
+                ("return error [mm]", "return_error_mm", 3),
+                ("return error φ [mrad]", "return_error_phi_mrad", 3),
+                (
+                    "reconstructed start pose [m, m, rad]",
+                    "reconstructed_start",
+                    4,
+                ),
+                ("true start pose [m, m, rad]", "true_start", 4),
+                ("start pose error [mm]", "start_pose_error_mm", 3),
+                (
+                    "start pose error, absolute DK [mm]",
+                    "start_pose_error_absolute_dk_mm",
+                    3,
+                ),
+                (
+                    "inconsistency of the four legs [counts]",
+                    "inconsistency_counts",
+                    1,
+                ),
+                (
+                    "largest tracking error of the replay [counts]",
+                    "max_tracking_error_counts",
+                    0,
+                ),
+                ("largest DK residual RMS [m]", "dk_max_residual_rms_m", 4),
+                ("replay from SYNC", "replay_start_cycle", 0),
+                ("done at SYNC", "done_cycle", 0),
+            ],
+        );
     }
     let id = &summary["identification"];
     if id["run"] == Value::Bool(true) {
-        h.push_str("<h2>Geometric identification</h2>\n");
+        h.push_str("<h2 id=\"identification\">Geometric identification</h2>\n");
         facts(
             &mut h,
             id,
@@ -432,13 +594,12 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
     }
     if summary["tracking"].get("rows").is_some() {
         h.push_str(
-            "<h2>Tracking: centralised MPC against projected decentralised PI (paper §4)</h2>\n",
+            "<h2 id=\"tracking\">Tracking: centralised MPC against projected decentralised PI (paper §4)</h2>\n",
         );
         rows_table(&mut h, summary);
-        figures_of(&mut h, figures, "Fig. 8");
-        figures_of(&mut h, figures, "Fig. 9");
+        figures_of(&mut h, figures, &["Fig. 8", "Fig. 9"]);
     }
-    h.push_str("<h2>Bus</h2>\n");
+    h.push_str("<h2 id=\"bus\">Bus</h2>\n<div class=\"pair\"><div>\n");
     let bus = &summary["bus_load"];
     facts(
         &mut h,
@@ -461,10 +622,12 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
             ("frames", "frames", 0),
         ],
     );
-    figures_of(&mut h, figures, "Fig. 10");
-    h.push_str("<h2>Drives</h2>\n");
+    h.push_str("</div>\n");
+    figures_of(&mut h, figures, &["Fig. 10"]);
+    h.push_str("</div>\n");
+    h.push_str("<h2 id=\"drives\">Drives</h2>\n");
     drives_table(&mut h, &summary["drives"]);
-    h.push_str("<h2>Run</h2>\n");
+    h.push_str("<h2 id=\"run\">Run</h2>\n");
     facts(
         &mut h,
         &summary["run"],
@@ -616,7 +779,7 @@ mod tests {
         assert!(p.contains("3.01235"), "{p}");
         assert!(p.contains("1, 2, 3, 4"));
         assert!(p.contains("<h3>tracking</h3>"), "in the raw summary");
-        assert!(p.contains("<h2>Drives</h2>"));
+        assert!(p.contains("<h2 id=\"drives\">Drives</h2>"));
         assert!(p.contains("0x607C: absent"));
         assert!(p.contains("FAILED"));
         // Nothing is fetched: no script, no external reference but the SVG namespace.

@@ -304,17 +304,11 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
         }
         let svg = homing_xy_svg(&[series]);
         write_file("fig6_homing_xy.svg", &svg)?;
-        figures.push((
-            "Fig. 6: the homing path in XY (fig6_homing_xy.svg)".into(),
-            svg,
-        ));
+        figures.push((caption("fig6_homing_xy.svg"), svg));
     }
     let svg = fig7(ctx.rows, dt, mpc);
     write_file("fig7_homing_calibration.svg", &svg)?;
-    figures.push((
-        "Fig. 7: homing and calibration over time (fig7_homing_calibration.svg)".into(),
-        svg,
-    ));
+    figures.push((caption("fig7_homing_calibration.svg"), svg));
     if let Some(text) = &geometry_toml {
         write_file("identified_geometry.toml", text)?;
     }
@@ -322,7 +316,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
         write_file("tracking.csv", &t.csv)?;
         for (name, svg) in &t.figures {
             write_file(name, svg)?;
-            figures.push((format!("Fig. 8: {name}"), svg.clone()));
+            figures.push((caption(name), svg.clone()));
         }
     }
     let budget = Some(cfg.tracking.fallback_budget_share);
@@ -330,22 +324,79 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
         && let Some(svg) = solve_time::figure(&r.tracking, budget)
     {
         write_file("fig9_solve_time.svg", &svg)?;
-        figures.push((
-            "Fig. 9: controller step time per control period (fig9_solve_time.svg)".into(),
-            svg,
-        ));
+        figures.push((caption("fig9_solve_time.svg"), svg));
     }
     write_file("fig10_bus_load.svg", &bus_report.svg)?;
-    figures.push((
-        "Fig. 10: bus load over simulated time (fig10_bus_load.svg)".into(),
-        bus_report.svg.clone(),
-    ));
+    figures.push((caption("fig10_bus_load.svg"), bus_report.svg.clone()));
     let refs: Vec<(&str, &str)> = figures
         .iter()
         .map(|(t, s)| (t.as_str(), s.as_str()))
         .collect();
     write_file("report.html", &html::page(&summary_json, &refs))?;
     Ok(summary)
+}
+
+/// The report's figures in page order, each with its caption, which names
+/// the paper's figure it corresponds to.
+pub const FIGURES: [(&str, &str); 7] = [
+    (
+        "fig6_homing_xy.svg",
+        "Fig. 6 (the paper's Fig. 6): the homing path in XY",
+    ),
+    (
+        "fig7_homing_calibration.svg",
+        "Fig. 7 (the paper's Fig. 7): homing and calibration over time, the phases shaded",
+    ),
+    (
+        "fig8a_path_xy.svg",
+        "Fig. 8a (the paper's Fig. 8): the path in XY, desired and actual",
+    ),
+    (
+        "fig8b_torques.svg",
+        "Fig. 8b (the paper's Fig. 8): the drive torques",
+    ),
+    (
+        "fig8c_tracking_error.svg",
+        "Fig. 8c (the paper's Fig. 8): position and contour error at every SYNC",
+    ),
+    (
+        "fig9_solve_time.svg",
+        "Fig. 9 (the paper's Fig. 9, computation): the controller's step time per control period",
+    ),
+    (
+        "fig10_bus_load.svg",
+        "Fig. 10 (the bus, not in the paper): bus load over simulated time",
+    ),
+];
+
+/// The caption of figure file `name` (its name for one not listed).
+fn caption(name: &str) -> String {
+    FIGURES
+        .iter()
+        .find(|(f, _)| *f == name)
+        .map_or_else(|| name.to_owned(), |(f, c)| format!("{c} ({f})"))
+}
+
+/// `report.html` again from a report directory's `summary.json` and the
+/// figures it holds (`cargo run --example report_page -- DIR`): the page of
+/// the current gateway for an earlier run.
+pub fn page_from_dir(dir: &Path) -> anyhow::Result<String> {
+    let p = dir.join("summary.json");
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", p.display()))?;
+    let mut figures = Vec::new();
+    for (file, _) in FIGURES {
+        if let Ok(svg) = std::fs::read_to_string(dir.join(file)) {
+            figures.push((caption(file), svg));
+        }
+    }
+    let refs: Vec<(&str, &str)> = figures
+        .iter()
+        .map(|(t, s)| (t.as_str(), s.as_str()))
+        .collect();
+    Ok(html::page(&summary, &refs))
 }
 
 /// The calibrated origin's error per drive, counts: the mean over the cycles
@@ -423,14 +474,18 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
             .collect()
     };
     // The phases as shaded bands on every panel.
-    let bands: Vec<svg::Band> = summary::PhaseSpan::of(rows.iter().map(|r| (r.cycle, r.phase)), dt)
-        .into_iter()
-        .map(|p| svg::Band {
-            from: p.start_cycle as f64 * dt,
-            to: (p.end_cycle + 1) as f64 * dt,
-            label: p.phase,
-        })
-        .collect();
+    let bands: Vec<svg::Band> = summary::PhaseSpan::of(
+        rows.iter()
+            .map(|r| (r.cycle, r.phase.split('-').next().unwrap_or(r.phase))),
+        dt,
+    )
+    .into_iter()
+    .map(|p| svg::Band {
+        from: p.start_cycle as f64 * dt,
+        to: (p.end_cycle + 1) as f64 * dt,
+        label: p.phase,
+    })
+    .collect();
     let origin: [f64; DRIVES] = rows
         .first()
         .map(|r| r.inputs.drives.map(|d| f64::from(d.position_counts)))

@@ -441,6 +441,10 @@ fn ticks(lo: f64, hi: f64) -> Vec<f64> {
 }
 
 fn fmt_tick(v: f64) -> String {
+    // a tick at zero (-0.0, or a multiple of the step rounded off it)
+    if v.abs() < 1e-9 {
+        return "0".to_owned();
+    }
     if v.abs() >= 1000.0 || (v != 0.0 && v.abs() < 0.01) {
         format!("{v:.2e}")
     } else {
