@@ -68,6 +68,7 @@ pub fn figure(runs: &[TrackingRun], budget_share: Option<f64>) -> Option<String>
                 edges,
                 counts,
                 log_x: true,
+                unit: "µs".into(),
                 markers,
                 colour: COLOURS[n % COLOURS.len()],
             }
@@ -151,7 +152,7 @@ mod tests {
             "{s}"
         );
         assert!(
-            s.contains("budget = 1.00e4"),
+            s.contains("budget = 10000 µs"),
             "the budget marker on the MPC panel"
         );
         assert!(s.contains("pi_raw: 3 steps") && s.contains("1 at ≤ 0 µs not binned"));

@@ -72,6 +72,8 @@ pub struct Histogram {
     pub counts: Vec<u64>,
     /// Logarithmic x axis (every edge must then be > 0).
     pub log_x: bool,
+    /// The unit of x, written after each marker's value ("µs").
+    pub unit: String,
     /// Labelled vertical lines at x (e.g. "p50").
     pub markers: Vec<(String, f64)>,
     /// Bar colour.
@@ -260,7 +262,7 @@ fn histogram_panel(s: &mut String, p: &Histogram, y0: f64, w: f64, h: f64) {
             s,
             "<line x1=\"{0:.2}\" y1=\"{1}\" x2=\"{0:.2}\" y2=\"{2}\" stroke=\"{3}\" stroke-dasharray=\"4 3\"/>\
              <text x=\"{0:.2}\" y=\"{4}\" font-size=\"10\" fill=\"{3}\">{5}</text>\
-             <text x=\"{6}\" y=\"{7}\" fill=\"{3}\">{5} = {8}</text>",
+             <text x=\"{6}\" y=\"{7}\" fill=\"{3}\">{5} = {8} {9}</text>",
             px(*x),
             y0 + mt,
             y0 + mt + ph,
@@ -269,8 +271,21 @@ fn histogram_panel(s: &mut String, p: &Histogram, y0: f64, w: f64, h: f64) {
             esc(label),
             ml + pw + 10.0,
             y0 + mt + 14.0 + 14.0 * k as f64,
-            fmt_tick(*x)
+            fmt_value(*x),
+            esc(&p.unit)
         );
+    }
+}
+
+/// A marker's value with three significant digits or so.
+fn fmt_value(v: f64) -> String {
+    let a = v.abs();
+    if a >= 100.0 {
+        format!("{v:.0}")
+    } else if a >= 10.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
     }
 }
 
@@ -511,6 +526,7 @@ mod tests {
             edges,
             counts: vec![3, 0],
             log_x: true,
+            unit: "µs".into(),
             markers: vec![("p50".into(), 5.0), ("max".into(), f64::NAN)],
             colour: COLOURS[0],
         };
