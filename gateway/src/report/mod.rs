@@ -504,7 +504,7 @@ fn fig7(rows: &[Row], dt: f64, mpc: f64) -> String {
         Panel {
             title: "Homing marks (0/1, offset per drive)".into(),
             x_label: "t [s]".into(),
-            y_label: "mark".into(),
+            y_label: "mark (0 or 1) + 1.5 × (drive − 1)".into(),
             series: per_drive(&|r, i| {
                 f64::from(u8::from(r.inputs.drives[i].mark())) + 1.5 * i as f64
             }),
