@@ -113,10 +113,43 @@ fn run_homes_calibrates_and_returns_to_the_start_over_the_hub() {
             && report.join("fig7_homing_calibration.svg").exists()
     );
     assert!(report.join("telemetry.csv").exists());
-    // The self-contained page: the summary's tables and the figures inline.
+    // The self-contained page, read top to bottom: the verdict, the phase
+    // timeline, the paper's results with their figures inline in order,
+    // then the bus, the drives, the run and the raw summary.
     let html = std::fs::read_to_string(report.join("report.html")).expect("report.html written");
-    assert!(html.contains("<h2>tracking</h2>") && html.matches("<svg").count() >= 5);
+    assert!(html.contains("every phase succeeded"));
+    let at = |needle: &str| {
+        html.find(needle)
+            .unwrap_or_else(|| panic!("report.html has no {needle:?}"))
+    };
+    let order = [
+        "class=\"timeline\"",
+        "<h2 id=\"homing\"",
+        "fig6_homing_xy.svg",
+        "fig7_homing_calibration.svg",
+        "<h2 id=\"calibration\"",
+        "<h2 id=\"verification\"",
+        "<h2 id=\"tracking\"",
+        "fig8a_path_xy.svg",
+        "fig9_solve_time.svg",
+        "<h2 id=\"bus\"",
+        "fig10_bus_load.svg",
+        "<h2 id=\"drives\"",
+        "<h2 id=\"run\"",
+        "<details><summary>The whole summary.json",
+    ];
+    for w in order.windows(2) {
+        assert!(at(w[0]) < at(w[1]), "{:?} before {:?}", w[0], w[1]);
+    }
+    assert_eq!(html.matches("<svg").count(), 7, "the seven figures inline");
     assert!(!html.contains("<script"));
+    // the phases of summary.json, in the order they ran
+    let phases: Vec<&str> = s.phases.iter().map(|p| p.phase.as_str()).collect();
+    assert_eq!(phases.first(), Some(&"homing"), "{phases:?}");
+    let first = |prefix: &str| phases.iter().position(|p| p.starts_with(prefix));
+    assert!(
+        first("calibration") < first("verification") && first("verification") < first("tracking")
+    );
     // Tracking: the five rows in order, every field present, the errors on
     // every SYNC of the truth log.
     let t = &s.tracking;
