@@ -18,7 +18,11 @@ secs=${1:-10}
 shift || true
 if ! cargo fuzz --version >/dev/null 2>&1; then
     echo "fuzz.sh: installing cargo-fuzz (a few minutes, once)" >&2
+    t0=$SECONDS
     cargo install cargo-fuzz --version 0.13.2 --locked
+    echo "fuzz.sh: install step: cargo-fuzz in $((SECONDS - t0)) s" >&2
+else
+    echo "fuzz.sh: install step: cargo-fuzz already installed (0 s)" >&2
 fi
 export RUSTC_BOOTSTRAP=1
 cd "$repo/fuzz"

@@ -13,6 +13,7 @@ PY_CAN_VERSION="4.6.1"
 CANOPEN_VERSION="2.4.1"
 
 if [ ! -x "$VENV/bin/python" ]; then
+    t_venv=$SECONDS
     if ! python3 -m venv "$VENV" 2>/dev/null; then
         # Debian/Ubuntu ship venv without ensurepip unless python3-venv is installed.
         if command -v apt-get >/dev/null 2>&1; then
@@ -24,6 +25,7 @@ if [ ! -x "$VENV/bin/python" ]; then
             exit 1
         fi
     fi
+    echo "python-env: install step: the venv in $((SECONDS - t_venv)) s" >&2
 fi
 
 want="python-can==$PY_CAN_VERSION canopen==$CANOPEN_VERSION"
@@ -36,6 +38,8 @@ for req in $want; do
     esac
 done
 if [ "$missing" = 1 ]; then
+    t0=$SECONDS
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check $want >&2
+    echo "python-env: install step: $want in $((SECONDS - t0)) s" >&2
 fi
 echo "$VENV/bin/python"

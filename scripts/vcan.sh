@@ -52,15 +52,23 @@ command -v modprobe >/dev/null || need_pkgs+=(kmod)
 command -v ip >/dev/null || need_pkgs+=(iproute2)
 if [ ${#need_pkgs[@]} -gt 0 ]; then
     echo "vcan.sh: installing ${need_pkgs[*]} (about a minute)" >&2
+    t0=$SECONDS
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq
     apt-get install -y -qq "${need_pkgs[@]}" >/dev/null
+    echo "vcan.sh: install step: apt packages in $((SECONDS - t0)) s" >&2
+else
+    echo "vcan.sh: install step: apt packages already installed (0 s)" >&2
 fi
 venv=$repo/.venv-vng
 if [ ! -x "$venv/bin/vng" ]; then
     echo "vcan.sh: installing virtme-ng into $venv" >&2
+    t0=$SECONDS
     python3 -m venv "$venv"
     "$venv/bin/pip" install -q 'virtme-ng==1.42'
+    echo "vcan.sh: install step: virtme-ng in $((SECONDS - t0)) s" >&2
+else
+    echo "vcan.sh: install step: virtme-ng already installed (0 s)" >&2
 fi
 export PATH="$venv/bin:$PATH"   # vng calls virtme-run
 
