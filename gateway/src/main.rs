@@ -143,8 +143,9 @@ enum Command {
 
 #[derive(Debug, Args)]
 struct CommonArgs {
-    /// The bus: vcan0, can0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
-    #[arg(long)]
+    /// The bus: vcan0, can0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem
+    /// (`-i` as candump's interface; the environment's `GATEWAY_BUS` when absent).
+    #[arg(short = 'i', long, env = "GATEWAY_BUS")]
     bus: String,
     /// Configuration file (TOML); the built-in default when absent.
     #[arg(long, value_name = "FILE")]

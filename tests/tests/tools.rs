@@ -15,7 +15,18 @@ use common::{Guard, bin_dir, build_binaries, free_port, start_sim, test_dir, wai
 
 /// Run `gateway ARGS` to completion (at most 20 s).
 fn gateway(bins: &Path, args: &[&str]) -> Output {
-    let mut child = Command::new(bins.join("gateway"))
+    gateway_env(bins, args, None)
+}
+
+/// As [`gateway`], with `GATEWAY_BUS` set to `bus` (Some) or unset (None,
+/// whatever the test's own environment has).
+fn gateway_env(bins: &Path, args: &[&str], bus: Option<&str>) -> Output {
+    let mut cmd = Command::new(bins.join("gateway"));
+    match bus {
+        Some(b) => cmd.env("GATEWAY_BUS", b),
+        None => cmd.env_remove("GATEWAY_BUS"),
+    };
+    let mut child = cmd
         .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -317,6 +328,26 @@ fn exit_statuses_for_usage_and_an_unreachable_bus() {
     // a real bus without --enable-motion: refused before it is opened
     let o = gateway(&bins, &["home", "--bus", "can0"]);
     assert_eq!(o.status.code(), Some(6), "{o:?}");
+    // the bus given as -i (candump's interface) or by GATEWAY_BUS: the same
+    // unreachable bus, the same status; without any, usage
+    let o = gateway(&bins, &["scan", "-i", &bus]);
+    assert_eq!(o.status.code(), Some(3), "-i: {o:?}");
+    let o = gateway_env(&bins, &["scan"], Some(&bus));
+    assert_eq!(o.status.code(), Some(3), "GATEWAY_BUS: {o:?}");
+    let o = gateway_env(&bins, &["sdo", "read", "1", "0x1000"], Some(&bus));
+    assert_eq!(o.status.code(), Some(3), "GATEWAY_BUS for sdo: {o:?}");
+    let o = gateway_env(&bins, &["home"], Some("can0"));
+    assert_eq!(
+        o.status.code(),
+        Some(6),
+        "GATEWAY_BUS=can0 is still gated: {o:?}"
+    );
+    let o = gateway_env(&bins, &["scan"], None);
+    assert_eq!(o.status.code(), Some(2), "no bus at all: {o:?}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--bus"),
+        "{o:?}"
+    );
 }
 
 #[test]

@@ -87,7 +87,8 @@ pub struct DecodeArgs {
 #[derive(Debug, Args)]
 pub struct MonitorArgs {
     /// The bus: vcan0, can0, socketcan:NAME, socketcand://HOST:PORT/CHANNEL, mem.
-    #[arg(long)]
+    /// `-i` for short; the environment's `GATEWAY_BUS` when absent.
+    #[arg(short = 'i', long, env = "GATEWAY_BUS")]
     pub bus: String,
     /// Stop after this many frames.
     #[arg(long)]
@@ -125,7 +126,8 @@ fn decoder_with(eds: &[(u8, PathBuf)]) -> anyhow::Result<Decoder> {
 #[derive(Debug, Args)]
 pub struct ScanArgs {
     /// The bus.
-    #[arg(long)]
+    /// `-i` for short; the environment's `GATEWAY_BUS` when absent.
+    #[arg(short = 'i', long, env = "GATEWAY_BUS")]
     pub bus: String,
     /// Node-IDs to ask: ranges and lists, e.g. 1-127, 1-4,10.
     #[arg(long, default_value = "1-127", value_parser = parse_nodes)]
@@ -141,8 +143,9 @@ pub struct ScanArgs {
 /// `gateway sdo`.
 #[derive(Debug, Args)]
 pub struct SdoArgs {
-    /// The bus (required; before or after read/write).
-    #[arg(long, global = true)]
+    /// The bus (required; before or after read/write; `-i` for short; the
+    /// environment's `GATEWAY_BUS` when absent).
+    #[arg(short = 'i', long, global = true, env = "GATEWAY_BUS")]
     pub bus: Option<String>,
     /// SDO response timeout.
     #[arg(long, global = true, default_value = "500ms", value_parser = parse_duration)]
@@ -257,7 +260,8 @@ impl ValueType {
 #[derive(Debug, Args)]
 pub struct NmtArgs {
     /// The bus.
-    #[arg(long)]
+    /// `-i` for short; the environment's `GATEWAY_BUS` when absent.
+    #[arg(short = 'i', long, env = "GATEWAY_BUS")]
     pub bus: String,
     /// The command.
     #[arg(value_enum)]
