@@ -366,6 +366,33 @@ mod tests {
     use gateway::exit::Exit;
 
     #[test]
+    fn the_command_line_is_consistent() {
+        // clap's own checks of every command and argument (types of the
+        // derived fields, conflicting short names), which otherwise fail
+        // only when that command is run
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+        use clap::Parser;
+        for args in [
+            &[
+                "gateway",
+                "decode",
+                "--node",
+                "2",
+                "--id",
+                "0x181-0x184",
+                "x.log",
+            ][..],
+            &[
+                "gateway", "monitor", "-i", "vcan0", "--node", "1-4", "--id", "0x80",
+            ],
+            &["gateway", "sdo", "-i", "vcan0", "read", "1", "0x1000"],
+        ] {
+            assert!(super::Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+    }
+
+    #[test]
     fn a_real_bus_needs_enable_motion() {
         for virtual_bus in ["vcan0", "mem", "socketcand://127.0.0.1:29536/can0"] {
             assert!(motion_allowed(virtual_bus, false).is_ok(), "{virtual_bus}");

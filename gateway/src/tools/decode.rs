@@ -115,6 +115,70 @@ pub struct Decoder {
     /// client with several transfers open still learns every write.
     pending_write: BTreeMap<(u8, Index, SubIndex), ([u8; 4], usize)>,
     last_controlword: BTreeMap<u8, Controlword>,
+    /// Which frames are shown and counted ([`Decoder::with_filter`]); the
+    /// decoder sees every frame all the same (mappings, SDO pairs).
+    filter: FrameFilter,
+}
+
+/// Which frames `decode` and `monitor` show: by node (`--node`) and by
+/// CAN-ID (`--id`); empty lists let everything through.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FrameFilter {
+    /// Nodes: a frame of the pre-defined connection set (CiA 301 §7.3.3)
+    /// whose CAN-ID carries one of them, or an NMT command to one of them
+    /// or to all.
+    pub nodes: Vec<u8>,
+    /// CAN-ID ranges, inclusive.
+    pub ids: Vec<(u16, u16)>,
+}
+
+impl FrameFilter {
+    /// Whether `frame` is shown.
+    pub fn matches(&self, frame: &Frame) -> bool {
+        let Some(id) = frame.standard_id() else {
+            // an extended frame carries no CANopen node
+            return self.nodes.is_empty() && self.ids.is_empty();
+        };
+        let id_ok = self.ids.is_empty() || self.ids.iter().any(|(a, b)| (*a..=*b).contains(&id));
+        let node_ok = self.nodes.is_empty()
+            || match (id, frame.data()) {
+                (0x000, [_, target, ..]) => *target == 0 || self.nodes.contains(target),
+                (0x000, _) => false,
+                _ => {
+                    let node = (id & 0x7F) as u8;
+                    id > 0x080 && node != 0 && self.nodes.contains(&node)
+                }
+            };
+        id_ok && node_ok
+    }
+
+    /// `--id`: `0x181`, `0x181-0x184`, `385` (decimal), comma-separated.
+    pub fn parse_ids(text: &str) -> Result<Vec<(u16, u16)>, String> {
+        let one = |t: &str| -> Result<u16, String> {
+            let t = t.trim();
+            let v = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+                Some(h) => u16::from_str_radix(h, 16),
+                None => t.parse::<u16>(),
+            }
+            .map_err(|_| format!("{t:?} is not a CAN-ID"))?;
+            if v > 0x7FF {
+                return Err(format!("{t} is above 0x7FF (an 11-bit CAN-ID)"));
+            }
+            Ok(v)
+        };
+        text.split(',')
+            .map(|part| match part.split_once('-') {
+                Some((a, b)) => {
+                    let (a, b) = (one(a)?, one(b)?);
+                    if a > b {
+                        return Err(format!("{part:?}: the range runs backwards"));
+                    }
+                    Ok((a, b))
+                }
+                None => one(part).map(|v| (v, v)),
+            })
+            .collect()
+    }
 }
 
 /// Open expedited downloads the decoder keeps at most (all nodes).
@@ -139,6 +203,17 @@ impl Decoder {
     pub fn with_eds(mut self, node: NodeId, eds: protocol::eds::Eds) -> Decoder {
         self.eds.insert(node.get(), eds);
         self
+    }
+
+    /// Show and count only the frames `filter` lets through.
+    pub fn with_filter(mut self, filter: FrameFilter) -> Decoder {
+        self.filter = filter;
+        self
+    }
+
+    /// Whether `frame` is shown ([`Decoder::with_filter`]).
+    pub fn shows(&self, frame: &Frame) -> bool {
+        self.filter.matches(frame)
     }
 
     /// The name of `node`'s `index:sub`: its EDS's, else the built-in one.
@@ -624,8 +699,10 @@ pub fn decode_log(
         match LogLine::parse(text) {
             Ok(l) => {
                 let d = decoder.decode(&l.frame);
-                stats.count(&d, &l.frame, l.timestamp);
-                writeln!(out, "{}", format_line(l.timestamp, &l.frame, &d.text))?;
+                if decoder.shows(&l.frame) {
+                    stats.count(&d, &l.frame, l.timestamp);
+                    writeln!(out, "{}", format_line(l.timestamp, &l.frame, &d.text))?;
+                }
             }
             Err(protocol::candump::ParseError::ErrorFrame(class)) => {
                 stats.error_frames += 1;
@@ -859,6 +936,58 @@ mod tests {
     fn text(d: &mut Decoder, id: u16, data: &[u8]) -> (Kind, String) {
         let r = d.decode(&frame(id, data));
         (r.kind, r.text)
+    }
+
+    #[test]
+    fn filters_pick_frames_by_node_and_id() {
+        let f = |id: u16, data: &[u8]| Frame::new(CanId::standard(id).unwrap(), data).unwrap();
+        let by_node = FrameFilter {
+            nodes: vec![2],
+            ids: vec![],
+        };
+        for (id, data, shown) in [
+            (0x182u16, &[0u8; 8][..], true),
+            (0x282, &[0; 8], true),
+            (0x202, &[0; 6], true),
+            (0x582, &[0x43, 0, 0x10, 0, 0, 0, 0, 0], true),
+            (0x602, &[0x40, 0, 0x10, 0, 0, 0, 0, 0], true),
+            (0x702, &[5], true),
+            (0x082, &[0; 8], true),
+            (0x183, &[0; 8], false),
+            (0x080, &[], false),
+            (0x000, &[0x01, 0x00], true),
+            (0x000, &[0x01, 0x02], true),
+            (0x000, &[0x01, 0x03], false),
+            (0x000, &[], false),
+        ] {
+            assert_eq!(by_node.matches(&f(id, data)), shown, "{id:#05x} {data:?}");
+        }
+        let ids = FrameFilter::parse_ids("0x181-0x184,0x80").unwrap();
+        assert_eq!(ids, [(0x181, 0x184), (0x80, 0x80)]);
+        let by_id = FrameFilter { nodes: vec![], ids };
+        assert!(by_id.matches(&f(0x183, &[0; 8])) && by_id.matches(&f(0x080, &[])));
+        assert!(!by_id.matches(&f(0x283, &[0; 8])));
+        let both = FrameFilter {
+            nodes: vec![3],
+            ids: vec![(0x180, 0x1FF)],
+        };
+        assert!(both.matches(&f(0x183, &[0; 8])) && !both.matches(&f(0x182, &[0; 8])));
+        assert!(FrameFilter::default().matches(&f(0x080, &[])));
+        for bad in ["0x800", "0x184-0x181", "x", ""] {
+            assert!(FrameFilter::parse_ids(bad).is_err(), "{bad}");
+        }
+        assert_eq!(FrameFilter::parse_ids("385").unwrap(), [(385, 385)]);
+        // decode_log shows and counts only the frames that pass
+        let log = "(1.000000) can0 182#0000000000000000\n(1.001000) can0 183#0000000000000000\n(1.002000) can0 080#\n";
+        let mut out = Vec::new();
+        let mut d = Decoder::new().with_filter(by_node);
+        let stats = decode_log(log.as_bytes(), &mut out, &mut d).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        assert_eq!(stats.total, 1, "{out}");
+        assert!(
+            out.contains("182#") && !out.contains("183#") && !out.contains("080#"),
+            "{out}"
+        );
     }
 
     #[test]

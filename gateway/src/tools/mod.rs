@@ -81,6 +81,38 @@ pub struct DecodeArgs {
     /// Bit rate for the bus load estimate, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     pub bitrate: u32,
+    #[command(flatten)]
+    pub filter: FilterArgs,
+}
+
+/// `--node` and `--id` of `decode` and `monitor`: which frames are shown and
+/// counted (the decoder still reads every frame).
+#[derive(Debug, Args, Clone, Default)]
+pub struct FilterArgs {
+    /// Only frames of these nodes (CAN-ID of the pre-defined connection set,
+    /// or an NMT command to them or to all): `2`, `1-4`, `1,3`.
+    #[arg(long = "node", value_parser = parse_nodes)]
+    pub nodes: Option<NodeSet>,
+    /// Only these CAN-IDs: `0x181-0x184`, `0x80,0x701`, decimal too.
+    #[arg(long = "id", value_parser = parse_id_ranges)]
+    pub ids: Option<IdRanges>,
+}
+
+/// CAN-ID ranges of `--id`, inclusive.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IdRanges(pub Vec<(u16, u16)>);
+
+fn parse_id_ranges(text: &str) -> Result<IdRanges, String> {
+    decode::FrameFilter::parse_ids(text).map(IdRanges)
+}
+
+impl FilterArgs {
+    fn filter(&self) -> decode::FrameFilter {
+        decode::FrameFilter {
+            nodes: self.nodes.as_ref().map(|s| s.0.clone()).unwrap_or_default(),
+            ids: self.ids.as_ref().map(|r| r.0.clone()).unwrap_or_default(),
+        }
+    }
 }
 
 /// `gateway monitor`.
@@ -102,6 +134,8 @@ pub struct MonitorArgs {
     /// Name a node's objects from its EDS or DCF: NODE=FILE (repeatable).
     #[arg(long, value_parser = parse_eds_arg)]
     pub eds: Vec<(u8, PathBuf)>,
+    #[command(flatten)]
+    pub filter: FilterArgs,
 }
 
 /// `NODE=FILE` of `--eds`.
@@ -364,7 +398,7 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let mut decoder = decoder_with(&a.eds)?;
+    let mut decoder = decoder_with(&a.eds)?.with_filter(a.filter.filter());
     let stats = decode::decode_log(input, &mut out, &mut decoder)?;
     write!(out, "{}", stats.summary(a.bitrate))?;
     out.flush()?;
@@ -402,7 +436,7 @@ fn config(a: &ConfigArgs) -> anyhow::Result<ExitCode> {
 
 async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     let spec = parse_bus(&a.bus)?;
-    let mut decoder = decoder_with(&a.eds)?;
+    let mut decoder = decoder_with(&a.eds)?.with_filter(a.filter.filter());
     let mut bus = Bus::open(&spec).await?;
     eprintln!("monitor: listening on {} (transmitting nothing)", a.bus);
     let end = a.duration.map(|d| tokio::time::Instant::now() + d);
@@ -439,6 +473,9 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
         match ev {
             BusEvent::Frame(rx) => {
                 let d = decoder.decode(&rx.frame);
+                if !decoder.shows(&rx.frame) {
+                    continue;
+                }
                 let ts = rx.since_epoch();
                 stats.count(&d, &rx.frame, ts);
                 writeln!(out, "{}", decode::format_line(ts, &rx.frame, &d.text))?;
