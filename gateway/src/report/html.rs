@@ -291,7 +291,12 @@ fn glance(h: &mut String, s: &Value) {
     ) {
         rows.push((
             "calibration".into(),
-            format!("origin error at most {o:.1} counts (the reference data's own: {r:.1})"),
+            match max_abs(&cal["origin_error_um"]) {
+                Some(um) => format!(
+                    "origin error at most {o:.1} counts = {um:.1} µm (the reference data's own: {r:.1} counts)"
+                ),
+                None => format!("origin error at most {o:.1} counts (the reference data's own: {r:.1})"),
+            },
         ));
     } else if cal["success"] == Value::Bool(true) {
         rows.push(("calibration".into(), "done (no truth log: no error)".into()));
@@ -514,6 +519,7 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
                 ("origin error [counts]", "origin_error_counts", 1.0, 2),
                 ("reference error [counts]", "reference_error_counts", 1.0, 2),
                 ("origin error [µm]", "origin_error_um", 1.0, 2),
+                ("reference error [µm]", "reference_error_um", 1.0, 2),
                 ("reference length [mm]", "reference_length_m", 1000.0, 3),
                 ("offset [counts]", "offset_counts", 1.0, 1),
             ],

@@ -142,8 +142,20 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
             Some(t) if !t.screw_legs.is_empty() => against(&t.screw_legs),
             _ => leg_error.clone(),
         };
+        let um_per_count: [f64; DRIVES] =
+            std::array::from_fn(|k| cfg.node_units(k).m_per_count * 1e6);
+        let in_um = |counts: &[f64]| -> Vec<f64> {
+            counts
+                .iter()
+                .zip(um_per_count)
+                .map(|(c, u)| c * u)
+                .collect()
+        };
+        let reference_error = truth.as_ref().and_then(|t| t.reference_error_counts);
         summary::Calibration {
             success: true,
+            origin_error_um: origin_error.as_deref().map(in_um),
+            reference_error_um: reference_error.as_ref().map(|r| in_um(r)),
             origin_error_counts: origin_error,
             origin_error_basis: truth.as_ref().map(|t| {
                 if t.screw_legs.is_empty() {
@@ -154,7 +166,7 @@ pub fn write(dir: &Path, ctx: &Context<'_>) -> anyhow::Result<Summary> {
                 .to_owned()
             }),
             origin_error_leg_counts: leg_error,
-            reference_error_counts: truth.as_ref().and_then(|t| t.reference_error_counts),
+            reference_error_counts: reference_error,
             offset_counts: c.drives.map(|d| d.offset_counts),
             reference_index_counts: c.drives.map(|d| d.reference_index_counts),
             mark_falling_counts: c.drives.map(|d| d.mark_falling_counts),

@@ -234,6 +234,13 @@ pub struct Calibration {
     /// counts.
     #[serde(deserialize_with = "nan::option_array")]
     pub reference_error_counts: Option<[f64; DRIVES]>,
+    /// `origin_error_counts` as leg length, µm (the counts times the
+    /// drive's screw lead per count).
+    #[serde(default, deserialize_with = "nan::vec")]
+    pub origin_error_um: Option<Vec<f64>>,
+    /// `reference_error_counts` as leg length, µm.
+    #[serde(default, deserialize_with = "nan::vec")]
+    pub reference_error_um: Option<Vec<f64>>,
     /// Per leg, the offset found, counts.
     #[serde(deserialize_with = "nan::array")]
     pub offset_counts: [f64; DRIVES],
