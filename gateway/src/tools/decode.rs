@@ -118,6 +118,20 @@ pub struct Decoder {
     /// Which frames are shown and counted ([`Decoder::with_filter`]); the
     /// decoder sees every frame all the same (mappings, SDO pairs).
     filter: FrameFilter,
+    /// Text lines or JSON lines ([`Decoder::with_format`]).
+    format: OutputFormat,
+}
+
+/// How `decode` and `monitor` print (`--format`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum OutputFormat {
+    /// One line per frame: `(SECONDS.MICROS) ID#DATA  TEXT`, then the summary.
+    #[default]
+    Text,
+    /// One JSON object per line (README, "Inspecting the bus"): per frame
+    /// `{"t", "id", "rtr", "data", "kind", "node", "text"}`; per line that is
+    /// not a frame `{"line", "error"}`; last `{"summary": {…}}`.
+    Jsonl,
 }
 
 /// Which frames `decode` and `monitor` show: by node (`--node`) and by
@@ -209,6 +223,46 @@ impl Decoder {
     pub fn with_filter(mut self, filter: FrameFilter) -> Decoder {
         self.filter = filter;
         self
+    }
+
+    /// Print JSON lines instead of text.
+    pub fn with_format(mut self, format: OutputFormat) -> Decoder {
+        self.format = format;
+        self
+    }
+
+    /// The output format.
+    pub fn format(&self) -> OutputFormat {
+        self.format
+    }
+
+    /// The output line of a decoded frame at `timestamp`.
+    pub fn line(&self, timestamp: Duration, frame: &Frame, d: &Decoded) -> String {
+        match self.format {
+            OutputFormat::Text => format_line(timestamp, frame, &d.text),
+            OutputFormat::Jsonl => {
+                let data: String = frame.data().iter().map(|b| format!("{b:02X}")).collect();
+                serde_json::json!({
+                    "t": timestamp.as_secs_f64(),
+                    "id": frame.id().raw(),
+                    "extended": frame.standard_id().is_none(),
+                    "rtr": frame.is_remote(),
+                    "data": data,
+                    "kind": d.kind.to_string(),
+                    "node": d.node.map(NodeId::get),
+                    "text": d.text,
+                })
+                .to_string()
+            }
+        }
+    }
+
+    /// The output line of an input line `number` that is not a frame.
+    pub fn problem(&self, number: usize, text: &str) -> String {
+        match self.format {
+            OutputFormat::Text => format!("line {number}: {text}"),
+            OutputFormat::Jsonl => serde_json::json!({ "line": number, "error": text }).to_string(),
+        }
     }
 
     /// Whether `frame` is shown ([`Decoder::with_filter`]).
@@ -579,6 +633,43 @@ impl Stats {
     }
 
     /// The summary text (several lines, each ending in a newline).
+    /// The summary in `format`: [`Stats::summary`]'s text, or one JSON line
+    /// `{"summary": {"frames", "bad_lines", "error_frames", "fd_frames",
+    /// "span_s", "bits_worst_case", "bus_load_percent", "bitrate_bps",
+    /// "per_kind": [{"kind", "node", "frames"}]}}`.
+    pub fn summary_in(&self, format: OutputFormat, bitrate_bps: u32) -> String {
+        match format {
+            OutputFormat::Text => self.summary(bitrate_bps),
+            OutputFormat::Jsonl => {
+                let per_kind: Vec<serde_json::Value> = self
+                    .frames
+                    .iter()
+                    .map(|((kind, node), n)| {
+                        serde_json::json!({
+                            "kind": kind.to_string(),
+                            "node": (*node != 0).then_some(*node),
+                            "frames": n,
+                        })
+                    })
+                    .collect();
+                let mut line = serde_json::json!({ "summary": {
+                    "frames": self.total,
+                    "bad_lines": self.bad_lines,
+                    "error_frames": self.error_frames,
+                    "fd_frames": self.fd_frames,
+                    "span_s": self.span.map(|(a, b)| b.saturating_sub(a).as_secs_f64()),
+                    "bits_worst_case": self.bits,
+                    "bus_load_percent": self.load(bitrate_bps).map(|l| 100.0 * l),
+                    "bitrate_bps": bitrate_bps,
+                    "per_kind": per_kind,
+                }})
+                .to_string();
+                line.push('\n');
+                line
+            }
+        }
+    }
+
     pub fn summary(&self, bitrate_bps: u32) -> String {
         let mut s = String::new();
         let span = self.span.map(|(a, b)| b.saturating_sub(a));
@@ -686,11 +777,11 @@ pub fn decode_log(
         let text = text.trim();
         if long {
             stats.bad_lines += 1;
-            writeln!(
-                out,
-                "line {number}: longer than {MAX_LINE_BYTES} bytes, skipped: {}",
+            let why = format!(
+                "longer than {MAX_LINE_BYTES} bytes, skipped: {}",
                 echo(text)
-            )?;
+            );
+            writeln!(out, "{}", decoder.problem(number, &why))?;
             continue;
         }
         if text.is_empty() {
@@ -701,27 +792,23 @@ pub fn decode_log(
                 let d = decoder.decode(&l.frame);
                 if decoder.shows(&l.frame) {
                     stats.count(&d, &l.frame, l.timestamp);
-                    writeln!(out, "{}", format_line(l.timestamp, &l.frame, &d.text))?;
+                    writeln!(out, "{}", decoder.line(l.timestamp, &l.frame, &d))?;
                 }
             }
             Err(protocol::candump::ParseError::ErrorFrame(class)) => {
                 stats.error_frames += 1;
-                writeln!(
-                    out,
-                    "line {number}: CAN error frame (class 0x{class:08X}): {text}"
-                )?;
+                let why = format!("CAN error frame (class 0x{class:08X}): {text}");
+                writeln!(out, "{}", decoder.problem(number, &why))?;
             }
             Err(e @ protocol::candump::ParseError::CanFd { .. }) => {
                 stats.fd_frames += 1;
-                writeln!(out, "line {number}: {e}, not decoded: {}", echo(text))?;
+                let why = format!("{e}, not decoded: {}", echo(text));
+                writeln!(out, "{}", decoder.problem(number, &why))?;
             }
             Err(e) => {
                 stats.bad_lines += 1;
-                writeln!(
-                    out,
-                    "line {number}: not a candump -L line ({e}): {}",
-                    echo(text)
-                )?;
+                let why = format!("not a candump -L line ({e}): {}", echo(text));
+                writeln!(out, "{}", decoder.problem(number, &why))?;
             }
         }
     }
@@ -936,6 +1023,47 @@ mod tests {
     fn text(d: &mut Decoder, id: u16, data: &[u8]) -> (Kind, String) {
         let r = d.decode(&frame(id, data));
         (r.kind, r.text)
+    }
+
+    #[test]
+    fn jsonl_has_one_object_per_line() {
+        let log = "(1.000000) can0 182#0100000002000000\nnot a line\n(1.500000) can0 080#\n";
+        let mut out = Vec::new();
+        let mut d = Decoder::new().with_format(OutputFormat::Jsonl);
+        let stats = decode_log(log.as_bytes(), &mut out, &mut d).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        let lines: Vec<serde_json::Value> = out
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
+            .collect();
+        assert_eq!(lines.len(), 3, "{out}");
+        assert_eq!(lines[0]["id"], 0x182);
+        assert_eq!(lines[0]["kind"], "TPDO1");
+        assert_eq!(lines[0]["node"], 2);
+        assert_eq!(lines[0]["data"], "0100000002000000");
+        assert_eq!(lines[0]["rtr"], false);
+        assert!((lines[0]["t"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+        assert!(
+            lines[0]["text"]
+                .as_str()
+                .unwrap()
+                .contains("position 1 counts")
+        );
+        assert_eq!(lines[1]["line"], 2);
+        assert!(
+            lines[1]["error"]
+                .as_str()
+                .unwrap()
+                .contains("not a candump -L line")
+        );
+        assert_eq!(lines[2]["kind"], "SYNC");
+        assert!(lines[2]["node"].is_null());
+        let summary: serde_json::Value =
+            serde_json::from_str(stats.summary_in(OutputFormat::Jsonl, 1_000_000).trim()).unwrap();
+        assert_eq!(summary["summary"]["frames"], 2);
+        assert_eq!(summary["summary"]["bad_lines"], 1);
+        assert_eq!(summary["summary"]["per_kind"][0]["kind"], "SYNC");
+        assert!((summary["summary"]["span_s"].as_f64().unwrap() - 0.5).abs() < 1e-9);
     }
 
     #[test]

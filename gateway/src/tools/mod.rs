@@ -85,10 +85,14 @@ pub struct DecodeArgs {
     pub filter: FilterArgs,
 }
 
-/// `--node` and `--id` of `decode` and `monitor`: which frames are shown and
-/// counted (the decoder still reads every frame).
+/// `--node`, `--id` and `--format` of `decode` and `monitor`: which frames
+/// are shown and counted (the decoder still reads every frame), and how.
 #[derive(Debug, Args, Clone, Default)]
 pub struct FilterArgs {
+    /// `text` (the default) or `jsonl`: one JSON object per line (README,
+    /// "Inspecting the bus").
+    #[arg(long, value_enum, default_value = "text")]
+    pub format: decode::OutputFormat,
     /// Only frames of these nodes (CAN-ID of the pre-defined connection set,
     /// or an NMT command to them or to all): `2`, `1-4`, `1,3`.
     #[arg(long = "node", value_parser = parse_nodes)]
@@ -398,9 +402,11 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let mut decoder = decoder_with(&a.eds)?.with_filter(a.filter.filter());
+    let mut decoder = decoder_with(&a.eds)?
+        .with_filter(a.filter.filter())
+        .with_format(a.filter.format);
     let stats = decode::decode_log(input, &mut out, &mut decoder)?;
-    write!(out, "{}", stats.summary(a.bitrate))?;
+    write!(out, "{}", stats.summary_in(decoder.format(), a.bitrate))?;
     out.flush()?;
     // Nothing decoded is a failure (a wrong file, a log in another format).
     if stats.total == 0 {
@@ -436,7 +442,9 @@ fn config(a: &ConfigArgs) -> anyhow::Result<ExitCode> {
 
 async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     let spec = parse_bus(&a.bus)?;
-    let mut decoder = decoder_with(&a.eds)?.with_filter(a.filter.filter());
+    let mut decoder = decoder_with(&a.eds)?
+        .with_filter(a.filter.filter())
+        .with_format(a.filter.format);
     let mut bus = Bus::open(&spec).await?;
     eprintln!("monitor: listening on {} (transmitting nothing)", a.bus);
     let end = a.duration.map(|d| tokio::time::Instant::now() + d);
@@ -478,16 +486,22 @@ async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
                 }
                 let ts = rx.since_epoch();
                 stats.count(&d, &rx.frame, ts);
-                writeln!(out, "{}", decode::format_line(ts, &rx.frame, &d.text))?;
+                writeln!(out, "{}", decoder.line(ts, &rx.frame, &d))?;
             }
             BusEvent::ErrorFrame(e) => {
                 stats.error_frames += 1;
-                writeln!(out, "CAN error frame: {}", e.description)?;
+                let text = format!("CAN error frame: {}", e.description);
+                match decoder.format() {
+                    decode::OutputFormat::Text => writeln!(out, "{text}")?,
+                    decode::OutputFormat::Jsonl => {
+                        writeln!(out, "{}", serde_json::json!({ "error": text }))?;
+                    }
+                }
             }
         }
         out.flush()?;
     }
-    print!("{}", stats.summary(a.bitrate));
+    print!("{}", stats.summary_in(decoder.format(), a.bitrate));
     let _ = bus.close().await;
     match failed {
         None => Ok(ExitCode::SUCCESS),
