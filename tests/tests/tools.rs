@@ -97,6 +97,43 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
         assert!(row.contains("(no heartbeat)"), "{row}");
     }
 
+    // --format jsonl: one object per node, then the scan's own
+    let o = gateway(
+        &bins,
+        &["scan", "-i", &bus, "--nodes", "1-8", "--format", "jsonl"],
+    );
+    assert!(o.status.success(), "{o:?}");
+    let lines: Vec<serde_json::Value> = stdout(&o)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
+        .collect();
+    assert_eq!(lines.len(), 5, "{lines:?}");
+    assert_eq!(lines[1]["node"], 2);
+    assert_eq!(lines[1]["device_type"], 0x0002_0192);
+    assert_eq!(lines[1]["serial"], 2);
+    assert_eq!(lines[4]["scan"]["found"], 4);
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "-i", &bus, "--format", "jsonl", "read", "2", "0x1018:4", "--type", "u32",
+        ],
+    );
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).expect("one JSON object");
+    assert_eq!(
+        (v["node"].clone(), v["index"].clone(), v["sub"].clone()),
+        (2.into(), 0x1018.into(), 4.into())
+    );
+    assert_eq!(v["value"], "2");
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "-i", &bus, "--format", "jsonl", "read", "1", "0x2999:0",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(4), "an SDO abort exits 4 in JSON too");
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).expect("one JSON object");
+    assert_eq!(v["abort"], 0x0602_0000u32);
+
     // sdo read: typed, raw, and an abort (non-zero exit, with its text).
     let o = gateway(
         &bins,

@@ -176,6 +176,10 @@ pub struct ScanArgs {
     /// How long to listen for heartbeats before asking.
     #[arg(long, default_value = "300ms", value_parser = parse_duration)]
     pub listen: Duration,
+    /// `text` (a table) or `jsonl`: one JSON object per node found, then
+    /// `{"scan": {"found", "asked", "bus"}}`.
+    #[arg(long, value_enum, default_value = "text")]
+    pub format: decode::OutputFormat,
 }
 
 /// `gateway sdo`.
@@ -188,6 +192,11 @@ pub struct SdoArgs {
     /// SDO response timeout.
     #[arg(long, global = true, default_value = "500ms", value_parser = parse_duration)]
     pub timeout: Duration,
+    /// `text` or `jsonl`: one JSON object, `{"node", "index", "sub", "name",
+    /// "value", "raw"}` for a read, `… "written": true` for a write, and
+    /// `{"node", "index", "sub", "abort", "text"}` or `… "no_answer"` on a failure.
+    #[arg(long, global = true, value_enum, default_value = "text")]
+    pub format: decode::OutputFormat,
     /// The node's EDS or DCF (CiA 306-1), `FILE` or `NODE=FILE`: the object
     /// is named, its type taken from it when --type is absent, and a write
     /// to a read-only object refused before anything is sent.

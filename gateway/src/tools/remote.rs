@@ -13,6 +13,7 @@ use protocol::nmt::{NmtCommand, NmtMessage, NmtTarget, NodeState};
 use protocol::sdo::{SdoError, Transfer};
 use protocol::{Index, NodeId, SubIndex};
 
+use super::decode::OutputFormat;
 use super::link::{Job, ToolLink};
 use super::{
     NmtArg, NmtArgs, ScanArgs, SdoArgs, SdoOp, confirm_write, encode_value, parse_bus, show_raw,
@@ -95,6 +96,27 @@ pub(super) async fn scan(a: ScanArgs) -> anyhow::Result<ExitCode> {
         }
     }
     link.close().await;
+    if a.format == OutputFormat::Jsonl {
+        for (node, f) in &found {
+            let line = serde_json::json!({
+                "node": node.get(),
+                "nmt_state": f.state.map(|s| s.to_string()),
+                "device_type": f.device_type,
+                "profile": f.device_type.map(profile),
+                "vendor_id": f.identity[0],
+                "product_code": f.identity[1],
+                "revision": f.identity[2],
+                "serial": f.identity[3],
+                "name": f.name,
+            });
+            println!("{line}");
+        }
+        println!(
+            "{}",
+            serde_json::json!({ "scan": { "found": found.len(), "asked": nodes.len(), "bus": a.bus } })
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     println!(
         "{:<4}  {:<16}  {:<28}  {:<10}  {:<10}  {:<10}  {:<10}  name",
         "node", "NMT state", "device type", "vendor", "product", "revision", "serial"
@@ -172,11 +194,26 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
                         })?,
                         None => show_raw(&data),
                     };
-                    println!("node {node} {index}:{sub}{label} = {shown}");
+                    match a.format {
+                        OutputFormat::Text => {
+                            println!("node {node} {index}:{sub}{label} = {shown}")
+                        }
+                        OutputFormat::Jsonl => println!(
+                            "{}",
+                            serde_json::json!({
+                                "node": node,
+                                "index": index.0,
+                                "sub": sub.0,
+                                "name": described.as_ref().map(|d| d.name.clone()),
+                                "value": shown,
+                                "raw": show_raw(&data),
+                            })
+                        ),
+                    }
                     ExitCode::SUCCESS
                 }
                 Ok(Transfer::Downloaded { .. }) => ExitCode::FAILURE,
-                Err(e) => failed(node, index, sub, e),
+                Err(e) => failed(a.format, node, index, sub, e),
             }
         }
         SdoOp::Write {
@@ -205,17 +242,33 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
                     Err(e) => {
                         eprintln!("gateway: reading {index}:{sub} to learn its type failed");
                         link.close().await;
-                        return Ok(failed(node, index, sub, e));
+                        return Ok(failed(a.format, node, index, sub, e));
                     }
                 },
             };
             let bytes = encode_value(ty, &value).map_err(|e| anyhow::anyhow!(e))?;
             match link.write(n, index, sub, bytes).await? {
                 Ok(_) => {
-                    println!("node {node} {index}:{sub}{label} := {value} ({ty:?}) confirmed");
+                    match a.format {
+                        OutputFormat::Text => println!(
+                            "node {node} {index}:{sub}{label} := {value} ({ty:?}) confirmed"
+                        ),
+                        OutputFormat::Jsonl => println!(
+                            "{}",
+                            serde_json::json!({
+                                "node": node,
+                                "index": index.0,
+                                "sub": sub.0,
+                                "name": described.as_ref().map(|d| d.name.clone()),
+                                "value": value,
+                                "type": format!("{ty:?}"),
+                                "written": true,
+                            })
+                        ),
+                    }
                     ExitCode::SUCCESS
                 }
-                Err(e) => failed(node, index, sub, e),
+                Err(e) => failed(a.format, node, index, sub, e),
             }
         }
     };
@@ -299,7 +352,26 @@ pub(super) async fn nmt(a: NmtArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn failed(node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
+fn failed(format: OutputFormat, node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
+    if format == OutputFormat::Jsonl {
+        let line = match e {
+            SdoError::Aborted(abort) => serde_json::json!({
+                "node": node,
+                "index": index.0,
+                "sub": sub.0,
+                "abort": abort.code(),
+                "text": abort.text(),
+            }),
+            SdoError::Transport(t) => serde_json::json!({
+                "node": node,
+                "index": index.0,
+                "sub": sub.0,
+                "no_answer": format!("{t:?}"),
+            }),
+        };
+        println!("{line}");
+        return crate::exit::Exit::from(&e).into();
+    }
     match e {
         SdoError::Aborted(abort) => println!(
             "node {node} {index}:{sub}: abort 0x{:08X} {}",
