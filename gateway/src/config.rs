@@ -150,6 +150,23 @@ pub struct BusConfig {
     /// recovery waits for a TPDO2 sent after it began. Optional, default 100.
     #[serde(default = "default_tpdo2_event_timer_ms")]
     pub tpdo2_event_timer_ms: u16,
+    /// The gateway's own node-ID on the bus: its heartbeat goes on COB-ID
+    /// 0x700 + it. Optional, default 127; not one of `node_ids`.
+    #[serde(default = "default_master_node_id")]
+    pub master_node_id: u8,
+    /// The gateway's heartbeat period (CiA 301 §7.2.8.3.2.2), ms: produced
+    /// from bring-up to exit, and each drive's 0x1016:1 set to watch it for
+    /// `master_heartbeat_consumer_ms`. 0 = no heartbeat, 0x1016 left alone.
+    /// Optional, default 100.
+    #[serde(default = "default_master_heartbeat_ms")]
+    pub master_heartbeat_ms: u16,
+    /// The consumer time written to each drive's 0x1016:1, ms: a drive that
+    /// hears no heartbeat of the gateway for this long sends EMCY 0x8130
+    /// and, enabled, reacts as 0x6007 says (a quick stop). More than
+    /// `master_heartbeat_ms`. Optional, default 1000 (a gateway stalled by
+    /// a loaded host is not a lost one; as `rpdo_event_timer_ms`).
+    #[serde(default = "default_master_heartbeat_consumer_ms")]
+    pub master_heartbeat_consumer_ms: u16,
 }
 
 impl BusConfig {
@@ -189,6 +206,18 @@ impl BusConfig {
     pub fn tpdo2_event_driven(&self) -> bool {
         self.tpdo2_transmission_type >= 254
     }
+    /// The 0x1016:1 entry that watches the gateway's heartbeat (None: the
+    /// gateway produces none).
+    pub fn master_consumer_entry(&self) -> Option<protocol::heartbeat::ConsumerEntry> {
+        (self.master_heartbeat_ms > 0)
+            .then(|| {
+                Some(protocol::heartbeat::ConsumerEntry {
+                    node: NodeId::new(self.master_node_id).ok()?,
+                    time_ms: self.master_heartbeat_consumer_ms,
+                })
+            })
+            .flatten()
+    }
     /// `tpdo2_inhibit_us` in the 100 µs units of 0x1801:3 (validated to fit).
     pub fn tpdo2_inhibit_100us(&self) -> u16 {
         u16::try_from(self.tpdo2_inhibit_us / 100).unwrap_or(u16::MAX)
@@ -222,6 +251,18 @@ pub const DEFAULT_BITRATE_BPS: u32 = 1_000_000;
 
 fn default_bitrate_bps() -> u32 {
     DEFAULT_BITRATE_BPS
+}
+
+fn default_master_node_id() -> u8 {
+    127
+}
+
+fn default_master_heartbeat_ms() -> u16 {
+    100
+}
+
+fn default_master_heartbeat_consumer_ms() -> u16 {
+    1000
 }
 
 fn default_tpdo2_transmission_type() -> u8 {
@@ -902,7 +943,12 @@ impl Config {
             per_drive.push(tpdo2);
         }
         let per_sync: Vec<u8> = (0..DRIVES).flat_map(|_| per_drive.clone()).collect();
-        let heartbeats = [self.bus.heartbeat_producer(); DRIVES];
+        let mut heartbeats = vec![self.bus.heartbeat_producer(); DRIVES];
+        if self.bus.master_heartbeat_ms > 0 {
+            heartbeats.push(Duration::from_millis(u64::from(
+                self.bus.master_heartbeat_ms,
+            )));
+        }
         cycle_load(
             &CycleTraffic {
                 sync_period: self.bus.sync_period(),
@@ -922,7 +968,7 @@ impl Config {
         let Ok(l) = self.bus_load() else {
             return;
         };
-        let text = bus_load_text(&l, self.bus.sync_period_us, self.bus.heartbeat_producer_ms);
+        let text = bus_load_text(&l, &self.bus);
         if l.worst_case() > BUS_LOAD_WARN {
             tracing::warn!(
                 "bus load {text}: above {:.0} %; little room for SDO, EMCY and retransmissions",
@@ -1038,6 +1084,26 @@ impl Config {
                 "expected at least 1 ms and at most bus.tpdo_timeout_ms",
             ));
         }
+        if !(1..=127).contains(&self.bus.master_node_id)
+            || self
+                .bus
+                .node_ids
+                .iter()
+                .any(|n| n.get() == self.bus.master_node_id)
+        {
+            return Err(bad(
+                "bus.master_node_id",
+                "expected a node-ID in 1..=127 that is none of bus.node_ids",
+            ));
+        }
+        if self.bus.master_heartbeat_ms != 0
+            && self.bus.master_heartbeat_consumer_ms <= self.bus.master_heartbeat_ms
+        {
+            return Err(bad(
+                "bus.master_heartbeat_consumer_ms",
+                "expected more than bus.master_heartbeat_ms",
+            ));
+        }
         match self.bus.tpdo2_transmission_type {
             1 | 254 | 255 => {}
             _ => {
@@ -1075,11 +1141,7 @@ impl Config {
             .bus_load()
             .map_err(|e| bad("bus", &format!("bus load not computable: {e}")))?;
         if load.worst_case() > BUS_LOAD_REFUSE {
-            let text = bus_load_text(
-                &load,
-                self.bus.sync_period_us,
-                self.bus.heartbeat_producer_ms,
-            );
+            let text = bus_load_text(&load, &self.bus);
             // The shortest period within the limit: bits/T + heartbeats and
             // event PDOs ≤ 90 % of the rate.
             let heartbeat_bits_per_s = load.bits_per_s_worst_case
@@ -1464,11 +1526,7 @@ fn backticked(s: &str) -> Option<&str> {
 }
 
 /// The numbers of a bus-load budget, for messages.
-fn bus_load_text(
-    l: &protocol::busload::CycleLoad,
-    sync_period_us: u32,
-    heartbeat_ms: u16,
-) -> String {
+fn bus_load_text(l: &protocol::busload::CycleLoad, bus: &BusConfig) -> String {
     let events = if l.event_frames_per_s > 0.0 {
         format!(
             ", plus event-driven PDOs at most {:.0} frames/s",
@@ -1477,19 +1535,24 @@ fn bus_load_text(
     } else {
         String::new()
     };
+    let master = if bus.master_heartbeat_ms > 0 {
+        format!(" and the gateway's every {} ms", bus.master_heartbeat_ms)
+    } else {
+        String::new()
+    };
     format!(
         "{:.1} % of {} kbit/s worst case ({:.1} % without stuff bits): {} frames of {} bits \
          (worst-case stuffing; {} unstuffed) per {} µs SYNC period{events}, plus {} heartbeats \
-         every {} ms",
+         every {} ms{master}",
         l.worst_case() * 100.0,
         l.bitrate_bps / 1000,
         l.unstuffed() * 100.0,
         l.frames_per_sync,
         l.sync_cycle_bits_worst_case,
         l.sync_cycle_bits_unstuffed,
-        sync_period_us,
+        bus.sync_period_us,
         DRIVES,
-        heartbeat_ms
+        bus.heartbeat_producer_ms
     )
 }
 
@@ -1870,18 +1933,19 @@ mod tests {
         let l = c.bus_load().unwrap();
         // SYNC (55 bits worst case) + 4 × (TPDO1 8 bytes 135 + RPDO1 6 bytes
         // 115) per 2 ms; 4 event-driven TPDO2s of 8 bytes (135 bits) at most
-        // once per 10 ms inhibit time; 4 heartbeats of 65 bits per 100 ms.
+        // once per 10 ms inhibit time; 4 heartbeats of 65 bits per 100 ms and
+        // the gateway's own.
         assert_eq!(l.frames_per_sync, 9);
         assert_eq!(l.sync_cycle_bits_worst_case, 55 + 4 * (135 + 115));
         assert_eq!(l.sync_cycle_bits_unstuffed, 47 + 4 * (111 + 95));
         assert!((l.event_frames_per_s - 400.0).abs() < 1e-9);
-        let expect = (1055.0 * 500.0 + 400.0 * 135.0 + 4.0 * 10.0 * 65.0) / 1e6;
+        let expect = (1055.0 * 500.0 + 400.0 * 135.0 + 5.0 * 10.0 * 65.0) / 1e6;
         assert!(
             (l.worst_case() - expect).abs() < 1e-12,
             "{}",
             l.worst_case()
         );
-        assert!(l.worst_case() < BUS_LOAD_WARN, "58.4 %: no warning");
+        assert!(l.worst_case() < BUS_LOAD_WARN, "58.5 %: no warning");
         // TPDO2 on every SYNC, as before: 13 frames, 80 %, warned.
         let c = parse(&DEFAULT_TOML.replace(
             "tpdo2_transmission_type = 255",
@@ -1891,7 +1955,7 @@ mod tests {
         let l = c.bus_load().unwrap();
         assert_eq!(l.frames_per_sync, 13);
         assert_eq!(l.sync_cycle_bits_worst_case, 55 + 4 * (135 + 135 + 115));
-        let expect = (1595.0 * 500.0 + 4.0 * 10.0 * 65.0) / 1e6;
+        let expect = (1595.0 * 500.0 + 5.0 * 10.0 * 65.0) / 1e6;
         assert!((l.worst_case() - expect).abs() < 1e-12);
         assert!(l.worst_case() > BUS_LOAD_WARN && l.worst_case() < BUS_LOAD_REFUSE);
         // Without the field the default bit rate applies.
@@ -1909,20 +1973,21 @@ mod tests {
 
     #[test]
     fn an_overloaded_bus_is_refused_with_the_numbers() {
-        // 125 kbit/s at 2 ms: (1055 · 500 + 400 · 135 + 4 · 10 · 65) bit/s of
-        // 125 000: 467.3 %.
+        // 125 kbit/s at 2 ms: (1055 · 500 + 400 · 135 + 5 · 10 · 65) bit/s of
+        // 125 000: 467.8 % (four drives' heartbeats and the gateway's).
         let e = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000", "bitrate_bps = 125000"))
             .unwrap_err();
         assert_eq!(e.field(), Some("bus.sync_period_us"), "{e}");
         let m = e.to_string();
-        assert!(m.contains("467.3 % of 125 kbit/s"), "{m}");
+        assert!(m.contains("467.8 % of 125 kbit/s"), "{m}");
         assert!(m.contains("9 frames of 1055 bits"), "{m}");
         assert!(m.contains("event-driven PDOs at most 400 frames/s"), "{m}");
         assert!(m.contains("at most 90 %"), "{m}");
-        // 1055 / (0.9 × 125000 − 400 × 135 − 4 × 10 × 65) s = 18 873.0 µs.
-        assert!(m.contains("at least 18873 µs"), "{m}");
-        // With TPDO2 on every SYNC: (1595 · 500 + 4 · 10 · 65) / 125 000 =
-        // 640.1 %, 1595 / (0.9 × 125000 − 4 × 10 × 65) s = 14 513.2 µs.
+        assert!(m.contains("and the gateway's every 100 ms"), "{m}");
+        // 1055 / (0.9 × 125000 − 400 × 135 − 5 × 10 × 65) s = 19 095.0 µs.
+        assert!(m.contains("at least 19096 µs"), "{m}");
+        // With TPDO2 on every SYNC: (1595 · 500 + 5 · 10 · 65) / 125 000 =
+        // 640.6 %, 1595 / (0.9 × 125000 − 5 × 10 × 65) s = 14 599.5 µs.
         let e = parse(
             &DEFAULT_TOML
                 .replace("bitrate_bps = 1000000", "bitrate_bps = 125000")
@@ -1933,13 +1998,13 @@ mod tests {
         )
         .unwrap_err();
         let m = e.to_string();
-        assert!(m.contains("640.1 % of 125 kbit/s"), "{m}");
+        assert!(m.contains("640.6 % of 125 kbit/s"), "{m}");
         assert!(m.contains("13 frames of 1595 bits"), "{m}");
-        assert!(m.contains("at least 14514 µs"), "{m}");
-        // 500 µs at 1 Mbit/s: 1055 / (900 000 − 54 000 − 2600) s = 1250.9 µs.
+        assert!(m.contains("at least 14600 µs"), "{m}");
+        // 500 µs at 1 Mbit/s: 1055 / (900 000 − 54 000 − 3250) s = 1251.9 µs.
         let e = parse(&DEFAULT_TOML.replace("sync_period_us = 2000", "sync_period_us = 500"))
             .unwrap_err();
-        assert!(e.to_string().contains("at least 1251 µs"), "{e}");
+        assert!(e.to_string().contains("at least 1252 µs"), "{e}");
         let e = parse(&DEFAULT_TOML.replace("bitrate_bps = 1000000", "bitrate_bps = 2000000"))
             .unwrap_err();
         assert_eq!(e.field(), Some("bus.bitrate_bps"), "{e}");

@@ -107,6 +107,9 @@ pub struct Present {
     /// RPDO1's event timer 0x1400:5 (0x1400:0, the highest sub-index, is at
     /// least 5, or could not be read).
     pub rpdo_event_timer: bool,
+    /// 0x1016 consumer heartbeat time with sub-index 1 (0x1016:0 is at
+    /// least 1): the drive can watch the gateway's heartbeat.
+    pub heartbeat_consumer: bool,
 }
 
 fn mode_name<S: serde::Serializer>(m: &OperatingMode, s: S) -> Result<S::Ok, S::Error> {

@@ -69,7 +69,7 @@ use protocol::cia402::{
     TransitionId, transition_with,
 };
 use protocol::emcy::{Emcy, EmcyProducer, ErrorCode, ErrorRegister};
-use protocol::heartbeat::HeartbeatProducer;
+use protocol::heartbeat::{ConsumerEntry, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer};
 use protocol::nmt::{NmtEvent, NmtSlave, NodeState};
 use protocol::od::ObjectDictionary;
 use protocol::pdo::{
@@ -175,6 +175,8 @@ pub struct Drive {
     params: DriveParams,
     nmt: NmtSlave,
     hb: HeartbeatProducer,
+    /// The master's heartbeat, as 0x1016:1 configures it (none by default).
+    master_hb: HeartbeatConsumer,
     sdo: SdoServer<od::Validator>,
     emcy: EmcyProducer,
     tx: VecDeque<Frame>,
@@ -251,6 +253,7 @@ impl Drive {
             },
             nmt: NmtSlave::new(node),
             hb: HeartbeatProducer::new(node, hb_ms, now),
+            master_hb: HeartbeatConsumer::new(),
             sdo,
             emcy: EmcyProducer::new(node, 0),
             tx: VecDeque::new(),
@@ -399,6 +402,11 @@ impl Drive {
         if state == NodeState::Initialising {
             return None;
         }
+        if (0x701..=0x77F).contains(&id) {
+            let _ = self.master_hb.handle_frame(now, frame);
+            self.drain_master_hb(now);
+            return None;
+        }
         let sync_cob = self
             .sdo
             .od()
@@ -440,6 +448,10 @@ impl Drive {
     /// Let time pass.
     pub fn handle_timeout(&mut self, now: Timestamp) {
         self.hb.handle_timeout(now);
+        if self.master_hb.poll_timeout().is_some_and(|t| t <= now) {
+            self.master_hb.handle_timeout(now);
+        }
+        self.drain_master_hb(now);
         self.sdo.handle_timeout(now);
         self.emcy.handle_timeout(now);
         if self.rpdo_deadline().is_some_and(|d| now > d) {
@@ -453,6 +465,7 @@ impl Drive {
     pub fn poll_timeout(&self) -> Option<Timestamp> {
         [
             self.hb.poll_timeout(),
+            self.master_hb.poll_timeout(),
             self.sdo.poll_timeout(),
             self.emcy.poll_timeout(),
             // the first instant past the deadline
@@ -991,6 +1004,45 @@ impl Drive {
 
     // ---- faults ----
 
+    /// 0x1016:1 into the consumer of the master's heartbeat (an entry with
+    /// node-ID or time 0 monitors nothing).
+    fn configure_master_hb(&mut self) {
+        let raw = self
+            .sdo
+            .od()
+            .get_u32(Index(idx::CONSUMER_HEARTBEAT), SubIndex(1))
+            .unwrap_or(0);
+        self.master_hb = HeartbeatConsumer::new();
+        if let Some(e) = ConsumerEntry::from_raw(raw) {
+            let _ = self.master_hb.add(e);
+        }
+    }
+
+    /// The master's heartbeat lost (CiA 301 §7.2.8.3.2.2): EMCY 0x8130 and,
+    /// while the drive function is enabled, the abort-connection reaction
+    /// of 0x6007 (a quick stop by default), as for a lost RPDO stream.
+    fn drain_master_hb(&mut self, now: Timestamp) {
+        while let Some(ev) = self.master_hb.poll_event() {
+            if let HeartbeatEvent::HeartbeatLost(_) = ev {
+                self.emcy.report(
+                    now,
+                    Emcy {
+                        code: ErrorCode::HEARTBEAT_ERROR,
+                        register: ErrorRegister(
+                            ErrorRegister::GENERIC | ErrorRegister::COMMUNICATION,
+                        ),
+                        manufacturer: [0; 5],
+                    },
+                );
+                if self.power.drive_function_enabled() {
+                    self.abort_connection(now);
+                    self.evaluate(now);
+                    self.publish();
+                }
+            }
+        }
+    }
+
     /// The shortest RPDO event timer in force, ms (None = SYNC-counting watchdog).
     fn rpdo_timer_ms(&self) -> Option<u16> {
         self.rpdo
@@ -1272,6 +1324,7 @@ impl Drive {
                         .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
                         .unwrap_or(0);
                     self.hb.set_producer_time_ms(now, hb_ms);
+                    self.configure_master_hb();
                     self.emcy.set_inhibit_100us(
                         self.sdo
                             .od()
@@ -1314,6 +1367,7 @@ impl Drive {
                     self.emcy
                         .set_inhibit_100us(self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0));
                 }
+                idx::CONSUMER_HEARTBEAT => self.configure_master_hb(),
                 idx::CONTROLWORD => {
                     cw_written = true;
                     // a quick stop forced by 0x6007 has done its part once the
@@ -1463,6 +1517,49 @@ mod tests {
             out.extend(drain(d).into_iter().map(|f| (t, f)));
         }
         out
+    }
+
+    #[test]
+    fn a_lost_master_heartbeat_is_emcy_0x8130_once_0x1016_watches_it() {
+        let node = NodeId::new(1).unwrap();
+        let mut d = Drive::new(node, &Config::default_config(), at_ms(0));
+        d.boot(at_ms(0));
+        drain(&mut d);
+        // no entry: a silent master is nobody's business
+        d.handle_frame(at_ms(10), &frame(0x77F, &[0x05]));
+        assert!(run_until(&mut d, at_ms(2000)).is_empty());
+        // 0x1016:1 := node 127, 300 ms
+        d.handle_frame(
+            at_ms(2000),
+            &frame(0x601, &[0x23, 0x16, 0x10, 1, 0x2C, 0x01, 0x7F, 0x00]),
+        );
+        assert_eq!(
+            drain(&mut d),
+            [frame(0x581, &[0x60, 0x16, 0x10, 1, 0, 0, 0, 0])]
+        );
+        // armed by the first heartbeat; kept alive by the next ones
+        for t in [2100, 2350, 2600] {
+            d.handle_frame(at_ms(t), &frame(0x77F, &[0x05]));
+            assert!(
+                run_until(&mut d, at_ms(t + 240)).is_empty(),
+                "alive at {t} ms"
+            );
+        }
+        // the heartbeat of another node does not feed it
+        d.handle_frame(at_ms(2800), &frame(0x702, &[0x05]));
+        let got = run_until(&mut d, at_ms(3000));
+        let emcy: Vec<(u64, Frame)> = got
+            .iter()
+            .filter(|(_, f)| f.standard_id() == Some(0x081))
+            .map(|(t, f)| (t.since_epoch().as_millis() as u64, *f))
+            .collect();
+        assert_eq!(emcy.len(), 1, "{got:?}");
+        assert_eq!(emcy[0].0, 2900, "300 ms after the last heartbeat");
+        assert_eq!(
+            &emcy[0].1.data()[..3],
+            [0x30, 0x81, 0x11],
+            "0x8130, generic + communication"
+        );
     }
 
     #[test]

@@ -39,6 +39,7 @@ pub mod idx {
     pub const SYNC_WINDOW: u16 = 0x1007;
     pub const EMCY_INHIBIT: u16 = 0x1015;
     pub const HEARTBEAT: u16 = 0x1017;
+    pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
     pub const VELOCITY_KP: u16 = 0x2001;
     pub const VELOCITY_KI: u16 = 0x2002;
     pub const POSITION_KP: u16 = 0x2003;
@@ -149,6 +150,14 @@ pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> Objec
             Entry::u32(0x80 + u32::from(node.get())).ro(),
         )
         .var(0x1015, "Inhibit time EMCY", Entry::u16(0))
+        // One consumer entry (CiA 301 §7.5.2.31): the master's heartbeat;
+        // its loss while the drive function is enabled is an abort of the
+        // connection (0x6007, CiA 402).
+        .array(
+            0x1016,
+            "Consumer heartbeat time",
+            [(1, "Consumer heartbeat time 1", Entry::u32(0))],
+        )
         .var(0x1017, "Producer heartbeat time", Entry::u16(0))
         .record(
             0x1018,
@@ -427,10 +436,11 @@ mod tests {
         }
         let od = build(NodeId::new(1).unwrap(), &cfg);
         for i in [
-            0x1000u16, 0x1001, 0x1005, 0x1006, 0x1007, 0x1008, 0x1009, 0x100A, 0x1017, 0x1018,
-            0x1400, 0x1401, 0x1600, 0x1601, 0x1800, 0x1801, 0x1A00, 0x1A01, 0x6040, 0x6041, 0x6060,
-            0x6061, 0x6064, 0x606C, 0x6071, 0x6072, 0x6076, 0x6077, 0x607A, 0x607C, 0x6098, 0x6099,
-            0x609A, 0x60B8, 0x60B9, 0x60BA, 0x60BB, 0x60BC, 0x60BD, 0x60E3, 0x60FD, 0x60FF, 0x6502,
+            0x1000u16, 0x1001, 0x1005, 0x1006, 0x1007, 0x1008, 0x1009, 0x100A, 0x1016, 0x1017,
+            0x1018, 0x1400, 0x1401, 0x1600, 0x1601, 0x1800, 0x1801, 0x1A00, 0x1A01, 0x6040, 0x6041,
+            0x6060, 0x6061, 0x6064, 0x606C, 0x6071, 0x6072, 0x6076, 0x6077, 0x607A, 0x607C, 0x6098,
+            0x6099, 0x609A, 0x60B8, 0x60B9, 0x60BA, 0x60BB, 0x60BC, 0x60BD, 0x60E3, 0x60FD, 0x60FF,
+            0x6502,
         ] {
             assert!(od.object(Index(i)).is_some(), "0x{i:04X} missing");
         }

@@ -107,6 +107,7 @@ pub const READS: &[ObjectRead] = &[
     read(0x1401, 1, Need::Required),
     read(0x1400, 0, Need::Optional),
     read(0x1801, 0, Need::Optional),
+    read(0x1016, 0, Need::Optional),
 ];
 
 /// What the identification's uploads found at one node: the bytes of every
@@ -534,6 +535,41 @@ fn judge_optional(
             );
         }
     }
+    // 0x1016 consumer heartbeat time: the drive's watch on the gateway's
+    // heartbeat (CiA 301 §7.5.2.31), the lost-master guard that does not
+    // depend on RPDO1's event timer.
+    if let Some(entry) = cfg.bus.master_consumer_entry() {
+        match r.get(0x1016, 0).and_then(|d| d.first().copied()) {
+            Some(n) if n >= 1 => {
+                present.heartbeat_consumer = true;
+                check(
+                    rec,
+                    "0x1016:0",
+                    n.to_string(),
+                    &format!(
+                        "0x1016:1 set to watch the gateway's heartbeat (node {}, {} ms)",
+                        entry.node, entry.time_ms
+                    ),
+                );
+            }
+            found => {
+                present.heartbeat_consumer = false;
+                workaround(
+                    rec,
+                    "0x1016",
+                    &format!(
+                        "{}: the drive cannot watch the gateway's heartbeat; {}",
+                        found.map_or_else(|| "absent".to_owned(), |n| format!("0x1016:0 = {n}")),
+                        if present.rpdo_event_timer && cfg.bus.rpdo_event_timer_ms > 0 {
+                            "RPDO1's event timer is its only lost-master watchdog"
+                        } else {
+                            "it has no watchdog of its own on a lost master"
+                        }
+                    ),
+                );
+            }
+        }
+    }
     // TPDO2's highest sub-index: an event-driven TPDO2 needs its inhibit
     // time (sub-index 3) and event timer (sub-index 5).
     let tpdo2_highest = r.get(0x1801, 0).and_then(|d| d.first().copied());
@@ -909,6 +945,19 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         &cfg.bus.heartbeat_producer_ms.to_le_bytes(),
         "producer heartbeat time, ms",
     );
+    if p.heartbeat_consumer
+        && let Some(entry) = cfg.bus.master_consumer_entry()
+    {
+        w.write(
+            0x1016,
+            1,
+            &entry.to_raw().to_le_bytes(),
+            &format!(
+                "consumer heartbeat time: the gateway's heartbeat (node {}), {} ms",
+                entry.node, entry.time_ms
+            ),
+        );
+    }
     if p.cycle_period {
         w.write(
             0x1006,

@@ -128,6 +128,8 @@ pub struct Master {
     overrun: Option<MasterError>,
     /// The recovery's walk back to Operation enabled, once started.
     recovery: Option<Recovery>,
+    /// The gateway's own heartbeat, once started ([`Master::start_heartbeat`]).
+    producer: Option<protocol::heartbeat::HeartbeatProducer>,
     /// The last TPDO2 of every leg, kept across cyclic exchanges: an
     /// event-driven TPDO2 is sent only when its values change, so a new
     /// exchange (after a stop, for a recovery) starts from these.
@@ -166,7 +168,18 @@ impl Master {
             overrun: None,
             recovery: None,
             tpdo2_held: [None; DRIVES],
+            producer: None,
         }
+    }
+
+    /// Produce the gateway's own heartbeat as `node` every `period_ms` from
+    /// `now` (CiA 301 §7.2.8.3.2.2), in state Operational, until the master
+    /// is dropped: the drives' 0x1016 watches it ([`bringup::plan_writes`]).
+    /// 0 turns it off.
+    pub fn start_heartbeat(&mut self, node: NodeId, period_ms: u16, now: Timestamp) {
+        let mut p = protocol::heartbeat::HeartbeatProducer::new(node, period_ms, now);
+        p.set_state(NodeState::Operational);
+        self.producer = (period_ms > 0).then_some(p);
     }
 
     /// The nodes, in leg order.
@@ -257,7 +270,8 @@ impl Master {
         let frame = self
             .transmit
             .pop_front()
-            .or_else(|| self.sdo.poll_transmit())?;
+            .or_else(|| self.sdo.poll_transmit())
+            .or_else(|| self.producer.as_mut().and_then(|p| p.poll_transmit()))?;
         self.counts.sent += 1;
         if is_sync(&frame) {
             self.counts.syncs += 1;
@@ -278,6 +292,7 @@ impl Master {
         let sdo = self.sdo.poll_timeout();
         [
             sdo,
+            self.producer.as_ref().and_then(|p| p.poll_timeout()),
             self.heartbeat.poll_timeout(),
             self.losses.poll_timeout(),
             self.bringup.as_ref().and_then(Bringup::poll_timeout),
@@ -293,6 +308,9 @@ impl Master {
     /// Run the timers due at `now`.
     pub fn handle_timeout(&mut self, now: Timestamp) {
         self.sdo.handle_timeout(now);
+        if let Some(p) = self.producer.as_mut() {
+            p.handle_timeout(now);
+        }
         if self.heartbeat.poll_timeout().is_some_and(|t| t <= now) {
             self.heartbeat.handle_timeout(now);
         }

@@ -415,6 +415,16 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     link.set_shutdown(catch_signals());
     link.master
         .set_lockstep_supervision(opts.pace == Pace::Fast);
+    // The gateway's heartbeat from bring-up to exit (the drives' 0x1016
+    // watches it); a dry run sends nothing it does not need to read.
+    if !opts.dry_run
+        && cfg.bus.master_heartbeat_ms > 0
+        && let Ok(me) = NodeId::new(cfg.bus.master_node_id)
+    {
+        let now = link.now();
+        link.master
+            .start_heartbeat(me, cfg.bus.master_heartbeat_ms, now);
+    }
     let started = std::time::Instant::now();
     let bopts = bringup::BringupOptions {
         dry_run: opts.dry_run,

@@ -680,6 +680,122 @@ fn an_emcy_while_running_is_an_alarm() {
 }
 
 #[test]
+fn the_drives_watch_the_gateways_heartbeat_and_stop_on_its_loss() {
+    let cfg = gateway_config();
+    let entry = cfg.bus.master_consumer_entry().expect("on by default");
+    let mut p = Pair::all_default(&cfg);
+    let now = p.now;
+    p.master
+        .start_heartbeat(entry.node, cfg.bus.master_heartbeat_ms, now);
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up");
+    // bring-up set every drive's 0x1016:1 to the gateway's entry
+    for (k, id) in ids.iter().enumerate() {
+        let d = p.drive(k);
+        assert_eq!(
+            d.od()
+                .get_u32(protocol::Index(0x1016), protocol::SubIndex(1)),
+            Ok(entry.to_raw()),
+            "drive {}",
+            k + 1
+        );
+        assert!(
+            id.bringup
+                .objects
+                .iter()
+                .any(|o| o.object == "0x1016:0" && o.handling.contains("gateway's heartbeat")),
+            "drive {}: 0x1016 in the bring-up record",
+            k + 1
+        );
+    }
+    // cycling: the gateway's heartbeat every master_heartbeat_ms
+    let mut p = {
+        p.master.start_cycling(super::machine::CycleSettings {
+            lockstep: true,
+            first_wait: cfg.bus.tpdo_timeout(),
+            grace: cfg.bus.tpdo_grace(),
+            max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+            tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+            tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
+        });
+        p
+    };
+    let from = p.sent.len();
+    let t0 = p.now;
+    for _ in 0..500 {
+        paced_cycle(&mut p);
+    }
+    let elapsed_ms = (p.now.since_epoch() - t0.since_epoch()).as_millis() as usize;
+    let hb = 0x700 + u16::from(entry.node.get());
+    let n = p.sent[from..]
+        .iter()
+        .filter(|f| f.standard_id() == Some(hb) && f.data() == [0x05])
+        .count();
+    let expect = elapsed_ms / usize::from(cfg.bus.master_heartbeat_ms);
+    assert!(
+        n + 1 >= expect && n <= expect + 1,
+        "{n} heartbeats in {elapsed_ms} ms"
+    );
+    assert!(p.master.alarms().is_empty());
+    // the gateway's heartbeats lost on the way: every drive sends EMCY
+    // 0x8130 after the consumer time and quick-stops (0x6007 = 3)
+    p.filter = Box::new(move |_, f| {
+        if f.standard_id() == Some(hb) {
+            Action::Drop
+        } else {
+            Action::Pass
+        }
+    });
+    let lost_at = p.now;
+    let mut cycles = 0;
+    while p.master.alarms().len() < 4 && cycles < 1000 {
+        paced_cycle(&mut p);
+        cycles += 1;
+    }
+    let took = p.now.since_epoch() - lost_at.since_epoch();
+    let mut alarms = p.master.alarms().to_vec();
+    alarms.sort_by_key(|a| format!("{a:?}"));
+    assert_eq!(
+        alarms,
+        (1..=4)
+            .map(|n| Alarm::Emcy(node(n), 0x8130))
+            .collect::<Vec<_>>(),
+        "after {took:?}"
+    );
+    assert!(
+        // the consumer time runs from the last heartbeat that came, up to
+        // one heartbeat period before the loss began; the drive notices it
+        // at its next timer, within a SYNC period
+        took + Duration::from_millis(u64::from(cfg.bus.master_heartbeat_ms)) >= entry.timeout()
+            && took <= entry.timeout() + p.period * 2,
+        "{took:?} for a consumer time of {:?}",
+        entry.timeout()
+    );
+    eprintln!(
+        "MEASURED master heartbeat lost: every drive's EMCY 0x8130 {took:?} ({cycles} SYNCs) \
+         after the loss began, consumer time {:?}",
+        entry.timeout()
+    );
+    for k in 0..4 {
+        assert_eq!(
+            p.drive(k).power_state(),
+            PowerState::QuickStopActive,
+            "drive {}",
+            k + 1
+        );
+    }
+}
+
+/// One cycle of the exchange a SYNC period long, as the realtime pace
+/// would (the master's and the drives' timers see the time pass).
+fn paced_cycle(p: &mut Pair) {
+    let next = p.now + p.period;
+    cycle(p);
+    let left = next.since_epoch().saturating_sub(p.now.since_epoch());
+    p.run_until(left, |_| false);
+}
+
+#[test]
 fn a_lost_heartbeat_is_an_alarm_after_the_consumer_time() {
     let cfg = gateway_config();
     let mut p = running(&cfg);

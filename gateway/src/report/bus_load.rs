@@ -252,7 +252,7 @@ mod tests {
         let r = report(&cfg, &m);
         let s = &r.summary;
         let budget = cfg.bus_load().unwrap();
-        let heartbeats = 4.0 * 10.0 * 65.0;
+        let heartbeats = 5.0 * 10.0 * 65.0; // the four drives and the gateway
         let expect =
             (budget.bits_per_s_worst_case - heartbeats) / f64::from(cfg.bus.bitrate_bps) * 100.0;
         let mean = s["measured"]["mean_percent"].as_f64().unwrap();
