@@ -46,10 +46,15 @@ struct World {
 
 impl World {
     fn start(name: &str) -> World {
+        World::start_at(name, NEAR_HOME)
+    }
+
+    /// The realistic world of seed 31 started at `pose` (x,y,φ).
+    fn start_at(name: &str, pose: &str) -> World {
         let bins = bin_dir();
         build_binaries(&bins);
         let dir = test_dir(&format!("plans-{name}"));
-        let sim = start_sim(&bins, &dir, &["--seed", "31", "--initial-pose", NEAR_HOME]);
+        let sim = start_sim(&bins, &dir, &["--seed", "31", "--initial-pose", pose]);
         let (bus, calibration) = (sim.bus.clone(), sim.calibration.clone());
         let path = dir.join("short.ngc");
         std::fs::write(&path, SHORT_PATH).expect("path written");
@@ -178,4 +183,34 @@ fn a_short_realtime_run_finishes_and_writes_its_report() {
     } else {
         assert!(homed(&s));
     }
+}
+
+/// Homing from the home pose itself, where every mark switches: on this
+/// world the marks say legs 1 and 3 shorten, 2 and 4 lengthen, the
+/// redundant robot's internal-force direction, in which nothing can move
+/// (a plans run under load once started here after a diverged track and
+/// timed out in homing after 120 s of creep). The seekers' mutual block is
+/// broken by releasing one of them (`sequence/homing.rs`, `Deadlock`).
+#[test]
+fn homing_from_the_home_pose_breaks_the_seekers_mutual_block() {
+    let w = World::start_at("deadlock", "0.00047,0.00011,-0.00155");
+    let (status, _, s) = w.gateway("home", &[]);
+    let log = std::fs::read_to_string(w.dir.join("gateway-home.log")).unwrap_or_default();
+    let releases = log.matches("the seekers block each other").count();
+    eprintln!(
+        "MEASURED homing from the home pose: success {}, {:.2} s simulated, {releases} release(s)",
+        s.success, s.run.simulated_time_s
+    );
+    assert!(
+        status.success() && homed(&s),
+        "homing: {:?} (logs in {})",
+        s.failure,
+        w.dir.display()
+    );
+    assert!(releases >= 1, "the block was there and was broken: {log}");
+    assert!(
+        s.run.simulated_time_s < 20.0,
+        "not by creep: {} s",
+        s.run.simulated_time_s
+    );
 }

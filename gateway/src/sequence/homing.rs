@@ -125,8 +125,36 @@ pub struct Homing {
     settle: Settle,
     /// Cycle from which every leg holds (all marks found).
     all_holding_since: Option<u64>,
+    /// The seekers' mutual block and its release ([`Deadlock`]).
+    deadlock: Deadlock,
     result: HomingResult,
 }
+
+/// Four seekers blocking each other: near the home pose, where every mark
+/// switches, the directions the marks give can point along the redundant
+/// robot's internal-force direction (legs 1 and 3 shortening, 2 and 4
+/// lengthening), in which no motion exists: the efforts cancel as antagonism
+/// and the robot only creeps on its compliance (seen: 286 counts in 118 s,
+/// past the homing timeout). When nothing has moved faster than
+/// `stall_speed_m_per_s` for `stall_time_s` (1 s when the stall check is off)
+/// while at least two legs seek at full effort, one seeker, in turn, is
+/// released for [`RELEASE_S`]: zero torque, free to follow. Three seekers
+/// always have a motion of the three-degree-of-freedom platform, which the
+/// released leg follows; its mark may change meanwhile (then it holds, as any
+/// seeker), else it seeks again afresh.
+#[derive(Debug, Clone, Copy, Default)]
+struct Deadlock {
+    blocked_cycles: u64,
+    /// The released leg and the cycle its release ends.
+    released: Option<(usize, u64)>,
+    /// The next leg to release.
+    next: usize,
+    /// Releases so far (`homing.deadlock_releases` in the report's log).
+    releases: u32,
+}
+
+/// How long a released seeker stays free, s.
+const RELEASE_S: f64 = 1.0;
 
 impl Homing {
     /// A homing run; `observe` adds the integrator-observation hold after it.
@@ -147,8 +175,59 @@ impl Homing {
             probes: [ProbeCtl::default(); DRIVES],
             settle: Settle::default(),
             all_holding_since: None,
+            deadlock: Deadlock::default(),
             result: HomingResult::default(),
         }
+    }
+
+    /// The seekers' mutual block ([`Deadlock`]): count the cycles in which
+    /// nothing moves while at least two legs seek at full effort; past the
+    /// block time release the next seeker, and end a release on time.
+    fn update_deadlock(&mut self, inp: &Inputs, v_max_m_per_s: f64) {
+        let cycle = inp.cycle;
+        if let Some((_, until)) = self.deadlock.released {
+            if cycle < until {
+                return;
+            }
+            self.deadlock.released = None;
+            self.deadlock.blocked_cycles = 0;
+        }
+        let pushing = self
+            .legs
+            .iter()
+            .filter(|l| matches!(l, Leg::Seeking { ramp, .. } if ramp.value().abs() >= 0.5 * self.cfg.speed_m_per_s))
+            .count();
+        if pushing >= 2 && v_max_m_per_s < self.cfg.stall_speed_m_per_s {
+            self.deadlock.blocked_cycles += 1;
+        } else {
+            self.deadlock.blocked_cycles = 0;
+        }
+        let block_s = if self.cfg.stall_time_s > 0.0 {
+            self.cfg.stall_time_s
+        } else {
+            1.0
+        };
+        if self.deadlock.blocked_cycles as f64 * self.dt_s < block_s {
+            return;
+        }
+        let Some(k) = (0..DRIVES)
+            .map(|j| (self.deadlock.next + j) % DRIVES)
+            .find(|j| matches!(self.legs[*j], Leg::Seeking { .. }))
+        else {
+            return;
+        };
+        let cycles = (RELEASE_S / self.dt_s).round() as u64;
+        self.deadlock.released = Some((k, cycle + cycles));
+        self.deadlock.next = (k + 1) % DRIVES;
+        self.deadlock.releases += 1;
+        self.deadlock.blocked_cycles = 0;
+        tracing::info!(
+            drive = k + 1,
+            cycle,
+            releases = self.deadlock.releases,
+            "homing: the seekers block each other; drive {} released for {RELEASE_S} s",
+            k + 1
+        );
     }
 
     /// Phase name for telemetry.
@@ -219,6 +298,8 @@ impl Homing {
         } else {
             1.0
         };
+        self.update_deadlock(inp, v_max);
+        let released = self.deadlock.released.map(|(k, _)| k);
         for i in 0..DRIVES {
             let d = &inp.drives[i];
             let pos = f64::from(d.position_counts);
@@ -248,6 +329,21 @@ impl Homing {
                 _ => None,
             };
             match &mut self.legs[i] {
+                Leg::Seeking {
+                    dir,
+                    ramp,
+                    pi,
+                    stalled_cycles,
+                } if released == Some(i) => {
+                    // released from a mutual block: free to follow, and
+                    // afresh when it seeks again
+                    let _ = dir;
+                    *ramp = Ramp::new(0.0);
+                    *pi = VelocityPi::new(self.cfg.velocity);
+                    *stalled_cycles = 0;
+                    out.torque_nm[i] = 0.0;
+                    out.integrator_nm[i] = 0.0;
+                }
                 Leg::Seeking {
                     dir,
                     ramp,
@@ -459,6 +555,50 @@ mod tests {
         let t = k as f64 * dt;
         assert!((1.0..1.2).contains(&t), "stall found at {t} s");
         assert_eq!(out.torque_nm, [0.0; DRIVES], "no torque on a stall");
+    }
+
+    /// Four seekers that block each other (nothing moves, all at full
+    /// effort): after the block time one is released (zero torque) for
+    /// RELEASE_S, then it seeks again and the next one is released if the
+    /// block stays; no stall, no failure.
+    #[test]
+    fn a_mutual_block_releases_one_seeker_at_a_time() {
+        let mut cfg = Config::load(None).expect("built-in default");
+        cfg.homing.stall_time_s = 1.0;
+        let dt = cfg.cycle_period_s();
+        let mut h = Homing::new(&cfg.homing, cfg.units(), dt, false);
+        // (leg, last cycle) of each run of cycles with one leg at zero torque
+        let mut zero_torque_legs: Vec<(usize, u64)> = Vec::new();
+        for k in 0..2_500u64 {
+            let mut inp = Inputs {
+                cycle: k,
+                ..Default::default()
+            };
+            for (i, d) in inp.drives.iter_mut().enumerate() {
+                d.digital_inputs = if i % 2 == 0 { 0b100 } else { 0 };
+            }
+            let mut out = Outputs::default();
+            assert_eq!(h.step(&inp, &mut out), PhaseStatus::Running, "cycle {k}");
+            if let Some(j) = (0..DRIVES).find(|j| out.torque_nm[*j] == 0.0) {
+                match zero_torque_legs.last_mut() {
+                    Some(last) if *last == (j, k - 1) => last.1 = k,
+                    _ => zero_torque_legs.push((j, k)),
+                }
+            }
+        }
+        // cycles of 2 ms: the ramp to half the homing speed, 1 s blocked,
+        // drive 1 released 1 s (to cycle 1048), 1 s blocked again, drive 2
+        // released (to cycle 2047)
+        let released: Vec<usize> = zero_torque_legs.iter().map(|(j, _)| *j).collect();
+        assert_eq!(released, [0, 1], "{zero_torque_legs:?}");
+        let ends: Vec<u64> = zero_torque_legs.iter().map(|(_, k)| *k).collect();
+        assert!((1030..1070).contains(&ends[0]), "{zero_torque_legs:?}");
+        assert_eq!(
+            ends[1] - ends[0],
+            999,
+            "1 s blocked + 1 s released: {zero_torque_legs:?}"
+        );
+        assert_eq!(h.deadlock.releases, 2);
     }
 
     /// Four seekers blocking each other (none moves: the deadlock near
