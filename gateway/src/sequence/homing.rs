@@ -18,9 +18,10 @@
 //! (a jammed leg, a seized screw), fails homing with [`Failure::Stalled`]
 //! naming the drive, instead of pushing on until the homing timeout. Not a
 //! stall: four seekers blocking each other near inconsistent marks (nothing
-//! moves; they resolve by creep), and a last seeker dragging the others'
-//! soft holds (nothing else moves). A jammed last seeker is therefore found
-//! only by the homing timeout.
+//! moves; one of them is released in turn until the others move, see the
+//! `Deadlock` type), and a last seeker dragging the others' soft holds
+//! (nothing else moves). A jammed last seeker is therefore found only by
+//! the homing timeout.
 //!
 //! Not settling (docs/RELIABILITY.md): when every mark has been found (all four legs
 //! hold) and the robot is still not at rest `settle_timeout_s` later,
@@ -364,8 +365,8 @@ impl Homing {
                     // another leg moves at half the homing speed or more:
                     // the mechanism is free, this leg is not. (Four seekers
                     // that block each other near inconsistent marks all
-                    // stand still; that deadlock resolves by creep and is
-                    // not a stall.)
+                    // stand still; that is no stall, and `Deadlock` breaks
+                    // it.)
                     let pushing = v_ref.abs() >= 0.5 * self.cfg.speed_m_per_s;
                     let others_move = inp.drives.iter().enumerate().any(|(j, o)| {
                         j != i
