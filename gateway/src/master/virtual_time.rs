@@ -709,17 +709,7 @@ fn the_drives_watch_the_gateways_heartbeat_and_stop_on_its_loss() {
         );
     }
     // cycling: the gateway's heartbeat every master_heartbeat_ms
-    let mut p = {
-        p.master.start_cycling(super::machine::CycleSettings {
-            lockstep: true,
-            first_wait: cfg.bus.tpdo_timeout(),
-            grace: cfg.bus.tpdo_grace(),
-            max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
-            tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
-            tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
-        });
-        p
-    };
+    p.master.start_cycling(settings(&cfg, true));
     let from = p.sent.len();
     let t0 = p.now;
     for _ in 0..500 {
@@ -739,13 +729,7 @@ fn the_drives_watch_the_gateways_heartbeat_and_stop_on_its_loss() {
     assert!(p.master.alarms().is_empty());
     // the gateway's heartbeats lost on the way: every drive sends EMCY
     // 0x8130 after the consumer time and quick-stops (0x6007 = 3)
-    p.filter = Box::new(move |_, f| {
-        if f.standard_id() == Some(hb) {
-            Action::Drop
-        } else {
-            Action::Pass
-        }
-    });
+    p.filter = dropping(hb);
     let lost_at = p.now;
     let mut cycles = 0;
     while p.master.alarms().len() < 4 && cycles < 1000 {
@@ -886,16 +870,33 @@ fn begin_and_await(p: &mut Pair) -> (crate::sequence::Inputs, u8) {
     got.expect("inputs")
 }
 
-fn cycling(cfg: &Config, lockstep: bool) -> Pair {
-    let mut p = running(cfg);
-    p.master.start_cycling(super::machine::CycleSettings {
+/// The cyclic exchange's settings of `cfg` (lockstep: the first TPDO
+/// awaited up to the TPDO timeout; otherwise 1 ms).
+fn settings(cfg: &Config, lockstep: bool) -> super::machine::CycleSettings {
+    super::machine::CycleSettings {
         lockstep,
         first_wait: Duration::from_millis(if lockstep { cfg.bus.tpdo_timeout_ms } else { 1 }),
         grace: cfg.bus.tpdo_grace(),
         max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
         tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
         tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
-    });
+    }
+}
+
+/// A filter losing every frame to the drives with CAN-ID `id`.
+fn dropping(id: u16) -> Filter {
+    Box::new(move |_, f| {
+        if f.standard_id() == Some(id) {
+            Action::Drop
+        } else {
+            Action::Pass
+        }
+    })
+}
+
+fn cycling(cfg: &Config, lockstep: bool) -> Pair {
+    let mut p = running(cfg);
+    p.master.start_cycling(settings(cfg, lockstep));
     p
 }
 
@@ -1111,12 +1112,8 @@ fn recover(p: &mut Pair, cfg: &Config) -> (usize, Result<(), MasterError>) {
     p.master.start_recovery(
         now,
         super::machine::CycleSettings {
-            lockstep: true,
-            first_wait: cfg.bus.tpdo_timeout(),
-            grace: cfg.bus.tpdo_grace(),
-            max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
-            tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
             tpdo2_deadline_cycles: None,
+            ..settings(cfg, true)
         },
         cfg.bus.enable_timeout(),
     );
@@ -1194,14 +1191,7 @@ fn a_drive_that_does_not_take_the_fault_reset_fails_the_recovery_naming_it() {
     p.master.stop_cycling();
     p.master.clear_alarms();
     // node 2's RPDOs are lost: it stays in Fault
-    let rpdo = CobId::rpdo(1, node(2)).raw();
-    p.filter = Box::new(move |_, f| {
-        if f.standard_id() == Some(rpdo) {
-            Action::Drop
-        } else {
-            Action::Pass
-        }
-    });
+    p.filter = dropping(CobId::rpdo(1, node(2)).raw());
     let t0 = p.now;
     let (_, end) = recover(&mut p, &cfg);
     let took = p.now.since_epoch() - t0.since_epoch();

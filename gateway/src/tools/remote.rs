@@ -198,17 +198,16 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
                         OutputFormat::Text => {
                             println!("node {node} {index}:{sub}{label} = {shown}")
                         }
-                        OutputFormat::Jsonl => println!(
-                            "{}",
-                            serde_json::json!({
-                                "node": node,
-                                "index": index.0,
-                                "sub": sub.0,
-                                "name": described.as_ref().map(|d| d.name.clone()),
-                                "value": shown,
-                                "raw": show_raw(&data),
-                            })
-                        ),
+                        OutputFormat::Jsonl => {
+                            let mut line = object_json(node, index, sub);
+                            line.insert(
+                                "name".into(),
+                                described.as_ref().map(|d| d.name.clone()).into(),
+                            );
+                            line.insert("value".into(), shown.into());
+                            line.insert("raw".into(), show_raw(&data).into());
+                            println!("{}", serde_json::Value::Object(line));
+                        }
                     }
                     ExitCode::SUCCESS
                 }
@@ -253,18 +252,17 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
                         OutputFormat::Text => println!(
                             "node {node} {index}:{sub}{label} := {value} ({ty:?}) confirmed"
                         ),
-                        OutputFormat::Jsonl => println!(
-                            "{}",
-                            serde_json::json!({
-                                "node": node,
-                                "index": index.0,
-                                "sub": sub.0,
-                                "name": described.as_ref().map(|d| d.name.clone()),
-                                "value": value,
-                                "type": format!("{ty:?}"),
-                                "written": true,
-                            })
-                        ),
+                        OutputFormat::Jsonl => {
+                            let mut line = object_json(node, index, sub);
+                            line.insert(
+                                "name".into(),
+                                described.as_ref().map(|d| d.name.clone()).into(),
+                            );
+                            line.insert("value".into(), value.clone().into());
+                            line.insert("type".into(), format!("{ty:?}").into());
+                            line.insert("written".into(), true.into());
+                            println!("{}", serde_json::Value::Object(line));
+                        }
                     }
                     ExitCode::SUCCESS
                 }
@@ -354,22 +352,17 @@ pub(super) async fn nmt(a: NmtArgs) -> anyhow::Result<ExitCode> {
 
 fn failed(format: OutputFormat, node: u8, index: Index, sub: SubIndex, e: SdoError) -> ExitCode {
     if format == OutputFormat::Jsonl {
-        let line = match e {
-            SdoError::Aborted(abort) => serde_json::json!({
-                "node": node,
-                "index": index.0,
-                "sub": sub.0,
-                "abort": abort.code(),
-                "text": abort.text(),
-            }),
-            SdoError::Transport(t) => serde_json::json!({
-                "node": node,
-                "index": index.0,
-                "sub": sub.0,
-                "no_answer": format!("{t:?}"),
-            }),
-        };
-        println!("{line}");
+        let mut line = object_json(node, index, sub);
+        match e {
+            SdoError::Aborted(abort) => {
+                line.insert("abort".into(), abort.code().into());
+                line.insert("text".into(), abort.text().into());
+            }
+            SdoError::Transport(t) => {
+                line.insert("no_answer".into(), format!("{t:?}").into());
+            }
+        }
+        println!("{}", serde_json::Value::Object(line));
         return crate::exit::Exit::from(&e).into();
     }
     match e {
@@ -385,6 +378,19 @@ fn failed(format: OutputFormat, node: u8, index: Index, sub: SubIndex, e: SdoErr
         SdoError::Transport(t) => println!("node {node} {index}:{sub}: no answer ({t:?})"),
     }
     crate::exit::Exit::from(&e).into()
+}
+
+/// The fields every `sdo --format jsonl` line starts with: the object.
+fn object_json(
+    node: u8,
+    index: Index,
+    sub: SubIndex,
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut m = serde_json::Map::new();
+    m.insert("node".into(), node.into());
+    m.insert("index".into(), index.0.into());
+    m.insert("sub".into(), sub.0.into());
+    m
 }
 
 fn u32_of(b: &[u8]) -> Option<u32> {
