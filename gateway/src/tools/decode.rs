@@ -114,6 +114,14 @@ pub struct Decoder {
     /// machine can print a response before the next request's line) or a
     /// client with several transfers open still learns every write.
     pending_write: BTreeMap<(u8, Index, SubIndex), ([u8; 4], usize)>,
+    /// A download confirmed before its request was seen, per node: under
+    /// software emulation a receiver's frame queue can hold a node's response
+    /// ahead of the request it answers (each CPU stamps and delivers what it
+    /// sends; seen with the request stamped 5 ms earlier but printed after).
+    /// Only that node's next download request may claim it, and only if it
+    /// names the same multiplexer: an SDO server answers one transfer at a
+    /// time (CiA 301 §7.2.4.3.1).
+    early_confirm: BTreeMap<u8, (Index, SubIndex)>,
     last_controlword: BTreeMap<u8, Controlword>,
     /// Which frames are shown and counted ([`Decoder::with_filter`]); the
     /// decoder sees every frame all the same (mappings, SDO pairs).
@@ -307,6 +315,7 @@ impl Decoder {
                     // A boot-up restores the node's default mappings (CiA 301 §7.3.2.2.4).
                     self.learned.retain(|(n, _), _| *n != node.get());
                     self.pending_entries.retain(|(n, _), _| *n != node.get());
+                    self.early_confirm.remove(&node.get());
                     (Kind::BootUp, format!("boot-up node {node}"))
                 } else {
                     (Kind::Heartbeat, format!("heartbeat node {node}: {state}"))
@@ -345,12 +354,18 @@ impl Decoder {
                         if self.pending_write.len() >= MAX_PENDING_WRITES {
                             self.pending_write.clear();
                         }
-                        self.pending_write
-                            .insert((node.get(), index, sub), (b, len));
+                        if self.early_confirm.remove(&node.get()) == Some((index, sub)) {
+                            self.pending_write.remove(&(node.get(), index, sub));
+                            self.learn(node, index, sub, &b[..len]);
+                        } else {
+                            self.pending_write
+                                .insert((node.get(), index, sub), (b, len));
+                        }
                         let _ = write!(s, " expedited {}", bytes_value(x.data()));
                         s.push_str(&meaning(index, sub, x.data()));
                     }
                     InitiateData::Segmented { size } => {
+                        self.early_confirm.remove(&node.get());
                         self.pending_write.remove(&(node.get(), index, sub));
                         match size {
                             Some(n) => {
@@ -389,6 +404,8 @@ impl Decoder {
             Ok(SdoResponse::InitiateDownload { index, sub }) => {
                 if let Some((b, len)) = self.pending_write.remove(&(node.get(), index, sub)) {
                     self.learn(node, index, sub, &b[..len]);
+                } else {
+                    self.early_confirm.insert(node.get(), (index, sub));
                 }
                 format!(
                     "write {} {index}:{sub} confirmed",
@@ -1347,6 +1364,41 @@ mod tests {
             text(&mut d, 0x183, &[0xE8, 0x03, 0x37, 0x12]).1,
             "TPDO1 node 3: torque 1000 ‰, statusword 0x1237 (operation enabled)"
         );
+    }
+
+    /// Seen in a candump capture over vcan under software emulation (two
+    /// virtual CPUs): the response to 0x1A00:2 is printed before its request,
+    /// whose timestamp is 5 ms earlier. The confirmation waits for the node's
+    /// next download request; any other request drops it.
+    #[test]
+    fn a_response_printed_before_its_request_still_confirms_it() {
+        let mut d = Decoder::new();
+        let req = |sub: u8, cs: u8, v: [u8; 4]| {
+            frame(0x601, &[cs, 0x00, 0x1A, sub, v[0], v[1], v[2], v[3]])
+        };
+        let resp = |sub: u8| frame(0x581, &[0x60, 0x00, 0x1A, sub, 0, 0, 0, 0]);
+        d.decode(&req(0, 0x2F, [0, 0, 0, 0]));
+        d.decode(&resp(0));
+        d.decode(&req(1, 0x23, [0x20, 0x00, 0x64, 0x60]));
+        d.decode(&resp(1));
+        d.decode(&resp(2));
+        d.decode(&req(2, 0x23, [0x20, 0x00, 0x6C, 0x60]));
+        d.decode(&req(0, 0x2F, [2, 0, 0, 0]));
+        d.decode(&resp(0));
+        let t = text(&mut d, 0x181, &[1, 0, 0, 0, 2, 0, 0, 0]).1;
+        assert!(!t.contains("the mapping has"), "{t}");
+        assert!(t.contains("velocity"), "{t}");
+        // A stray confirmation is not claimed by a request for another
+        // multiplexer, nor kept for a later one.
+        d.decode(&req(0, 0x2F, [0, 0, 0, 0]));
+        d.decode(&resp(0));
+        d.decode(&resp(1));
+        d.decode(&req(2, 0x23, [0x10, 0x00, 0x77, 0x60]));
+        d.decode(&req(1, 0x23, [0x10, 0x00, 0x77, 0x60]));
+        d.decode(&req(0, 0x2F, [1, 0, 0, 0]));
+        d.decode(&resp(0));
+        let t = text(&mut d, 0x181, &[0xE8, 0x03]).1;
+        assert!(t.contains("the mapping has 0"), "{t}");
     }
 
     #[test]
