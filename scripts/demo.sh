@@ -51,7 +51,7 @@ else
     port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')
     bus="socketcand://127.0.0.1:$port/can0"
     echo "demo: no vcan0 here: bus $bus (the socketcand hub on loopback)"
-    candump_opt=(--candump "$out/bus.candump")
+    candump_opt=(--candump "$out/bus.candump" --pcapng "$out/bus.pcapng")
 fi
 
 echo "demo: seed $seed, unknown start pose chosen at random by the simulator"

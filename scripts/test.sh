@@ -5,7 +5,8 @@
 # Stages, each fatal on failure:
 #   1. lint:    cargo fmt --check, cargo clippy -D warnings
 #   2. tests:   every unit, property and system test of the workspace
-#   3. interop: python-can and python canopen against the project (venv made here)
+#   3. interop: python-can and python canopen against the project (venv made
+#               here), tshark reading its pcapng captures (apt, when missing)
 #   4. fuzz:    a short run of every fuzz target (scripts/fuzz.sh)
 #   5. vcan:    real kernel SocketCAN (vcan0), natively or in a virtme-ng VM
 #
@@ -60,7 +61,7 @@ else
     cargo test --workspace --locked --no-fail-fast
 fi
 
-for s in scripts/interop.sh scripts/interop-canopen.sh scripts/interop-eds.sh; do
+for s in scripts/interop.sh scripts/interop-canopen.sh scripts/interop-eds.sh scripts/interop-wireshark.sh; do
     stage "interop: $s"
     bash "$s"
 done

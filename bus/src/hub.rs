@@ -20,7 +20,10 @@
 //!   for that client only and counted ([`HubStats::frames_dropped`]).
 //! - With [`HubConfig::candump`], every forwarded frame is written to a
 //!   candump `-L` log (interface field = the sender's channel name), flushed
-//!   every 20 ms ([`LOG_FLUSH_EVERY`]) and at shutdown.
+//!   every 20 ms ([`LOG_FLUSH_EVERY`]) and at shutdown; with
+//!   [`HubConfig::pcapng`], to a pcapng capture for Wireshark as well
+//!   ([`protocol::pcapng`]: one interface per channel name), written the same
+//!   way. The log thread formats both; the router only hands it the frame.
 //! - With [`HubConfig::faults`] the hub drops, delays, duplicates or reorders
 //!   a seeded share of the frames, or cuts one client off
 //!   ([`crate::hub_faults`]); without it no injector exists and each frame
@@ -64,6 +67,9 @@ pub struct HubConfig {
     pub listen: SocketAddr,
     /// Write a candump `-L` log of every forwarded frame here (truncated at start).
     pub candump: Option<PathBuf>,
+    /// Write a pcapng capture (LINKTYPE_CAN_SOCKETCAN) of every forwarded
+    /// frame here (truncated at start).
+    pub pcapng: Option<PathBuf>,
     /// Messages queued per client before frames for it are dropped.
     pub client_queue: usize,
     /// How long after its rawmode `< ok >` a silent client starts receiving.
@@ -79,6 +85,7 @@ impl Default for HubConfig {
         HubConfig {
             listen: DEFAULT_LISTEN,
             candump: None,
+            pcapng: None,
             client_queue: 4096,
             join_grace: Duration::from_millis(100),
             handshake_timeout: Duration::from_secs(10),
@@ -102,7 +109,8 @@ pub struct HubStats {
     pub frames_delivered: u64,
     /// Copies dropped because a client's queue was full.
     pub frames_dropped: u64,
-    /// Lines written to the candump log.
+    /// Frames written to the candump log or the pcapng capture (each
+    /// frame counted once).
     pub frames_logged: u64,
     /// What the fault injection did ([`HubConfig::faults`]).
     pub faults: FaultCounters,
@@ -123,8 +131,8 @@ pub enum HubError {
     /// The fault configuration is out of range.
     #[error(transparent)]
     Faults(#[from] crate::hub_faults::FaultConfigError),
-    /// The candump log could not be created or written.
-    #[error("hub candump log {path:?}: {error}")]
+    /// The candump log or the pcapng capture could not be created or written.
+    #[error("hub log {path:?}: {error}")]
     Log {
         /// The log file.
         path: PathBuf,
@@ -138,8 +146,23 @@ pub enum HubError {
 pub struct Hub {
     listener: TcpListener,
     config: HubConfig,
-    log: Option<std::fs::File>,
+    log: Logs,
     counters: Arc<Counters>,
+}
+
+/// The hub's open log files, with their paths (for errors).
+#[derive(Debug, Default)]
+struct Logs {
+    candump: Option<(PathBuf, std::fs::File)>,
+    pcapng: Option<(PathBuf, std::fs::File)>,
+}
+
+/// A forwarded frame on its way to the log thread.
+#[derive(Debug)]
+struct LogRecord {
+    timestamp: Duration,
+    channel: String,
+    frame: Frame,
 }
 
 /// A hub running in a task of its own.
@@ -167,12 +190,21 @@ impl Hub {
                 "hub listens on a non-loopback address: anyone who can reach it can read and write the bus"
             );
         }
-        let log = match &config.candump {
-            Some(path) => Some(std::fs::File::create(path).map_err(|error| HubError::Log {
-                path: path.clone(),
-                error,
-            })?),
-            None => None,
+        let create = |path: &Option<PathBuf>| -> Result<_, HubError> {
+            path.as_ref()
+                .map(|path| {
+                    std::fs::File::create(path)
+                        .map(|f| (path.clone(), f))
+                        .map_err(|error| HubError::Log {
+                            path: path.clone(),
+                            error,
+                        })
+                })
+                .transpose()
+        };
+        let log = Logs {
+            candump: create(&config.candump)?,
+            pcapng: create(&config.pcapng)?,
         };
         Ok(Hub {
             listener,
@@ -219,22 +251,23 @@ impl Hub {
             counters,
         } = self;
         tracing::info!(addr = %listener.local_addr().unwrap_or(config.listen), "hub listening");
-        let (log_tx, log_thread) = match (log, &config.candump) {
-            (Some(file), Some(path)) => {
-                // 20 ms of lines at well over 100 000 frames a second.
-                let (tx, rx) = mpsc::channel::<String>(1 << 16);
-                let path = path.clone();
-                let counters = counters.clone();
-                let thread = std::thread::Builder::new()
-                    .name("hub-candump".into())
-                    .spawn(move || write_log(file, rx, &counters))
-                    .map_err(|error| HubError::Log {
-                        path: path.clone(),
-                        error,
-                    })?;
-                (Some(tx), Some((thread, path)))
-            }
-            _ => (None, None),
+        let (log_tx, log_thread) = if log.candump.is_some() || log.pcapng.is_some() {
+            // 20 ms of frames at well over 100 000 frames a second.
+            let (tx, rx) = mpsc::channel::<LogRecord>(1 << 16);
+            let path = log
+                .candump
+                .as_ref()
+                .or(log.pcapng.as_ref())
+                .map(|(p, _)| p.clone())
+                .unwrap_or_default();
+            let counters = counters.clone();
+            let thread = std::thread::Builder::new()
+                .name("hub-log".into())
+                .spawn(move || write_log(log, rx, &counters))
+                .map_err(|error| HubError::Log { path, error })?;
+            (Some(tx), Some(thread))
+        } else {
+            (None, None)
         };
         let (router_tx, router_rx) = mpsc::channel(4096);
         let injector = config
@@ -279,14 +312,18 @@ impl Hub {
         // The router ends once every client's sender is gone; it drops the
         // log sender, which ends the log thread after a final flush.
         let _ = router.await;
-        if let Some((thread, path)) = log_thread {
+        if let Some(thread) = log_thread {
             let joined = tokio::task::spawn_blocking(move || thread.join()).await;
             match joined {
                 Ok(Ok(Ok(()))) => {}
-                Ok(Ok(Err(error))) => return Err(HubError::Log { path, error }),
+                Ok(Ok(Err(e))) => return Err(e),
                 _ => {
                     return Err(HubError::Log {
-                        path,
+                        path: config
+                            .candump
+                            .clone()
+                            .or(config.pcapng.clone())
+                            .unwrap_or_default(),
                         error: io::Error::other("log writer thread panicked"),
                     });
                 }
@@ -378,7 +415,7 @@ struct Slot {
 /// router also wakes when a held frame is due.
 async fn route(
     mut rx: mpsc::Receiver<ToRouter>,
-    log: Option<mpsc::Sender<String>>,
+    log: Option<mpsc::Sender<LogRecord>>,
     counters: Arc<Counters>,
     mut injector: Option<FaultInjector>,
 ) {
@@ -473,7 +510,7 @@ async fn route(
 /// The forwarding table and where frames are counted and logged.
 struct Table {
     slots: Vec<Slot>,
-    log: Option<mpsc::Sender<String>>,
+    log: Option<mpsc::Sender<LogRecord>>,
     counters: Arc<Counters>,
 }
 
@@ -519,14 +556,12 @@ impl Table {
         let counters = &self.counters;
         counters.frames_forwarded.fetch_add(1, Ordering::Relaxed);
         if let Some(tx) = &self.log {
-            let line = LogLine {
+            let record = LogRecord {
                 timestamp: at,
-                interface: channel.to_string(),
+                channel: channel.to_string(),
                 frame,
-                direction: None,
-            }
-            .to_string();
-            if tx.send(line).await.is_err() {
+            };
+            if tx.send(record).await.is_err() {
                 tracing::error!("candump log writer stopped; no longer logging");
                 self.log = None;
             }
@@ -572,29 +607,72 @@ const LOG_FLUSH_EVERY: Duration = Duration::from_millis(20);
 /// waits on the channel: a thread blocked there would be woken for each
 /// frame, tens of thousands of times a second in a fast-pace run.
 fn write_log(
-    file: std::fs::File,
-    mut rx: mpsc::Receiver<String>,
+    logs: Logs,
+    mut rx: mpsc::Receiver<LogRecord>,
     counters: &Counters,
-) -> io::Result<()> {
-    let mut out = io::BufWriter::with_capacity(64 * 1024, file);
+) -> Result<(), HubError> {
+    let fail = |path: &PathBuf| {
+        let path = path.clone();
+        move |error| HubError::Log { path, error }
+    };
+    let open = |l: Option<(PathBuf, std::fs::File)>| {
+        l.map(|(p, f)| (p, io::BufWriter::with_capacity(64 * 1024, f)))
+    };
+    let mut candump = open(logs.candump);
+    let mut pcapng = open(logs.pcapng);
+    let mut encoder = protocol::pcapng::Encoder::default();
+    let mut bytes = Vec::with_capacity(64 * 1024);
+    if let Some((path, out)) = pcapng.as_mut() {
+        let (e, header) = protocol::pcapng::Encoder::new();
+        encoder = e;
+        out.write_all(&header).map_err(fail(path))?;
+    }
+    let flush = |candump: &mut Option<(PathBuf, io::BufWriter<std::fs::File>)>,
+                 pcapng: &mut Option<(PathBuf, io::BufWriter<std::fs::File>)>,
+                 bytes: &mut Vec<u8>|
+     -> Result<(), HubError> {
+        if let Some((path, out)) = pcapng.as_mut() {
+            out.write_all(bytes).map_err(fail(path))?;
+            out.flush().map_err(fail(path))?;
+        }
+        bytes.clear();
+        if let Some((path, out)) = candump.as_mut() {
+            out.flush().map_err(fail(path))?;
+        }
+        Ok(())
+    };
     loop {
         let mut wrote = false;
         loop {
             match rx.try_recv() {
-                Ok(line) => {
-                    writeln!(out, "{line}")?;
+                Ok(r) => {
+                    if let Some((path, out)) = candump.as_mut() {
+                        let line = LogLine {
+                            timestamp: r.timestamp,
+                            interface: r.channel.clone(),
+                            frame: r.frame,
+                            direction: None,
+                        };
+                        writeln!(out, "{line}").map_err(fail(path))?;
+                    }
+                    if pcapng.is_some() {
+                        encoder.frame(&mut bytes, &r.channel, r.timestamp, &r.frame);
+                    }
                     counters.frames_logged.fetch_add(1, Ordering::Relaxed);
                     wrote = true;
                 }
                 Err(mpsc::error::TryRecvError::Empty) => break,
                 Err(mpsc::error::TryRecvError::Disconnected) => {
-                    out.flush()?;
-                    return out.get_ref().sync_data();
+                    flush(&mut candump, &mut pcapng, &mut bytes)?;
+                    for (path, out) in [candump.as_ref(), pcapng.as_ref()].into_iter().flatten() {
+                        out.get_ref().sync_data().map_err(fail(path))?;
+                    }
+                    return Ok(());
                 }
             }
         }
         if wrote {
-            out.flush()?;
+            flush(&mut candump, &mut pcapng, &mut bytes)?;
         }
         std::thread::sleep(LOG_FLUSH_EVERY);
     }
@@ -874,6 +952,47 @@ mod tests {
         assert!(bytes.windows(2).all(|w| w[0] <= w[1]), "{bytes:?}");
         let lines = std::fs::read_to_string(&log).unwrap().lines().count() as u64;
         assert_eq!(lines, got.len() as u64, "the log is what the bus carried");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[tokio::test]
+    async fn the_pcapng_capture_holds_what_the_candump_log_holds() {
+        let dir = std::env::temp_dir().join(format!("hub-pcapng-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (log, cap) = (dir.join("bus.log"), dir.join("bus.pcapng"));
+        let h = Hub::bind(HubConfig {
+            listen: "127.0.0.1:0".parse().unwrap(),
+            candump: Some(log.clone()),
+            pcapng: Some(cap.clone()),
+            ..HubConfig::default()
+        })
+        .await
+        .unwrap()
+        .spawn();
+        let a = client(&h).await;
+        let mut b = client(&h).await;
+        tokio::time::sleep(Duration::from_millis(150)).await;
+        for k in 0..50u8 {
+            a.send(f(0x181 + u16::from(k % 4), k)).await.unwrap();
+        }
+        a.send(Frame::remote(CanId::Standard(0x701), 1).unwrap())
+            .await
+            .unwrap();
+        assert_eq!(collect(&mut b, Duration::from_millis(300)).await.len(), 51);
+        let stats = h.shutdown().await.unwrap();
+        assert_eq!(stats.frames_logged, 51);
+        let lines: Vec<LogLine> = std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .map(|l| LogLine::parse(l).unwrap())
+            .collect();
+        let packets = protocol::pcapng::read_packets(&std::fs::read(&cap).unwrap()).unwrap();
+        assert_eq!(packets.len(), lines.len());
+        for (p, l) in packets.iter().zip(&lines) {
+            assert_eq!(p.frame, Some(l.frame));
+            assert_eq!(p.timestamp, l.timestamp);
+            assert_eq!(p.interface, l.interface);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -21,6 +21,11 @@ pub struct Args {
     /// Write a candump -L log of every forwarded frame to FILE.
     #[arg(long, value_name = "FILE")]
     pub candump: Option<PathBuf>,
+    /// Write a pcapng capture of every forwarded frame to FILE, for Wireshark
+    /// or tshark (LINKTYPE_CAN_SOCKETCAN; tshark names CANopen with
+    /// `-d can.subdissector,canopen`).
+    #[arg(long, value_name = "FILE")]
+    pub pcapng: Option<PathBuf>,
     /// Frames queued per client before frames for a slow client are dropped.
     #[arg(long, value_name = "N", default_value_t = HubConfig::default().client_queue)]
     pub client_queue: usize,
@@ -70,6 +75,7 @@ pub async fn run(args: Args) -> anyhow::Result<()> {
         faults: args.faults(),
         listen: args.listen,
         candump: args.candump,
+        pcapng: args.pcapng,
         client_queue: args.client_queue,
         ..HubConfig::default()
     };

@@ -51,6 +51,9 @@ pub struct UpArgs {
     /// Candump log of the hub (only when `up` starts the hub).
     #[arg(long, value_name = "FILE")]
     pub candump: Option<PathBuf>,
+    /// pcapng capture of the hub, for Wireshark (only when `up` starts the hub).
+    #[arg(long, value_name = "FILE")]
+    pub pcapng: Option<PathBuf>,
     /// Fault injection for one drive (repeatable): NODE:SPEC, e.g.
     /// 2:crash@1.5s, 3:emcy=0x2310@800ms, 1:sdo-delay=400ms.
     #[arg(long, value_name = "NODE:SPEC")]
@@ -217,6 +220,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
             let mut a = vec!["hub".to_owned(), "--listen".to_owned(), addr.to_string()];
             if let Some(c) = &args.candump {
                 a.extend(["--candump".to_owned(), c.display().to_string()]);
+            }
+            if let Some(c) = &args.pcapng {
+                a.extend(["--pcapng".to_owned(), c.display().to_string()]);
             }
             children.spawn("hub", &a)?;
             wait_for(

@@ -5,7 +5,7 @@
 //! (NMT, SYNC, EMCY, heartbeat, SDO, PDO), the object dictionary model and the
 //! CiA 402 drive profile, the project's process data ([`process_data`]: the
 //! typed RPDO1, TPDO1 and TPDO2 and their mappings) — plus the candump `-L`
-//! log format.
+//! log format and pcapng captures for Wireshark ([`pcapng`]).
 //!
 //! What it guarantees: no I/O and no clock. Every state machine takes the
 //! current time as a [`Timestamp`] argument and answers with frames to send and
@@ -75,6 +75,7 @@ pub mod message;
 pub mod nmt;
 pub mod objects;
 pub mod od;
+pub mod pcapng;
 pub mod pdo;
 pub mod process_data;
 pub mod sdo;

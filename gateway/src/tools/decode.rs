@@ -776,14 +776,61 @@ fn echo(text: &str) -> String {
     }
 }
 
+/// A pcapng capture of log lines ([`protocol::pcapng`]): each line's frame
+/// with its timestamp, on an interface named as the line's.
+#[derive(Debug)]
+pub struct PcapngSink<W: std::io::Write> {
+    out: W,
+    encoder: protocol::pcapng::Encoder,
+    buf: Vec<u8>,
+}
+
+impl<W: std::io::Write> PcapngSink<W> {
+    /// Starts the file (its section header).
+    pub fn new(mut out: W) -> std::io::Result<Self> {
+        let (encoder, header) = protocol::pcapng::Encoder::new();
+        out.write_all(&header)?;
+        Ok(PcapngSink {
+            out,
+            encoder,
+            buf: Vec::with_capacity(128),
+        })
+    }
+
+    /// Appends one line's frame.
+    pub fn write(&mut self, line: &LogLine) -> std::io::Result<()> {
+        self.buf.clear();
+        self.encoder
+            .frame(&mut self.buf, &line.interface, line.timestamp, &line.frame);
+        self.out.write_all(&self.buf)
+    }
+
+    /// Flushes and gives the writer back.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
 /// Decode a whole candump `-L` log: the decoded lines go to `out`, one per
 /// frame line, bad lines reported there with their number (and at most
 /// 120 characters of them); returns the statistics. Never panics on any
 /// text, and holds at most [`MAX_LINE_BYTES`] of a line.
 pub fn decode_log(
+    input: impl std::io::BufRead,
+    out: &mut impl std::io::Write,
+    decoder: &mut Decoder,
+) -> std::io::Result<Stats> {
+    decode_log_with(input, out, decoder, |_| Ok(()))
+}
+
+/// [`decode_log`], handing every frame line that is shown (after the
+/// decoder's filter) to `shown` as well, e.g. a [`PcapngSink`].
+pub fn decode_log_with(
     mut input: impl std::io::BufRead,
     out: &mut impl std::io::Write,
     decoder: &mut Decoder,
+    mut shown: impl FnMut(&LogLine) -> std::io::Result<()>,
 ) -> std::io::Result<Stats> {
     let mut stats = Stats::default();
     let mut buf = Vec::with_capacity(256);
@@ -810,6 +857,7 @@ pub fn decode_log(
                 if decoder.shows(&l.frame) {
                     stats.count(&d, &l.frame, l.timestamp);
                     writeln!(out, "{}", decoder.line(l.timestamp, &l.frame, &d))?;
+                    shown(&l)?;
                 }
             }
             Err(protocol::candump::ParseError::ErrorFrame(class)) => {
@@ -1399,6 +1447,41 @@ mod tests {
         d.decode(&resp(0));
         let t = text(&mut d, 0x181, &[0xE8, 0x03]).1;
         assert!(t.contains("the mapping has 0"), "{t}");
+    }
+
+    /// `decode --pcapng`: the frames shown, with the log's timestamps and
+    /// interface names; error-frame and FD lines are not written.
+    #[test]
+    fn the_frames_shown_go_to_the_pcapng_capture() {
+        let log = "(1.000001) can0 181#0102\n(1.500000) can1 701#05\n\
+                   (2.000000) can0 20000004#0004000000000000\n(2.500000) can0 123##1AA\n\
+                   (3.000002) can0 182#03 R\n";
+        let mut d = Decoder::new().with_filter(FrameFilter {
+            ids: vec![(0x181, 0x181), (0x701, 0x701)],
+            ..FrameFilter::default()
+        });
+        let mut sink = PcapngSink::new(Vec::new()).unwrap();
+        let mut out = Vec::new();
+        let stats = decode_log_with(log.as_bytes(), &mut out, &mut d, |l| sink.write(l)).unwrap();
+        assert_eq!((stats.error_frames, stats.fd_frames), (1, 1));
+        let p = protocol::pcapng::read_packets(&sink.finish().unwrap()).unwrap();
+        let got: Vec<_> = p
+            .iter()
+            .map(|p| {
+                (
+                    p.interface.as_str(),
+                    p.timestamp,
+                    p.frame.map(|f| f.id().raw()),
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("can0", Duration::from_micros(1_000_001), Some(0x181)),
+                ("can1", Duration::from_micros(1_500_000), Some(0x701)),
+            ]
+        );
     }
 
     #[test]

@@ -81,6 +81,12 @@ pub struct DecodeArgs {
     /// Bit rate for the bus load estimate, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     pub bitrate: u32,
+    /// Also write the frames shown (after `--node`/`--id`) to a pcapng file
+    /// for Wireshark or tshark (LINKTYPE_CAN_SOCKETCAN, one interface per
+    /// candump interface name, the log's timestamps). Classic frames only:
+    /// error-frame and CAN FD lines are counted in the summary, not written.
+    #[arg(long, value_name = "OUT")]
+    pub pcapng: Option<PathBuf>,
     #[command(flatten)]
     pub filter: FilterArgs,
 }
@@ -414,7 +420,22 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     let mut decoder = decoder_with(&a.eds)?
         .with_filter(a.filter.filter())
         .with_format(a.filter.format);
-    let stats = decode::decode_log(input, &mut out, &mut decoder)?;
+    let stats = match &a.pcapng {
+        None => decode::decode_log(input, &mut out, &mut decoder)?,
+        Some(path) => {
+            let file = std::fs::File::create(path)
+                .map_err(|e| anyhow::anyhow!("{}: cannot create: {e}", path.display()))?;
+            let mut capture = decode::PcapngSink::new(std::io::BufWriter::new(file))
+                .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))?;
+            let stats =
+                decode::decode_log_with(input, &mut out, &mut decoder, |l| capture.write(l))
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            capture
+                .finish()
+                .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))?;
+            stats
+        }
+    };
     write!(out, "{}", stats.summary_in(decoder.format(), a.bitrate))?;
     out.flush()?;
     // Nothing decoded is a failure (a wrong file, a log in another format).
