@@ -189,7 +189,16 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
             }
             r = rx.recv() => {
                 let r = r.context("receiving from the bus")?;
-                if awaiting.is_some() {
+                // Heartbeats (of the master, which 0x1016 watches) are
+                // consumed at once, also while the drive waits for the
+                // plant: they carry no cycle, and a world that stalls for
+                // longer than the consumer time must not look like a lost
+                // master (docs/ARCHITECTURE.md, "Time model").
+                let heartbeat = r
+                    .frame
+                    .standard_id()
+                    .is_some_and(|id| (0x701..=0x77F).contains(&id));
+                if awaiting.is_some() && !heartbeat {
                     queue.push_back(r.frame);
                 } else {
                     process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, r.frame, plant_timeout, now()).await;
