@@ -925,8 +925,9 @@ fn sigterm_during_homing_stops_all_drives_and_writes_the_report() {
 fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() {
     let mut w = World::start("sigkill", &[], &[]);
     // the first gateway, SIGKILLed while homing: the drives are left enabled,
-    // their RPDO event timers (1000 ms) fault them, and the fault reactions'
-    // stop ramps must finish with no SYNC on the bus
+    // the loss of its heartbeat (0x1016, 1000 ms) quick-stops them (their
+    // RPDO event timers, 1000 ms from the last RPDO, fault them after), and
+    // the stop ramps must finish with no SYNC on the bus
     let log = w.dir.join("gateway-killed.log");
     let gw = Command::new(w.bins.join("gateway"))
         .args(["home", "--bus", &w.bus, "--pace", "fast"])
@@ -986,10 +987,29 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
         complete.len()
     );
     let kept_rows = complete.len() - 1;
-    // past the event timer: every drive faults (0x8250) and executes its
-    // fault reaction; with no SYNC the plant ticks the world until the
-    // ramps end and the drives are in Fault
-    std::thread::sleep(Duration::from_millis(2000));
+    // The drives watch the gateway's heartbeat (bring-up wrote 0x1016:1 =
+    // node 127, bus.master_heartbeat_consumer_ms): each reports its loss
+    // (EMCY 0x8130) and quick-stops; with no SYNC the plant ticks the world
+    // until the stop ramps end. Waited for (with a deadline), not slept.
+    let loss = wait_for_master_loss(&w, Duration::from_secs(30));
+    eprintln!(
+        "MEASURED master heartbeat loss: EMCY 0x8130 from nodes {:?} {:?} (wall clock, printed \
+         only) after the gateway's last heartbeat; every torque zero {} cycles ({:.3} s \
+         simulated) after the last SYNC ({} SYNCs), within the consumer time of {} cycles",
+        loss.nodes,
+        loss.emcy_after,
+        loss.zero_after_cycles,
+        loss.zero_after_cycles as f64 * 0.002,
+        loss.syncs,
+        CONSUMER_CYCLES
+    );
+    assert!(
+        loss.zero_after_cycles <= CONSUMER_CYCLES,
+        "every drive at zero torque within the consumer time in simulated time: {} cycles \
+         after the last SYNC ({})",
+        loss.zero_after_cycles,
+        w.dir.display()
+    );
     // the second run: bring-up walks the drives from Fault (fault reset)
     // to Operation enabled
     let (status, s, stderr) = w.gateway_home();
@@ -1012,6 +1032,104 @@ fn after_a_gateway_killed_in_motion_the_next_run_enables_the_drives_and_homes() 
         "MEASURED sigkill: the killed run left {kept_rows} telemetry rows and finished = false; \
          the next run homed after the stop ramps ended on the plant's ticks"
     );
+}
+
+/// The default consumer time of the gateway's heartbeat
+/// (`bus.master_heartbeat_consumer_ms` = 1000) in 2 ms SYNC periods.
+const CONSUMER_CYCLES: u64 = 500;
+
+/// What the drives did after the gateway was killed.
+struct MasterLoss {
+    /// The nodes that sent EMCY 0x8130 after the gateway's last heartbeat.
+    nodes: Vec<u8>,
+    /// How long after that heartbeat each did (hub clock).
+    emcy_after: Vec<Duration>,
+    /// SYNCs on the bus (the killed gateway's: the world was fresh).
+    syncs: u64,
+    /// Truth-log cycles from the last SYNC's to the first of the zero
+    /// torques that last to the end of the log.
+    zero_after_cycles: u64,
+}
+
+/// The candump log's complete lines so far (the hub writes every 20 ms).
+fn bus_log(dir: &Path) -> Vec<LogLine> {
+    let text = std::fs::read_to_string(dir.join("bus.log")).unwrap_or_default();
+    text.split_inclusive('\n')
+        .filter(|l| l.ends_with('\n'))
+        .filter_map(|l| LogLine::parse(l.trim_end()).ok())
+        .collect()
+}
+
+/// Waits until every drive has reported the lost gateway heartbeat (EMCY
+/// 0x8130, CiA 301 §7.2.7.1) and the truth log ends on zero torques after
+/// ticks of the plant's own clock.
+fn wait_for_master_loss(w: &World, deadline: Duration) -> MasterLoss {
+    let t0 = Instant::now();
+    loop {
+        let frames = bus_log(&w.dir);
+        let last_hb = frames
+            .iter()
+            .rev()
+            .find(|l| id(l) == 0x77F)
+            .map(|l| l.timestamp);
+        let syncs = frames.iter().filter(|l| id(l) == 0x080).count() as u64;
+        let mut nodes = Vec::new();
+        let mut emcy_after = Vec::new();
+        if let Some(hb) = last_hb {
+            for n in 1..=4u16 {
+                if let Some(e) = frames.iter().find(|l| {
+                    id(l) == 0x080 + n
+                        && l.timestamp > hb
+                        && l.frame.data().get(..2) == Some(&[0x30, 0x81])
+                }) {
+                    nodes.push(n as u8);
+                    emcy_after.push(e.timestamp.saturating_sub(hb));
+                }
+            }
+        }
+        let truth = std::fs::read_to_string(w.dir.join("truth.csv")).unwrap_or_default();
+        // (cycle, torques zero?) of every complete row
+        let rows: Vec<(u64, bool)> = truth
+            .split_inclusive('\n')
+            .skip(1)
+            .filter(|l| l.ends_with('\n'))
+            .filter_map(|l| {
+                let f: Vec<&str> = l.trim_end().split(',').collect();
+                let cycle = f.first()?.parse().ok()?;
+                let zero = f
+                    .get(9..13)?
+                    .iter()
+                    .all(|t| t.parse::<f64>().is_ok_and(|t| t == 0.0));
+                Some((cycle, zero))
+            })
+            .collect();
+        let ticked = rows.last().is_some_and(|(c, _)| *c > syncs);
+        let zero_from = rows
+            .iter()
+            .rev()
+            .take_while(|(_, z)| *z)
+            .last()
+            .map(|(c, _)| *c);
+        if nodes.len() == 4
+            && ticked
+            && let Some(z) = zero_from
+        {
+            return MasterLoss {
+                nodes,
+                emcy_after,
+                syncs,
+                zero_after_cycles: z.saturating_sub(syncs),
+            };
+        }
+        assert!(
+            t0.elapsed() < deadline,
+            "after the kill: EMCY 0x8130 from nodes {nodes:?} of 4, truth log {} rows for {syncs} \
+             SYNCs, zero torques from cycle {zero_from:?} ({})",
+            rows.len(),
+            w.dir.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 #[test]
