@@ -23,6 +23,7 @@
 // the leg number; an index reads better there than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod axis;
 pub mod config;
 pub mod control;
 pub mod exit;

@@ -6,6 +6,7 @@
 //! `compare` (homing, calibration, the three controllers on the same path),
 //! `identify` (homing, calibration, the excitation run and the geometric
 //! identification; `--identify` does it inside `run`, `track`, `compare`),
+//! `axis jog` / `axis home` (one leg alone, [`gateway::axis`]),
 //! `campaign-report`, `tune` (the PI rows' gains over tuning seeds, see
 //! [`gateway::tune`]). Each talks to the four drives over `--bus`, paces SYNC
 //! by `--pace`, and writes `summary.json`, telemetry and figures to
@@ -136,6 +137,12 @@ enum Command {
         /// Report directories of the runs.
         runs: Vec<PathBuf>,
     },
+    /// Commissioning one axis: jog one leg, or run one drive's own homing
+    /// (mode 6), the other drives disabled and free to follow.
+    ///
+    /// Example: gateway axis jog --node 2 --velocity 5 --for 1s --bus vcan0
+    #[command(subcommand)]
+    Axis(gateway::axis::AxisCommand),
     /// Inspection tools: decode, monitor, scan, sdo, nmt, config.
     #[command(flatten)]
     Tools(gateway::tools::ToolCommand),
@@ -232,6 +239,7 @@ fn main() -> ExitCode {
     };
     let (plan, args, tracking, controllers) = match cli.command {
         Command::Tools(t) => return gateway::tools::main(t),
+        Command::Axis(a) => return axis(a),
         Command::Run { common, tracking } => {
             let rows = tracking.rows.clone();
             (Plan::Run, common, tracking, rows)
@@ -322,6 +330,29 @@ fn main() -> ExitCode {
         dry_run: args.dry_run,
         enable_motion: args.enable_motion,
     };
+    on_runtime(gateway::master::run(opts), |()| {})
+}
+
+/// `gateway axis …`: the motion gate, then the move; its result line on
+/// standard output.
+fn axis(cmd: gateway::axis::AxisCommand) -> ExitCode {
+    use gateway::axis::AxisCommand as A;
+    let common = match &cmd {
+        A::Jog { common, .. } | A::Home { common, .. } => common,
+    };
+    if let Err(e) = motion_allowed(&common.bus, common.enable_motion) {
+        eprintln!("gateway: {e:#}");
+        return Exit::of_error(&e).into();
+    }
+    on_runtime(gateway::axis::run(cmd), |line| println!("{line}"))
+}
+
+/// Run `job` on a current-thread runtime: `done` with its value and exit 0,
+/// or its error printed and its exit status (crate::exit).
+fn on_runtime<T>(
+    job: impl std::future::Future<Output = anyhow::Result<T>>,
+    done: impl FnOnce(T),
+) -> ExitCode {
     let rt = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -332,8 +363,11 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match rt.block_on(gateway::master::run(opts)) {
-        Ok(()) => ExitCode::SUCCESS,
+    match rt.block_on(job) {
+        Ok(v) => {
+            done(v);
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("gateway: {e:#}");
             Exit::of_error(&e).into()
@@ -387,6 +421,22 @@ mod tests {
                 "gateway", "monitor", "-i", "vcan0", "--node", "1-4", "--id", "0x80",
             ],
             &["gateway", "sdo", "-i", "vcan0", "read", "1", "0x1000"],
+            &[
+                "gateway",
+                "axis",
+                "jog",
+                "-i",
+                "vcan0",
+                "--node",
+                "2",
+                "--velocity",
+                "-5",
+                "--for",
+                "500ms",
+            ],
+            &[
+                "gateway", "axis", "home", "-i", "vcan0", "--node", "3", "--method", "20",
+            ],
         ] {
             assert!(super::Cli::try_parse_from(args).is_ok(), "{args:?}");
         }

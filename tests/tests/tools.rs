@@ -512,3 +512,222 @@ fn monitor_prints_its_summary_when_the_hub_goes_away() {
     assert!(err.contains("the bus failed"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `gateway axis` to completion (at most `limit`), its log in `log`.
+fn axis(bins: &Path, args: &[&str], log: &Path, limit: Duration) -> Output {
+    let mut child = Guard(
+        Command::new(bins.join("gateway"))
+            .env_remove("GATEWAY_BUS")
+            .arg("axis")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(log).expect("log file"))
+            .spawn()
+            .expect("gateway starts"),
+    );
+    let t0 = Instant::now();
+    while child.0.try_wait().expect("wait").is_none() {
+        assert!(
+            t0.elapsed() < limit,
+            "gateway axis {args:?} did not finish in {limit:?} ({})",
+            log.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = std::mem::replace(
+        &mut child.0,
+        Command::new("true").spawn().expect("a placeholder child"),
+    );
+    out.wait_with_output().expect("output")
+}
+
+/// One-axis commissioning against the simulated world: a jog and a drive's
+/// own homing move one leg while the other drives stay disabled (their
+/// RPDO1 controlword never Enable operation); refusals before anything
+/// moves name what they check.
+#[test]
+fn axis_jog_and_home_move_one_drive_while_the_others_stay_disabled() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = test_dir("axis");
+    let dump = dir.join("bus.candump");
+    let truth = dir.join("truth.csv");
+    let sim = start_sim(
+        &bins,
+        &dir,
+        &[
+            "--seed".as_ref(),
+            "5".as_ref(),
+            "--candump".as_ref(),
+            dump.as_os_str(),
+            "--truth".as_ref(),
+            truth.as_os_str(),
+        ],
+    );
+    let bus = sim.bus.as_str();
+    let quick = Duration::from_secs(20);
+    let log = dir.join("refused.log");
+    // Refused before the bus is opened: usage (2), the safety gate (6).
+    for (args, status, needle) in [
+        (
+            &[
+                "jog",
+                "-i",
+                bus,
+                "--node",
+                "2",
+                "--velocity",
+                "100",
+                "--for",
+                "1s",
+            ][..],
+            2,
+            "limits.speed_limit_m_per_s",
+        ),
+        (
+            &[
+                "jog",
+                "-i",
+                bus,
+                "--node",
+                "2",
+                "--velocity",
+                "50",
+                "--for",
+                "20s",
+            ],
+            2,
+            "stroke",
+        ),
+        (
+            &[
+                "jog",
+                "-i",
+                bus,
+                "--node",
+                "9",
+                "--velocity",
+                "5",
+                "--for",
+                "1s",
+            ],
+            2,
+            "bus.node_ids",
+        ),
+        (
+            &[
+                "jog",
+                "-i",
+                "can0",
+                "--node",
+                "2",
+                "--velocity",
+                "5",
+                "--for",
+                "1s",
+            ],
+            6,
+            "--enable-motion",
+        ),
+    ] {
+        let o = axis(&bins, args, &log, quick);
+        let err = std::fs::read_to_string(&log).unwrap_or_default();
+        assert_eq!(o.status.code(), Some(status), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    let slow = Duration::from_secs(180);
+    let jog_log = dir.join("jog.log");
+    let o = axis(
+        &bins,
+        &[
+            "jog",
+            "-i",
+            bus,
+            "--pace",
+            "fast",
+            "--node",
+            "2",
+            "--velocity",
+            "5",
+            "--for",
+            "1s",
+        ],
+        &jog_log,
+        slow,
+    );
+    let line = stdout(&o);
+    assert!(o.status.success(), "jog: {line} ({})", jog_log.display());
+    // "drive 2: jogged +3.109 mm in …"
+    let mm: f64 = line
+        .split("jogged ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no travel in {line:?}"));
+    assert!(mm > 1.0 && mm < 6.0, "jogged {mm} mm for 5 mm commanded");
+    let home_log = dir.join("home.log");
+    let o = axis(
+        &bins,
+        &[
+            "home", "-i", bus, "--pace", "fast", "--node", "3", "--method", "20",
+        ],
+        &home_log,
+        slow,
+    );
+    assert!(
+        o.status.success() && stdout(&o).contains("drive 3: homed by method 20"),
+        "home: {} ({})",
+        stdout(&o),
+        home_log.display()
+    );
+    let o = axis(
+        &bins,
+        &[
+            "home", "-i", bus, "--pace", "fast", "--node", "3", "--method", "7",
+        ],
+        &log,
+        slow,
+    );
+    let err = std::fs::read_to_string(&log).unwrap_or_default();
+    assert_eq!(o.status.code(), Some(6), "method 7: {err}");
+    assert!(err.contains("0x60E3"), "{err}");
+    drop(sim);
+    // The bus: only the moving drive was ever told Enable operation.
+    let frames = std::fs::read_to_string(&dump).expect("candump log");
+    let enabled = |n: u8| {
+        frames
+            .lines()
+            .filter(|l| l.contains(&format!(" 20{n}#0F00")) || l.contains(&format!(" 20{n}#1F00")))
+            .count()
+    };
+    assert!(
+        enabled(2) > 100 && enabled(3) > 100,
+        "the moving drives' RPDO1s"
+    );
+    assert_eq!(
+        (enabled(1), enabled(4)),
+        (0, 0),
+        "drives 1 and 4 never enabled"
+    );
+    // The truth: leg 2 moved by what the gateway measured (its counts).
+    let rows: Vec<Vec<f64>> = std::fs::read_to_string(&truth)
+        .expect("truth log")
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').filter_map(|x| x.parse().ok()).collect())
+        .collect();
+    // "… (676 cycles), at rest": the jog's last row
+    let cycles: usize = line
+        .split(" cycles)")
+        .next()
+        .and_then(|r| r.rsplit('(').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no cycle count in {line:?}"));
+    let (first, last) = (&rows[0], &rows[cycles.min(rows.len()) - 1]);
+    let true_mm = (last[6] - first[6]) * 1e3;
+    assert!(
+        (true_mm - mm).abs() < 0.05,
+        "leg 2 moved {true_mm:.3} mm in the truth log, {mm:.3} mm by its counts"
+    );
+    eprintln!("MEASURED axis jog: drive 2 {mm:+.3} mm by its counts, {true_mm:+.3} mm true");
+}

@@ -43,6 +43,10 @@ pub struct BringupOptions {
     /// the simulator's ([`crate::profile::SIM_VENDOR_ID`]), or bring-up
     /// stops before any SDO write.
     pub simulator_only: bool,
+    /// Walk only this node to Operation enabled; the others are configured
+    /// and started but left as they are (one-axis commissioning,
+    /// [`crate::axis`]). `None`: every node.
+    pub enable_only: Option<protocol::NodeId>,
 }
 
 fn u32_of(d: &[u8]) -> u32 {

@@ -104,6 +104,29 @@ pub async fn run(
     end
 }
 
+/// The exchange's settings of a run at `pace`. The deadline for the TPDOs of
+/// a SYNC: realtime, three quarters of the SYNC period (at most
+/// bus.tpdo_timeout_ms) from the SYNC, the rest is the cycle's work; fast
+/// (lockstep), the world steps when the drives have the SYNC, then every
+/// drive publishes at once, so up to bus.tpdo_timeout_ms for the first TPDO,
+/// then bus.tpdo_grace_ms for the rest (the state machine's exchange,
+/// master/machine.rs).
+pub fn settings(cfg: &Config, pace: Pace) -> CycleSettings {
+    let period = cfg.bus.sync_period();
+    let tpdo_timeout = cfg.bus.tpdo_timeout();
+    CycleSettings {
+        lockstep: pace == Pace::Fast,
+        first_wait: match pace {
+            Pace::Realtime => (period * 3 / 4).min(tpdo_timeout),
+            Pace::Fast => tpdo_timeout,
+        },
+        grace: cfg.bus.tpdo_grace(),
+        max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
+        tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
+        tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
+    }
+}
+
 /// The cycle loop of [`run`]. In fast pace a cycle's RPDO1s wait in `held`
 /// and go out in one write with the next SYNC, in the same order as before
 /// (RPDOs, then SYNC): one wake-up of the hub and of every drive a cycle
@@ -120,24 +143,7 @@ async fn cycles(
     held: &mut Vec<Frame>,
 ) -> LoopEnd {
     let period = cfg.bus.sync_period();
-    // The deadline for the TPDOs of a SYNC. Realtime: three quarters of the
-    // SYNC period (at most bus.tpdo_timeout_ms) from the SYNC, the rest is
-    // the cycle's work. Fast (lockstep): the world steps when the drives
-    // have the SYNC, then every drive publishes at once; so up to
-    // bus.tpdo_timeout_ms for the first TPDO, then bus.tpdo_grace_ms for
-    // the rest (the state machine's exchange, master/machine.rs).
-    let tpdo_timeout = cfg.bus.tpdo_timeout();
-    link.master.start_cycling(CycleSettings {
-        lockstep: pace == Pace::Fast,
-        first_wait: match pace {
-            Pace::Realtime => (period * 3 / 4).min(tpdo_timeout),
-            Pace::Fast => tpdo_timeout,
-        },
-        grace: cfg.bus.tpdo_grace(),
-        max_missed_in_row: cfg.bus.max_missed_tpdo_cycles,
-        tpdo2_every_sync: !cfg.bus.tpdo2_event_driven(),
-        tpdo2_deadline_cycles: cfg.bus.tpdo2_deadline_cycles(),
-    });
+    link.master.start_cycling(settings(cfg, pace));
     let units: [crate::config::Units; DRIVES] = std::array::from_fn(|k| cfg.node_units(k));
     let mut out = Outputs::default();
     // Realtime: the SYNC clock thread (µs timer; tokio's is 1 ms).

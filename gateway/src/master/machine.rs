@@ -1120,8 +1120,13 @@ impl Bringup {
             .filter(|n| m.node_state(*n) != Some(NodeState::Operational))
             .collect();
         if missing.is_empty() {
+            let first = self
+                .opts
+                .enable_only
+                .and_then(|only| m.nodes.iter().position(|n| *n == only))
+                .unwrap_or(0);
             self.stage = Stage::Enable {
-                leg: 0,
+                leg: first,
                 deadline: now + cfg.bus.enable_timeout(),
                 cw: Controlword(0),
                 step: EnableStep::Read,
@@ -1216,7 +1221,7 @@ impl Bringup {
                 if state == Some(PowerState::OperationEnabled) {
                     tracing::info!(node = node.get(), "operation enabled (CST)");
                     let next = *leg + 1;
-                    if next >= m.nodes.len() {
+                    if next >= m.nodes.len() || self.opts.enable_only.is_some() {
                         self.stage = Stage::Idle;
                         return Ok(true);
                     }

@@ -430,6 +430,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         dry_run: opts.dry_run,
         real_bus,
         simulator_only: !real_bus && !opts.enable_motion,
+        enable_only: None,
     };
     let identities = match link.bring_up(&cfg, bopts).await {
         Ok(ids) => ids,
@@ -629,7 +630,7 @@ fn loop_end_text(end: &cycle::LoopEnd) -> String {
 /// SIGINT and SIGTERM from now on: their name on the channel (the cycle loop
 /// and bring-up see it on their next receive, stop the drives and write the
 /// report).
-fn catch_signals() -> tokio::sync::watch::Receiver<Option<&'static str>> {
+pub(crate) fn catch_signals() -> tokio::sync::watch::Receiver<Option<&'static str>> {
     use tokio::signal::unix::{SignalKind, signal};
     let (tx, rx) = tokio::sync::watch::channel(None);
     match (

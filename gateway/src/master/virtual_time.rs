@@ -612,6 +612,31 @@ fn a_profile_refusal_stops_before_any_write() {
     assert_eq!(p.requests(1, 0x1A00), 0, "no PDO was remapped");
 }
 
+/// One-axis commissioning (crate::axis): every node is configured and
+/// started, only the chosen one walked to Operation enabled.
+#[test]
+fn bring_up_can_enable_one_node_only() {
+    let cfg = gateway_config();
+    let mut p = Pair::all_default(&cfg);
+    let only = BringupOptions {
+        enable_only: Some(node(3)),
+        ..BringupOptions::default()
+    };
+    let (r, _) = p.bring_up(&cfg, only);
+    assert_eq!(r.expect("bring-up").len(), 4);
+    for n in [1, 2, 4] {
+        assert_eq!(p.requests(n, 0x6040), 0, "node {n}: no controlword written");
+        assert!(
+            p.requests(n, 0x1A00) > 0,
+            "node {n}: configured all the same"
+        );
+    }
+    assert!(
+        p.requests(3, 0x6040) >= 3,
+        "node 3 walked to Operation enabled"
+    );
+}
+
 #[test]
 fn a_dry_run_reads_and_plans_but_writes_nothing() {
     let cfg = gateway_config();
