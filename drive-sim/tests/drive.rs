@@ -540,6 +540,41 @@ async fn csv_follows_the_target_velocity() {
     b.stop().await;
 }
 
+/// Profile velocity (mode 3): the demand ramps to 0x60FF at 0x6083 and
+/// back at 0x6084; bit 10 says target reached, bit 12 speed zero.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn profile_velocity_ramps_at_the_profile_acceleration() {
+    let mut b = Bench::start("pv", cfg(), home_pose_offset(0.0)).await;
+    // 20 480 counts/s²: 4096 counts/s in 0.2 s (100 cycles); down in 0.1 s
+    b.write(0x6083, 0, &20_480u32.to_le_bytes()).await.unwrap();
+    b.write(0x6084, 0, &40_960u32.to_le_bytes()).await.unwrap();
+    b.enable(3).await;
+    assert_eq!(b.read(0x6061, 0).await.unwrap(), [3]);
+    b.cmd.target = 4096;
+    let t = b.cycles(50).await;
+    assert!(
+        (1500..2600).contains(&t.velocity),
+        "half way up the ramp after 0.1 s: {}",
+        t.velocity
+    );
+    assert_eq!(t.statusword & SW_TARGET_REACHED, 0, "not reached yet");
+    let t = b.cycles(150).await;
+    assert!((t.velocity - 4096).abs() < 150, "at speed: {}", t.velocity);
+    assert_ne!(t.statusword & SW_TARGET_REACHED, 0, "target reached");
+    assert_eq!(t.statusword & SW_BIT12, 0, "moving");
+    b.cmd.target = 0;
+    let t = b.cycles(25).await;
+    assert!(
+        (800..2600).contains(&t.velocity),
+        "half way down after 0.05 s: {}",
+        t.velocity
+    );
+    let t = b.cycles(150).await;
+    assert!(t.velocity.abs() < 50, "stopped: {}", t.velocity);
+    assert_ne!(t.statusword & SW_BIT12, 0, "speed zero");
+    b.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn csp_tracks_a_ramp_and_a_large_step_is_a_following_error() {
     let mut b = Bench::start("csp", cfg(), home_pose_offset(0.0)).await;

@@ -8,12 +8,15 @@
 //! the redundant 4×RPR robot three holding legs would fix the pose, and the
 //! moving one would push against them.
 //!
-//! - **jog**: the leg moves at `--velocity` for `--for`, then stops. The
-//!   drive runs cyclic synchronous torque with the gateway's velocity loop
-//!   (the slow-crossing PI of `calibration.approach_velocity`, plus the
-//!   seekers' Coulomb feed-forward `homing.friction_feedforward_nm`), the
-//!   reference ramped at `homing.acceleration_m_per_s2`. (Profile velocity,
-//!   mode 3, is not used: the gateway's process data carries torque.)
+//! - **jog**: the leg moves at `--velocity` for `--for`, then stops. Where
+//!   the drive offers profile velocity (0x6502 bit 2; `--mode auto`, or
+//!   `--mode pv`) it runs mode 3 (CiA 402-2 §6.5): 0x6083/0x6084 from
+//!   `homing.acceleration_m_per_s2`, 0x60FF written by SDO at the start and
+//!   set to zero after the time. Else (or `--mode cst`) cyclic synchronous
+//!   torque with the gateway's velocity loop (the slow-crossing PI of
+//!   `calibration.approach_velocity`, plus the seekers' Coulomb feed-forward
+//!   `homing.friction_feedforward_nm`), the reference ramped at
+//!   `homing.acceleration_m_per_s2`.
 //! - **home**: the drive's own homing (mode 6, a method of its 0x60E3, CiA
 //!   402-2 §6.6): 0x6098 method, 0x6099:1/2 speeds (`homing.speed_m_per_s`,
 //!   `calibration.approach_speed_m_per_s`), 0x609A acceleration, then
@@ -78,6 +81,10 @@ pub enum AxisCommand {
         /// How long, e.g. 1s, 500ms.
         #[arg(long = "for", value_parser = bus::hub_faults::parse_duration)]
         duration: Duration,
+        /// `auto`: profile velocity where the drive offers it (0x6502 bit 2),
+        /// else `cst` (the gateway's velocity loop); or either, forced.
+        #[arg(long, value_enum, default_value_t = JogMode::Auto)]
+        mode: JogMode,
         #[command(flatten)]
         common: AxisArgs,
     },
@@ -115,6 +122,17 @@ pub struct AxisArgs {
     pub enable_motion: bool,
 }
 
+/// How a jog commands the drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum JogMode {
+    /// Profile velocity where the drive offers it, else CST.
+    Auto,
+    /// Profile velocity (mode 3), 0x60FF by SDO.
+    Pv,
+    /// Cyclic synchronous torque with the gateway's velocity loop.
+    Cst,
+}
+
 /// What one cycle asks of the drives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisOutputs {
@@ -122,6 +140,8 @@ pub struct AxisOutputs {
     pub controlword: [u16; DRIVES],
     /// Torque per drive, N·m.
     pub torque_nm: [f64; DRIVES],
+    /// Profile velocity: write this 0x60FF (counts/s) to the moving drive now.
+    pub velocity_setpoint: Option<i32>,
 }
 
 /// How a commissioning move stands after a cycle.
@@ -166,6 +186,7 @@ fn outputs_for(leg: usize, cw: u16, torque_nm: f64) -> AxisOutputs {
     let mut o = AxisOutputs {
         controlword: [DISABLE_VOLTAGE; DRIVES],
         torque_nm: [0.0; DRIVES],
+        velocity_setpoint: None,
     };
     o.controlword[leg] = cw;
     o.torque_nm[leg] = torque_nm;
@@ -176,6 +197,9 @@ fn outputs_for(leg: usize, cw: u16, torque_nm: f64) -> AxisOutputs {
 #[derive(Debug, Clone)]
 pub struct Jog {
     leg: usize,
+    /// Profile velocity (the drive ramps; 0x60FF set at start and stop).
+    pv: bool,
+    pv_sent: u8,
     v_target: f64,
     run_s: f64,
     accel: f64,
@@ -203,6 +227,7 @@ impl Jog {
         leg: usize,
         v_m_per_s: f64,
         duration: Duration,
+        pv: bool,
     ) -> Result<Jog, String> {
         let speed_limit = cfg.limits.speed_limit_m_per_s;
         if !v_m_per_s.is_finite() || v_m_per_s == 0.0 {
@@ -235,6 +260,8 @@ impl Jog {
         let accel = cfg.homing.acceleration_m_per_s2.max(1e-6);
         Ok(Jog {
             leg,
+            pv,
+            pv_sent: 0,
             v_target: v_m_per_s,
             run_s,
             accel,
@@ -335,6 +362,21 @@ impl Jog {
                     )),
                 );
             }
+        }
+        if self.pv {
+            // The drive ramps itself; v_ref mirrors its demand (the same
+            // acceleration) for the stop and the travel bound.
+            let mut o = zero;
+            let want = match self.pv_sent {
+                0 => Some(self.v_target),
+                1 if target == 0.0 => Some(0.0),
+                _ => None,
+            };
+            if let Some(w) = want {
+                o.velocity_setpoint = Some((w / u.m_per_count).round() as i32);
+                self.pv_sent += 1;
+            }
+            return (o, AxisStatus::Running);
         }
         let ff = if self.v_ref == 0.0 {
             0.0
@@ -444,6 +486,13 @@ enum Move {
 }
 
 impl Move {
+    fn leg(&self) -> usize {
+        match self {
+            Move::Jog(j) => j.leg,
+            Move::Home(h) => h.leg,
+        }
+    }
+
     fn step(&mut self, inputs: &Inputs) -> (AxisOutputs, AxisStatus) {
         match self {
             Move::Jog(j) => j.step(inputs),
@@ -468,11 +517,16 @@ pub async fn run(cmd: AxisCommand) -> anyhow::Result<String> {
         ))
         .into());
     };
+    // Checked before the bus is opened (the mode is chosen after bring-up).
     let mut mv = match &cmd {
         AxisCommand::Jog {
             velocity, duration, ..
-        } => Move::Jog(Jog::new(&cfg, leg, velocity * 1e-3, *duration).map_err(BadInput)?),
+        } => Move::Jog(Jog::new(&cfg, leg, velocity * 1e-3, *duration, false).map_err(BadInput)?),
         AxisCommand::Home { method, .. } => Move::Home(DriveHoming::new(&cfg, leg, *method)),
+    };
+    let jog_mode = match &cmd {
+        AxisCommand::Jog { mode, .. } => *mode,
+        AxisCommand::Home { .. } => JogMode::Cst,
     };
     let spec: bus::BusSpec = common.bus.parse()?;
     let real_bus = crate::profile::motion_needs_consent(&spec);
@@ -507,12 +561,50 @@ pub async fn run(cmd: AxisCommand) -> anyhow::Result<String> {
             }
             prepare_homing(&mut link, &cfg, the_node, leg, h.method).await?;
         }
+        if let (Move::Jog(j), Some(id)) = (&mut mv, ids.get(leg)) {
+            let offered = id.supported_modes & (1 << 2) != 0;
+            j.pv = match jog_mode {
+                JogMode::Auto => offered,
+                JogMode::Cst => false,
+                JogMode::Pv if offered => true,
+                JogMode::Pv => {
+                    return Err(crate::exit::Refused(format!(
+                        "node {node}: --mode pv, but its 0x6502 ({:#x}) has no profile velocity \
+                         (bit 2)",
+                        id.supported_modes
+                    ))
+                    .into());
+                }
+            };
+            if j.pv {
+                prepare_profile_velocity(&mut link, &cfg, the_node, leg).await?;
+            }
+            let mode = if j.pv { "profile velocity" } else { "CST" };
+            tracing::info!(node, mode, "jog");
+        }
         drive(&mut link, &cfg, &nodes, common.pace, &mut mv).await
     }
     .await;
     crate::master::stop_all(&mut link, &nodes).await;
     link.close().await;
     result
+}
+
+/// Mode 3 with its ramps and a zero target velocity (CiA 402-2 §6.5).
+async fn prepare_profile_velocity(
+    link: &mut link::Link,
+    cfg: &Config,
+    node: NodeId,
+    leg: usize,
+) -> anyhow::Result<()> {
+    let accel = counts(cfg, leg, cfg.homing.acceleration_m_per_s2);
+    let writes: [(u16, u8, Vec<u8>); 4] = [
+        (0x6083, 0, accel.to_le_bytes().to_vec()),
+        (0x6084, 0, accel.to_le_bytes().to_vec()),
+        (0x60FF, 0, 0i32.to_le_bytes().to_vec()),
+        (0x6060, 0, 3i8.to_le_bytes().to_vec()),
+    ];
+    write_all(link, node, &writes).await
 }
 
 /// Mode 6 with the method, the speeds and the acceleration (CiA 402-2 §6.6).
@@ -523,8 +615,7 @@ async fn prepare_homing(
     leg: usize,
     method: i8,
 ) -> anyhow::Result<()> {
-    let u = cfg.node_units(leg);
-    let cps = |m: f64| (m / u.m_per_count).round().clamp(1.0, f64::from(u32::MAX)) as u32;
+    let cps = |m: f64| counts(cfg, leg, m);
     let writes: [(u16, u8, Vec<u8>); 5] = [
         (0x6098, 0, method.to_le_bytes().to_vec()),
         (
@@ -546,8 +637,23 @@ async fn prepare_homing(
         ),
         (0x6060, 0, 6i8.to_le_bytes().to_vec()),
     ];
+    write_all(link, node, &writes).await
+}
+
+/// `m` (per s or per s²) of leg `leg` in counts, at least 1.
+fn counts(cfg: &Config, leg: usize, m: f64) -> u32 {
+    let u = cfg.node_units(leg);
+    (m / u.m_per_count).round().clamp(1.0, f64::from(u32::MAX)) as u32
+}
+
+/// Expedited downloads to `node`, in order; the first failure is the error.
+async fn write_all(
+    link: &mut link::Link,
+    node: NodeId,
+    writes: &[(u16, u8, Vec<u8>)],
+) -> anyhow::Result<()> {
     for (index, sub, bytes) in writes {
-        let batch = link.start_sdo_writes(&[node], index, sub, &bytes).await;
+        let batch = link.start_sdo_writes(&[node], *index, *sub, bytes).await;
         for (_, r) in link.finish_sdo_writes(batch).await {
             r.map_err(|e| anyhow::anyhow!("node {node}: writing {index:#06x}:{sub}: {e}"))?;
         }
@@ -580,7 +686,25 @@ async fn drive(
             Ok(c) => c,
             Err(e) => break Err(anyhow::Error::new(e)),
         };
-        let (out, status) = mv.step(&inputs);
+        let (out, mut status) = mv.step(&inputs);
+        // Profile velocity: 0x60FF by SDO, without blocking the cycle; a
+        // refused or unanswered write ends the move (and the travel bound
+        // stops a leg whose stop did not arrive).
+        let node = nodes[mv.leg()];
+        if let Some(v) = out.velocity_setpoint {
+            let now = link.now();
+            let bytes = v.to_le_bytes();
+            let attempts = cfg.bus.sdo_attempts;
+            if let Err(e) = link
+                .master
+                .start_sdo(now, node, 0x60FF, 0, Some(&bytes), attempts)
+            {
+                status = AxisStatus::Failed(format!("node {node}: writing 0x60FF: {e}"));
+            }
+        }
+        if let Some(Err(e)) = link.take_sdo(node) {
+            status = AxisStatus::Failed(format!("node {node}: writing 0x60FF: {e}"));
+        }
         let stop = !matches!(status, AxisStatus::Running);
         for k in 0..DRIVES {
             let torque = if stop {
@@ -642,12 +766,12 @@ mod tests {
     #[test]
     fn a_jog_beyond_the_limits_is_refused_naming_the_setting() {
         let c = cfg();
-        let e = Jog::new(&c, 1, 0.1, Duration::from_secs(1)).unwrap_err();
+        let e = Jog::new(&c, 1, 0.1, Duration::from_secs(1), false).unwrap_err();
         assert!(e.contains("limits.speed_limit_m_per_s"), "{e}");
-        let e = Jog::new(&c, 1, 0.05, Duration::from_secs(20)).unwrap_err();
+        let e = Jog::new(&c, 1, 0.05, Duration::from_secs(20), false).unwrap_err();
         assert!(e.contains("stroke"), "{e}");
-        assert!(Jog::new(&c, 1, 0.0, Duration::from_secs(1)).is_err());
-        assert!(Jog::new(&c, 1, 0.005, Duration::ZERO).is_err());
+        assert!(Jog::new(&c, 1, 0.0, Duration::from_secs(1), false).is_err());
+        assert!(Jog::new(&c, 1, 0.005, Duration::ZERO, false).is_err());
     }
 
     /// The reference ramps up, holds, ramps down; only the jogged drive is
@@ -657,7 +781,7 @@ mod tests {
         let c = cfg();
         let u = c.node_units(1);
         let v = 0.005;
-        let mut j = Jog::new(&c, 1, v, Duration::from_millis(500)).unwrap();
+        let mut j = Jog::new(&c, 1, v, Duration::from_millis(500), false).unwrap();
         let cps = (v / u.m_per_count) as i32;
         let mut counts = 0i32;
         let mut torques = Vec::new();
@@ -689,18 +813,41 @@ mod tests {
         assert!(torques.iter().any(|t| *t > 0.0));
     }
 
+    /// Profile velocity: 0x60FF once at the start and once (zero) after the
+    /// time; no torque.
+    #[test]
+    fn a_profile_velocity_jog_writes_the_target_velocity_twice() {
+        let c = cfg();
+        let u = c.node_units(3);
+        let mut j = Jog::new(&c, 3, -0.004, Duration::from_millis(100), true).unwrap();
+        let mut setpoints = Vec::new();
+        for k in 0..200u64 {
+            let (o, s) = j.step(&inputs(3, 0, 0, ENABLED));
+            assert_eq!(o.torque_nm, [0.0; 4]);
+            assert_eq!(o.controlword, [0, 0, 0, 0x000F]);
+            if let Some(v) = o.velocity_setpoint {
+                setpoints.push((k, v));
+            }
+            if s != AxisStatus::Running {
+                break;
+            }
+        }
+        let v = (-0.004 / u.m_per_count).round() as i32;
+        assert_eq!(setpoints, [(0, v), (50, 0)], "at the start, at 0.1 s");
+    }
+
     #[test]
     fn a_fault_a_limit_switch_or_too_much_travel_stops_the_jog() {
         let c = cfg();
-        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500)).unwrap();
+        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500), false).unwrap();
         let mut i = inputs(0, 0, 0, ENABLED);
         i.drives[2].statusword = 0x0218; // Fault
         assert!(matches!(j.step(&i).1, AxisStatus::Failed(w) if w.contains("drive 3")));
-        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500)).unwrap();
+        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500), false).unwrap();
         let mut i = inputs(0, 0, 0, ENABLED);
         i.drives[3].digital_inputs = 0b10;
         assert!(matches!(j.step(&i).1, AxisStatus::Failed(w) if w.contains("limit switch")));
-        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500)).unwrap();
+        let mut j = Jog::new(&c, 0, 0.005, Duration::from_millis(500), false).unwrap();
         assert_eq!(j.step(&inputs(0, 0, 0, ENABLED)).1, AxisStatus::Running);
         // 10 mm away after one cycle: more than 2.5 mm + ramps + margin
         let far = (0.01 / c.node_units(0).m_per_count) as i32;

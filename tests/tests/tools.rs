@@ -637,26 +637,52 @@ fn axis_jog_and_home_move_one_drive_while_the_others_stay_disabled() {
     }
     let slow = Duration::from_secs(180);
     let jog_log = dir.join("jog.log");
-    let o = axis(
-        &bins,
-        &[
+    let jog = |node: &'static str, v: &'static str, t: &'static str, extra: &[&'static str]| {
+        let mut a = vec![
             "jog",
             "-i",
             bus,
             "--pace",
             "fast",
             "--node",
-            "2",
+            node,
             "--velocity",
-            "5",
-            "--for",
-            "1s",
-        ],
+            v,
+        ];
+        a.extend(["--for", t]);
+        a.extend(extra);
+        a
+    };
+    // drive-sim offers profile velocity: the gateway's loop, forced, first
+    let o = axis(
+        &bins,
+        &jog("2", "5", "1s", &["--mode", "cst"]),
         &jog_log,
         slow,
     );
     let line = stdout(&o);
     assert!(o.status.success(), "jog: {line} ({})", jog_log.display());
+    let pv_log = dir.join("jog-pv.log");
+    let o = axis(&bins, &jog("1", "-4", "500ms", &[]), &pv_log, slow);
+    let pv_line = stdout(&o);
+    let pv_text = std::fs::read_to_string(&pv_log).unwrap_or_default();
+    assert!(
+        o.status.success(),
+        "pv jog: {pv_line} ({})",
+        pv_log.display()
+    );
+    assert!(pv_text.contains("mode=\"profile velocity\""), "{pv_text}");
+    let pv_mm: f64 = pv_line
+        .split("jogged ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no travel in {pv_line:?}"));
+    // 4 mm/s for 0.5 s with 40 ms ramps at each end: about 2 mm
+    assert!(
+        (-2.3..-1.6).contains(&pv_mm),
+        "profile velocity jog: {pv_line}"
+    );
     // "drive 2: jogged +3.109 mm in …"
     let mm: f64 = line
         .split("jogged ")
@@ -701,13 +727,19 @@ fn axis_jog_and_home_move_one_drive_while_the_others_stay_disabled() {
             .count()
     };
     assert!(
-        enabled(2) > 100 && enabled(3) > 100,
+        enabled(1) > 100 && enabled(2) > 100 && enabled(3) > 100,
         "the moving drives' RPDO1s"
     );
+    assert_eq!(enabled(4), 0, "drive 4 never enabled");
+    // profile velocity: 0x60FF written to node 1 (-4 mm/s), then zero
+    let pv_writes: Vec<&str> = frames
+        .lines()
+        .filter(|l| l.contains(" 601#23FF6000"))
+        .collect();
     assert_eq!(
-        (enabled(1), enabled(4)),
-        (0, 0),
-        "drives 1 and 4 never enabled"
+        pv_writes.len(),
+        3,
+        "0x60FF: zero before mode 3, -4 mm/s, zero: {pv_writes:?}"
     );
     // The truth: leg 2 moved by what the gateway measured (its counts).
     let rows: Vec<Vec<f64>> = std::fs::read_to_string(&truth)
@@ -729,5 +761,8 @@ fn axis_jog_and_home_move_one_drive_while_the_others_stay_disabled() {
         (true_mm - mm).abs() < 0.05,
         "leg 2 moved {true_mm:.3} mm in the truth log, {mm:.3} mm by its counts"
     );
-    eprintln!("MEASURED axis jog: drive 2 {mm:+.3} mm by its counts, {true_mm:+.3} mm true");
+    eprintln!(
+        "MEASURED axis jog: drive 2 (CST) {mm:+.3} mm by its counts, {true_mm:+.3} mm true; \
+         drive 1 (profile velocity) {pv_mm:+.3} mm"
+    );
 }

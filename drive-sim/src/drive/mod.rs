@@ -209,6 +209,8 @@ pub struct Drive {
     missed_rpdo: u32,
     homing: Homing,
     homing_cmd_v: f64,
+    /// Profile velocity (mode 3): the ramped velocity demand, counts/s.
+    pv_cmd_v: f64,
     hold_position: i64,
     /// When the last RPDO arrived (or the drive was enabled).
     last_rpdo: Option<Timestamp>,
@@ -284,6 +286,7 @@ impl Drive {
             missed_rpdo: 0,
             homing: Homing::Idle,
             homing_cmd_v: 0.0,
+            pv_cmd_v: 0.0,
             hold_position: 0,
             last_rpdo: None,
             forced_disable: false,
@@ -660,6 +663,28 @@ impl Drive {
                     self.velocity_loop(ff + kp * err as f64, dt, limit_nm)
                 }
                 6 => self.homing_control(now, dt, limit_nm),
+                3 => {
+                    // Profile velocity (CiA 402-2 §6.5): the demand ramps
+                    // to 0x60FF at 0x6083 (speeding up) or 0x6084 (slowing
+                    // down), then the velocity loop follows it.
+                    let target = f64::from(get_i32(idx::TARGET_VELOCITY));
+                    let slowing = target.abs() < self.pv_cmd_v.abs()
+                        || target.signum() != self.pv_cmd_v.signum();
+                    let rate = od
+                        .get_u32(
+                            Index(if slowing {
+                                idx::PROFILE_DECELERATION
+                            } else {
+                                idx::PROFILE_ACCELERATION
+                            }),
+                            SubIndex(0),
+                        )
+                        .unwrap_or(0)
+                        .max(1);
+                    self.pv_cmd_v = ramp(self.pv_cmd_v, target, f64::from(rate) * dt);
+                    let v = self.pv_cmd_v;
+                    self.velocity_loop(v, dt, limit_nm)
+                }
                 _ => 0.0,
             },
             PowerState::QuickStopActive | PowerState::FaultReactionActive => {
@@ -975,6 +1000,7 @@ impl Drive {
                 Action::DisableDriveFunction => {
                     self.vel_integral = 0.0;
                     self.homing = Homing::Idle;
+                    self.pv_cmd_v = 0.0;
                 }
                 Action::SwitchOnPower | Action::SwitchOffPower => {}
             }
@@ -988,6 +1014,7 @@ impl Drive {
             self.prev_target_position = self.position();
             self.homing = Homing::Idle;
             self.hold_position = self.raw_counts;
+            self.pv_cmd_v = self.velocity_cps;
         }
         // homing start: rising edge of bit 4 in mode 6 while enabled
         if self.mode == 6 && self.power == PowerState::OperationEnabled {
@@ -1285,6 +1312,20 @@ impl Drive {
                 f.mode_bit_13 = self.faults.following;
             }
             9 | 10 => f.mode_bit_12 = enabled,
+            3 => {
+                // Profile velocity: bit 10 target reached (the demand at
+                // 0x60FF and the motor within 50 counts/s of it), bit 12
+                // speed is zero.
+                let target = f64::from(
+                    self.sdo
+                        .od()
+                        .get_i32(Index(idx::TARGET_VELOCITY), SubIndex(0))
+                        .unwrap_or(0),
+                );
+                f.target_reached =
+                    self.pv_cmd_v == target && (self.velocity_cps - target).abs() < 50.0;
+                f.mode_bit_12 = self.velocity_cps.abs() < 50.0;
+            }
             _ => {}
         }
         Statusword::encode(self.power, f).0

@@ -25,8 +25,8 @@ pub const DEVICE_TYPE: u32 = 0x0002_0192;
 /// The homing methods this drive supports (0x60E3), CiA 402.
 pub const HOMING_METHODS: [i8; 8] = [19, 20, 21, 22, 33, 34, 35, 37];
 
-/// Supported modes (0x6502): homing, CSP, CSV, CST.
-pub const SUPPORTED_MODES: u32 = (1 << 5) | (1 << 7) | (1 << 8) | (1 << 9);
+/// Supported modes (0x6502): profile velocity, homing, CSP, CSV, CST.
+pub const SUPPORTED_MODES: u32 = (1 << 2) | (1 << 5) | (1 << 7) | (1 << 8) | (1 << 9);
 
 /// Object indices the drive itself reads and writes (those of the process
 /// data and the touch probes from [`protocol::objects`]).
@@ -63,6 +63,7 @@ pub mod idx {
     pub const HOME_OFFSET: u16 = 0x607C;
     pub const MAX_MOTOR_SPEED: u16 = 0x6080;
     pub const PROFILE_ACCELERATION: u16 = 0x6083;
+    pub const PROFILE_DECELERATION: u16 = 0x6084;
     pub const QUICK_STOP_DECELERATION: u16 = 0x6085;
     pub const HOMING_METHOD: u16 = 0x6098;
     pub const HOMING_SPEEDS: u16 = 0x6099;
@@ -255,6 +256,11 @@ pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> Objec
             "Profile acceleration",
             Entry::u32(d.homing_acceleration_counts_per_s2),
         )
+        .var(
+            0x6084,
+            "Profile deceleration",
+            Entry::u32(d.homing_acceleration_counts_per_s2),
+        )
         // 32 × the homing acceleration: 2.1e6 counts/s² = 2.6 m/s² at the
         // leg with the default numbers, well inside the peak torque, so a
         // quick stop from 0.5 m/s takes about 0.2 s
@@ -373,7 +379,7 @@ impl WriteValidator for DriveValidator {
         let _ = od;
         let pdo_cob_id = matches!(index.0, 0x1400..=0x1403 | 0x1800..=0x1803) && sub.0 == 1;
         match (index.0, value) {
-            (idx::MODES, Value::I8(m)) if ![0, 6, 8, 9, 10].contains(m) => {
+            (idx::MODES, Value::I8(m)) if ![0, 3, 6, 8, 9, 10].contains(m) => {
                 Err(SdoAbort::InvalidValue)
             }
             (idx::HOMING_METHOD, Value::I8(m)) if !self.profile.homing_methods().contains(m) => {
@@ -487,10 +493,13 @@ mod tests {
             v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(1)),
             Err(SdoAbort::InvalidValue)
         );
-        assert_eq!(
-            v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(10)),
-            Ok(())
-        );
+        for mode in [3, 6, 8, 9, 10] {
+            assert_eq!(
+                v.validate(&od, Index(0x6060), SubIndex(0), &Value::I8(mode)),
+                Ok(()),
+                "mode {mode}"
+            );
+        }
         assert_eq!(
             v.validate(&od, Index(0x6098), SubIndex(0), &Value::I8(1)),
             Err(SdoAbort::InvalidValue)
