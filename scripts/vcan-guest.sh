@@ -114,6 +114,20 @@ tail -n 40 "$job/decoded.txt"
 "$PYTHON" "$REPO/scripts/interop/check_mainjob.py" "$job" --decoded "$job/decoded.txt" | tee "$job/check.log"
 check "candump capture (python-can and gateway decode) and summary.json of the main job"
 
+# The same capture as pcapng (gateway decode --pcapng), read by Debian's
+# tshark with its CANopen dissector: every frame of the log, in order, with
+# time, identifier and data, and the NMT, SDO, SYNC, PDO and heartbeat frames
+# named (scripts/interop/check_pcapng.py; scripts/vcan.sh installs tshark).
+command -v tshark >/dev/null || { echo "vcan: FAIL tshark missing (apt-get install tshark)"; exit 1; }
+"$BIN/gateway" decode "$job/bus.candump" --pcapng "$job/bus.pcapng" > /dev/null
+for sub in data canopen; do
+    tshark -r "$job/bus.pcapng" -d "can.subdissector,$sub" -T fields -E separator='|' \
+        -e frame.time_epoch -e can.id -e can.len -e data.data -e _ws.col.Info \
+        > "$job/bus.$sub.tshark" 2> "$job/tshark.err" || { cat "$job/tshark.err"; exit 1; }
+done
+"$PYTHON" "$REPO/scripts/interop/check_pcapng.py" "$job/bus.candump" "$job/bus" | tee "$job/check-pcapng.log"
+check "tshark reads the main job's capture as pcapng (gateway decode --pcapng)"
+
 # 4. python-can with interface="socketcan" exchanging frames with a real drive
 #    process on vcan0 (SDO reads of 0x1000/0x1018, an abort, heartbeats after
 #    0x1017 := 100 ms), then the gateway's tools over SocketCAN: scan, monitor.

@@ -16,8 +16,9 @@
 # binaries by path. Set VCAN_FORCE_VM=1 to use the VM even where vcan exists.
 #
 # Set-up it does itself (as root, on Debian): qemu-system-x86, a Debian
-# kernel with the vcan module, busybox-static, can-utils, kmod, iproute2, and
-# virtme-ng (PyPI) in .venv-vng.
+# kernel with the vcan module, busybox-static, can-utils, kmod, iproute2,
+# tshark (the guest dissects the main job's capture), and virtme-ng (PyPI) in
+# .venv-vng.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
 [ $# -ge 1 ] || { echo "usage: scripts/vcan.sh COMMAND [ARG...]" >&2; exit 2; }
@@ -50,6 +51,7 @@ dpkg -s busybox-static >/dev/null 2>&1 || need_pkgs+=(busybox-static)
 command -v candump >/dev/null || need_pkgs+=(can-utils)
 command -v modprobe >/dev/null || need_pkgs+=(kmod)
 command -v ip >/dev/null || need_pkgs+=(iproute2)
+command -v tshark >/dev/null || need_pkgs+=(tshark)
 if [ ${#need_pkgs[@]} -gt 0 ]; then
     echo "vcan.sh: installing ${need_pkgs[*]} (about a minute)" >&2
     t0=$SECONDS
