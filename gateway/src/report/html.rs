@@ -356,6 +356,19 @@ const PHASE_COLOURS: [&str; 8] = [
     "#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#9c755f",
 ];
 
+/// Whether the work-around `w` ("OBJECT: what was done", as bring-up
+/// records it) is about the table row `name`: the same object and
+/// sub-index, or the same object where either names no sub-index (a
+/// work-around on 0x1400:5 marks that row only, not 0x1400:1).
+fn workaround_names(w: &str, name: &str) -> bool {
+    let Some((object, _)) = w.split_once(": ") else {
+        return false;
+    };
+    let index = |s: &str| s.split(':').next().unwrap_or(s).to_owned();
+    object == name
+        || (index(object) == index(name) && !(object.contains(':') && name.contains(':')))
+}
+
 /// The drives as one table: a row per object bring-up judged, a column per
 /// node, the value found (what bring-up did with it on hover); a
 /// work-around is marked ⚠ and listed below.
@@ -401,10 +414,7 @@ fn drives_table(h: &mut String, drives: &Value) {
                 .into_iter()
                 .flatten()
                 .filter_map(Value::as_str)
-                .any(|w| {
-                    w.starts_with(&format!("{name}:"))
-                        || w.starts_with(&format!("{}:", name.split(':').next().unwrap_or(name)))
-                });
+                .any(|w| workaround_names(w, name));
             match o {
                 Some(o) => {
                     let _ = write!(
@@ -761,6 +771,20 @@ fn strip_prolog(svg: &str) -> &str {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_work_around_marks_its_own_row_only() {
+        let w = "0x1400:5: RPDO event timer absent; the heartbeat watches the master";
+        assert!(super::workaround_names(w, "0x1400:5"));
+        assert!(!super::workaround_names(w, "0x1400:1"));
+        assert!(super::workaround_names(w, "0x1400"));
+        assert!(super::workaround_names(
+            "0x607C: absent, written nowhere",
+            "0x607C:0"
+        ));
+        assert!(!super::workaround_names("0x607C: absent", "0x6072:0"));
+        assert!(!super::workaround_names("no colon here", "0x6072:0"));
+    }
+
     use super::*;
     use serde_json::json;
 
