@@ -620,11 +620,9 @@ fn write_log(
     };
     let mut candump = open(logs.candump);
     let mut pcapng = open(logs.pcapng);
-    let mut encoder = protocol::pcapng::Encoder::default();
+    let (mut encoder, header) = protocol::pcapng::Encoder::new();
     let mut bytes = Vec::with_capacity(64 * 1024);
     if let Some((path, out)) = pcapng.as_mut() {
-        let (e, header) = protocol::pcapng::Encoder::new();
-        encoder = e;
         out.write_all(&header).map_err(fail(path))?;
     }
     let flush = |candump: &mut Option<(PathBuf, io::BufWriter<std::fs::File>)>,

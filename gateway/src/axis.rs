@@ -48,7 +48,7 @@ use crate::config::{Config, DRIVES, Units};
 use crate::control::VelocityPi;
 use crate::exit::BadInput;
 use crate::master::{Pace, bringup, cycle, link};
-use crate::sequence::Inputs;
+use crate::sequence::{Inputs, Settle};
 
 /// How far past the commanded travel the jogged leg may get before
 /// everything stops, m.
@@ -156,30 +156,9 @@ pub enum AxisStatus {
 }
 
 /// The checks of every cycle (module docs): a fault, a limit switch, a leg
-/// over the speed limit.
-fn guard(inputs: &Inputs, units: &[Units; DRIVES], speed_limit: f64) -> Option<String> {
-    for (k, d) in inputs.drives.iter().enumerate() {
-        if d.fault() {
-            return Some(format!(
-                "drive {}: statusword {:#06x} reports a fault",
-                k + 1,
-                d.statusword
-            ));
-        }
-        if d.limit_switch() {
-            return Some(format!("drive {}: limit switch hit", k + 1));
-        }
-        let v = f64::from(d.velocity_counts_per_s) * units[k].m_per_count;
-        if v.abs() > speed_limit {
-            return Some(format!(
-                "drive {}: leg speed {:.1} mm/s above limits.speed_limit_m_per_s ({:.1} mm/s)",
-                k + 1,
-                v * 1e3,
-                speed_limit * 1e3
-            ));
-        }
-    }
-    None
+/// over the speed limit, as the sequence makes them.
+fn guard(inputs: &Inputs, limit_counts_per_s: f64) -> Option<String> {
+    crate::sequence::safety(inputs, limit_counts_per_s).map(|f| f.to_string())
 }
 
 fn outputs_for(leg: usize, cw: u16, torque_nm: f64) -> AxisOutputs {
@@ -206,17 +185,18 @@ pub struct Jog {
     dt: f64,
     pi: VelocityPi,
     friction_nm: f64,
-    speed_limit: f64,
-    settle_speed: f64,
+    /// limits.speed_limit_m_per_s in counts/s.
+    limit_cps: f64,
+    settle_cps: f64,
     settle_cycles: u64,
-    units: [Units; DRIVES],
+    units: Units,
     max_travel_m: f64,
     start_counts: Option<i32>,
     k: u64,
     v_ref: f64,
     stopping_since: Option<u64>,
-    /// The settle window: its first cycle and the leg's counts then.
-    window: Option<(u64, i32)>,
+    /// Every leg at rest, from positions (the free ones too).
+    settle: Settle,
 }
 
 impl Jog {
@@ -258,6 +238,7 @@ impl Jog {
         }
         let dt = cfg.cycle_period_s();
         let accel = cfg.homing.acceleration_m_per_s2.max(1e-6);
+        let units = cfg.node_units(leg);
         Ok(Jog {
             leg,
             pv,
@@ -268,28 +249,28 @@ impl Jog {
             dt,
             pi: VelocityPi::new(cfg.calibration.approach_velocity),
             friction_nm: cfg.homing.friction_feedforward_nm,
-            speed_limit,
-            settle_speed: cfg.homing.settle_speed_m_per_s,
+            limit_cps: speed_limit / units.m_per_count,
+            settle_cps: cfg.homing.settle_speed_m_per_s / units.m_per_count,
             settle_cycles: (cfg.homing.settle_time_s / dt).ceil().max(1.0) as u64,
-            units: std::array::from_fn(|k| cfg.node_units(k)),
+            units,
             // the ramps add at most v²/a of travel
             max_travel_m: travel + v_m_per_s * v_m_per_s / accel + TRAVEL_MARGIN_M,
             start_counts: None,
             k: 0,
             v_ref: 0.0,
             stopping_since: None,
-            window: None,
+            settle: Settle::default(),
         })
     }
 
     /// One cycle.
     pub fn step(&mut self, inputs: &Inputs) -> (AxisOutputs, AxisStatus) {
         let zero = outputs_for(self.leg, ENABLE_OPERATION, 0.0);
-        if let Some(why) = guard(inputs, &self.units, self.speed_limit) {
+        if let Some(why) = guard(inputs, self.limit_cps) {
             return (zero, AxisStatus::Failed(why));
         }
         let d = &inputs.drives[self.leg];
-        let u = self.units[self.leg];
+        let u = self.units;
         let start = *self.start_counts.get_or_insert(d.position_counts);
         let travel = f64::from(d.position_counts.wrapping_sub(start)) * u.m_per_count;
         if travel.abs() > self.max_travel_m {
@@ -326,17 +307,10 @@ impl Jog {
         self.k += 1;
         if target == 0.0 && self.v_ref == 0.0 {
             let since = *self.stopping_since.get_or_insert(self.k);
-            // At rest from positions over the window, not from each cycle's
-            // count-difference velocity (it spikes at every count a
-            // creeping leg passes).
-            let (w0, c0) = *self.window.get_or_insert((self.k, d.position_counts));
-            let moved = f64::from(d.position_counts.wrapping_sub(c0)).abs() * u.m_per_count;
-            let mut settled = false;
-            if self.k - w0 >= self.settle_cycles {
-                settled = moved <= self.settle_speed * (self.k - w0) as f64 * self.dt;
-                self.window = Some((self.k, d.position_counts));
-            }
-            if settled {
+            if self
+                .settle
+                .update(inputs, self.settle_cps, self.settle_cycles, self.dt)
+            {
                 return (
                     zero,
                     AxisStatus::Done(format!(
@@ -397,8 +371,8 @@ impl Jog {
 pub struct DriveHoming {
     leg: usize,
     method: i8,
-    units: [Units; DRIVES],
-    speed_limit: f64,
+    /// limits.speed_limit_m_per_s in counts/s.
+    limit_cps: f64,
     dt: f64,
     timeout_cycles: u64,
     /// An unchanged TPDO2 comes at least once per event timer: after this
@@ -417,8 +391,7 @@ impl DriveHoming {
         DriveHoming {
             leg,
             method,
-            units: std::array::from_fn(|k| cfg.node_units(k)),
-            speed_limit: cfg.limits.speed_limit_m_per_s,
+            limit_cps: cfg.limits.speed_limit_m_per_s / cfg.node_units(leg).m_per_count,
             dt,
             timeout_cycles: (cfg.homing.timeout_s / dt).ceil() as u64,
             fresh_after: (ms * 1e-3 / dt).ceil() as u64 + 2,
@@ -430,7 +403,7 @@ impl DriveHoming {
     /// One cycle.
     pub fn step(&mut self, inputs: &Inputs) -> (AxisOutputs, AxisStatus) {
         let run = outputs_for(self.leg, HOMING_START, 0.0);
-        if let Some(why) = guard(inputs, &self.units, self.speed_limit) {
+        if let Some(why) = guard(inputs, self.limit_cps) {
             return (run, AxisStatus::Failed(why));
         }
         let d = &inputs.drives[self.leg];

@@ -513,32 +513,29 @@ fn monitor_prints_its_summary_when_the_hub_goes_away() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `gateway axis` to completion (at most `limit`), its log in `log`.
+/// `gateway axis` to completion (at most `limit`, killed after), its log in
+/// `log`.
 fn axis(bins: &Path, args: &[&str], log: &Path, limit: Duration) -> Output {
-    let mut child = Guard(
-        Command::new(bins.join("gateway"))
-            .env_remove("GATEWAY_BUS")
-            .arg("axis")
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(log).expect("log file"))
-            .spawn()
-            .expect("gateway starts"),
-    );
+    let mut child = Command::new(bins.join("gateway"))
+        .env_remove("GATEWAY_BUS")
+        .arg("axis")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).expect("log file"))
+        .spawn()
+        .expect("gateway starts");
     let t0 = Instant::now();
-    while child.0.try_wait().expect("wait").is_none() {
-        assert!(
-            t0.elapsed() < limit,
-            "gateway axis {args:?} did not finish in {limit:?} ({})",
-            log.display()
-        );
+    while child.try_wait().expect("wait").is_none() {
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            panic!(
+                "gateway axis {args:?} did not finish in {limit:?} ({})",
+                log.display()
+            );
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
-    let out = std::mem::replace(
-        &mut child.0,
-        Command::new("true").spawn().expect("a placeholder child"),
-    );
-    out.wait_with_output().expect("output")
+    child.wait_with_output().expect("output")
 }
 
 /// One-axis commissioning against the simulated world: a jog and a drive's

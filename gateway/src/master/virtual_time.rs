@@ -785,6 +785,11 @@ fn the_drives_watch_the_gateways_heartbeat_and_stop_on_its_loss() {
          after the loss began, consumer time {:?}",
         entry.timeout()
     );
+    assert_all_quick_stopped(&p);
+}
+
+/// Every drive in Quick stop active.
+fn assert_all_quick_stopped(p: &Pair) {
     for k in 0..4 {
         assert_eq!(
             p.drive(k).power_state(),
@@ -1245,12 +1250,5 @@ fn the_quick_stop_reaches_every_drive_at_the_next_sync() {
     let until = p.now + p.period;
     while p.exchange() {}
     p.run_until(until.since_epoch() - p.now.since_epoch(), |_| false);
-    for k in 0..4 {
-        assert_eq!(
-            p.drive(k).power_state(),
-            PowerState::QuickStopActive,
-            "drive {}",
-            k + 1
-        );
-    }
+    assert_all_quick_stopped(&p);
 }

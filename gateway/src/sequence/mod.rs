@@ -746,22 +746,7 @@ impl Sequencer {
             Stage::Tracking(_) => self.cfg.tracking.speed_limit_m_per_s,
             _ => self.cfg.limits.speed_limit_m_per_s,
         };
-        let limit = speed_limit / self.units.m_per_count;
-        for (i, d) in inp.drives.iter().enumerate() {
-            if d.fault() {
-                return Some(Failure::DriveFault { drive: i + 1 });
-            }
-            if d.limit_switch() {
-                return Some(Failure::LimitSwitch { drive: i + 1 });
-            }
-            if f64::from(d.velocity_counts_per_s).abs() > limit {
-                return Some(Failure::OverSpeed {
-                    drive: i + 1,
-                    speed_counts_per_s: d.velocity_counts_per_s,
-                });
-            }
-        }
-        None
+        safety(inp, speed_limit / self.units.m_per_count)
     }
 
     fn fail(&mut self, f: Failure, out: &mut Outputs) -> Status {
@@ -794,6 +779,27 @@ pub enum PhaseStatus {
     Done,
     /// Stopped.
     Failed(Failure),
+}
+
+/// The checks of every cycle that stop everything: a drive's fault bit, a
+/// limit switch, a leg faster than `limit_counts_per_s` (the sequence's, and
+/// one-axis commissioning's, [`crate::axis`]).
+pub(crate) fn safety(inp: &Inputs, limit_counts_per_s: f64) -> Option<Failure> {
+    for (i, d) in inp.drives.iter().enumerate() {
+        if d.fault() {
+            return Some(Failure::DriveFault { drive: i + 1 });
+        }
+        if d.limit_switch() {
+            return Some(Failure::LimitSwitch { drive: i + 1 });
+        }
+        if f64::from(d.velocity_counts_per_s).abs() > limit_counts_per_s {
+            return Some(Failure::OverSpeed {
+                drive: i + 1,
+                speed_counts_per_s: d.velocity_counts_per_s,
+            });
+        }
+    }
+    None
 }
 
 /// Tracks "all legs still for a while".
