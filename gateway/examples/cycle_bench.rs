@@ -337,6 +337,7 @@ async fn run_mem(args: &Args, config: &Path) -> anyhow::Result<(Trace, anyhow::R
         identify: false,
         dry_run: false,
         enable_motion: false,
+        store: false,
     };
     // `master::run` is not `Send` (its injected clock): it runs on this
     // task, the drives are spawned once the master is on the bus.

@@ -521,6 +521,7 @@ pub async fn run(cmd: AxisCommand) -> anyhow::Result<String> {
         real_bus,
         simulator_only: !real_bus && !common.enable_motion,
         enable_only: Some(the_node),
+        store: false,
     };
     let result = async {
         let ids = link.bring_up(&cfg, bopts).await?;

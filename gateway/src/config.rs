@@ -822,9 +822,10 @@ impl Config {
 
     /// Parse and validate TOML text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Config, ConfigError> {
-        let cfg: Config = parse_toml(text, file)?;
+        let mut cfg: Config = parse_toml(text, file)?;
         exact_arrays(text, &cfg, file)?;
         cfg.validate(file)?;
+        cfg.load_drive_dictionaries(file)?;
         Ok(cfg)
     }
 
@@ -845,6 +846,27 @@ impl Config {
         let t: Table = parse_toml(&text, path)?;
         self.calibration_data = t.calibration_data;
         self.check_calibration_data(path)
+    }
+
+    /// Every `[[drives]]` entry's `eds` read and its `sdo` init list
+    /// resolved ([`crate::dictionary`]); errors name the field.
+    fn load_drive_dictionaries(&mut self, file: &Path) -> Result<(), ConfigError> {
+        let bad = |field: String, message: String| ConfigError::Field {
+            file: file.to_owned(),
+            field,
+            message,
+        };
+        for (i, d) in self.drives.iter_mut().enumerate() {
+            if let Some(eds) = &d.eds {
+                let path = crate::dictionary::eds_path(file, eds);
+                let parsed = crate::dictionary::load_eds(&path)
+                    .map_err(|m| bad(format!("drives[{i}].eds"), m))?;
+                d.dictionary = Some(std::sync::Arc::new(parsed));
+            }
+            d.init = crate::dictionary::resolve_init(&d.sdo, d.dictionary.as_deref())
+                .map_err(|(f, m)| bad(format!("drives[{i}].{f}"), m))?;
+        }
+        Ok(())
     }
 
     /// Unit conversions of the nominal robot.
@@ -2064,5 +2086,53 @@ mod tests {
         assert!(e.to_string().contains("0.5 N·m"), "{e}");
         let e = with("[[drives]]\nnode = 2\n[[drives]]\nnode = 2\n").unwrap_err();
         assert_eq!(e.field(), Some("drives[1].node"), "{e}");
+    }
+
+    #[test]
+    fn a_drives_eds_is_read_beside_the_configuration_and_its_init_list_resolved() {
+        let dir = std::env::temp_dir().join(format!("gw-eds-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("eds")).unwrap();
+        let eds = "[OptionalObjects]\nSupportedObjects=1\n1=0x2004\n\
+                   [2004]\nParameterName=Home switch polarity\nObjectType=0x7\n\
+                   DataType=0x0005\nAccessType=rw\nDefaultValue=0\n\
+                   [1000]\nParameterName=broken\n";
+        std::fs::write(
+            dir.join("eds/drive.eds"),
+            eds.replace("[1000]\nParameterName=broken\n", ""),
+        )
+        .unwrap();
+        std::fs::write(dir.join("eds/broken.eds"), eds).unwrap();
+        let file = dir.join("gateway.toml");
+        let with = |extra: &str| Config::parse(&format!("{DEFAULT_TOML}\n{extra}"), &file);
+        let c = with(
+            "[[drives]]\nnode = 3\neds = \"eds/drive.eds\"\n\
+             sdo = [ { object = \"0x2004\", value = \"1\" }, \
+             { object = \"0x2100:2\", value = \"-3\", type = \"i16\" } ]\n",
+        );
+        // 0x2100 is not in that EDS: refused, naming the entry
+        let e = c.unwrap_err();
+        assert_eq!(e.field(), Some("drives[0].sdo[1].object"), "{e}");
+        let c = with(
+            "[[drives]]\nnode = 3\neds = \"eds/drive.eds\"\n\
+             sdo = [ { object = \"0x2004\", value = \"1\" } ]\n",
+        )
+        .unwrap();
+        let p = c.drive_profile(2).0;
+        assert!(p.dictionary.is_some());
+        assert_eq!(p.init[0].bytes, vec![1]);
+        assert_eq!(p.init[0].name, "Home switch polarity");
+        let e = with("[[drives]]\nnode = 3\neds = \"eds/broken.eds\"\n").unwrap_err();
+        assert_eq!(e.field(), Some("drives[0].eds"), "{e}");
+        let text = e.to_string();
+        assert!(
+            text.contains("broken.eds: line ") && text.contains("[1000]"),
+            "{text}"
+        );
+        let e = with("[[drives]]\nnode = 3\neds = \"eds/none.eds\"\n").unwrap_err();
+        assert!(e.to_string().contains("none.eds: cannot read"), "{e}");
+        let e = with("[[drives]]\nnode = 3\nsdo = [ { object = \"0x2004\", value = \"1\" } ]\n")
+            .unwrap_err();
+        assert_eq!(e.field(), Some("drives[0].sdo[0].type"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

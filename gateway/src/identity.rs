@@ -46,12 +46,46 @@ pub struct NodeBringup {
     pub objects: Vec<ObjectCheck>,
     /// The work-arounds made (empty for a drive that has everything).
     pub workarounds: Vec<String>,
-    /// `--dry-run`: the SDO writes bring-up would make, none sent.
+    /// The SDO writes of bring-up's configuration, in order (`--dry-run`:
+    /// planned, none sent).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub planned_writes: Vec<PlannedWrite>,
     /// Which optional objects configure() may write.
     #[serde(skip)]
     pub present: Present,
+    /// The `[[drives]] sdo` init list as written, with each answer.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub init_list: Vec<InitAnswer>,
+    /// `--store`: the answer to 0x1010:1 "save", when asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stored: Option<String>,
+}
+
+/// One init-list write and the drive's answer.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct InitAnswer {
+    /// Its configuration field, `drives[0].sdo[1]`.
+    pub field: String,
+    /// `0x60d0:1`.
+    pub object: String,
+    /// The object's name in the EDS, or empty.
+    pub name: String,
+    /// The value as configured.
+    pub value: String,
+    /// The answer: `written`.
+    pub answer: String,
+}
+
+/// Who asked for a planned write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WriteOrigin {
+    /// Bring-up's own configuration.
+    #[default]
+    Gateway,
+    /// `drives[entry].sdo[k]`: (entry, k).
+    InitList(usize, usize),
+    /// `--store`.
+    Store,
 }
 
 /// One object's check at bring-up.
@@ -81,6 +115,9 @@ pub struct PlannedWrite {
     pub bytes: Vec<u8>,
     /// What it does.
     pub meaning: String,
+    /// Who asked for it.
+    #[serde(skip)]
+    pub origin: WriteOrigin,
 }
 
 impl std::fmt::Display for PlannedWrite {

@@ -26,6 +26,7 @@
 pub mod axis;
 pub mod config;
 pub mod control;
+pub mod dictionary;
 pub mod exit;
 pub mod identity;
 pub mod master;

@@ -188,6 +188,12 @@ struct CommonArgs {
     /// docs/REAL-DRIVES.md's safety checklist first.
     #[arg(long)]
     enable_motion: bool,
+    /// After configuring each drive, write 0x1010:1 "save" (CiA 301 store
+    /// parameters) so that it keeps the configuration over a power cycle.
+    /// Never by default; on a bus that is not virtual only with
+    /// --enable-motion.
+    #[arg(long)]
+    store: bool,
 }
 
 #[derive(Debug, Args)]
@@ -329,6 +335,7 @@ fn main() -> ExitCode {
         recover: args.recover,
         dry_run: args.dry_run,
         enable_motion: args.enable_motion,
+        store: args.store,
     };
     on_runtime(gateway::master::run(opts), |()| {})
 }

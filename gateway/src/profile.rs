@@ -128,6 +128,22 @@ pub struct DriveProfile {
     /// Operating modes allowed, in order of preference; default `["cst"]`.
     #[serde(default = "cst_only")]
     pub modes: Vec<OperatingMode>,
+    /// The drive's EDS or DCF (CiA 306-1; relative to the configuration
+    /// file's folder): bring-up's writes and PDO mappings are checked against
+    /// it before anything is written, the tools name its objects
+    /// ([`crate::dictionary`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eds: Option<std::path::PathBuf>,
+    /// The drive's vendor set-up, written in order at bring-up before the
+    /// gateway's own configuration ([`crate::dictionary::InitWrite`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sdo: Vec<crate::dictionary::InitWrite>,
+    /// `eds` as read when the configuration was loaded.
+    #[serde(skip)]
+    pub dictionary: Option<std::sync::Arc<protocol::eds::Eds>>,
+    /// `sdo` resolved to bytes when the configuration was loaded.
+    #[serde(skip)]
+    pub init: Vec<crate::dictionary::ResolvedWrite>,
 }
 
 fn plus_one() -> i8 {
@@ -164,6 +180,10 @@ impl DriveProfile {
             max_motor_speed_rpm: None,
             homing: HomingStrategy::Marks,
             modes: cst_only(),
+            eds: None,
+            sdo: Vec::new(),
+            dictionary: None,
+            init: Vec::new(),
         }
     }
 
@@ -365,6 +385,21 @@ pub enum ProfileRefusal {
         expected_nm: f64,
         /// Drive.
         found_nm: f64,
+    },
+    /// Bring-up's writes do not fit the drive's EDS ([`crate::dictionary::check_plan`]).
+    #[error(
+        "node {node}: the configuration does not fit the drive's EDS ({profile}.eds = {file}), \
+         nothing written: {problems}"
+    )]
+    Eds {
+        /// Node-ID.
+        node: u8,
+        /// `drives[i]`.
+        profile: String,
+        /// The EDS's path as configured.
+        file: String,
+        /// Every reason, `; `-separated.
+        problems: String,
     },
     /// An object the sequence cannot work without is absent.
     #[error("node {node}: {object:#06x} {what} is absent (SDO abort 0x06020000): {why}")]

@@ -381,6 +381,24 @@ fn strip_comment(line: &str) -> &str {
     line
 }
 
+/// The length in bits of a CiA 301 data type (§7.1.6, Table 44 codes), or
+/// `None` for the variable-length ones (VISIBLE_STRING, OCTET_STRING,
+/// UNICODE_STRING, DOMAIN) and codes that are not basic types.
+pub const fn type_bits(code: u16) -> Option<u32> {
+    Some(match code {
+        0x0001 | 0x0002 | 0x0005 => 8,
+        0x0003 | 0x0006 => 16,
+        0x0010 | 0x0016 => 24,
+        0x0004 | 0x0007 | 0x0008 => 32,
+        0x0012 | 0x0018 => 40,
+        0x0013 | 0x0019 => 48,
+        0x000C | 0x000D => 48,
+        0x0014 | 0x001A => 56,
+        0x0011 | 0x0015 | 0x001B => 64,
+        _ => return None,
+    })
+}
+
 /// An integer as CiA 306 writes it: decimal, `0x` hexadecimal, octal with a
 /// leading 0, or (in default values) `$NODEID` plus or minus such a number
 /// in either order, resolved with `node` (`None`: not a number).

@@ -27,7 +27,7 @@ use protocol::{CobId, NodeId};
 use super::MasterError;
 use crate::config::{Config, Units};
 use crate::identity::Present;
-pub use crate::identity::{Identity, NodeBringup, ObjectCheck, PlannedWrite};
+pub use crate::identity::{Identity, NodeBringup, ObjectCheck, PlannedWrite, WriteOrigin};
 use crate::profile::{DriveProfile, HomingStrategy, ProfileRefusal, choose_mode, motor_rpm};
 
 /// How bring-up runs.
@@ -47,7 +47,14 @@ pub struct BringupOptions {
     /// and started but left as they are (one-axis commissioning,
     /// [`crate::axis`]). `None`: every node.
     pub enable_only: Option<protocol::NodeId>,
+    /// After each node's configuration, 0x1010:1 "save" (CiA 301
+    /// §7.5.2.13): the drive keeps it over a power cycle. Never by default.
+    pub store: bool,
 }
+
+/// The "save" signature of 0x1010 (CiA 301 §7.5.2.13: ASCII `s a v e`,
+/// little-endian).
+pub const SAVE_SIGNATURE: u32 = 0x6576_6173;
 
 fn u32_of(d: &[u8]) -> u32 {
     let mut b = [0u8; 4];
@@ -740,6 +747,10 @@ struct Writer {
 
 impl Writer {
     fn write(&mut self, index: u16, sub: u8, data: &[u8], meaning: &str) {
+        self.write_for(index, sub, data, meaning, WriteOrigin::Gateway);
+    }
+
+    fn write_for(&mut self, index: u16, sub: u8, data: &[u8], meaning: &str, origin: WriteOrigin) {
         let value = match data.len() {
             1 => format!("{:#04x}", data[0]),
             2 => format!("{:#06x}", u16::from_le_bytes([data[0], data[1]])),
@@ -756,6 +767,7 @@ impl Writer {
             value,
             meaning: meaning.to_owned(),
             bytes: data.to_vec(),
+            origin,
         });
     }
 
@@ -872,14 +884,48 @@ enum PdoSend {
     },
 }
 
-/// The SDO writes that configure node `n` (CiA 301 §7.5.2.35 PDO mapping
-/// procedure, heartbeat, cycle period, CiA 402 limits and mode), in order,
-/// from what [`evaluate`] found in `rec`.
-pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWrite> {
+/// The SDO writes that configure node `n`, in order, from what [`evaluate`]
+/// found in `rec`: the drive's `[[drives]] sdo` init list first (vendor
+/// set-up, [`crate::dictionary`]), then the gateway's own (CiA 301
+/// §7.5.2.35 PDO mapping procedure, heartbeat, cycle period, CiA 402 limits
+/// and mode), and with `store` 0x1010:1 "save" last.
+pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup, store: bool) -> Vec<PlannedWrite> {
     let mut w = Writer {
         node: n,
         planned: Vec::new(),
     };
+    if let Some(at) = cfg.drives.iter().position(|d| d.node == n) {
+        for (k, init) in cfg.drives[at].init.iter().enumerate() {
+            let name = if init.name.is_empty() {
+                String::new()
+            } else {
+                format!(" {}", init.name)
+            };
+            w.write_for(
+                init.index,
+                init.sub,
+                &init.bytes,
+                &format!("drives[{at}].sdo[{k}]{name} = {}", init.value),
+                WriteOrigin::InitList(at, k),
+            );
+        }
+    }
+    gateway_writes(cfg, &mut w, rec);
+    if store {
+        w.write_for(
+            0x1010,
+            1,
+            &SAVE_SIGNATURE.to_le_bytes(),
+            "store parameters: save all (\"save\", --store)",
+            WriteOrigin::Store,
+        );
+    }
+    w.planned
+}
+
+/// The gateway's own configuration writes (see [`plan_writes`]).
+fn gateway_writes(cfg: &Config, w: &mut Writer, rec: &NodeBringup) {
+    let n = w.node;
     let p = rec.present;
     w.map_pdo(
         "TPDO1",
@@ -1001,5 +1047,4 @@ pub fn plan_writes(cfg: &Config, n: NodeId, rec: &NodeBringup) -> Vec<PlannedWri
         &[rec.mode.code() as u8],
         &format!("modes of operation: {}", rec.mode.name()),
     );
-    w.planned
 }

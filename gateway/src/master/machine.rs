@@ -28,7 +28,9 @@ use protocol::sdo::{SdoAbort, SdoError, Transfer, TransportError};
 use protocol::{CobId, Frame, Index, NodeId, SubIndex, Timestamp};
 
 use super::MasterError;
-use super::bringup::{self, BringupOptions, Identity, Need, ObjectRead, PlannedWrite, Readings};
+use super::bringup::{
+    self, BringupOptions, Identity, Need, ObjectRead, PlannedWrite, Readings, WriteOrigin,
+};
 use super::sdo_pool::{SdoPool, StartError};
 use crate::config::Config;
 use crate::sequence::probe::Latch;
@@ -854,7 +856,7 @@ enum Stage {
     Configure {
         leg: usize,
         writes: VecDeque<PlannedWrite>,
-        current: bool,
+        current: Option<PlannedWrite>,
     },
     /// NMT start sent (attempt `attempt`); every heartbeat must say
     /// Operational by `deadline`.
@@ -1052,6 +1054,7 @@ impl Bringup {
         self.stage = if next < m.nodes.len() {
             self.identify(next)
         } else {
+            self.plan_all()?;
             self.configure(0)
         };
         Ok(true)
@@ -1070,16 +1073,45 @@ impl Bringup {
             return Ok(false);
         };
         let node = m.nodes[*leg];
-        if *current {
+        if let Some(w) = current.take() {
             let Some(r) = m.take_sdo(node) else {
+                *current = Some(w);
                 return Ok(false);
             };
-            r?;
-            *current = false;
+            let rec = &mut self.ids[*leg].bringup;
+            match (w.origin, r) {
+                (WriteOrigin::InitList(at, k), Ok(_)) => {
+                    rec.init_list.push(crate::identity::InitAnswer {
+                        field: format!("drives[{at}].sdo[{k}]"),
+                        object: format!("{:#06x}:{}", w.index, w.sub),
+                        name: cfg.drives[at].init[k].name.clone(),
+                        value: cfg.drives[at].init[k].value.clone(),
+                        answer: "written".to_owned(),
+                    });
+                }
+                (WriteOrigin::InitList(at, k), Err(e)) => {
+                    return Err(MasterError::InitWrite {
+                        field: format!("drives[{at}].sdo[{k}]"),
+                        source: Box::new(e),
+                    });
+                }
+                (WriteOrigin::Store, Ok(_)) => {
+                    rec.stored = Some("saved (0x1010:1 \"save\" confirmed)".to_owned());
+                }
+                (WriteOrigin::Store, Err(e)) => {
+                    return Err(MasterError::InitWrite {
+                        field: "--store".to_owned(),
+                        source: Box::new(e),
+                    });
+                }
+                (WriteOrigin::Gateway, r) => {
+                    r?;
+                }
+            }
         }
         if let Some(w) = writes.pop_front() {
             m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
-            *current = true;
+            *current = Some(w);
             return Ok(false);
         }
         tracing::info!(
@@ -1259,25 +1291,50 @@ impl Bringup {
         }
     }
 
-    /// The Configure stage of `leg`, or, in a dry run, the writes recorded
-    /// unsent and the next leg (after the last: finished).
-    fn configure(&mut self, leg: usize) -> Stage {
-        let mut leg = leg;
-        while self.opts.dry_run && leg < self.ids.len() {
+    /// Every leg's writes planned ([`bringup::plan_writes`]) and, where the
+    /// drive's profile has an EDS, checked against it
+    /// ([`crate::dictionary::check_plan`]) before anything is written at
+    /// any node: a problem at one node refuses bring-up with all of that
+    /// node's reasons.
+    fn plan_all(&mut self) -> Result<(), MasterError> {
+        for leg in 0..self.ids.len() {
             let id = &mut self.ids[leg];
             let node = NodeId::new(id.node).unwrap_or(NodeId::MIN);
-            id.bringup.planned_writes = bringup::plan_writes(&self.cfg, node, &id.bringup);
-            leg += 1;
+            let plan = bringup::plan_writes(&self.cfg, node, &id.bringup, self.opts.store);
+            let (profile, entry) = self.cfg.drive_profile(leg);
+            if let (Some(eds), Some(at)) = (&profile.dictionary, entry) {
+                let file = profile
+                    .eds
+                    .as_deref()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default();
+                let c = crate::dictionary::check_plan(eds, &file, &plan);
+                id.bringup.objects.extend(c.checks);
+                if !c.problems.is_empty() {
+                    return Err(crate::profile::ProfileRefusal::Eds {
+                        node: id.node,
+                        profile: format!("drives[{at}]"),
+                        file,
+                        problems: c.problems.join("; "),
+                    }
+                    .into());
+                }
+            }
+            id.bringup.planned_writes = plan;
         }
+        Ok(())
+    }
+
+    /// The Configure stage of `leg` (its planned writes), or, in a dry run,
+    /// finished: the writes stay recorded, unsent.
+    fn configure(&mut self, leg: usize) -> Stage {
         if self.opts.dry_run {
             return Stage::Idle;
         }
-        let id = &self.ids[leg];
-        let node = NodeId::new(id.node).unwrap_or(NodeId::MIN);
         Stage::Configure {
             leg,
-            writes: bringup::plan_writes(&self.cfg, node, &id.bringup).into(),
-            current: false,
+            writes: self.ids[leg].bringup.planned_writes.clone().into(),
+            current: None,
         }
     }
 }

@@ -77,6 +77,9 @@ pub struct RunOptions {
     /// `--enable-motion`: consent to enable drives on a bus that is not
     /// virtual ([`crate::profile::motion_needs_consent`]).
     pub enable_motion: bool,
+    /// `--store`: 0x1010:1 "save" at every drive after its configuration
+    /// (behind the same gate as `enable_motion` on a real bus).
+    pub store: bool,
 }
 
 /// The real clock the tracking stage measures the MPC's solve time with.
@@ -309,6 +312,15 @@ pub enum MasterError {
     /// The drive does not fit its profile or the configuration (docs/REAL-DRIVES.md).
     #[error(transparent)]
     Profile(#[from] crate::profile::ProfileRefusal),
+    /// An init-list write (`[[drives]] sdo`) or `--store` failed at the drive.
+    #[error("{field}: {source}")]
+    InitWrite {
+        /// `drives[0].sdo[2]` or `--store`.
+        field: String,
+        /// The transfer's failure (its abort code).
+        #[source]
+        source: Box<MasterError>,
+    },
     /// A node rebooted while running.
     #[error("node {node}: unexpected boot-up (reset) while running")]
     UnexpectedBootUp {
@@ -431,6 +443,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         real_bus,
         simulator_only: !real_bus && !opts.enable_motion,
         enable_only: None,
+        store: opts.store,
     };
     let identities = match link.bring_up(&cfg, bopts).await {
         Ok(ids) => ids,
@@ -598,6 +611,14 @@ fn print_dry_run(ids: &[bringup::Identity]) -> anyhow::Result<()> {
         );
         for w in &id.bringup.workarounds {
             println!("  work-around {w}");
+        }
+        for c in id
+            .bringup
+            .objects
+            .iter()
+            .filter(|c| c.found.starts_with("EDS ") || c.object == "EDS")
+        {
+            println!("  EDS check {}: {} ({})", c.object, c.found, c.handling);
         }
         for w in &id.bringup.planned_writes {
             println!("  would write {w}");

@@ -1252,3 +1252,181 @@ fn the_quick_stop_reaches_every_drive_at_the_next_sync() {
     p.run_until(until.since_epoch() - p.now.since_epoch(), |_| false);
     assert_all_quick_stopped(&p);
 }
+
+/// Node 2's profile with drive-sim's own EDS (as `drive-sim eds` writes
+/// it) and `init` as its `[[drives]] sdo` list.
+fn with_drive_sim_eds(edit: impl FnOnce(&mut protocol::eds::Eds), init: &[(&str, &str)]) -> Config {
+    let mut cfg = gateway_config();
+    let sim = drive_sim::config::Config::default_config();
+    let mut eds = protocol::eds::parse(&drive_sim::eds::generate(&sim)).expect("drive-sim's EDS");
+    edit(&mut eds);
+    let (mut profile, _) = cfg.drive_profile(1);
+    profile.eds = Some("drive-sim.eds".into());
+    profile.sdo = init
+        .iter()
+        .map(|(o, v)| crate::dictionary::InitWrite {
+            object: (*o).into(),
+            value: (*v).into(),
+            ty: None,
+        })
+        .collect();
+    profile.init = crate::dictionary::resolve_init(&profile.sdo, Some(&eds)).expect("init list");
+    profile.dictionary = Some(std::sync::Arc::new(eds));
+    cfg.drives.push(profile);
+    cfg
+}
+
+/// SDO downloads (initiate, CiA 301 §7.2.4.3.3: command specifier 1) the
+/// master sent to node `n`, as (index, sub).
+fn downloads(p: &Pair, n: u8) -> Vec<(u16, u8)> {
+    p.sent
+        .iter()
+        .filter(|f| f.standard_id() == Some(CobId::sdo_rx(node(n)).raw()))
+        .filter(|f| f.data().len() == 8 && f.data()[0] >> 5 == 1)
+        .map(|f| (u16::from_le_bytes([f.data()[1], f.data()[2]]), f.data()[3]))
+        .collect()
+}
+
+#[test]
+fn bring_up_checks_its_writes_against_the_eds_and_writes_the_init_list_first() {
+    let cfg = with_drive_sim_eds(|_| {}, &[("0x6065", "20000"), ("0x6066:0", "50")]);
+    let mut p = Pair::all_default(&cfg);
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up with an EDS that fits");
+    let b = &ids[1].bringup;
+    let answers: Vec<(&str, &str, &str)> = b
+        .init_list
+        .iter()
+        .map(|a| (a.field.as_str(), a.object.as_str(), a.answer.as_str()))
+        .collect();
+    assert_eq!(
+        answers,
+        [
+            ("drives[0].sdo[0]", "0x6065:0", "written"),
+            ("drives[0].sdo[1]", "0x6066:0", "written")
+        ]
+    );
+    let eds = b
+        .objects
+        .iter()
+        .find(|c| c.object == "EDS")
+        .expect("the EDS check");
+    assert!(
+        eds.handling
+            .starts_with(&format!("{n} of {n} planned", n = b.planned_writes.len())),
+        "{eds:?}"
+    );
+    assert!(
+        b.objects
+            .iter()
+            .any(|c| c.object == "0x1a00" && c.found.contains("0x6064:0")),
+        "{:?}",
+        b.objects
+    );
+    // in order: the init list, then the gateway's own writes
+    let d = downloads(&p, 2);
+    assert_eq!(&d[..3], &[(0x6065, 0), (0x6066, 0), (0x1800, 1)], "{d:x?}");
+    assert_eq!(
+        p.drive(1)
+            .od()
+            .get_u32(protocol::Index(0x6065), protocol::SubIndex(0)),
+        Ok(20000)
+    );
+    // the other nodes have no EDS: no check recorded, no init list
+    assert!(ids[0].bringup.init_list.is_empty());
+    assert!(!ids[0].bringup.objects.iter().any(|c| c.object == "EDS"));
+}
+
+#[test]
+fn an_eds_that_lacks_what_bring_up_writes_refuses_it_before_any_write() {
+    // an EDS whose RPDO1 has no event timer and whose target torque is not
+    // mappable (the drive itself has both)
+    let cfg = with_drive_sim_eds(
+        |e| {
+            let o = e.objects.get_mut(&0x1400).unwrap();
+            o.entries.retain(|s, _| *s <= 2);
+            e.objects
+                .get_mut(&0x6071)
+                .unwrap()
+                .entries
+                .get_mut(&0)
+                .unwrap()
+                .pdo_mapping = false;
+        },
+        &[],
+    );
+    let mut p = Pair::all_default(&cfg);
+    let (r, _) = p.bring_up(&cfg, opts());
+    let e = r.expect_err("refused");
+    let text = e.to_string();
+    assert!(
+        matches!(
+            e,
+            MasterError::Profile(crate::profile::ProfileRefusal::Eds { node: 2, .. })
+        ),
+        "{e}"
+    );
+    assert!(text.contains("0x1400:5 (RPDO1 event timer"), "{text}");
+    assert!(text.contains("ends at sub-index 2"), "{text}");
+    assert!(
+        text.contains("maps 0x6071:0: the EDS's Target torque is not mappable"),
+        "{text}"
+    );
+    for n in NODES {
+        assert_eq!(downloads(&p, n), [], "nothing written to node {n}");
+    }
+}
+
+#[test]
+fn store_writes_save_last_and_a_drive_that_refuses_it_fails_bring_up() {
+    let cfg = gateway_config();
+    let store = BringupOptions {
+        store: true,
+        ..BringupOptions::default()
+    };
+    // drive-sim has no 0x1010: its abort is the error, named
+    let mut p = Pair::all_default(&cfg);
+    let (r, _) = p.bring_up(&cfg, store);
+    let e = r.expect_err("no 0x1010");
+    assert!(
+        e.to_string()
+            .starts_with("--store: node 1: SDO 0x1010:1 aborted"),
+        "{e}"
+    );
+    // a drive that has it (its answer given in its place): saved, recorded,
+    // after every other write, with the signature "save"
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if is_request(f, n, 0x1010) {
+            assert_eq!(&f.data()[4..], b"save", "{f:?}");
+            let d = [0x60, 0x10, 0x10, 0x01, 0, 0, 0, 0];
+            return Action::Answer(Frame::new(CobId::sdo_tx(n), &d).unwrap());
+        }
+        Action::Pass
+    });
+    let (r, _) = p.bring_up(&cfg, store);
+    let ids = r.expect("stored");
+    for (k, id) in ids.iter().enumerate() {
+        assert!(
+            id.bringup
+                .stored
+                .as_deref()
+                .unwrap_or("")
+                .starts_with("saved"),
+            "{id:?}"
+        );
+        // after the configuration's last write (0x6060), before the CiA 402
+        // walk (0x6040)
+        let d = downloads(&p, NODES[k]);
+        let at = d
+            .iter()
+            .position(|w| *w == (0x1010, 1))
+            .expect("0x1010:1 written");
+        assert_eq!(d[at - 1], (0x6060, 0), "{d:x?}");
+        assert!(d[at + 1..].iter().all(|w| *w == (0x6040, 0)), "{d:x?}");
+    }
+    // never without the option
+    let mut p = Pair::all_default(&cfg);
+    let (r, _) = p.bring_up(&cfg, opts());
+    assert!(r.is_ok());
+    assert_eq!(p.requests(1, 0x1010), 0);
+}
