@@ -446,6 +446,33 @@ fn drives_table(h: &mut String, drives: &Value) {
     if !notes.is_empty() {
         let _ = writeln!(h, "<p>Work-arounds (⚠):</p><ul>\n{notes}</ul>");
     }
+    // The init lists (`[[drives]] sdo`) and --store, with the drives' answers.
+    let mut init = String::new();
+    for d in list {
+        for w in d["bringup"]["init_list"].as_array().into_iter().flatten() {
+            let _ = writeln!(
+                init,
+                "<li>node {}: {} {} {} = {}: {}</li>",
+                cell(&d["node"]),
+                esc(&cell(&w["field"])),
+                esc(&cell(&w["object"])),
+                esc(&cell(&w["name"])),
+                esc(&cell(&w["value"])),
+                esc(&cell(&w["answer"]))
+            );
+        }
+        if let Some(s) = d["bringup"]["stored"].as_str() {
+            let _ = writeln!(
+                init,
+                "<li>node {}: --store: {}</li>",
+                cell(&d["node"]),
+                esc(s)
+            );
+        }
+    }
+    if !init.is_empty() {
+        let _ = writeln!(h, "<p>Init lists written at bring-up:</p><ul>\n{init}</ul>");
+    }
 }
 
 /// The page for `summary` with `figures` (caption, SVG text): a document
@@ -797,12 +824,20 @@ mod tests {
             "homing": {"success": true, "time_s": 3.0123456789, "home_counts": [1, 2, 3, 4]},
             "tracking": {"mpc": {"rms_error_mm": 0.139, "estimate": {"rms_error_mm": 0.1}}},
             "run": {"cycles": 7},
-            "drives": [{"node": 1, "bringup": {"workarounds": ["0x607C: absent"]}}, {"node": 2}],
+            "drives": [{"node": 1, "bringup": {"workarounds": ["0x607C: absent"]}}, {"node": 2,
+                "bringup": {"init_list": [{"field": "drives[0].sdo[0]", "object": "0x60d0:1",
+                "name": "Touch probe source", "value": "1", "answer": "written"}]}}],
         });
         let svg = "<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><text>x</text></svg>";
         let p = page(&s, &[("Fig. 6 <homing>", svg)]);
         assert!(p.starts_with("<!DOCTYPE html>"));
         assert!(p.contains("drive 2: &lt;lost&gt; &amp; gone"));
+        assert!(
+            p.contains(
+                "<li>node 2: drives[0].sdo[0] 0x60d0:1 Touch probe source = 1: written</li>"
+            ),
+            "{p}"
+        );
         assert!(p.contains("Fig. 6 &lt;homing&gt;"));
         assert!(p.contains("<svg xmlns"));
         assert!(!p.contains("<?xml"));
