@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Create (idempotently) the project's Python venv at .venv and install the
 # pinned Python packages the interop tests use: python-can (socketcand
-# interface, candump log reader) and canopen (EDS loading, later issues).
+# interface, candump log reader), canopen (EDS and DCF loading) and
+# dcf-tools (Lely's EDS/DCF checker, dcfchk).
 #
 # Usage: scripts/python-env.sh        # prints the venv's python path last
 # Needs: python3 with the venv module; network access to PyPI on first run only.
@@ -11,6 +12,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${VENV:-$ROOT/.venv}"
 PY_CAN_VERSION="4.6.1"
 CANOPEN_VERSION="2.4.1"
+DCF_TOOLS_VERSION="2.4.2"
 
 if [ ! -x "$VENV/bin/python" ]; then
     t_venv=$SECONDS
@@ -28,7 +30,7 @@ if [ ! -x "$VENV/bin/python" ]; then
     echo "python-env: install step: the venv in $((SECONDS - t_venv)) s" >&2
 fi
 
-want="python-can==$PY_CAN_VERSION canopen==$CANOPEN_VERSION"
+want="python-can==$PY_CAN_VERSION canopen==$CANOPEN_VERSION dcf-tools==$DCF_TOOLS_VERSION"
 have="$("$VENV/bin/python" -m pip freeze 2>/dev/null | tr '\n' ' ')"
 missing=0
 for req in $want; do

@@ -157,7 +157,11 @@ fn format_value(v: &Value) -> String {
         Value::U16(x) => x.to_string(),
         Value::U32(x) => format!("0x{x:08X}"),
         Value::U64(x) => format!("0x{x:016X}"),
-        Value::F32(x) => format!("{x:?}"),
+        // CiA 306-1 spells numeric values as integers (decimal, 0x, octal)
+        // and has no syntax for fractions: a REAL32 is the 0x hexadecimal of
+        // its IEEE 754 bit pattern, as Lely's dcfchk and lely-core read it
+        // (protocol::dcf writes DCF values the same way).
+        Value::F32(x) => format!("0x{:08X}", x.to_bits()),
         Value::VisibleString(t) => t.clone(),
         Value::Domain(_) => String::new(),
     }
@@ -268,7 +272,9 @@ mod tests {
                     let dv = &sec["DefaultValue"];
                     match e.default_value() {
                         Value::VisibleString(t) => assert_eq!(dv, t, "{what}"),
-                        Value::F32(x) => assert_eq!(dv.parse::<f32>().unwrap(), *x, "{what}"),
+                        Value::F32(x) => {
+                            assert_eq!(f32::from_bits(parse_num(dv, node) as u32), *x, "{what}")
+                        }
                         Value::I8(x) => assert_eq!(parse_num(dv, node), i128::from(*x), "{what}"),
                         Value::I16(x) => assert_eq!(parse_num(dv, node), i128::from(*x), "{what}"),
                         Value::I32(x) => assert_eq!(parse_num(dv, node), i128::from(*x), "{what}"),

@@ -110,8 +110,9 @@ pub struct PlannedWrite {
     pub sub: u8,
     /// The bytes, little-endian, as hex (`0x40000181` for 4 bytes).
     pub value: String,
-    /// The bytes written.
-    #[serde(skip)]
+    /// The bytes written (summary.json `data`: hex digits in bus order, as
+    /// `gateway dcf export` reads them back).
+    #[serde(rename = "data", serialize_with = "hex_bytes")]
     pub bytes: Vec<u8>,
     /// What it does.
     pub meaning: String,
@@ -147,6 +148,13 @@ pub struct Present {
     /// 0x1016 consumer heartbeat time with sub-index 1 (0x1016:0 is at
     /// least 1): the drive can watch the gateway's heartbeat.
     pub heartbeat_consumer: bool,
+}
+
+fn hex_bytes<S: serde::Serializer>(b: &[u8], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!(
+        "{}",
+        b.iter().map(|x| format!("{x:02x}")).collect::<String>()
+    ))
 }
 
 fn mode_name<S: serde::Serializer>(m: &OperatingMode, s: S) -> Result<S::Ok, S::Error> {

@@ -66,6 +66,7 @@
 pub mod busload;
 pub mod candump;
 pub mod cia402;
+pub mod dcf;
 pub mod eds;
 pub mod emcy;
 pub mod frame;

@@ -22,6 +22,7 @@
 //! socketcand daemon on localhost in front of a real interface counts as
 //! virtual here — name the real interface instead to get the `--yes` check.
 
+pub mod dcf;
 pub mod decode;
 pub mod eds;
 pub mod link;
@@ -60,6 +61,11 @@ pub enum ToolCommand {
     ///
     /// Example: gateway eds show drive.eds --format json
     Eds(eds::EdsArgs),
+    /// Device configuration files (CiA 306-1): what bring-up configured at a
+    /// node, as its EDS with ParameterValue lines.
+    ///
+    /// Example: gateway dcf export --node 2 --eds drive.eds node2.dcf
+    Dcf(dcf::DcfArgs),
     /// Send an NMT command to a node or to all nodes.
     ///
     /// Example: gateway nmt --bus vcan0 reset-comm all
@@ -365,6 +371,7 @@ pub fn main(cmd: ToolCommand) -> ExitCode {
     let result = match cmd {
         ToolCommand::Decode(a) => decode_file(&a),
         ToolCommand::Eds(a) => eds::main(&a),
+        ToolCommand::Dcf(a) => dcf::main(&a),
         ToolCommand::Config(a) => config(&a),
         ToolCommand::Monitor(a) => block_on(monitor(a)),
         ToolCommand::Scan(a) => block_on(remote::scan(a)),
