@@ -184,6 +184,30 @@ fn scan_sdo_monitor_and_nmt_against_the_simulation() {
         String::from_utf8_lossy(&o.stderr).contains("in the EDS: not written"),
         "{o:?}"
     );
+    // The same from a configuration's `[[drives]] eds` (relative to it).
+    let cfg = dir.join("with-eds.toml");
+    let default = gateway(&bins, &["config", "--print-default"]);
+    std::fs::write(
+        &cfg,
+        format!(
+            "{}\n[[drives]]\nnode = 2\neds = \"drive.eds\"\n",
+            stdout(&default)
+        ),
+    )
+    .unwrap();
+    let cfg_arg = cfg.display().to_string();
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "--config", &cfg_arg, "read", "2", "0x6041",
+        ],
+    );
+    assert!(o.status.success(), "{o:?}");
+    let line = stdout(&o);
+    assert!(
+        line.starts_with("node 2 0x6041:0x00 (Statusword) = "),
+        "{line}"
+    );
     // A node that is not there: no answer, non-zero exit.
     let o = gateway(
         &bins,

@@ -84,6 +84,10 @@ pub struct DecodeArgs {
     /// Name a node's objects from its EDS or DCF: NODE=FILE (repeatable).
     #[arg(long, value_parser = parse_eds_arg)]
     pub eds: Vec<(u8, PathBuf)>,
+    /// A gateway configuration: its `[[drives]] eds` name those nodes'
+    /// objects (an --eds for the same node wins).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Bit rate for the bus load estimate, bit/s.
     #[arg(long, default_value_t = 1_000_000)]
     pub bitrate: u32,
@@ -150,6 +154,10 @@ pub struct MonitorArgs {
     /// Name a node's objects from its EDS or DCF: NODE=FILE (repeatable).
     #[arg(long, value_parser = parse_eds_arg)]
     pub eds: Vec<(u8, PathBuf)>,
+    /// A gateway configuration: its `[[drives]] eds` name those nodes'
+    /// objects (an --eds for the same node wins).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(flatten)]
     pub filter: FilterArgs,
 }
@@ -162,14 +170,39 @@ fn parse_eds_arg(text: &str) -> Result<(u8, PathBuf), String> {
     Ok((parse_node(n)?, PathBuf::from(f)))
 }
 
-/// A decoder naming the objects of the nodes `eds` gives files for.
-fn decoder_with(eds: &[(u8, PathBuf)]) -> anyhow::Result<Decoder> {
+/// A decoder naming the objects of the nodes `eds` gives files for, and of
+/// those whose `[[drives]] eds` the configuration `config` gives.
+fn decoder_with(
+    eds: &[(u8, PathBuf)],
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<Decoder> {
     let mut d = Decoder::new();
+    for (node, dictionary) in configured_eds(config)? {
+        if !eds.iter().any(|(n, _)| *n == node.get()) {
+            d = d.with_eds(node, dictionary);
+        }
+    }
     for (node, file) in eds {
         let n = protocol::NodeId::new(*node).map_err(|e| anyhow::anyhow!("--eds: {e}"))?;
         d = d.with_eds(n, eds::load(file)?);
     }
     Ok(d)
+}
+
+/// The EDS of every `[[drives]]` entry of `config` that has one (read when
+/// the configuration loads, crate::dictionary).
+pub fn configured_eds(
+    config: Option<&std::path::Path>,
+) -> anyhow::Result<Vec<(protocol::NodeId, protocol::eds::Eds)>> {
+    let Some(file) = config else {
+        return Ok(Vec::new());
+    };
+    let cfg = crate::config::Config::load(Some(file))?;
+    Ok(cfg
+        .drives
+        .iter()
+        .filter_map(|d| d.dictionary.as_ref().map(|e| (d.node, (**e).clone())))
+        .collect())
 }
 
 /// `gateway scan`.
@@ -214,6 +247,10 @@ pub struct SdoArgs {
     /// to a read-only object refused before anything is sent.
     #[arg(long, global = true)]
     pub eds: Option<String>,
+    /// A gateway configuration: the node's `[[drives]] eds` is used as
+    /// --eds when that is absent.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Read or write.
     #[command(subcommand)]
     pub op: SdoOp,
@@ -424,7 +461,7 @@ fn decode_file(a: &DecodeArgs) -> anyhow::Result<ExitCode> {
     };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let mut decoder = decoder_with(&a.eds)?
+    let mut decoder = decoder_with(&a.eds, a.config.as_deref())?
         .with_filter(a.filter.filter())
         .with_format(a.filter.format);
     let stats = match &a.pcapng {
@@ -479,7 +516,7 @@ fn config(a: &ConfigArgs) -> anyhow::Result<ExitCode> {
 
 async fn monitor(a: MonitorArgs) -> anyhow::Result<ExitCode> {
     let spec = parse_bus(&a.bus)?;
-    let mut decoder = decoder_with(&a.eds)?
+    let mut decoder = decoder_with(&a.eds, a.config.as_deref())?
         .with_filter(a.filter.filter())
         .with_format(a.filter.format);
     let mut bus = Bus::open(&spec).await?;

@@ -160,7 +160,23 @@ pub(super) async fn sdo(a: SdoArgs) -> anyhow::Result<ExitCode> {
     let (node, object) = match &a.op {
         SdoOp::Read { node, object, .. } | SdoOp::Write { node, object, .. } => (*node, *object),
     };
-    let described = describe(a.eds.as_deref(), node, object)?;
+    let described = match (&a.eds, &a.config) {
+        (None, Some(c)) => super::configured_eds(Some(c))?
+            .into_iter()
+            .find(|(n, _)| n.get() == node)
+            .map(|(_, e)| {
+                e.entry(object.0, object.1).cloned().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: node {node}'s EDS describes no object {:#06x}:{}",
+                        c.display(),
+                        object.0,
+                        object.1
+                    )
+                })
+            })
+            .transpose()?,
+        _ => describe(a.eds.as_deref(), node, object)?,
+    };
     if let (SdoOp::Write { .. }, Some(d)) = (&a.op, &described)
         && matches!(d.access_type.as_str(), "ro" | "const")
     {
