@@ -527,9 +527,8 @@ fn judge_optional(
                 rec,
                 "0x1400:5",
                 &format!(
-                    "0x1400:0 = {highest}: RPDO1 has no event timer, not written; the drive \
-                     has no watchdog of its own on a lost master (the gateway's heartbeat \
-                     consumer and quick stop still guard the run)"
+                    "0x1400:0 = {highest}: RPDO1 has no event timer, not written (the \
+                     drive's own lost-master watchdog: see \"lost master\")"
                 ),
             );
         }
@@ -569,18 +568,44 @@ fn judge_optional(
                     rec,
                     "0x1016",
                     &format!(
-                        "{}: the drive cannot watch the gateway's heartbeat; {}",
+                        "{}: the drive cannot watch the gateway's heartbeat (its own \
+                         lost-master watchdog: see \"lost master\")",
                         found.map_or_else(|| "absent".to_owned(), |n| format!("0x1016:0 = {n}")),
-                        if present.rpdo_event_timer && cfg.bus.rpdo_event_timer_ms > 0 {
-                            "RPDO1's event timer is its only lost-master watchdog"
-                        } else {
-                            "it has no watchdog of its own on a lost master"
-                        }
                     ),
                 );
             }
         }
     }
+    // Which of the two guards the node when the gateway is lost
+    // (docs/RELIABILITY.md): the drive quick-stops by itself on either.
+    let timer = present.rpdo_event_timer && cfg.bus.rpdo_event_timer_ms > 0;
+    let consumer = present.heartbeat_consumer;
+    let guard = match (timer, consumer) {
+        (true, true) => format!(
+            "RPDO1 event timer ({} ms) and heartbeat consumer ({} ms)",
+            cfg.bus.rpdo_event_timer_ms, cfg.bus.master_heartbeat_consumer_ms
+        ),
+        (true, false) => format!(
+            "RPDO1 event timer only ({} ms)",
+            cfg.bus.rpdo_event_timer_ms
+        ),
+        (false, true) => format!(
+            "heartbeat consumer only ({} ms)",
+            cfg.bus.master_heartbeat_consumer_ms
+        ),
+        (false, false) => "none".to_owned(),
+    };
+    check(
+        rec,
+        "lost master",
+        guard,
+        if timer || consumer {
+            "the drive quick-stops by itself when the gateway is lost"
+        } else {
+            "the drive has no watchdog of its own: only the gateway's quick stop and the \
+             drives' heartbeat loss guard the run"
+        },
+    );
     // TPDO2's highest sub-index: an event-driven TPDO2 needs its inhibit
     // time (sub-index 3) and event timer (sub-index 5).
     let tpdo2_highest = r.get(0x1801, 0).and_then(|d| d.first().copied());

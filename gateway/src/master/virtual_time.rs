@@ -479,6 +479,23 @@ fn a_drive_without_rpdo1s_event_timer_is_brought_up_without_writing_it() {
     };
     assert_eq!(writes_of(3), 0, "no write of 0x1400:5 to node 3");
     assert_eq!(writes_of(1), 1, "the others get theirs");
+    // the report says which watchdog guards each node
+    let guard = |k: usize| {
+        ids[k]
+            .bringup
+            .objects
+            .iter()
+            .find(|c| c.object == "lost master")
+            .map(|c| c.found.clone())
+            .unwrap_or_default()
+    };
+    assert!(
+        guard(2).starts_with("heartbeat consumer only ("),
+        "{}",
+        guard(2)
+    );
+    assert!(guard(0).starts_with("RPDO1 event timer ("), "{}", guard(0));
+    assert!(guard(0).contains("and heartbeat consumer"), "{}", guard(0));
     assert!(
         !ids[0]
             .bringup
