@@ -1,6 +1,8 @@
 //! The command-line subcommands of `drive-sim` that live in this library:
 //! `plant`, `drive`, `up`, `calibration-data` and `eds` (the `hub` subcommand
-//! is the binary's own). Each has an `Args` struct and a `run`.
+//! is the binary's own). Each has an `Args` struct and a `run`. `drive
+//! --eds FILE` reads its dictionary ([`crate::drive::from_eds`]) before it
+//! reaches the plant or the bus.
 
 use crate::config::Config;
 use crate::drive::faults::FaultSpec;
@@ -77,6 +79,10 @@ pub struct DriveArgs {
     /// family's differences, see drive_sim::drive::profile).
     #[arg(long, value_enum, default_value_t = DriveProfile::Default)]
     pub profile: DriveProfile,
+    /// Present the object dictionary of this EDS or DCF (CiA 306-1) instead
+    /// of the built-in one ($NODEID = --node); see drive_sim::drive::from_eds.
+    #[arg(long, value_name = "FILE", conflicts_with = "profile")]
+    pub eds: Option<PathBuf>,
 }
 
 /// `drive-sim calibration-data`: the mechanical calibration data of a seed.
@@ -143,17 +149,70 @@ pub async fn plant(args: PlantArgs) -> anyhow::Result<()> {
 pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
     let config = Config::load(args.config.as_deref())?;
     let node = NodeId::new(args.node).map_err(|e| anyhow::anyhow!("--node: {e}"))?;
-    drive_run::run(DriveOptions {
-        node,
-        bus: args.bus,
-        link: args.link,
-        config,
-        connect_timeout: Duration::from_secs(10),
-        faults: args.fault,
-        fault_seed: args.fault_seed,
-        profile: args.profile,
-    })
+    // the file is read before the drive reaches the plant or the bus: a
+    // file that does not read stops it here, naming the file and the line
+    let dictionary = match &args.eds {
+        None => None,
+        Some(path) => Some(eds_dictionary(path, node, &config)?),
+    };
+    drive_run::run_with_dictionary(
+        DriveOptions {
+            node,
+            bus: args.bus,
+            link: args.link,
+            config,
+            connect_timeout: Duration::from_secs(10),
+            faults: args.fault,
+            fault_seed: args.fault_seed,
+            profile: args.profile,
+        },
+        dictionary,
+    )
     .await
+}
+
+/// The dictionary of the EDS or DCF at `path` for `node`, with what it
+/// leaves out and how it differs from the built-in drive logged.
+fn eds_dictionary(
+    path: &std::path::Path,
+    node: NodeId,
+    config: &Config,
+) -> anyhow::Result<protocol::od::ObjectDictionary> {
+    use crate::drive::from_eds;
+    let loaded = from_eds::load(path, node)?;
+    let file = path.display();
+    let n = node.get();
+    for s in &loaded.skipped {
+        tracing::warn!(node = n, "{file}: {s}");
+    }
+    if let Some(c) = loaded.commissioned_node.filter(|c| *c != n) {
+        tracing::warn!(
+            node = n,
+            "{file}: the DCF is commissioned for node {c}; $NODEID is {n} (--node)"
+        );
+    }
+    let c = from_eds::compare_with_builtin(&loaded.od, &crate::drive::od::build(node, config));
+    for t in &c.other_type {
+        tracing::warn!(
+            node = n,
+            "{file}: {t}: where the drive's own code reads it, it uses its default instead"
+        );
+    }
+    if !c.absent.is_empty() {
+        let list: Vec<String> = c.absent.iter().map(|i| format!("0x{i:04X}")).collect();
+        tracing::info!(
+            node = n,
+            "{file}: objects of the simulated drive not in the file (the drive uses its defaults): {}",
+            list.join(", ")
+        );
+    }
+    tracing::info!(
+        node = n,
+        objects = loaded.od.objects().count(),
+        left_out = loaded.skipped.len(),
+        "{file}: the drive presents this dictionary"
+    );
+    Ok(loaded.od)
 }
 
 /// Run `drive-sim calibration-data`.

@@ -1,8 +1,9 @@
 //! The simulated world of the Moving Slide gateway (docs/ARCHITECTURE.md), as a
 //! library behind the `drive-sim` binary: the plant process (true mechanism,
 //! lockstep with the drives, truth log, mechanical calibration data), the
-//! CiA 402 servo drive (one CANopen node per process), the `up` orchestration
-//! and the drive's EDS.
+//! CiA 402 servo drive (one CANopen node per process; its dictionary built
+//! in, or read from an EDS or DCF with `--eds`, [`drive::from_eds`]), the
+//! `up` orchestration and the drive's EDS.
 //!
 //! Fault injection (docs/RELIABILITY.md): drive faults at a
 //! simulated time ([`drive::faults`]), a jammed leg ([`world::Jam`]); the

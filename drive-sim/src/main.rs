@@ -181,6 +181,52 @@ mod tests {
     }
 
     #[test]
+    fn eds_flags_replace_the_profile() {
+        let base = [
+            "drive-sim",
+            "drive",
+            "--node",
+            "2",
+            "--bus",
+            "mem",
+            "--link",
+            "x",
+        ];
+        let cli = Cli::try_parse_from(base.iter().chain(&["--eds", "d.eds"])).unwrap();
+        let Command::Drive(args) = cli.command else {
+            panic!("not drive")
+        };
+        assert_eq!(args.eds.as_deref(), Some(std::path::Path::new("d.eds")));
+        assert!(
+            Cli::try_parse_from(
+                base.iter()
+                    .chain(&["--eds", "d.eds", "--profile", "quirky"])
+            )
+            .is_err(),
+            "the file replaces the profile"
+        );
+        let cli =
+            Cli::try_parse_from(["drive-sim", "up", "--bus", "mem", "--eds", "d.dcf"]).unwrap();
+        let Command::Up(args) = cli.command else {
+            panic!("not up")
+        };
+        assert_eq!(args.eds.as_deref(), Some(std::path::Path::new("d.dcf")));
+        assert!(
+            Cli::try_parse_from([
+                "drive-sim",
+                "up",
+                "--bus",
+                "mem",
+                "--eds",
+                "d",
+                "--quirky",
+                "2"
+            ])
+            .is_err()
+        );
+    }
+
+    #[test]
     fn hub_fault_flags() {
         let cli = Cli::try_parse_from([
             "drive-sim",

@@ -5,6 +5,10 @@
 //! (children also ask the kernel to signal them when `up` dies, see
 //! [`die_with_parent`]). Exits non-zero when a child dies unexpectedly.
 //!
+//! `--eds FILE` makes every drive present that EDS's or DCF's dictionary
+//! (`drive --eds`, [`crate::drive::from_eds`]); the file is read once for
+//! each node before anything starts.
+//!
 //! Fault injection: `--fault NODE:SPEC` goes to that drive
 //! ([`crate::drive::faults`]), `--jam` to the plant. A drive told to crash
 //! is expected to exit: `up` logs it and keeps the rest of the world running
@@ -67,6 +71,10 @@ pub struct UpArgs {
     /// Nodes that play the quirky drive (`drive --profile quirky`), e.g. 2,4.
     #[arg(long, value_name = "NODES", value_delimiter = ',')]
     pub quirky: Vec<u8>,
+    /// Every drive presents the object dictionary of this EDS or DCF
+    /// (`drive --eds FILE`, $NODEID = each drive's node-ID).
+    #[arg(long, value_name = "FILE", conflicts_with = "quirky")]
+    pub eds: Option<PathBuf>,
     /// The ideal world: the rigid model plant and exact sensors (passed to
     /// the plant; see `[world]` in the configuration).
     #[arg(long)]
@@ -201,6 +209,14 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
     if let Some(n) = args.quirky.iter().find(|n| !(1..=4).contains(*n)) {
         bail!("--quirky: node {n} is not one of the drives 1..=4");
     }
+    // a file that does not read for any drive stops `up` before it starts
+    // anything (each drive reads it again and logs what it leaves out)
+    if let Some(path) = &args.eds {
+        for n in 1..=4u8 {
+            let node = protocol::NodeId::new(n).map_err(|e| anyhow::anyhow!("node {n}: {e}"))?;
+            crate::drive::from_eds::load(path, node)?;
+        }
+    }
     let link = args.link.clone().unwrap_or_else(|| {
         std::env::temp_dir().join(format!("drive-sim-{}.sock", std::process::id()))
     });
@@ -280,6 +296,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         }
         if args.quirky.contains(&n) {
             a.extend(["--profile".to_owned(), "quirky".to_owned()]);
+        }
+        if let Some(e) = &args.eds {
+            a.extend(["--eds".to_owned(), e.display().to_string()]);
         }
         for f in args.fault.iter().filter(|f| f.node == n) {
             a.extend(["--fault".to_owned(), f.spec.clone()]);

@@ -128,3 +128,50 @@ fn a_child_refusing_its_arguments_is_reported_at_once_with_its_message() {
     assert!(stderr.contains("plant exited"), "{stderr}");
     assert!(!stderr.contains("timed out"), "{stderr}");
 }
+
+/// `--eds` with a value that does not read: `drive` and `up` exit non-zero
+/// at once, naming the file, the line, the section and the key, before a
+/// drive reaches the plant or the bus (no plant listens here: a drive that
+/// tried would wait its 10 s connect timeout) and before `up` starts a child.
+#[test]
+fn an_eds_that_does_not_read_stops_drive_and_up_before_the_bus() {
+    let dir = tempfile::tempdir().unwrap();
+    let own =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds")).unwrap();
+    // 0x6060 (INTEGER8) := 0x1FF, which does not fit
+    let mut lines: Vec<String> = own.lines().map(str::to_owned).collect();
+    let line = lines.iter().position(|l| l == "[6060]").unwrap() + 1;
+    let default = line
+        + lines[line..]
+            .iter()
+            .position(|l| l.starts_with("DefaultValue="))
+            .unwrap();
+    lines[default] = "DefaultValue=0x1FF".to_owned();
+    let bad = lines.join("\n") + "\n";
+    assert_ne!(bad, own, "the fixture changed the file");
+    let path = dir.path().join("bad.eds");
+    std::fs::write(&path, bad).unwrap();
+    let want = format!("{}: line {line}: [6060] DefaultValue: ", path.display());
+    for args in [
+        vec!["drive", "--node", "1", "--bus", "mem", "--link"],
+        vec!["up", "--bus", "mem", "--link"],
+    ] {
+        let started = Instant::now();
+        let out = Command::new(env!("CARGO_BIN_EXE_drive-sim"))
+            .args(&args)
+            .arg(dir.path().join("p.sock"))
+            .arg("--eds")
+            .arg(&path)
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {stderr}");
+        assert!(stderr.contains(&want), "{args:?}: {stderr}");
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "{args:?}: before the plant's connect timeout"
+        );
+        assert!(!stderr.contains("plant exited"), "{args:?}: {stderr}");
+    }
+}

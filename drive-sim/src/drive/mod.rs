@@ -5,6 +5,11 @@
 //! (6, methods 19–22, 33, 34, 35, 37), the touch probe, limit switches,
 //! following error and the RPDO watchdog as faults with EMCY.
 //!
+//! The dictionary is the built-in one of a profile ([`od`], [`profile`]),
+//! or one read from an EDS or DCF ([`from_eds`], `drive --eds FILE`,
+//! [`Drive::with_dictionary`]); the drive's code reads every object it uses
+//! with a fallback, so a dictionary without one does not stop it.
+//!
 //! The protocol logic is the `protocol` crate's state machines; this type
 //! glues them to the drive's application and the plant's sensors. The tokio
 //! driver ([`run`]) only moves frames, link messages and time.
@@ -55,6 +60,7 @@
 //! - Plant link lost → fault 0x5000; the node stays on the bus.
 
 pub mod faults;
+pub mod from_eds;
 pub mod od;
 pub mod profile;
 pub mod run;
@@ -241,6 +247,38 @@ impl Drive {
         now: Timestamp,
     ) -> Drive {
         let sdo = od::sdo_server_profile(node, cfg, profile);
+        let rated_torque_nm = profile.rated_torque_nm(cfg.robot.dynamics.rated_torque_nm);
+        Drive::assemble(node, cfg, sdo, rated_torque_nm, now)
+    }
+
+    /// A drive for `node` that presents `od`, a dictionary read from an EDS
+    /// or DCF ([`from_eds`]), still initialising. Its rated torque (the
+    /// unit of the ‰ torques) is `od`'s 0x6076 (mN·m) when it has one, else
+    /// the configuration's; the rest of the physics is the configuration's.
+    pub fn with_dictionary(
+        node: NodeId,
+        cfg: &Config,
+        od: ObjectDictionary,
+        now: Timestamp,
+    ) -> Drive {
+        let rated_torque_nm = od
+            .get_u32(Index(idx::RATED_TORQUE), SubIndex(0))
+            .ok()
+            .filter(|mnm| *mnm > 0)
+            .map_or(cfg.robot.dynamics.rated_torque_nm, |mnm| {
+                f64::from(mnm) / 1000.0
+            });
+        let sdo = od::sdo_server_with(node, od);
+        Drive::assemble(node, cfg, sdo, rated_torque_nm, now)
+    }
+
+    fn assemble(
+        node: NodeId,
+        cfg: &Config,
+        sdo: SdoServer<od::Validator>,
+        rated_torque_nm: f64,
+        now: Timestamp,
+    ) -> Drive {
         let hb_ms = sdo
             .od()
             .get_u16(Index(idx::HEARTBEAT), SubIndex(0))
@@ -250,7 +288,7 @@ impl Drive {
             node,
             params: DriveParams {
                 counts_per_rev: dy.encoder_counts_per_rev.max(1),
-                rated_torque_nm: profile.rated_torque_nm(dy.rated_torque_nm),
+                rated_torque_nm,
                 peak_torque_nm: dy.peak_torque_nm,
             },
             nmt: NmtSlave::new(node),
@@ -1650,6 +1688,44 @@ mod tests {
         );
         drain(&mut d);
         assert!(run_until(&mut d, at_ms(5000)).is_empty());
+    }
+
+    /// A drive presenting its own committed EDS ([`from_eds`]) answers SDO
+    /// as the built-in one: 0x1018:2 uploads the product code, and modes of
+    /// operation the drive does not run are refused.
+    #[test]
+    fn a_drive_from_its_own_eds_answers_sdo() {
+        let node = NodeId::new(2).unwrap();
+        let cfg = Config::default_config();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/eds/drive-sim.eds");
+        let loaded = from_eds::load(std::path::Path::new(path), node).unwrap();
+        assert_eq!(loaded.skipped, []);
+        let mut d = Drive::with_dictionary(node, &cfg, loaded.od, at_ms(0));
+        d.boot(at_ms(0));
+        assert_eq!(drain(&mut d), [frame(0x702, &[0x00])], "boot-up");
+        // upload 0x1018:2: expedited, 4 bytes (0x43)
+        d.handle_frame(at_ms(1), &frame(0x602, &[0x40, 0x18, 0x10, 2, 0, 0, 0, 0]));
+        let pc = cfg.drive.product_code.to_le_bytes();
+        assert_eq!(
+            drain(&mut d),
+            [frame(
+                0x582,
+                &[0x43, 0x18, 0x10, 2, pc[0], pc[1], pc[2], pc[3]]
+            )]
+        );
+        // 0x6060 := 1 (profile position, not run): abort 0x06090030
+        d.handle_frame(at_ms(2), &frame(0x602, &[0x2F, 0x60, 0x60, 0, 1, 0, 0, 0]));
+        assert_eq!(
+            drain(&mut d),
+            [frame(0x582, &[0x80, 0x60, 0x60, 0, 0x30, 0x00, 0x09, 0x06])]
+        );
+        // 0x6060 := 10 (CST)
+        d.handle_frame(at_ms(3), &frame(0x602, &[0x2F, 0x60, 0x60, 0, 10, 0, 0, 0]));
+        assert_eq!(
+            drain(&mut d),
+            [frame(0x582, &[0x60, 0x60, 0x60, 0, 0, 0, 0, 0])]
+        );
+        assert_eq!(d.od().get_i8(Index(0x6060), SubIndex(0)), Ok(10));
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //! the gateway's own ([`protocol::process_data::Tpdo1`],
 //! [`protocol::process_data::Tpdo2`]), so the drive also works with a
 //! master that does not remap.
-//! The EDS in `drive-sim/eds/` is generated from this (see [`crate::eds`]).
+//! The EDS in `drive-sim/eds/` is generated from this (see [`crate::eds`]);
+//! `drive --eds FILE` serves a dictionary read from a file instead
+//! ([`super::from_eds`]), behind the same [`DriveValidator`].
 
 use super::profile::DriveProfile;
 use crate::config::Config;
@@ -359,13 +361,48 @@ fn unreachable_od(e: protocol::od::BuildError) -> ObjectDictionary {
     ObjectDictionary::default()
 }
 
-/// The drive's SDO write checks on top of the PDO rules: modes of operation
-/// must be supported (or 0), the homing method must be one of 0x60E3, and
-/// (quirky profile) a PDO COB-ID must keep bit 30 set.
+/// The modes of operation (0x6060) the simulated drive runs: 0 (none),
+/// profile velocity, homing, CSP, CSV, CST.
+pub const RUNNABLE_MODES: [i8; 6] = [0, 3, 6, 8, 9, 10];
+
+/// The drive's SDO write checks on top of the PDO rules, read from the
+/// dictionary they guard (the built-in one or one from an EDS,
+/// [`super::from_eds`]): modes of operation must be one the drive runs
+/// ([`RUNNABLE_MODES`]) and 0x6502 offers (or 0), the homing method must be
+/// one of 0x60E3 (one the drive runs, [`HOMING_METHODS`], in a dictionary
+/// without 0x60E3), and (quirky profile) a PDO COB-ID must keep bit 30 set.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct DriveValidator {
-    /// The profile whose rules apply.
+    /// The profile whose rules apply (the RTR bit).
     pub profile: DriveProfile,
+}
+
+/// Whether mode `m` may be written to 0x6060 in `od`: 0, or a mode the
+/// drive runs that 0x6502 offers (CiA 402: bit m − 1 for the modes 1..=10);
+/// every mode the drive runs when `od` has no UNSIGNED32 0x6502.
+fn mode_offered(od: &ObjectDictionary, m: i8) -> bool {
+    if m == 0 {
+        return true;
+    }
+    if !RUNNABLE_MODES.contains(&m) {
+        return false;
+    }
+    match od.get_u32(Index(idx::SUPPORTED_MODES), SubIndex(0)) {
+        Ok(bits) => bits & (1 << (m - 1)) != 0,
+        Err(_) => true,
+    }
+}
+
+/// Whether homing method `m` may be written to 0x6098 in `od`: one of the
+/// entries 1.. of 0x60E3, or of [`HOMING_METHODS`] when `od` has no 0x60E3.
+fn homing_offered(od: &ObjectDictionary, m: i8) -> bool {
+    match od.object(Index(idx::SUPPORTED_HOMING)) {
+        Some(o) => o
+            .entries()
+            .filter(|(s, _)| s.0 >= 1)
+            .any(|(_, e)| e.value().to_raw_bits().map(|b| b as u8 as i8) == Some(m)),
+        None => HOMING_METHODS.contains(&m),
+    }
 }
 
 impl WriteValidator for DriveValidator {
@@ -376,13 +413,10 @@ impl WriteValidator for DriveValidator {
         sub: SubIndex,
         value: &Value,
     ) -> Result<(), SdoAbort> {
-        let _ = od;
         let pdo_cob_id = matches!(index.0, 0x1400..=0x1403 | 0x1800..=0x1803) && sub.0 == 1;
         match (index.0, value) {
-            (idx::MODES, Value::I8(m)) if ![0, 3, 6, 8, 9, 10].contains(m) => {
-                Err(SdoAbort::InvalidValue)
-            }
-            (idx::HOMING_METHOD, Value::I8(m)) if !self.profile.homing_methods().contains(m) => {
+            (idx::MODES, Value::I8(m)) if !mode_offered(od, *m) => Err(SdoAbort::InvalidValue),
+            (idx::HOMING_METHOD, Value::I8(m)) if !homing_offered(od, *m) => {
                 Err(SdoAbort::InvalidValue)
             }
             (_, Value::U32(v))
@@ -415,6 +449,22 @@ pub fn sdo_server_profile(
         node,
         build_profile(node, cfg, profile),
         (PdoValidator, DriveValidator { profile }),
+    )
+}
+
+/// The SDO server of a drive that presents `od` (a dictionary read from an
+/// EDS or DCF, [`super::from_eds`]), behind the same checks as the built-in
+/// drive's with the default profile.
+pub fn sdo_server_with(node: NodeId, od: ObjectDictionary) -> SdoServer<Validator> {
+    SdoServer::with_validator(
+        node,
+        od,
+        (
+            PdoValidator,
+            DriveValidator {
+                profile: DriveProfile::Default,
+            },
+        ),
     )
 }
 

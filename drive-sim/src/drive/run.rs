@@ -18,6 +18,7 @@ use crate::config::Config;
 use crate::link::{self, LINK_VERSION, OwnClock, ToDrive, ToPlant};
 use anyhow::{Context as _, bail};
 use bus::Bus;
+use protocol::od::ObjectDictionary;
 use protocol::{Frame, NodeId, Timestamp};
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -54,6 +55,16 @@ pub struct DriveOptions {
 
 /// Run one drive until the future is dropped or the bus fails.
 pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
+    run_with_dictionary(opts, None).await
+}
+
+/// [`run`], the drive presenting `dictionary` when given (a dictionary read
+/// from an EDS or DCF, [`super::from_eds`]; `opts.profile` is then not used)
+/// instead of its profile's built-in one.
+pub async fn run_with_dictionary(
+    opts: DriveOptions,
+    dictionary: Option<ObjectDictionary>,
+) -> anyhow::Result<()> {
     let epoch = Instant::now();
     let now = move || Timestamp::from_duration(epoch.elapsed());
     let node = opts.node;
@@ -104,7 +115,10 @@ pub async fn run(opts: DriveOptions) -> anyhow::Result<()> {
     let (tx, mut rx) = bus.split();
 
     // 3. The node.
-    let mut drive = Drive::with_profile(node, &opts.config, opts.profile, now());
+    let mut drive = match dictionary {
+        Some(od) => Drive::with_dictionary(node, &opts.config, od, now()),
+        None => Drive::with_profile(node, &opts.config, opts.profile, now()),
+    };
     drive.power_on(&sensors);
     drive.boot(now());
     let mut cycle = sensors.cycle;
