@@ -450,3 +450,181 @@ fn a_real_drive_behind_a_bus_that_looks_virtual_is_not_enabled_without_enable_mo
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `[[drives]]` entries naming `eds` for the four nodes, with `identity`
+/// (the vendor-ID and product code lines) each.
+fn eds_profiles(eds: &Path, identity: &str) -> String {
+    (1..=4)
+        .map(|n| {
+            format!(
+                "[[drives]]\nnode = {n}\n{identity}\neds = \"{}\"\n",
+                eds.display()
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Drives that present a dictionary read from an EDS (`drive-sim up --eds`,
+/// docs/REAL-DRIVES.md): drive-sim's own EDS is accepted by bring-up, which
+/// checks its writes against the same file, and the robot homes; the
+/// ros2_canopen CiA 402 slave's dictionary (a third-party file in
+/// ../shared/fixtures/eds) is scanned, named from the file and refused by
+/// bring-up for what the file says: vendor 0x555 is not the simulator's, and
+/// its 0x6502 = 0xA5 offers no cyclic synchronous torque.
+#[test]
+fn drives_that_present_an_eds_are_named_checked_and_accepted_or_refused_for_it() {
+    let bins = bin_dir();
+    build_binaries(&bins);
+    let dir = std::env::temp_dir().join(format!("moving-slide-eds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let default_cfg =
+        String::from_utf8_lossy(&gateway(&bins, &["config", "--print-default"]).stdout)
+            .into_owned();
+    let write_cfg = |name: &str, extra: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, format!("{default_cfg}\n{extra}")).expect("config written");
+        p.display().to_string()
+    };
+
+    // 1. drive-sim's own EDS: bring-up checks every write against it, homes.
+    let own = dir.join("drive-sim.eds");
+    let o = Command::new(bins.join("drive-sim"))
+        .args(["eds", "--out"])
+        .arg(&own)
+        .output()
+        .expect("drive-sim eds");
+    assert!(o.status.success(), "{o:?}");
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let sim = sim_up(
+        &bins,
+        &dir,
+        &bus,
+        Command::new(bins.join("drive-sim"))
+            .args(["up", "--seed", "5", "--eds"])
+            .arg(&own),
+    );
+    let cfg = write_cfg(
+        "own.toml",
+        &eds_profiles(&own, "vendor_id = 0\nproduct_code = 0x402"),
+    );
+    let report = dir.join("report");
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--pace",
+            "fast",
+            "--config",
+            &cfg,
+            "--report-dir",
+            &report.display().to_string(),
+        ],
+    );
+    assert!(o.status.success(), "home with the EDS drives: {}", text(&o));
+    let s = summary(&report);
+    assert!(homed(&s), "homed");
+    let raw: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    for d in raw["drives"].as_array().expect("drives") {
+        let objects = d["bringup"]["objects"].as_array().expect("objects");
+        let eds = objects
+            .iter()
+            .find(|c| c["object"] == "EDS")
+            .unwrap_or_else(|| panic!("no EDS check: {d}"));
+        let planned = d["bringup"]["planned_writes"]
+            .as_array()
+            .map_or(0, Vec::len);
+        assert!(
+            eds["handling"]
+                .as_str()
+                .unwrap_or("")
+                .starts_with(&format!("{planned} of {planned} planned writes")),
+            "{eds}"
+        );
+    }
+    drop(sim);
+
+    // 2. The ros2_canopen CiA 402 slave's dictionary.
+    let ros2 = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/fixtures/eds/ros2-canopen-cia402-slave.eds");
+    if !ros2.exists() {
+        assert_ne!(
+            std::env::var("CI").as_deref(),
+            Ok("true"),
+            "{} is missing (CI=true: a failure)",
+            ros2.display()
+        );
+        eprintln!(
+            "skipped the ros2_canopen part: {} is absent (a clone without ../shared)",
+            ros2.display()
+        );
+        return;
+    }
+    let port = free_port();
+    let bus = format!("socketcand://127.0.0.1:{port}/can0");
+    let _sim = sim_up(
+        &bins,
+        &dir,
+        &bus,
+        Command::new(bins.join("drive-sim"))
+            .args(["up", "--seed", "5", "--eds"])
+            .arg(&ros2),
+    );
+    // scanned: its 0x1000 and 0x1018 as the file gives them
+    let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
+    let out = text(&o);
+    assert!(out.contains("4 node(s) found"), "{out}");
+    assert!(
+        out.contains("0xFFFF0192") && out.contains("0x00000555"),
+        "{out}"
+    );
+    // named and typed from the file
+    let eds_arg = format!("3={}", ros2.display());
+    let o = gateway(
+        &bins,
+        &[
+            "sdo", "--bus", &bus, "--eds", &eds_arg, "read", "3", "0x6502",
+        ],
+    );
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(
+        out.starts_with("node 3 0x6502:0x00 (Supported Drive Modes 1) = 165"),
+        "{out}"
+    );
+    // refused without a profile: not the simulator's identity
+    let o = gateway(&bins, &["home", "--bus", &bus, "--dry-run"]);
+    let out = text(&o);
+    assert!(!o.status.success(), "{out}");
+    assert!(
+        out.contains("vendor-ID 0x555") && out.contains("not the simulator's"),
+        "{out}"
+    );
+    // with its own profile and EDS: refused for its modes, nothing written
+    let cfg = write_cfg(
+        "ros2.toml",
+        &eds_profiles(&ros2, "vendor_id = 0x555\nproduct_code = 0"),
+    );
+    let o = gateway(
+        &bins,
+        &[
+            "home",
+            "--bus",
+            &bus,
+            "--config",
+            &cfg,
+            "--dry-run",
+            "--enable-motion",
+        ],
+    );
+    let out = text(&o);
+    assert!(!o.status.success(), "{out}");
+    assert!(out.contains("0x6502") && out.contains("0xa5"), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
