@@ -7,9 +7,9 @@
 //! The EDS's text is kept as it is (its comments, its key order, keys this
 //! crate does not read): only `ParameterValue` lines of configured entries
 //! are replaced or added, at the end of their sections, and
-//! `[DeviceComissioning]` is replaced or appended. An entry of a compact
-//! array (CompactSubObj, §4.5.2.3) has no section of its own: its value goes
-//! to the object's `[XXXXValue]` section as `sub=value`.
+//! `[DeviceComissioning]` is replaced or appended. Does not do: values for
+//! the entries of a compact array (CompactSubObj, §4.5.2.3), which have no
+//! section of their own ([`DcfError::BadValue`] names the entry).
 //!
 //! Values are written as [`format_value`] spells them: unsigned integers in
 //! `0x` hexadecimal, signed ones in decimal, REAL32 and REAL64 as the `0x`
@@ -117,7 +117,6 @@ pub fn write(
 ) -> Result<String, DcfError> {
     // Each configured entry's text, by the (lower-case) section it goes to.
     let mut by_section: BTreeMap<String, (u16, u8, String)> = BTreeMap::new();
-    let mut compact: BTreeMap<u16, Vec<(u8, String)>> = BTreeMap::new();
     let sections = section_names(eds_text);
     for (&(index, sub), bytes) in values {
         let entry = eds
@@ -148,14 +147,12 @@ pub fn write(
             .cloned()
         {
             by_section.insert(name, (index, sub, text));
-        } else if sections.contains(&var) && !sections.contains(&format!("{var}value")) {
-            compact.entry(index).or_default().push((sub, text));
         } else if sections.contains(&var) {
             return Err(DcfError::BadValue {
                 index,
                 sub,
-                problem: "a compact array whose [XXXXValue] section is in the EDS already: \
-                          not written"
+                problem: "an entry of a compact array (CompactSubObj): it has no section \
+                          of its own for a ParameterValue; not written"
                     .into(),
             });
         } else {
@@ -217,14 +214,6 @@ pub fn write(
         out.pop();
     }
     out.push('\n');
-    for (index, subs) in &compact {
-        let _ = writeln!(out, "[{index:04X}Value]");
-        let _ = writeln!(out, "NrOfEntries={}", subs.len());
-        for (sub, v) in subs {
-            let _ = writeln!(out, "{sub}={v}");
-        }
-        out.push('\n');
-    }
     let _ = write!(
         out,
         "[DeviceComissioning]\nNodeID={}\nNodeName={}\nBaudrate={}\n",
@@ -419,7 +408,7 @@ NodeID=9
     }
 
     #[test]
-    fn a_compact_arrays_values_go_to_its_value_section() {
+    fn a_compact_arrays_entries_are_refused_by_name() {
         let text = "\
 [OptionalObjects]
 SupportedObjects=1
@@ -434,11 +423,11 @@ CompactSubObj=2
 ";
         let e = eds::parse(text).unwrap();
         let v = BTreeMap::from([((0x1016, 1), 0x007F_03E8u32.to_le_bytes().to_vec())]);
-        let dcf = write(text, &e, &v, &comm()).unwrap();
+        let err = write(text, &e, &v, &comm()).unwrap_err();
         assert!(
-            dcf.contains("[1016Value]\nNrOfEntries=1\n1=0x7F03E8\n"),
-            "{dcf}"
+            err.to_string()
+                .starts_with("0x1016:1: an entry of a compact array"),
+            "{err}"
         );
-        assert!(eds::parse(&dcf).is_ok(), "{dcf}");
     }
 }
