@@ -465,6 +465,20 @@ fn eds_profiles(eds: &Path, identity: &str) -> String {
         .join("\n")
 }
 
+/// `drive-sim up --eds FILE` on a free port of the hub: its bus and guard.
+fn eds_world(bins: &Path, dir: &Path, eds: &Path) -> (String, Guard) {
+    let bus = format!("socketcand://127.0.0.1:{}/can0", free_port());
+    let sim = sim_up(
+        bins,
+        dir,
+        &bus,
+        Command::new(bins.join("drive-sim"))
+            .args(["up", "--seed", "5", "--eds"])
+            .arg(eds),
+    );
+    (bus, sim)
+}
+
 /// Drives that present a dictionary read from an EDS (`drive-sim up --eds`,
 /// docs/REAL-DRIVES.md): drive-sim's own EDS is accepted by bring-up, which
 /// checks its writes against the same file, and the robot homes; the
@@ -496,16 +510,7 @@ fn drives_that_present_an_eds_are_named_checked_and_accepted_or_refused_for_it()
         .output()
         .expect("drive-sim eds");
     assert!(o.status.success(), "{o:?}");
-    let port = free_port();
-    let bus = format!("socketcand://127.0.0.1:{port}/can0");
-    let sim = sim_up(
-        &bins,
-        &dir,
-        &bus,
-        Command::new(bins.join("drive-sim"))
-            .args(["up", "--seed", "5", "--eds"])
-            .arg(&own),
-    );
+    let (bus, sim) = eds_world(&bins, &dir, &own);
     let cfg = write_cfg(
         "own.toml",
         &eds_profiles(&own, "vendor_id = 0\nproduct_code = 0x402"),
@@ -566,16 +571,7 @@ fn drives_that_present_an_eds_are_named_checked_and_accepted_or_refused_for_it()
         );
         return;
     }
-    let port = free_port();
-    let bus = format!("socketcand://127.0.0.1:{port}/can0");
-    let _sim = sim_up(
-        &bins,
-        &dir,
-        &bus,
-        Command::new(bins.join("drive-sim"))
-            .args(["up", "--seed", "5", "--eds"])
-            .arg(&ros2),
-    );
+    let (bus, _sim) = eds_world(&bins, &dir, &ros2);
     // scanned: its 0x1000 and 0x1018 as the file gives them
     let o = gateway(&bins, &["scan", "--bus", &bus, "--nodes", "1-4"]);
     let out = text(&o);
