@@ -335,6 +335,8 @@ async fn run_mem(args: &Args, config: &Path) -> anyhow::Result<(Trace, anyhow::R
         geometry: None,
         recover: 0,
         identify: false,
+        online: false,
+        accept_geometry: false,
         dry_run: false,
         enable_motion: false,
         store: false,

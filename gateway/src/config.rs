@@ -46,6 +46,10 @@ pub struct IdentificationConfig {
     pub timeout_s: f64,
     /// Position PID of every drive (on the consistent part of the errors).
     pub tracking: PositionGains,
+    /// The on-line identification (`--identify=online`, records from the
+    /// run itself, crate::sequence::online).
+    #[serde(default)]
+    pub online: crate::sequence::online::OnlineConfig,
 }
 
 /// The built-in default configuration (the text of `config/default.toml`).
@@ -826,6 +830,17 @@ impl Config {
         exact_arrays(text, &cfg, file)?;
         cfg.validate(file)?;
         cfg.load_drive_dictionaries(file)?;
+        cfg.identification
+            .online
+            .check()
+            .map_err(|(f, message)| ConfigError::Field {
+                file: file.to_owned(),
+                field: format!("identification.online.{f}"),
+                message,
+            })?;
+        if let Some(p) = &cfg.identification.online.persist {
+            cfg.identification.online.persist = Some(crate::dictionary::eds_path(file, p));
+        }
         Ok(cfg)
     }
 

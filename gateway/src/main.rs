@@ -196,6 +196,15 @@ struct CommonArgs {
     store: bool,
 }
 
+/// `--identify=…`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum IdentifyArg {
+    /// The designed excitation run before tracking.
+    Excitation,
+    /// Records from the run itself, solved after it.
+    Online,
+}
+
 #[derive(Debug, Args)]
 struct TrackingArgs {
     /// The path to track, G-code in millimetres (G0, G1, G2, G3, F); default:
@@ -206,10 +215,20 @@ struct TrackingArgs {
     /// an identified one); default: the configuration's robot.geometry.
     #[arg(long, value_name = "FILE")]
     geometry: Option<PathBuf>,
-    /// Identify the geometry on line before tracking (the excitation run of
-    /// `gateway identify`, after verification in `run`) and track with it.
-    #[arg(long, conflicts_with = "geometry")]
-    identify: bool,
+    /// Identify the geometry: `--identify` or `--identify=excitation` runs
+    /// the excitation run of `gateway identify` before tracking (after
+    /// verification in `run`) and tracks with the result;
+    /// `--identify=online` takes the records from the run itself (homing,
+    /// calibration, verification, tracking), solves the geometry after the
+    /// run and persists it to `[identification.online] persist` for the next
+    /// run (the controllers never switch within a run).
+    #[arg(long, value_enum, num_args = 0..=1, require_equals = true,
+          default_missing_value = "excitation")]
+    identify: Option<IdentifyArg>,
+    /// With --identify=online: persist an estimate whose anchors moved more
+    /// than `identification.online.max_change_m` from the previous one.
+    #[arg(long)]
+    accept_geometry: bool,
     /// The controller rows to run, in order (names of `[tracking.rows.*]`,
     /// comma-separated; `run` and `compare` only): default the five rows
     /// mpc, mpc_fast, pi_projected, pi_raw, pi_projected_ts20.
@@ -240,7 +259,8 @@ fn main() -> ExitCode {
     let none = || TrackingArgs {
         path: None,
         geometry: None,
-        identify: false,
+        identify: None,
+        accept_geometry: false,
         rows: Vec::new(),
     };
     let (plan, args, tracking, controllers) = match cli.command {
@@ -331,7 +351,9 @@ fn main() -> ExitCode {
         controllers,
         path: tracking.path,
         geometry: tracking.geometry,
-        identify: tracking.identify,
+        identify: tracking.identify == Some(IdentifyArg::Excitation),
+        online: tracking.identify == Some(IdentifyArg::Online),
+        accept_geometry: tracking.accept_geometry,
         recover: args.recover,
         dry_run: args.dry_run,
         enable_motion: args.enable_motion,

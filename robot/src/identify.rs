@@ -140,6 +140,13 @@ pub struct IdentifyOptions {
     /// Default 1e-4: such a direction would have a standard deviation of
     /// ≥ 0.4 mm with quantised encoders.
     pub observability_tolerance: f64,
+    /// When above 0: of the directions left, those whose singular value over
+    /// *the data's own poses* (nominal direct kinematics) is below this
+    /// fraction of the largest are fixed at nominal too — what this data
+    /// cannot see, rather than a refusal of the whole set (records from a
+    /// robot's normal work, which may not vary φ much). Default 0 (off).
+    #[serde(default)]
+    pub data_observability_tolerance: f64,
 }
 
 impl Default for IdentifyOptions {
@@ -152,6 +159,7 @@ impl Default for IdentifyOptions {
             max_condition_number: 1e4,
             max_residual_rms_m: 1e-5,
             observability_tolerance: 1e-4,
+            data_observability_tolerance: 0.0,
         }
     }
 }
@@ -337,7 +345,7 @@ pub fn identify(
     data: &[LegSample],
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
-    let model = Model::restrict_to_observable(
+    let mut model = Model::restrict_to_observable(
         nominal,
         opts.estimate_length_offsets,
         opts.observability_tolerance,
@@ -379,6 +387,10 @@ pub fn identify(
         poses.push(sol.q);
     }
     let measured: Vec<Vector4<f64>> = data.iter().map(|s| Vector4::from(s.lengths_m)).collect();
+    if opts.data_observability_tolerance > 0.0 {
+        model.restrict_to_data(&poses, opts.data_observability_tolerance);
+    }
+    let np = model.parameters();
     let mut p = DVector::zeros(np);
     check_identifiability(
         &model.identifiability(&p, &poses, opts.rank_tolerance),
@@ -904,6 +916,32 @@ impl Model {
         model.basis = basis;
         model.structural_sv = sv.into_iter().rev().collect();
         Ok(model)
+    }
+
+    /// Keeps, of the directions identified, only those the poses observe:
+    /// singular value of the identification Jacobian over `poses` above
+    /// `tolerance` × the largest; the others stay at nominal like the
+    /// structural ones (and count as unobservable in the report).
+    fn restrict_to_data(&mut self, poses: &[Vector3<f64>], tolerance: f64) {
+        let np = self.parameters();
+        let p = DVector::zeros(np);
+        let mut s = DMatrix::zeros(np, np);
+        for q in poses {
+            if let Some(g) = self.information_vector(&p, q) {
+                s += &g * g.transpose();
+            }
+        }
+        let eig = s.symmetric_eigen();
+        let sv = |k: usize| eig.eigenvalues[k].max(0.0).sqrt();
+        let largest = (0..np).map(sv).fold(0.0, f64::max);
+        let kept: Vec<usize> = (0..np)
+            .filter(|&k| largest > 0.0 && sv(k) > tolerance * largest)
+            .collect();
+        let mut v = DMatrix::zeros(np, kept.len());
+        for (c, &k) in kept.iter().enumerate() {
+            v.set_column(c, &eig.eigenvectors.column(k));
+        }
+        self.basis = &self.basis * v;
     }
 
     /// Parameters of the full model (10, or 14 with offsets).

@@ -28,7 +28,8 @@ use anyhow::Context;
 use protocol::{CobId, NodeId};
 
 use crate::config::Config;
-use crate::sequence::{Clock, Controller, DRIVES, Plan, Sequencer, TrackingSetup};
+use crate::exit::BadInput;
+use crate::sequence::{Clock, Controller, DRIVES, Plan, Sequencer, TrackingSetup, online};
 
 /// How SYNC is paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -71,6 +72,12 @@ pub struct RunOptions {
     /// calibration (after verification in `Run`), and track with the
     /// identified geometry (`--identify`; always on for `Plan::Identify`).
     pub identify: bool,
+    /// `--identify=online`: records from the run itself, the geometry solved
+    /// after it and persisted (crate::sequence::online).
+    pub online: bool,
+    /// `--accept-geometry`: persist an on-line estimate that moved more than
+    /// `identification.online.max_change_m`.
+    pub accept_geometry: bool,
     /// `--dry-run`: read and print the SDO writes bring-up would make; send
     /// no NMT, no SDO download, no SYNC, enable nothing.
     pub dry_run: bool,
@@ -367,7 +374,7 @@ fn not_enabled_reason(statusword: u16, error_code: Option<u16>) -> String {
 }
 
 /// `gateway home|calibrate|run`.
-pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
+pub async fn run(mut opts: RunOptions) -> anyhow::Result<()> {
     let spec: bus::BusSpec = opts.bus.parse()?;
     let real_bus = crate::profile::motion_needs_consent(&spec);
     if real_bus && !opts.enable_motion && !opts.dry_run {
@@ -382,6 +389,27 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     if let Some(p) = &opts.calibration_data {
         cfg.load_calibration_data(p)?;
     }
+    // The on-line identification's earlier estimate: the controllers' model
+    // of this run (unless --geometry gives one) and the reference its
+    // records are checked against.
+    let persist = cfg.identification.online.persist.clone();
+    let persisted = match (&persist, opts.online) {
+        (Some(p), true) if p.exists() => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| BadInput(format!("{}: cannot read: {e}", p.display())))?;
+            let v = online::Persisted::from_toml(&text).map_err(|e| {
+                BadInput(format!(
+                    "{} (identification.online.persist): {e}",
+                    p.display()
+                ))
+            })?;
+            if opts.geometry.is_none() {
+                opts.geometry = Some(p.clone());
+            }
+            Some(v)
+        }
+        _ => None,
+    };
     let setup = tracking_setup(&opts, &cfg)?;
     cfg.log_bus_load();
     if opts.identify && opts.geometry.is_some() {
@@ -400,8 +428,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     // Every input file is checked before the bus is opened: the truth log is
     // read only after the run, when a bad one would cost the evaluation.
     if let (Some(t), false) = (&opts.truth, opts.dry_run) {
-        crate::report::truth::check_header(t)
-            .map_err(|e| crate::exit::BadInput(format!("--truth: {e:#}")))?;
+        crate::report::truth::check_header(t).map_err(|e| BadInput(format!("--truth: {e:#}")))?;
     }
     if !opts.dry_run {
         std::fs::create_dir_all(&opts.report_dir).with_context(|| {
@@ -423,6 +450,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
     // so that nothing slow happens once the drives are configured.
     let mut seq = Sequencer::with_tracking(opts.plan, cfg.clone(), setup)?;
     seq.set_identify(opts.identify || opts.plan == Plan::Identify);
+    seq.set_online(opts.online && !seq.identifies());
     seq.set_clock(Box::new(MonotonicClock::new()));
     link.set_shutdown(catch_signals());
     link.master
@@ -520,6 +548,7 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
             }
         };
         next.set_identify(seq.identifies());
+        next.set_online(seq.online());
         next.set_clock(Box::new(MonotonicClock::new()));
         link.master.clear_alarms();
         let result = cycle::reenable(&mut link, &cfg, opts.pace).await;
@@ -542,6 +571,9 @@ pub async fn run(opts: RunOptions) -> anyhow::Result<()> {
         link.master.clear_alarms();
         seq = next;
     };
+    if seq.online() {
+        finish_online(&mut seq, &opts, persisted.as_ref(), persist.as_deref())?;
+    }
     let wall_s = started.elapsed().as_secs_f64();
     let stats = link.frames();
     let link_stale = link.sdo_stale_responses();
@@ -626,6 +658,55 @@ fn print_dry_run(ids: &[bringup::Identity]) -> anyhow::Result<()> {
     }
     let n: usize = ids.iter().map(|i| i.bringup.planned_writes.len()).sum();
     println!("dry run: {n} SDO writes planned, none sent; no drive enabled");
+    Ok(())
+}
+
+/// The on-line identification after the run ([`Sequencer::finish_online`]):
+/// checked against the previous estimate (the persisted one, or
+/// `--geometry`), persisted unless it failed or moved too far without
+/// `--accept-geometry`.
+fn finish_online(
+    seq: &mut Sequencer,
+    opts: &RunOptions,
+    persisted: Option<&online::Persisted>,
+    persist: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    let previous = match (persisted, &opts.geometry) {
+        (Some(p), _) => Some(p.robot.geometry.clone()),
+        (None, Some(g)) => Some(load_geometry(g)?),
+        (None, None) => None,
+    };
+    let earlier = persisted
+        .map(online::Persisted::records)
+        .unwrap_or_default();
+    let runs = persisted.map_or(0, |p| p.online.runs) + 1;
+    let Some(outcome) = seq.finish_online(previous.as_ref(), &earlier).cloned() else {
+        return Ok(());
+    };
+    tracing::info!(
+        records = outcome.this_run,
+        earlier = outcome.earlier,
+        rejected = outcome.rejected.len(),
+        identified = outcome.identification.is_some(),
+        held = outcome.held.is_some(),
+        "on-line identification"
+    );
+    let (Some(id), Some(path)) = (&outcome.identification, persist) else {
+        return Ok(());
+    };
+    if outcome.held.is_some() && !opts.accept_geometry {
+        tracing::warn!("{}", outcome.held.as_deref().unwrap_or(""));
+        return Ok(());
+    }
+    let text = online::Persisted::new(&id.geometry, &outcome.used, runs)
+        .to_toml()
+        .map_err(|e| anyhow::anyhow!("the on-line estimate does not serialise: {e}"))?;
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .with_context(|| format!("{}: cannot persist the on-line estimate", path.display()))?;
+    seq.online_persisted(path);
+    tracing::info!(file = %path.display(), runs, "on-line estimate persisted");
     Ok(())
 }
 

@@ -630,10 +630,56 @@ pub fn page(summary: &Value, figures: &[(&str, &str)]) -> String {
                 ),
                 ("anchor σ RMS [µm]", "anchor_sigma_rms_um", 2),
                 ("leg length offsets [µm]", "length_offsets_um", 2),
+                (
+                    "workspace pose error RMS [mm]",
+                    "workspace_pose_error_rms_mm",
+                    3,
+                ),
+                (
+                    "nominal workspace pose error RMS [mm]",
+                    "nominal_workspace_pose_error_rms_mm",
+                    3,
+                ),
+                ("start pose error [mm]", "start_pose_error_mm", 3),
                 ("written to", "geometry_file", 0),
                 ("error", "error", 0),
             ],
         );
+        let o = &id["online"];
+        if o.is_object() {
+            h.push_str("<p>On line, from the run's own motion (records of this run and of earlier runs; rejected by the consistency test):</p>\n");
+            facts(
+                &mut h,
+                o,
+                &[
+                    ("records of this run", "records_this_run", 0),
+                    ("records of earlier runs", "records_earlier_runs", 0),
+                    ("records used", "records_used", 0),
+                    ("rejected", "rejected", 0),
+                    (
+                        "anchor move from the previous estimate [mm]",
+                        "change_from_previous_mm",
+                        3,
+                    ),
+                    ("held", "held", 0),
+                    ("persisted to", "persisted", 0),
+                ],
+            );
+            let mut t = String::from(
+                "<table><tr><th>records</th><th>anchors from the final estimate, RMS [mm]</th><th>residual RMS [µm]</th></tr>\n",
+            );
+            for p in o["convergence"].as_array().into_iter().flatten() {
+                let _ = writeln!(
+                    t,
+                    "<tr><td>{}</td><td>{:.4}</td><td>{:.2}</td></tr>",
+                    cell(&p["records"]),
+                    p["anchor_change_rms_mm"].as_f64().unwrap_or(f64::NAN),
+                    p["residual_rms_um"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+            t.push_str("</table>\n");
+            h.push_str(&t);
+        }
     }
     if summary["tracking"].get("rows").is_some() {
         h.push_str(

@@ -17,6 +17,66 @@ use crate::sequence::Results;
 use crate::sequence::identification::anchor_error_rms_m;
 use crate::sequence::reconstruct::reconstruct;
 
+/// The on-line identification's own part (`identification.online`): the
+/// records of this run and of earlier runs, those rejected with their
+/// residuals, how the estimate converged over the records, the move from the
+/// previous estimate and whether it was held or persisted.
+fn online_json(o: &crate::sequence::online::OnlineOutcome) -> Value {
+    json!({
+        "records_this_run": o.this_run,
+        "records_earlier_runs": o.earlier,
+        "records_used": o.used.len(),
+        "rejected": o.rejected.len(),
+        "rejected_records": o.rejected.iter().take(50).map(|(cycle, um)| json!({
+            "cycle": (*cycle != crate::sequence::online::EARLIER_RUN).then_some(*cycle),
+            "residual_um": um.is_finite().then_some(*um),
+        })).collect::<Vec<_>>(),
+        "convergence": o.history,
+        "change_from_previous_mm": o.change_mm,
+        "held": o.held,
+        "persisted": o.persisted,
+    })
+}
+
+/// RMS planar error, mm, of the direct kinematics with `g` over a 5 × 5 × 3
+/// grid of the true workspace, the lengths being those of the true geometry
+/// `t` at each pose: what the geometry does for every pose, the same poses
+/// for every method (excitation or on-line) and for the nominal model.
+fn workspace_pose_error_rms_mm(g: &robot::Geometry, t: &robot::Geometry) -> Option<f64> {
+    let mech = |geometry: &robot::Geometry| {
+        robot::Mechanism::new(robot::RobotParams {
+            geometry: geometry.clone(),
+            dynamics: robot::Dynamics::default(),
+        })
+        .ok()
+    };
+    let (est, truth) = (mech(g)?, mech(t)?);
+    let w = &t.workspace;
+    let at = |r: [f64; 2], k: usize, n: usize| {
+        r[0] + (r[1] - r[0]) * (0.05 + 0.9 * k as f64 / (n - 1) as f64)
+    };
+    let (mut sq, mut n) = (0.0, 0u32);
+    for i in 0..5 {
+        for j in 0..5 {
+            for k in 0..3 {
+                let q = nalgebra::Vector3::new(
+                    at(w.x_range_m, i, 5),
+                    at(w.y_range_m, j, 5),
+                    at(w.phi_range_rad, k, 3),
+                );
+                let l = truth.leg_lengths(&q);
+                let s = est.direct_kinematics(&l, &q, &robot::DkOptions::default());
+                if s.status != robot::DkStatus::Converged {
+                    continue;
+                }
+                sq += (s.q.x - q.x).powi(2) + (s.q.y - q.y).powi(2);
+                n += 1;
+            }
+        }
+    }
+    (n > 0).then(|| (sq / f64::from(n)).sqrt() * 1e3)
+}
+
 /// The `identification` object of summary.json and, when identified, the
 /// geometry file's text (`[robot.geometry]`, which `--geometry` reads).
 pub fn report(
@@ -31,10 +91,12 @@ pub fn report(
     let spread_um = records.iter().map(|x| x.spread_m * 1e6).fold(0.0, f64::max);
     let base = json!({
         "run": true,
+        "mode": if r.online.is_some() { "online" } else { "excitation" },
         "success": r.identification.is_some(),
         "error": r.identification_error,
         "records": records.len(),
         "record_max_spread_um": spread_um,
+        "online": r.online.as_ref().map(online_json),
     });
     let Some(id) = &r.identification else {
         return (base, None);
@@ -109,6 +171,8 @@ pub fn report(
             "record_pose_error_max_mm": (n > 0).then_some(id_max),
             "nominal_record_pose_error_rms_mm": rms(nom_sq),
             "nominal_record_pose_error_max_mm": (n > 0).then_some(nom_max),
+            "workspace_pose_error_rms_mm": true_geometry.and_then(|t| workspace_pose_error_rms_mm(&id.geometry, t)),
+            "nominal_workspace_pose_error_rms_mm": true_geometry.and_then(|t| workspace_pose_error_rms_mm(nominal, t)),
             "start_pose_error_mm": start_err.0,
             "start_pose_error_anchored_mm": start_err.1,
             "geometry_file": "identified_geometry.toml",

@@ -26,6 +26,7 @@
 pub mod calibration;
 pub mod homing;
 pub mod identification;
+pub mod online;
 pub mod probe;
 pub mod reconstruct;
 #[cfg(test)]
@@ -309,6 +310,8 @@ pub struct Results {
     pub identification: Option<robot::Identification>,
     /// Why the records did not identify the geometry, with the numbers.
     pub identification_error: Option<String>,
+    /// The on-line identification (`--identify=online`), after the run.
+    pub online: Option<online::OnlineOutcome>,
     /// The recorded homing motion: counts per cycle from the first cycle to
     /// the cycle homing finished (the backward verification replays it).
     pub homing_path_counts: Vec<[i32; DRIVES]>,
@@ -346,6 +349,8 @@ pub struct Sequencer {
     /// The excitation poses when the plan identifies the geometry (designed
     /// once, before the bus starts).
     excitation: Option<Vec<nalgebra::Vector3<f64>>>,
+    /// The on-line identification's records (`--identify=online`).
+    online: Option<online::OnlineRecords>,
 }
 
 impl Sequencer {
@@ -405,6 +410,7 @@ impl Sequencer {
             clock: Box::new(NoClock),
             last_torque: [0.0; DRIVES],
             excitation: None,
+            online: None,
         };
         if plan == Plan::Identify {
             s.set_identify(true);
@@ -437,6 +443,58 @@ impl Sequencer {
     /// Whether the plan identifies the geometry.
     pub fn identifies(&self) -> bool {
         self.excitation.is_some()
+    }
+
+    /// Whether to collect the on-line identification's records from every
+    /// cycle of the run ([`online`], `--identify=online`): homing,
+    /// calibration, verification and tracking as they are, no excitation
+    /// run. The geometry is solved after the run ([`Sequencer::finish_online`]).
+    pub fn set_online(&mut self, on: bool) {
+        self.online = on.then(|| {
+            online::OnlineRecords::new(
+                &self.cfg.identification.online,
+                self.cfg.cycle_period_s(),
+                self.units.m_per_count,
+                robot::Mechanism::new(self.cfg.robot.clone()).ok(),
+            )
+        });
+    }
+
+    /// The on-line estimate was persisted to `path`.
+    pub fn online_persisted(&mut self, path: &std::path::Path) {
+        if let Some(o) = &mut self.results.online {
+            o.persisted = Some(path.display().to_string());
+        }
+    }
+
+    /// Whether the run collects on-line records.
+    pub fn online(&self) -> bool {
+        self.online.is_some()
+    }
+
+    /// After the run: the on-line identification over `earlier` (records
+    /// persisted by earlier runs) and this run's, checked against
+    /// `previous` (see [`online::identify`]); its records and geometry go to
+    /// the results like the excitation run's. `None` when the run did not
+    /// collect records.
+    pub fn finish_online(
+        &mut self,
+        previous: Option<&robot::Geometry>,
+        earlier: &[IdentificationRecord],
+    ) -> Option<&online::OnlineOutcome> {
+        let records = self.online.as_ref()?.records().to_vec();
+        let outcome = online::identify(
+            &self.cfg.robot.geometry,
+            previous,
+            earlier,
+            &records,
+            &self.cfg.identification.online,
+        );
+        self.results.identification_records = outcome.used.clone();
+        self.results.identification = outcome.identification.clone();
+        self.results.identification_error = outcome.error.clone();
+        self.results.online = Some(outcome);
+        self.results.online.as_ref()
     }
 
     /// The clock the tracking stage measures the MPC's solve time with (the
@@ -486,6 +544,9 @@ impl Sequencer {
             return self.fail(f, out);
         }
         self.started = true;
+        if let Some(o) = &mut self.online {
+            o.observe(inp);
+        }
         let status = match &mut self.stage {
             Stage::Homing(h) => {
                 if h.is_recording() {
@@ -511,6 +572,9 @@ impl Sequencer {
                 PhaseStatus::Failed(f) => return self.fail(f, out),
                 PhaseStatus::Done => {
                     let r = c.result();
+                    if let Some(o) = &mut self.online {
+                        o.calibrated(&r);
+                    }
                     self.results.calibration = Some(r.clone());
                     if matches!(self.plan, Plan::Track | Plan::Compare | Plan::Identify) {
                         self.last_torque = out.torque_nm;
