@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The on-line identification against the excitation run (docs/ARCHITECTURE.md,
-# "Identification"): for each seed, one main job `gateway run
+# The on-line identification (gateway/src/sequence/online.rs, README "the
+# demo") against the excitation run: for each seed, one main job `gateway run
 # --identify=online` and one `gateway run --identify=excitation` on the same
 # simulated world, side by side (-j N worlds at once, each on its own hub
 # port); then a table of record-pose, workspace-pose and start-pose errors
