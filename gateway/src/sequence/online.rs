@@ -709,3 +709,59 @@ mod identify_tests {
         assert!(back.iter().all(|r| r.cycle == EARLIER_RUN));
     }
 }
+
+#[cfg(test)]
+mod plant_tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::sequence::testbed::{World, random_pose};
+    use crate::sequence::{Controller, Outputs, Plan, Sequencer, Status, TrackingSetup};
+
+    /// `run --identify=online` in miniature against the in-process plant:
+    /// homing, calibration and a short tracked path with the MPC, no
+    /// excitation run; the records of that motion identify a geometry whose
+    /// poses over the workspace are closer to the plant's than nominal's.
+    #[test]
+    fn the_runs_own_motion_identifies_the_geometry() {
+        let cfg = Config::load(None).expect("built-in default");
+        let seed = 5;
+        let mut world = World::new(&cfg, seed, random_pose(&cfg, seed));
+        let mut cfg = cfg.clone();
+        cfg.calibration_data = world.calibration_data(&cfg);
+        let path = "G21 G90 F3000\nG1 X30 Y0\nG3 X30 Y30 I0 J15\nG1 X-30 Y-20\nG1 X0 Y0\n";
+        let setup = TrackingSetup::new(&cfg, &[Controller::Mpc], Some(path)).expect("path");
+        let mut seq = Sequencer::with_tracking(Plan::Track, cfg.clone(), Some(setup)).unwrap();
+        seq.set_online(true);
+        let mut out = Outputs::default();
+        let mut status = Status::Running;
+        for k in 0..400_000 {
+            status = seq.step(&world.sample(k), &mut out);
+            if status != Status::Running {
+                break;
+            }
+            world.advance(&out, cfg.bus.sync_period());
+        }
+        assert_eq!(status, Status::Done, "{:?}", seq.results().failure);
+        let o = seq
+            .finish_online(None, &[])
+            .expect("records collected")
+            .clone();
+        assert!(o.this_run >= 30, "{} records", o.this_run);
+        let id = o
+            .identification
+            .as_ref()
+            .unwrap_or_else(|| panic!("{:?}", o.error));
+        let truth = world.plant.mechanism().params().geometry.clone();
+        let err = |g: &robot::Geometry| anchor_distance_rms_m(g, &truth);
+        println!(
+            "{} records, {} rejected; anchors {:.0} µm rms from the truth (nominal {:.0} µm); {} directions held",
+            o.this_run,
+            o.rejected.len(),
+            err(&id.geometry) * 1e6,
+            err(&cfg.robot.geometry) * 1e6,
+            id.identifiability.unobservable
+        );
+        assert!(err(&id.geometry) < err(&cfg.robot.geometry));
+        assert_eq!(seq.results().identification_records.len(), o.used.len());
+    }
+}
