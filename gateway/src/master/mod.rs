@@ -698,7 +698,8 @@ fn finish_online(
         tracing::warn!("{}", outcome.held.as_deref().unwrap_or(""));
         return Ok(());
     }
-    let text = online::Persisted::new(&id.geometry, &outcome.used, runs)
+    let keep = seq_online_window(seq);
+    let text = online::Persisted::new(&id.geometry, &outcome.used, runs, keep)
         .to_toml()
         .map_err(|e| anyhow::anyhow!("the on-line estimate does not serialise: {e}"))?;
     let tmp = path.with_extension("tmp");
@@ -708,6 +709,11 @@ fn finish_online(
     seq.online_persisted(path);
     tracing::info!(file = %path.display(), runs, "on-line estimate persisted");
     Ok(())
+}
+
+/// `identification.online.persist_max_records` of the sequence's configuration.
+fn seq_online_window(seq: &Sequencer) -> usize {
+    seq.config().identification.online.persist_max_records
 }
 
 /// A fault that a fault reset clears (an EMCY, a drive's Fault bit): the

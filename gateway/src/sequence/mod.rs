@@ -526,6 +526,11 @@ impl Sequencer {
         &self.results
     }
 
+    /// The configuration it runs with.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
     /// The plan.
     pub fn plan(&self) -> Plan {
         self.plan

@@ -59,6 +59,9 @@ pub struct OnlineConfig {
     pub min_separation_m: f64,
     /// At most this many records per run.
     pub max_records: usize,
+    /// At most this many records persisted: the newest (a window over the
+    /// runs, so that the solve stays bounded and old data age out).
+    pub persist_max_records: usize,
     /// A record whose consistency residual exceeds this is rejected, m.
     pub residual_max_m: f64,
     /// A geometry whose anchors move more than this from the previous one is
@@ -82,6 +85,7 @@ impl Default for OnlineConfig {
             window_s: 0.002,
             min_separation_m: 0.002,
             max_records: 400,
+            persist_max_records: 2000,
             residual_max_m: 100e-6,
             max_change_m: 0.002,
             data_observability_tolerance: 1e-3,
@@ -108,6 +112,15 @@ impl OnlineConfig {
             if !positive(v) || v > 1e3 {
                 return Err((f, format!("{v}: expected a finite number > 0")));
             }
+        }
+        if self.persist_max_records < self.max_records {
+            return Err((
+                "persist_max_records",
+                format!(
+                    "{}: at least max_records = {}",
+                    self.persist_max_records, self.max_records
+                ),
+            ));
         }
         if self.max_records < 13 {
             return Err((
@@ -559,8 +572,15 @@ pub struct PersistedRecord {
 }
 
 impl Persisted {
-    /// What to keep after a run: `geometry` solved from `used`.
-    pub fn new(geometry: &robot::Geometry, used: &[IdentificationRecord], runs: u32) -> Self {
+    /// What to keep after a run: `geometry` solved from `used`, of which
+    /// the newest `max_records`.
+    pub fn new(
+        geometry: &robot::Geometry,
+        used: &[IdentificationRecord],
+        runs: u32,
+        max_records: usize,
+    ) -> Self {
+        let used = &used[used.len().saturating_sub(max_records)..];
         Persisted {
             robot: PersistedRobot {
                 geometry: geometry.clone(),
@@ -700,7 +720,15 @@ mod identify_tests {
     #[test]
     fn the_persisted_estimate_reads_back() {
         let (_, truth, records) = world();
-        let p = Persisted::new(&truth, &records, 2);
+        let p = Persisted::new(&truth, &records, 2, 1000);
+        assert_eq!(
+            Persisted::new(&truth, &records, 2, 10).online.records.len(),
+            10
+        );
+        assert_eq!(
+            Persisted::new(&truth, &records, 2, 10).online.records[0].lengths_m,
+            <[f64; 4]>::from(records[30].lengths_m)
+        );
         let text = p.to_toml().unwrap();
         assert_eq!(Persisted::from_toml(&text).unwrap(), p);
         assert!(Persisted::from_toml("[robot]\n").is_err());
