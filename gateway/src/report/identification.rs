@@ -197,11 +197,16 @@ pub fn report(
     .ok()
     .map(|t| {
         format!(
-            "# Geometry identified on line by the gateway from {} excitation records\n\
+            "# Geometry identified on line by the gateway from {} {} records\n\
              # (robot::identify; residual rms {:.2} µm, condition number {:.0},\n\
              # {} directions unobservable from leg lengths held at nominal).\n\
              # Use it with `gateway track|compare|run --geometry FILE`.\n{t}",
             records.len(),
+            if r.online.is_some() {
+                "on-line (the run's own motion)"
+            } else {
+                "excitation"
+            },
             id.residual_rms_m * 1e6,
             ident.condition_number,
             ident.unobservable,
