@@ -54,30 +54,43 @@ pub struct ResolvedWrite {
     pub name: String,
 }
 
-/// The objects bring-up configures itself, with the field that decides
-/// them: an init list may not write them (its writes come first and would
-/// be overwritten, or would undo a limit).
+/// The objects an init list may not write, with what decides them: the
+/// communication profile (0x1000–0x1FFF) is bring-up's and the master's
+/// (PDOs, SYNC, heartbeats, SDO channels, store and restore), and of the
+/// drive profile what bring-up writes itself or judges before the init
+/// list is written (a new rated torque 0x6076 would rescale 0x6072 past
+/// `limits.torque_limit_nm`), and the reactions that stop the robot.
 const GATEWAY_OWNED: &[(u16, u16, &str)] = &[
-    (0x1006, 0x1006, "bus.sync_period_us"),
-    (0x1010, 0x1011, "--store (0x1010) and never a restore"),
     (
-        0x1016,
-        0x1017,
-        "bus.master_heartbeat_consumer_ms / bus.heartbeat_producer_ms",
+        0x1000,
+        0x1FFF,
+        "the communication profile: bring-up and the master (docs/ARCHITECTURE.md, \"The master\")",
     ),
     (
-        0x1400,
-        0x1BFF,
-        "the process data (docs/ARCHITECTURE.md, \"The cyclic exchange\")",
+        0x6007,
+        0x6007,
+        "the abort connection reaction (docs/RELIABILITY.md)",
     ),
     (0x6040, 0x6040, "the CiA 402 walk (controlword)"),
+    (0x605A, 0x605E, "the stop reactions (docs/RELIABILITY.md)"),
     (0x6060, 0x6060, "drives[i].modes"),
     (
         0x6071,
         0x6072,
         "limits.torque_limit_nm and the cyclic exchange",
     ),
+    (
+        0x6076,
+        0x6076,
+        "the rated torque read at bring-up (the unit of 0x6071/0x6072)",
+    ),
     (0x607C, 0x607C, "drives[i].homing"),
+    (
+        0x607E,
+        0x607E,
+        "drives[i].direction (positive counts lengthen the leg)",
+    ),
+    (0x6080, 0x6080, "the speed limit read at bring-up"),
     (0x6098, 0x6098, "drives[i].homing"),
     (0x60B8, 0x60B8, "the homing sequence (touch probe function)"),
 ];
@@ -173,6 +186,9 @@ pub fn resolve_init(
             }
         };
         let bytes = encode_value(ty, &w.value).map_err(|e| (at("value"), e))?;
+        if entry.is_some_and(|e| e.data_type == 0x0001) && bytes.first().is_some_and(|b| *b > 1) {
+            return Err((at("value"), format!("{:?}: a BOOLEAN is 0 or 1", w.value)));
+        }
         if let Some(e) = entry
             && let Some(bits) = eds::type_bits(e.data_type)
             && bytes.len() * 8 != bits as usize
@@ -200,11 +216,6 @@ pub fn resolve_init(
 /// Whether an EDS access type allows an SDO download (CiA 306-1 §4.6.3).
 fn writable(access: &str) -> bool {
     matches!(access, "wo" | "rw" | "rww" | "rwr")
-}
-
-/// Whether it allows reading (a TPDO's mapped object).
-fn readable(access: &str) -> bool {
-    matches!(access, "ro" | "rw" | "rww" | "rwr" | "const")
 }
 
 /// What [`check_plan`] found: the checks passed (for the report and
@@ -304,9 +315,15 @@ fn check_mapped(eds: &Eds, w: &PlannedWrite, m: MappingEntry, out: &mut PlanChec
     let (index, sub) = (m.index.0, m.sub.0);
     let at = format!("{:#06x}:{} maps {index:#06x}:{sub}", w.index, w.sub);
     let tpdo = w.index >= 0x1A00;
-    // Dummy entries (CiA 301 §7.4.8.3: a data type index as the object)
-    // are not objects of the dictionary.
+    // Dummy entries (CiA 301 §7.4.8.3: a data type index as the object):
+    // usable only where the file's [DummyUsage] enables them (the reader
+    // adds those as objects); no direction or mapping flag to check.
     if (0x0001..=0x0007).contains(&index) {
+        if eds.entry(index, 0).is_none() {
+            out.problems.push(format!(
+                "{at}: a dummy entry the EDS's [DummyUsage] does not enable"
+            ));
+        }
         return;
     }
     let Some(e) = eds.entry(index, sub) else {
@@ -320,10 +337,13 @@ fn check_mapped(eds: &Eds, w: &PlannedWrite, m: MappingEntry, out: &mut PlanChec
             e.name
         ));
     }
+    // CiA 306-1 §4.6.3: `rwr` is read-write meant for a TPDO (process
+    // input), `rww` for an RPDO (process output); a mapping against that
+    // hint is refused with the rest.
     let direction_ok = if tpdo {
-        readable(&e.access_type)
+        matches!(e.access_type.as_str(), "ro" | "const" | "rw" | "rwr")
     } else {
-        writable(&e.access_type)
+        matches!(e.access_type.as_str(), "wo" | "rw" | "rww")
     };
     if !direction_ok {
         out.problems.push(format!(

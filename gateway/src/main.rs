@@ -227,7 +227,7 @@ struct TrackingArgs {
     identify: Option<IdentifyArg>,
     /// With --identify=online: persist an estimate whose anchors moved more
     /// than `identification.online.max_change_m` from the previous one.
-    #[arg(long)]
+    #[arg(long, requires = "identify")]
     accept_geometry: bool,
     /// The controller rows to run, in order (names of `[tracking.rows.*]`,
     /// comma-separated; `run` and `compare` only): default the five rows

@@ -99,7 +99,8 @@ pub fn format_value(data_type: u16, bytes: &[u8]) -> Option<String> {
         });
     }
     Some(match data_type {
-        0x0009 => String::from_utf8_lossy(bytes).into_owned(),
+        // a string an INI line can hold as it is (see `write`'s check)
+        0x0009 => std::str::from_utf8(bytes).ok()?.to_owned(),
         _ => bytes.iter().fold(String::new(), |mut s, b| {
             let _ = write!(s, "{b:02X}");
             s
@@ -122,16 +123,19 @@ pub fn write(
         let entry = eds
             .entry(index, sub)
             .ok_or(DcfError::NotInEds { index, sub })?;
-        let text = format_value(entry.data_type, bytes).ok_or_else(|| DcfError::BadValue {
-            index,
-            sub,
-            problem: format!(
-                "{} bytes for data type {:#06x} ({})",
-                bytes.len(),
-                entry.data_type,
-                entry.name
-            ),
-        })?;
+        let text = format_value(entry.data_type, bytes)
+            .filter(|t| ini_safe(t))
+            .ok_or_else(|| DcfError::BadValue {
+                index,
+                sub,
+                problem: format!(
+                    "{} bytes for data type {:#06x} ({}), or a text an INI line cannot hold \
+                     (not UTF-8, a control character, \" ;\", spaces at either end)",
+                    bytes.len(),
+                    entry.data_type,
+                    entry.name
+                ),
+            })?;
         let var = format!("{index:04x}");
         let is_var = eds
             .objects
@@ -190,11 +194,13 @@ pub fn write(
         if skipping {
             continue;
         }
+        // Every ParameterValue of the input goes: the DCF says what was
+        // configured now (an input that is a DCF of another node keeps none
+        // of its values); the configured ones are written at the sections' end.
         let key = t
             .split_once('=')
             .map(|(k, _)| k.trim().to_ascii_lowercase());
-        let configured = current.as_ref().is_some_and(|c| by_section.contains_key(c));
-        if configured && key.as_deref() == Some("parametervalue") {
+        if key.as_deref() == Some("parametervalue") {
             continue;
         }
         if t.is_empty() || t.starts_with(';') {
@@ -214,12 +220,26 @@ pub fn write(
         out.pop();
     }
     out.push('\n');
+    let name: String = comissioning
+        .node_name
+        .chars()
+        .map(|c| if c.is_control() || c == ';' { ' ' } else { c })
+        .collect();
     let _ = write!(
         out,
         "[DeviceComissioning]\nNodeID={}\nNodeName={}\nBaudrate={}\n",
-        comissioning.node_id, comissioning.node_name, comissioning.baudrate_kbps
+        comissioning.node_id,
+        name.trim(),
+        comissioning.baudrate_kbps
     );
     Ok(out)
+}
+
+/// Whether a value's text reads back the same from an INI line: no control
+/// character (a newline would start a new line or section), no ` ;` (the
+/// rest would be a comment), no space at either end (trimmed when read).
+fn ini_safe(t: &str) -> bool {
+    !t.chars().any(char::is_control) && !t.contains(" ;") && t.trim() == t
 }
 
 /// The text's section names, lower case.
@@ -362,6 +382,20 @@ NodeID=9
     }
 
     #[test]
+    fn an_input_dcfs_values_do_not_carry_over() {
+        let e = eds::parse(EDS).unwrap();
+        let only = BTreeMap::from([((0x1F80, 0), 3i32.to_le_bytes().to_vec())]);
+        let dcf = write(EDS, &e, &only, &comm()).unwrap();
+        // 0x1017's ParameterValue=5 of the input is not configured now
+        assert_eq!(dcf.matches("ParameterValue=").count(), 1, "{dcf}");
+        assert!(dcf.contains("ParameterValue=3\n"), "{dcf}");
+        let mut c = comm();
+        c.node_name = "leg\n[1000];x".into();
+        let dcf = write(EDS, &e, &only, &c).unwrap();
+        assert!(dcf.contains("NodeName=leg [1000] x\n"), "{dcf}");
+    }
+
+    #[test]
     fn an_entry_not_in_the_eds_or_of_the_wrong_size_is_refused() {
         let e = eds::parse(EDS).unwrap();
         let mut v = values();
@@ -405,6 +439,8 @@ NodeID=9
         assert_eq!(format_value(0x0009, b"leg").as_deref(), Some("leg"));
         assert_eq!(format_value(0x000A, &[1, 0xAB]).as_deref(), Some("01AB"));
         assert_eq!(format_value(0x0006, &[1]), None);
+        assert_eq!(format_value(0x0009, &[0xFF]), None);
+        assert!(!ini_safe("a\n[1000]") && !ini_safe("x ;y") && !ini_safe(" x") && ini_safe("x;y"));
     }
 
     #[test]

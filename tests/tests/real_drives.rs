@@ -545,6 +545,7 @@ fn drives_that_present_an_eds_are_named_checked_and_accepted_or_refused_for_it()
         let planned = d["bringup"]["planned_writes"]
             .as_array()
             .map_or(0, Vec::len);
+        assert!(planned > 20, "{planned} planned writes: {d}");
         assert!(
             eds["handling"]
                 .as_str()
@@ -621,6 +622,9 @@ fn drives_that_present_an_eds_are_named_checked_and_accepted_or_refused_for_it()
     );
     let out = text(&o);
     assert!(!o.status.success(), "{out}");
-    assert!(out.contains("0x6502") && out.contains("0xa5"), "{out}");
+    assert!(
+        out.contains(r#"0x6502 = 0xa5 offers ["CSP"], none of the profile's modes ["CST"]"#),
+        "{out}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

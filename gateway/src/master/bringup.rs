@@ -579,7 +579,8 @@ fn judge_optional(
     // Which of the two guards the node when the gateway is lost
     // (docs/RELIABILITY.md): the drive quick-stops by itself on either.
     let timer = present.rpdo_event_timer && cfg.bus.rpdo_event_timer_ms > 0;
-    let consumer = present.heartbeat_consumer;
+    // 0x1016:1 is written only when the gateway sends a heartbeat
+    let consumer = present.heartbeat_consumer && cfg.bus.master_consumer_entry().is_some();
     let guard = match (timer, consumer) {
         (true, true) => format!(
             "RPDO1 event timer ({} ms) and heartbeat consumer ({} ms)",
@@ -600,7 +601,8 @@ fn judge_optional(
         "lost master",
         guard,
         if timer || consumer {
-            "the drive quick-stops by itself when the gateway is lost"
+            "the drive detects a lost gateway by itself and reacts as its 0x6007 abort \
+             connection option code says (not read here; CiA 402 default: quick stop)"
         } else {
             "the drive has no watchdog of its own: only the gateway's quick stop and the \
              drives' heartbeat loss guard the run"

@@ -1110,6 +1110,13 @@ impl Bringup {
             }
         }
         if let Some(w) = writes.pop_front() {
+            // "save" once: a drive busy writing its flash may answer late,
+            // and a repeated request would be a second save
+            let attempts = if w.origin == WriteOrigin::Store {
+                1
+            } else {
+                attempts
+            };
             m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
             *current = Some(w);
             return Ok(false);

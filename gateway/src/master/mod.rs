@@ -571,8 +571,13 @@ pub async fn run(mut opts: RunOptions) -> anyhow::Result<()> {
         link.master.clear_alarms();
         seq = next;
     };
-    if seq.online() {
-        finish_online(&mut seq, &opts, persisted.as_ref(), persist.as_deref())?;
+    // A failure to persist is the report's to say: the run's report is
+    // written in any case.
+    if seq.online()
+        && let Err(e) = finish_online(&mut seq, &opts, persisted.as_ref(), persist.as_deref())
+    {
+        tracing::error!("on-line identification: {e:#}");
+        seq.online_not_persisted(&format!("{e:#}"));
     }
     let wall_s = started.elapsed().as_secs_f64();
     let stats = link.frames();
@@ -679,7 +684,7 @@ fn finish_online(
     let earlier = persisted
         .map(online::Persisted::records)
         .unwrap_or_default();
-    let runs = persisted.map_or(0, |p| p.online.runs) + 1;
+    let runs = persisted.map_or(0, |p| p.online.runs).saturating_add(1);
     let Some(outcome) = seq.finish_online(previous.as_ref(), &earlier).cloned() else {
         return Ok(());
     };

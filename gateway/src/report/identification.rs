@@ -35,6 +35,7 @@ fn online_json(o: &crate::sequence::online::OnlineOutcome) -> Value {
         "change_from_previous_mm": o.change_mm,
         "held": o.held,
         "persisted": o.persisted,
+        "persist_error": o.persist_error,
     })
 }
 
@@ -66,8 +67,9 @@ fn workspace_pose_error_rms_mm(g: &robot::Geometry, t: &robot::Geometry) -> Opti
                 );
                 let l = truth.leg_lengths(&q);
                 let s = est.direct_kinematics(&l, &q, &robot::DkOptions::default());
+                // a pose the geometry cannot solve is no better score: none
                 if s.status != robot::DkStatus::Converged {
-                    continue;
+                    return None;
                 }
                 sq += (s.q.x - q.x).powi(2) + (s.q.y - q.y).powi(2);
                 n += 1;
@@ -197,10 +199,14 @@ pub fn report(
     .ok()
     .map(|t| {
         format!(
-            "# Geometry identified on line by the gateway from {} {} records\n\
+            "{}# Geometry identified on line by the gateway from {} {} records\n\
              # (robot::identify; residual rms {:.2} µm, condition number {:.0},\n\
              # {} directions unobservable from leg lengths held at nominal).\n\
              # Use it with `gateway track|compare|run --geometry FILE`.\n{t}",
+            match r.online.as_ref().and_then(|o| o.held.as_deref()) {
+                Some(why) => format!("# HELD, NOT FOR USE as it is: {why}\n"),
+                None => String::new(),
+            },
             records.len(),
             if r.online.is_some() {
                 "on-line (the run's own motion)"

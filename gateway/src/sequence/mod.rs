@@ -467,6 +467,13 @@ impl Sequencer {
         }
     }
 
+    /// The on-line estimate could not be persisted: why.
+    pub fn online_not_persisted(&mut self, why: &str) {
+        if let Some(o) = &mut self.results.online {
+            o.persist_error = Some(why.to_owned());
+        }
+    }
+
     /// Whether the run collects on-line records.
     pub fn online(&self) -> bool {
         self.online.is_some()

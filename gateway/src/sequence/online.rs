@@ -36,6 +36,10 @@
 //! are from the final one); records persisted by earlier runs come first,
 //! so the estimate keeps converging over runs.
 //!
+//! After a recovery (`--recover`: fault reset and the plan again from
+//! homing) the collector starts afresh: the records before the fault are
+//! not kept.
+//!
 //! No I/O and no clock: the sequencer feeds the cycles, the master persists.
 //! The controllers do not switch to the estimate within a run: it takes
 //! effect at the next run (`--geometry` or `[identification.online]
@@ -109,7 +113,13 @@ impl OnlineConfig {
                 self.data_observability_tolerance,
             ),
         ] {
-            if !positive(v) || v > 1e3 {
+            // a share of the best-observed direction: 1 or more keeps none
+            let most = if f == "data_observability_tolerance" {
+                0.5
+            } else {
+                1e3
+            };
+            if !positive(v) || v > most {
                 return Err((f, format!("{v}: expected a finite number > 0")));
             }
         }
@@ -285,6 +295,8 @@ pub struct OnlineOutcome {
     pub held: Option<String>,
     /// Where the estimate was persisted, when it was.
     pub persisted: Option<String>,
+    /// Why it could not be persisted, when that failed.
+    pub persist_error: Option<String>,
 }
 
 /// The geometry from `earlier` (records persisted by earlier runs) and
@@ -301,6 +313,12 @@ pub fn identify(
         data_observability_tolerance: cfg.data_observability_tolerance,
         ..robot::IdentifyOptions::default()
     };
+    // The rejection passes fit data that may hold the bad records: their
+    // residual must not refuse the fit that is to find them.
+    let lenient = robot::IdentifyOptions {
+        max_residual_rms_m: f64::INFINITY,
+        ..opts
+    };
     let mut all: Vec<IdentificationRecord> = earlier.to_vec();
     all.extend_from_slice(records);
     let mut out = OnlineOutcome {
@@ -314,16 +332,18 @@ pub fn identify(
         change_mm: None,
         held: None,
         persisted: None,
+        persist_error: None,
     };
-    let solve = |rs: &[IdentificationRecord]| {
+    let solve_with = |rs: &[IdentificationRecord], o: &robot::IdentifyOptions| {
         let data: Vec<robot::LegSample> = rs
             .iter()
             .map(|r| robot::LegSample {
                 lengths_m: r.lengths_m.into(),
             })
             .collect();
-        robot::identify(nominal, &data, &opts)
+        robot::identify(nominal, &data, o)
     };
+    let solve = |rs: &[IdentificationRecord]| solve_with(rs, &opts);
     let mut kept = all.clone();
     // With a previous estimate, one test against it decides. Without one, a
     // first fit over every record absorbs part of a bad block of records:
@@ -333,7 +353,7 @@ pub fn identify(
     for _pass in 0..10 {
         let geometry = match previous {
             Some(g) => g.clone(),
-            None => match solve(&kept) {
+            None => match solve_with(&kept, &lenient) {
                 Ok(id) => id.geometry,
                 Err(e) => {
                     out.error = Some(e.to_string());
@@ -680,6 +700,19 @@ mod identify_tests {
             .expect("identified from the 30 good records");
         assert_eq!(o.used.len(), 30);
         assert!(o.held.is_none(), "{:?}", o.held);
+        // without a previous estimate, one grossly wrong record (a leg 5 mm
+        // off) is found by the refits and rejected
+        let mut one_bad = records[..30].to_vec();
+        one_bad[7].lengths_m[2] += 0.005;
+        let o = identify(&nominal, None, &[], &one_bad, &cfg);
+        assert_eq!(
+            o.rejected.iter().map(|r| r.0).collect::<Vec<_>>(),
+            [7],
+            "{:?} {:?}",
+            o.rejected,
+            o.error
+        );
+        assert!(o.identification.is_some(), "{:?}", o.error);
         // the good records alone, without a previous estimate: compared
         // with the nominal geometry, not held
         let o = identify(&nominal, None, &[], &records[..30], &cfg);

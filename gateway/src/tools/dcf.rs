@@ -119,7 +119,11 @@ pub fn export(
         } else {
             name
         },
-        baudrate_kbps: cfg.bus.bitrate_bps / 1000,
+        // the run's bit rate (its bus-load report), else the configuration's
+        baudrate_kbps: s["bus_load"]["bitrate_bps"]
+            .as_u64()
+            .and_then(|b| u32::try_from(b / 1000).ok())
+            .unwrap_or(cfg.bus.bitrate_bps / 1000),
     };
     let n = values.len();
     let text = dcf::write(&eds_text, &parsed, &values, &comissioning)
