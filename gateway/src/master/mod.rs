@@ -703,7 +703,7 @@ fn finish_online(
         tracing::warn!("{}", outcome.held.as_deref().unwrap_or(""));
         return Ok(());
     }
-    let keep = seq_online_window(seq);
+    let keep = seq.config().identification.online.persist_max_records;
     let text = online::Persisted::new(&id.geometry, &outcome.used, runs, keep)
         .to_toml()
         .map_err(|e| anyhow::anyhow!("the on-line estimate does not serialise: {e}"))?;
@@ -714,11 +714,6 @@ fn finish_online(
     seq.online_persisted(path);
     tracing::info!(file = %path.display(), runs, "on-line estimate persisted");
     Ok(())
-}
-
-/// `identification.online.persist_max_records` of the sequence's configuration.
-fn seq_online_window(seq: &Sequencer) -> usize {
-    seq.config().identification.online.persist_max_records
 }
 
 /// A fault that a fault reset clears (an EMCY, a drive's Fault bit): the

@@ -164,14 +164,7 @@ fn configured(s: &serde_json::Value, node: u8) -> Result<(Values, String), Strin
             .and_then(|v| u8::try_from(v).ok())
             .ok_or_else(bad)?;
         let hex = w["data"].as_str().ok_or_else(bad)?;
-        if hex.len() % 2 != 0 {
-            return Err(bad());
-        }
-        let bytes = (0..hex.len())
-            .step_by(2)
-            .map(|i| u8::from_str_radix(hex.get(i..i + 2).unwrap_or("zz"), 16))
-            .collect::<Result<Vec<u8>, _>>()
-            .map_err(|_| bad())?;
+        let bytes = super::encode_value(super::ValueType::Hex, hex).map_err(|_| bad())?;
         if matches!(index, 0x1010 | 0x1011) {
             continue;
         }
