@@ -13,7 +13,7 @@ use socketcan::{
     CanFrame, EmbeddedFrame, ExtendedId, Id, SocketOptions, StandardId, tokio::CanSocket,
 };
 
-use crate::{BusError, BusEvent, ErrorFrame, Received};
+use crate::{BusError, BusEvent, ErrorFrame, ReceiveFilter, Received};
 
 /// linux/errno.h, for the hints below.
 const ENODEV: i32 = 19;
@@ -82,6 +82,28 @@ impl CanLink {
                 timestamp,
             }),
         })
+    }
+
+    /// `CAN_RAW_FILTER`: one filter per identifier, matching the frame
+    /// format too (an extended identifier never passes a standard one's
+    /// filter); remote frames pass like data frames. No filter at all
+    /// receives nothing, which is what an empty `Only` means.
+    pub(crate) fn set_filter(&self, filter: &ReceiveFilter) -> Result<(), BusError> {
+        const EFF_FLAG: u32 = 0x8000_0000;
+        let result = match filter {
+            ReceiveFilter::All => self.socket.set_filter_accept_all(),
+            ReceiveFilter::Only(ids) => {
+                let filters: Vec<(u32, u32)> = ids
+                    .iter()
+                    .map(|id| match *id {
+                        CanId::Standard(raw) => (u32::from(raw), EFF_FLAG | 0x7FF),
+                        CanId::Extended(raw) => (EFF_FLAG | raw, EFF_FLAG | 0x1FFF_FFFF),
+                    })
+                    .collect();
+                self.socket.set_filters(&filters)
+            }
+        };
+        result.map_err(|error| self.io_error(error))
     }
 
     fn io_error(&self, error: io::Error) -> BusError {

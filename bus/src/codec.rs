@@ -10,6 +10,9 @@
 //! | `< open CH >` | client → server | `< open vcan0 >` |
 //! | `< ok >` | server → client, after `open` and after `rawmode` | `< ok >` |
 //! | `< rawmode >` | client → server | `< rawmode >` |
+//! | `< bcmmode >` | client → server, back to BCM mode (answered `< ok >`) | `< bcmmode >` |
+//! | `< subscribe S US ID >` | client → server, BCM mode: receive identifier `ID` | `< subscribe 0 0 181 >` |
+//! | `< unsubscribe ID >` | client → server, BCM mode | `< unsubscribe 181 >` |
 //! | `< echo >` | both (keep-alive; the server answers `< echo >`) | `< echo >` |
 //! | `< frame ID SECS.USECS DATA >` | server → client | `< frame 123 1700000000.000000 DEADBEEF >` |
 //! | `< send ID DLC B0 B1 … >` | client → server | `< send 123 4 de ad be ef >` |
@@ -23,6 +26,11 @@
 //! `< send >` bytes are separate tokens; python-can writes them in lower-case
 //! hex without zero padding (`a`, not `0a`) and the DLC in hex, so both
 //! spellings are read.
+//!
+//! BCM mode (socketcand's default after `< open >`): the client receives only
+//! the identifiers it subscribed to; `< send >` works in both modes. This
+//! crate's hub and client use BCM mode's subscriptions as a receive filter
+//! (crate::ReceiveFilter); python-can stays in rawmode.
 //!
 //! Remote (RTR) frames have no spelling in socketcand's rawmode. This crate
 //! adds two messages of its own for them, understood by its hub and its client
@@ -58,6 +66,21 @@ pub enum Message {
     RawMode,
     /// `< echo >`: keep-alive; the server answers with the same.
     Echo,
+    /// `< bcmmode >`: the client asks to go back to BCM mode (from rawmode).
+    BcmMode,
+    /// `< subscribe S US ID >`: in BCM mode, receive every frame with
+    /// identifier `id`, at most once per `interval` (zero: every frame).
+    Subscribe {
+        /// socketcand's throttle interval (`S` seconds, `US` microseconds).
+        interval: Duration,
+        /// The identifier.
+        id: CanId,
+    },
+    /// `< unsubscribe ID >`: in BCM mode, stop receiving identifier `id`.
+    Unsubscribe {
+        /// The identifier.
+        id: CanId,
+    },
     /// `< frame … >` (or this crate's `< rtr … >` for a remote frame): a frame
     /// the server received on the bus at `timestamp` (since the Unix epoch).
     Frame {
@@ -135,6 +158,9 @@ pub enum MessageError {
     /// An identifier that is not 3 (standard) or 8 (extended) hex digits in range.
     #[error("identifier {0:?} is not 3 (standard) or 8 (extended) hex digits in range")]
     BadId(String),
+    /// A `< subscribe >` interval that is not two decimal numbers.
+    #[error("interval {0:?} is not SECONDS MICROSECONDS")]
+    BadInterval(String),
     /// A timestamp that is not `SECONDS.FRACTION`.
     #[error("timestamp {0:?} is not SECONDS.MICROSECONDS")]
     BadTimestamp(String),
@@ -190,6 +216,23 @@ impl Message {
             "ok" => count("ok", "no", args.is_empty()).map(|()| Message::Ok),
             "rawmode" => count("rawmode", "no", args.is_empty()).map(|()| Message::RawMode),
             "echo" => count("echo", "no", args.is_empty()).map(|()| Message::Echo),
+            "bcmmode" => count("bcmmode", "no", args.is_empty()).map(|()| Message::BcmMode),
+            "subscribe" => {
+                count("subscribe", "3", args.len() == 3)?;
+                let bad = || MessageError::BadInterval(args[..2].join(" "));
+                let secs: u64 = parse_decimal(args[0]).ok_or_else(bad)?;
+                let micros: u64 = parse_decimal(args[1]).ok_or_else(bad)?;
+                let interval = Duration::from_secs(secs)
+                    .checked_add(Duration::from_micros(micros))
+                    .ok_or_else(bad)?;
+                let id = parse_subscribed_id(args[2])?;
+                Ok(Message::Subscribe { interval, id })
+            }
+            "unsubscribe" => {
+                count("unsubscribe", "1", args.len() == 1)?;
+                let id = parse_subscribed_id(args[0])?;
+                Ok(Message::Unsubscribe { id })
+            }
             "open" => {
                 count("open", "1", args.len() == 1)?;
                 Ok(Message::Open {
@@ -282,6 +325,14 @@ impl fmt::Display for Message {
             Message::Ok => f.write_str("< ok >"),
             Message::RawMode => f.write_str("< rawmode >"),
             Message::Echo => f.write_str("< echo >"),
+            Message::BcmMode => f.write_str("< bcmmode >"),
+            Message::Subscribe { interval, id } => write!(
+                f,
+                "< subscribe {} {} {id} >",
+                interval.as_secs(),
+                interval.subsec_micros()
+            ),
+            Message::Unsubscribe { id } => write!(f, "< unsubscribe {id} >"),
             Message::Open { channel } => write!(f, "< open {channel} >"),
             Message::Frame { frame, timestamp } if frame.is_remote() => write!(
                 f,
@@ -448,6 +499,24 @@ fn parse_id(text: &str) -> Result<CanId, MessageError> {
     }
 }
 
+/// The identifier of `< subscribe >` / `< unsubscribe >`: socketcand reads
+/// it with `%x`, so 1..=3 hex digits are a standard identifier (if ≤ 0x7FF)
+/// and 8 an extended one.
+fn parse_subscribed_id(text: &str) -> Result<CanId, MessageError> {
+    match text.len() {
+        1 | 2 => parse_id(&format!("{text:0>3}")),
+        _ => parse_id(text),
+    }
+}
+
+/// A decimal number of at most 19 digits (no sign).
+fn parse_decimal(text: &str) -> Option<u64> {
+    if text.is_empty() || text.len() > 19 || !text.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    text.parse().ok()
+}
+
 /// The error class of `< error ID SECS.USECS >`: 1..=8 hex digits, 29 bits.
 fn parse_error_class(text: &str) -> Option<u32> {
     if text.is_empty() || text.len() > 8 || !text.bytes().all(|b| b.is_ascii_hexdigit()) {
@@ -575,6 +644,54 @@ mod tests {
             open,
         ] {
             assert_eq!(Message::parse(&m.to_bytes()), Ok(m));
+        }
+    }
+
+    #[test]
+    fn bcm_mode_fixtures() {
+        assert_eq!(Message::BcmMode.to_bytes(), b"< bcmmode >");
+        let sub = Message::Subscribe {
+            interval: Duration::ZERO,
+            id: std_id(0x181),
+        };
+        assert_eq!(sub.to_bytes(), b"< subscribe 0 0 181 >");
+        let throttled = Message::Subscribe {
+            interval: Duration::from_micros(1_500_000),
+            id: CanId::Extended(0x1AAA_AAAA),
+        };
+        assert_eq!(throttled.to_bytes(), b"< subscribe 1 500000 1AAAAAAA >");
+        let unsub = Message::Unsubscribe { id: std_id(0x77F) };
+        assert_eq!(unsub.to_bytes(), b"< unsubscribe 77F >");
+        for m in [Message::BcmMode, sub, throttled, unsub] {
+            assert_eq!(Message::parse(&m.to_bytes()), Ok(m));
+        }
+        // socketcand reads the identifier with %x: one or two digits are a
+        // standard identifier too.
+        assert_eq!(
+            Message::parse(b"< subscribe 0 0 80 >"),
+            Ok(Message::Subscribe {
+                interval: Duration::ZERO,
+                id: std_id(0x080)
+            })
+        );
+        assert_eq!(
+            Message::parse(b"< unsubscribe 0 >"),
+            Ok(Message::Unsubscribe { id: std_id(0) })
+        );
+        for bad in [
+            &b"< subscribe 0 181 >"[..],
+            b"< subscribe -1 0 181 >",
+            b"< subscribe 0 0 800 >",
+            b"< subscribe 0 0 1234 >",
+            b"< subscribe 99999999999999999999 0 181 >",
+            b"< unsubscribe >",
+            b"< bcmmode now >",
+        ] {
+            assert!(
+                Message::parse(bad).is_err(),
+                "{:?}",
+                String::from_utf8_lossy(bad)
+            );
         }
     }
 
@@ -804,6 +921,16 @@ mod tests {
             Just(Message::Ok),
             Just(Message::RawMode),
             Just(Message::Echo),
+            Just(Message::BcmMode),
+            (0u64..10_000_000_000_000_000_000, 0u64..1_000_000, any_id()).prop_map(
+                |(s, us, id)| {
+                    Message::Subscribe {
+                        interval: Duration::from_secs(s) + Duration::from_micros(us),
+                        id,
+                    }
+                }
+            ),
+            any_id().prop_map(|id| Message::Unsubscribe { id }),
             "[a-z][a-z0-9_.-]{0,14}".prop_map(|channel| Message::Open { channel }),
             (any_frame(), any_timestamp())
                 .prop_map(|(frame, timestamp)| Message::Frame { frame, timestamp }),

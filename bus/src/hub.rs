@@ -12,6 +12,14 @@
 //!   No frame is forwarded to a client before its rawmode `< ok >`, nor until
 //!   the client has spoken (any message) or [`HubConfig::join_grace`] has
 //!   passed, so that a frame never shares a read with that `< ok >`.
+//! - socketcand's BCM mode, as a receive filter: a client that sends a BCM
+//!   command after `< open CH >` instead of `< rawmode >` (or nothing within
+//!   [`HubConfig::handshake_timeout`]) is in BCM mode and receives only the
+//!   identifiers it subscribed to (`< subscribe 0 0 ID >`, `< unsubscribe ID >`;
+//!   a throttle interval other than zero is answered `< error … >` and not
+//!   subscribed). `< rawmode >` and `< bcmmode >` switch at any time,
+//!   answered `< ok >` in order with the frames. A subscription takes effect
+//!   for every frame the hub reads after it, from any client (one router).
 //! - Frames reach the other clients in the order the hub received them, each
 //!   stamped once with the hub's clock.
 //! - A client that sends garbage or an unexpected message, or disconnects, is
@@ -29,9 +37,12 @@
 //!   ([`crate::hub_faults`]); without it no injector exists and each frame
 //!   takes the path above unchanged.
 //!
-//! Does not do: socketcand's bcm, control or isotp modes, filters, the UDP
+//! Does not do: BCM mode's cyclic send jobs (`add`, `update`, `delete`),
+//! content filters (`filter`, `muxfilter`), throttled subscriptions, error
+//! frames to BCM-mode clients; the control and isotp modes; the UDP
 //! discovery beacon.
 
+use std::collections::BTreeSet;
 use std::future::Future;
 use std::io::{self, Write};
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
@@ -41,8 +52,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use bytes::Bytes;
-use protocol::Frame;
 use protocol::candump::LogLine;
+use protocol::{CanId, Frame};
 use tokio::io::AsyncWriteExt;
 use tokio::net::tcp::OwnedWriteHalf;
 use tokio::net::{TcpListener, TcpStream};
@@ -389,8 +400,15 @@ impl Counters {
 /// What client tasks tell the router.
 #[derive(Debug)]
 enum ToRouter {
-    /// Start forwarding to this client's queue.
-    Join { id: u64, queue: mpsc::Sender<Bytes> },
+    /// Start forwarding to this client's queue, what `filter` lets through.
+    Join {
+        id: u64,
+        queue: mpsc::Sender<Bytes>,
+        filter: Filter,
+    },
+    /// A BCM-mode command or mode switch of client `id` (answered, where
+    /// socketcand answers, through its queue in order with the frames).
+    Filter { id: u64, change: FilterChange },
     /// Stop forwarding to it.
     Leave { id: u64 },
     /// A frame from client `from`, on its channel, received at `at`.
@@ -402,12 +420,43 @@ enum ToRouter {
     },
     /// Answer `< echo >` through the client's queue (after its Join).
     Echo { id: u64 },
+    /// Answer `< error TEXT >` through the client's queue.
+    Refuse { id: u64, text: String },
 }
 
 struct Slot {
     id: u64,
     queue: mpsc::Sender<Bytes>,
     dropped: u64,
+    filter: Filter,
+}
+
+/// What a client receives: everything (rawmode) or its BCM-mode
+/// subscriptions.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Filter {
+    Raw,
+    Bcm(BTreeSet<CanId>),
+}
+
+impl Filter {
+    fn accepts(&self, id: CanId) -> bool {
+        match self {
+            Filter::Raw => true,
+            Filter::Bcm(ids) => ids.contains(&id),
+        }
+    }
+}
+
+/// A change of a client's [`Filter`].
+#[derive(Debug)]
+enum FilterChange {
+    /// `< rawmode >`: everything, answered `< ok >`.
+    RawMode,
+    /// `< bcmmode >`: back to BCM mode with no subscription, answered `< ok >`.
+    BcmMode,
+    Subscribe(CanId),
+    Unsubscribe(CanId),
 }
 
 /// The one task that owns the forwarding table: a single order for all
@@ -425,6 +474,7 @@ async fn route(
         counters,
     };
     let echo = Bytes::from(Message::Echo.to_bytes());
+    let ok = Bytes::from(Message::Ok.to_bytes());
     let started = tokio::time::Instant::now();
     let mut released: Vec<Pending> = Vec::new();
     loop {
@@ -453,13 +503,50 @@ async fn route(
             },
         };
         match msg {
-            ToRouter::Join { id, queue } => {
+            ToRouter::Join { id, queue, filter } => {
                 table.slots.push(Slot {
                     id,
                     queue,
                     dropped: 0,
+                    filter,
                 });
                 table.active();
+            }
+            ToRouter::Refuse { id, text } => {
+                if let Some(s) = table.slots.iter().find(|s| s.id == id) {
+                    let _ = s
+                        .queue
+                        .try_send(Bytes::from(Message::Error { text }.to_bytes()));
+                }
+            }
+            ToRouter::Filter { id, change } => {
+                if let Some(s) = table.slots.iter_mut().find(|s| s.id == id) {
+                    let answer = match change {
+                        FilterChange::RawMode => {
+                            s.filter = Filter::Raw;
+                            true
+                        }
+                        FilterChange::BcmMode => {
+                            s.filter = Filter::Bcm(BTreeSet::new());
+                            true
+                        }
+                        FilterChange::Subscribe(cob) => {
+                            if let Filter::Bcm(ids) = &mut s.filter {
+                                ids.insert(cob);
+                            }
+                            false
+                        }
+                        FilterChange::Unsubscribe(cob) => {
+                            if let Filter::Bcm(ids) = &mut s.filter {
+                                ids.remove(&cob);
+                            }
+                            false
+                        }
+                    };
+                    if answer {
+                        let _ = s.queue.try_send(ok.clone());
+                    }
+                }
             }
             ToRouter::Leave { id } => {
                 table.slots.retain(|s| s.id != id);
@@ -573,7 +660,11 @@ impl Table {
             }
             .to_bytes(),
         );
-        for slot in self.slots.iter_mut().filter(|s| s.id != from) {
+        for slot in self
+            .slots
+            .iter_mut()
+            .filter(|s| s.id != from && s.filter.accepts(frame.id()))
+        {
             if injector.is_some_and(|i| i.is_cut(slot.id, now)) {
                 continue;
             }
@@ -717,39 +808,63 @@ impl Client {
             self.handshake(&mut rd, &mut wr, &mut decoder),
         )
         .await;
+        let refused = || {
+            self.counters
+                .clients_refused
+                .fetch_add(1, Ordering::Relaxed);
+        };
         let channel = match handshake {
             Ok(Ok(channel)) => channel,
             Ok(Err(e)) => {
                 if !matches!(e, End::Eof | End::Io(_)) {
-                    self.counters
-                        .clients_refused
-                        .fetch_add(1, Ordering::Relaxed);
+                    refused();
                 }
                 return Err(e);
             }
             Err(_) => {
-                self.counters
-                    .clients_refused
-                    .fetch_add(1, Ordering::Relaxed);
+                refused();
                 return Err(End::Timeout);
             }
         };
-        tracing::info!(client = self.id, peer = %self.peer, %channel, "client in rawmode");
+        // rawmode, or BCM mode with the first command (socketcand's default
+        // mode after `< open >`; a client silent until the timeout is in BCM
+        // mode without subscriptions).
+        let start =
+            match tokio::time::timeout(self.config.handshake_timeout, next(&mut rd, &mut decoder))
+                .await
+            {
+                Ok(Ok(Message::RawMode)) => {
+                    wr.write_all(&Message::Ok.to_bytes()).await?;
+                    Start::Raw
+                }
+                Ok(Ok(first)) => Start::Bcm(Some(first)),
+                Ok(Err(e)) => {
+                    if !matches!(e, End::Eof | End::Io(_)) {
+                        refused();
+                    }
+                    return Err(e);
+                }
+                Err(_) => Start::Bcm(None),
+            };
+        let mode = match start {
+            Start::Raw => "rawmode",
+            Start::Bcm(_) => "BCM mode",
+        };
+        tracing::info!(client = self.id, peer = %self.peer, %channel, "client in {mode}");
         let (queue, queued) = mpsc::channel(self.config.client_queue.max(1));
         let writer = tokio::spawn(write_queue(wr, queued));
-        let result = self.forward(&mut rd, &mut decoder, channel, queue).await;
+        let result = self
+            .forward(&mut rd, &mut decoder, channel, queue, start)
+            .await;
         if let Err(End::Protocol(_)) = &result {
-            self.counters
-                .clients_refused
-                .fetch_add(1, Ordering::Relaxed);
+            refused();
         }
         let _ = self.router.send(ToRouter::Leave { id: self.id }).await;
         writer.abort();
         result
     }
 
-    /// `< hi >`, `< open CH >` → `< ok >`, `< rawmode >` → `< ok >`; each
-    /// answer written alone.
+    /// `< hi >`, `< open CH >` → `< ok >`, written alone.
     async fn handshake(
         &self,
         rd: &mut tokio::net::tcp::OwnedReadHalf,
@@ -769,41 +884,43 @@ impl Client {
             other => return Err(End::Protocol(format!("expected < open CH >, got {other}"))),
         };
         wr.write_all(&Message::Ok.to_bytes()).await?;
-        match next(rd, decoder).await? {
-            Message::RawMode => {}
-            other => {
-                let refusal = Message::Error {
-                    text: "this hub only speaks rawmode".into(),
-                };
-                let _ = wr.write_all(&refusal.to_bytes()).await;
-                return Err(End::Protocol(format!("expected < rawmode >, got {other}")));
-            }
-        }
-        wr.write_all(&Message::Ok.to_bytes()).await?;
         Ok(channel.into())
     }
 
-    /// Read the client's messages; join the forwarding table on its first
-    /// message or after the grace period.
+    /// Read the client's messages. A rawmode client joins the forwarding
+    /// table on its first message or after the grace period; a BCM-mode
+    /// client at once, with no subscription.
     async fn forward(
         &self,
         rd: &mut tokio::net::tcp::OwnedReadHalf,
         decoder: &mut Decoder,
         channel: Arc<str>,
         queue: mpsc::Sender<Bytes>,
+        start: Start,
     ) -> Result<(), End> {
         let mut queue = Some(queue);
+        let (mut raw, mut first) = match start {
+            Start::Raw => (true, None),
+            Start::Bcm(first) => {
+                self.join(&mut queue, Filter::Bcm(BTreeSet::new())).await?;
+                (false, first)
+            }
+        };
         let grace = tokio::time::sleep(self.config.join_grace);
         tokio::pin!(grace);
         loop {
-            let message = tokio::select! {
-                () = &mut grace, if queue.is_some() => {
-                    self.join(&mut queue).await?;
-                    continue;
-                }
-                m = next(rd, decoder) => m?,
+            let message = match first.take() {
+                Some(m) => m,
+                None => tokio::select! {
+                    () = &mut grace, if queue.is_some() => {
+                        self.join(&mut queue, Filter::Raw).await?;
+                        continue;
+                    }
+                    m = next(rd, decoder) => m?,
+                },
             };
-            self.join(&mut queue).await?;
+            self.join(&mut queue, Filter::Raw).await?;
+            let mode = if raw { "rawmode" } else { "BCM mode" };
             let to_router = match message {
                 Message::Send { frame } => ToRouter::Frame {
                     from: self.id,
@@ -814,7 +931,28 @@ impl Client {
                         .unwrap_or_default(),
                 },
                 Message::Echo => ToRouter::Echo { id: self.id },
-                other => return Err(End::Protocol(format!("unexpected {other} in rawmode"))),
+                Message::RawMode => {
+                    raw = true;
+                    self.change(FilterChange::RawMode)
+                }
+                Message::BcmMode => {
+                    raw = false;
+                    self.change(FilterChange::BcmMode)
+                }
+                Message::Subscribe { interval, id } if !raw => {
+                    if !interval.is_zero() {
+                        self.refuse(format!(
+                            "throttled subscriptions are not supported ({} {})",
+                            interval.as_secs(),
+                            interval.subsec_micros()
+                        ))
+                        .await?;
+                        continue;
+                    }
+                    self.change(FilterChange::Subscribe(id))
+                }
+                Message::Unsubscribe { id } if !raw => self.change(FilterChange::Unsubscribe(id)),
+                other => return Err(End::Protocol(format!("unexpected {other} in {mode}"))),
             };
             self.router
                 .send(to_router)
@@ -823,15 +961,46 @@ impl Client {
         }
     }
 
-    async fn join(&self, queue: &mut Option<mpsc::Sender<Bytes>>) -> Result<(), End> {
+    fn change(&self, change: FilterChange) -> ToRouter {
+        ToRouter::Filter {
+            id: self.id,
+            change,
+        }
+    }
+
+    /// Answer `< error TEXT >` through the router (in order with frames).
+    async fn refuse(&self, text: String) -> Result<(), End> {
+        self.router
+            .send(ToRouter::Refuse { id: self.id, text })
+            .await
+            .map_err(|_| End::Protocol("hub is shutting down".into()))
+    }
+
+    async fn join(
+        &self,
+        queue: &mut Option<mpsc::Sender<Bytes>>,
+        filter: Filter,
+    ) -> Result<(), End> {
         if let Some(queue) = queue.take() {
             self.router
-                .send(ToRouter::Join { id: self.id, queue })
+                .send(ToRouter::Join {
+                    id: self.id,
+                    queue,
+                    filter,
+                })
                 .await
                 .map_err(|_| End::Protocol("hub is shutting down".into()))?;
         }
         Ok(())
     }
+}
+
+/// How a client goes on after `< open CH >` → `< ok >`.
+enum Start {
+    /// `< rawmode >` → `< ok >`.
+    Raw,
+    /// BCM mode, with the client's first command (none: it stayed silent).
+    Bcm(Option<Message>),
 }
 
 /// The next well-formed message; garbage, a malformed message or the end of

@@ -22,7 +22,10 @@
 //! - The socketcand codec ([`codec`]) is sans-IO; the tokio parts are thin
 //!   drivers around it.
 //!
-//! What it does not do: CANopen (that is `protocol`), CAN FD, filtering,
+//! - A [`ReceiveFilter`] ([`BusSender::set_receive_filter`]) spares an
+//!   endpoint the identifiers it does not want, on every transport.
+//!
+//! What it does not do: CANopen (that is `protocol`), CAN FD, mask filters,
 //! bit-rate configuration of real interfaces (`ip link` does that), or
 //! retransmission. The in-process bus has unbounded queues (a test bed whose
 //! nodes keep up); the hub bounds its per-client queues and drops (and counts)
@@ -32,6 +35,7 @@
 //! [`BusError::SocketCanUnsupported`] and the rest of the crate works.
 
 pub mod codec;
+pub mod filter;
 pub mod hub;
 pub mod hub_faults;
 pub mod mem;
@@ -48,6 +52,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use protocol::Frame;
 
+pub use filter::ReceiveFilter;
 pub use spec::{BusSpec, SpecError, SpecErrorKind};
 
 /// A received frame and when it was received (wall clock: the kernel's
@@ -297,6 +302,11 @@ impl Bus {
         self.tx.stats()
     }
 
+    /// [`BusSender::set_receive_filter`].
+    pub async fn set_receive_filter(&self, filter: &ReceiveFilter) -> Result<(), BusError> {
+        self.tx.set_receive_filter(filter).await
+    }
+
     /// Close the endpoint: shut the connection down (socketcand), leave the
     /// bus (in-process) or close the socket (SocketCAN). Senders cloned from
     /// it keep working until they are dropped, where the transport allows.
@@ -346,6 +356,24 @@ impl BusSender {
     /// The endpoint's counters.
     pub fn stats(&self) -> BusStats {
         self.stats.snapshot()
+    }
+
+    /// Receive only what `filter` lets through, from now on (see
+    /// [`crate::filter`] for when it takes effect). SocketCAN: the socket's
+    /// `CAN_RAW_FILTER`. socketcand: BCM mode with one `< subscribe 0 0 ID >`
+    /// for each identifier (only the changes once in BCM mode), `< rawmode >` for
+    /// [`ReceiveFilter::All`]. In-process: the bus skips this endpoint for
+    /// other identifiers.
+    pub async fn set_receive_filter(&self, filter: &ReceiveFilter) -> Result<(), BusError> {
+        match &self.inner {
+            TxInner::Mem(tx) => {
+                tx.set_filter(filter);
+                Ok(())
+            }
+            TxInner::Socketcand(tx) => tx.set_filter(filter).await,
+            #[cfg(target_os = "linux")]
+            TxInner::SocketCan(link) => link.set_filter(filter),
+        }
     }
 
     async fn close(self) -> Result<(), BusError> {

@@ -14,7 +14,7 @@ use std::time::SystemTime;
 use protocol::Frame;
 use tokio::sync::mpsc;
 
-use crate::{Bus, BusError, BusSpec, Received, RxInner, TxInner};
+use crate::{Bus, BusError, BusSpec, ReceiveFilter, Received, RxInner, TxInner};
 
 /// An in-process bus. Clones are handles on the same bus; the bus lives as
 /// long as any handle or endpoint does.
@@ -74,7 +74,11 @@ impl MemBus {
     pub(crate) fn join(&self) -> (MemTx, MemRx) {
         let id = self.shared.next_id.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = mpsc::unbounded_channel();
-        self.shared.lock().push((id, tx));
+        self.shared.lock().push(Endpoint {
+            id,
+            tx,
+            filter: ReceiveFilter::All,
+        });
         (
             MemTx {
                 shared: self.shared.clone(),
@@ -94,12 +98,20 @@ impl Default for MemBus {
 #[derive(Debug)]
 struct Shared {
     name: String,
-    endpoints: Mutex<Vec<(u64, mpsc::UnboundedSender<Received>)>>,
+    endpoints: Mutex<Vec<Endpoint>>,
     next_id: AtomicU64,
 }
 
+/// One joined endpoint: its queue and what it wants.
+#[derive(Debug)]
+struct Endpoint {
+    id: u64,
+    tx: mpsc::UnboundedSender<Received>,
+    filter: ReceiveFilter,
+}
+
 impl Shared {
-    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<(u64, mpsc::UnboundedSender<Received>)>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Endpoint>> {
         // A panic elsewhere while holding the lock leaves a valid Vec.
         self.endpoints
             .lock()
@@ -122,10 +134,17 @@ impl MemTx {
             frame,
             timestamp: SystemTime::now(),
         };
-        self.shared
-            .lock()
-            .retain(|(id, tx)| *id == self.id || tx.send(received).is_ok());
+        self.shared.lock().retain(|e| {
+            e.id == self.id || !e.filter.accepts(frame.id()) || e.tx.send(received).is_ok()
+        });
         Ok(())
+    }
+
+    /// This endpoint's filter, for every frame sent after this call.
+    pub(crate) fn set_filter(&self, filter: &ReceiveFilter) {
+        if let Some(e) = self.shared.lock().iter_mut().find(|e| e.id == self.id) {
+            e.filter = filter.clone();
+        }
     }
 }
 

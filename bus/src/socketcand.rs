@@ -9,22 +9,28 @@
 //! kept and delivered first.
 //!
 //! After the handshake, garbage and unexpected messages from the server are
-//! skipped with a warning and counted ([`crate::BusStats::skipped_messages`]).
+//! skipped with a warning and counted ([`crate::BusStats::skipped_messages`]);
+//! an `< ok >` (the server's answer to a mode switch) is taken silently.
+//!
+//! A [`crate::ReceiveFilter`] other than `All` is socketcand's BCM mode:
+//! `< bcmmode >` and a `< subscribe 0 0 ID >` for each identifier, in one
+//! write; later changes subscribe the new identifiers first, then
+//! unsubscribe the dropped ones; `All` goes back with `< rawmode >`.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeSet, VecDeque};
 use std::io;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, UNIX_EPOCH};
 
-use protocol::Frame;
+use protocol::{CanId, Frame};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::sync::Mutex;
 
 use crate::codec::{DecodeError, Decoder, Message};
-use crate::{BusError, BusEvent, Counters, ErrorFrame, Received};
+use crate::{BusError, BusEvent, Counters, ErrorFrame, ReceiveFilter, Received};
 
 /// How long to wait for the TCP connection and for each handshake answer.
 pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -45,6 +51,8 @@ pub(crate) struct SocketcandTx {
 struct Writer {
     half: OwnedWriteHalf,
     buf: Vec<u8>,
+    /// BCM mode's subscriptions; `None` in rawmode.
+    subscribed: Option<BTreeSet<CanId>>,
 }
 
 /// Receiving half: the read side and the decoder.
@@ -83,6 +91,7 @@ pub(crate) async fn connect(
         writer: Arc::new(Mutex::new(Writer {
             half: writer,
             buf: Vec::with_capacity(512),
+            subscribed: None,
         })),
         addr: addr.clone(),
     };
@@ -120,7 +129,7 @@ impl SocketcandTx {
     /// message boundaries but the brackets).
     pub(crate) async fn send_all(&self, frames: &[Frame]) -> Result<(), BusError> {
         let mut w = self.writer.lock().await;
-        let Writer { half, buf } = &mut *w;
+        let Writer { half, buf, .. } = &mut *w;
         buf.clear();
         for frame in frames {
             Message::Send { frame: *frame }.emit(buf);
@@ -128,9 +137,55 @@ impl SocketcandTx {
         half.write_all(buf).await.map_err(|e| self.io_error(e))
     }
 
+    /// Switch between rawmode and BCM-mode subscriptions (module docs).
+    pub(crate) async fn set_filter(&self, filter: &ReceiveFilter) -> Result<(), BusError> {
+        let mut w = self.writer.lock().await;
+        let Writer {
+            half,
+            buf,
+            subscribed,
+        } = &mut *w;
+        buf.clear();
+        let subscribe = |id: CanId, buf: &mut Vec<u8>| {
+            Message::Subscribe {
+                interval: Duration::ZERO,
+                id,
+            }
+            .emit(buf)
+        };
+        let next = match (filter, subscribed.as_ref()) {
+            (ReceiveFilter::All, None) => return Ok(()),
+            (ReceiveFilter::All, Some(_)) => {
+                Message::RawMode.emit(buf);
+                None
+            }
+            (ReceiveFilter::Only(ids), None) => {
+                Message::BcmMode.emit(buf);
+                for id in ids {
+                    subscribe(*id, buf);
+                }
+                Some(ids.clone())
+            }
+            (ReceiveFilter::Only(ids), Some(old)) => {
+                for id in ids.difference(old) {
+                    subscribe(*id, buf);
+                }
+                for id in old.difference(ids) {
+                    Message::Unsubscribe { id: *id }.emit(buf);
+                }
+                Some(ids.clone())
+            }
+        };
+        if !buf.is_empty() {
+            half.write_all(buf).await.map_err(|e| self.io_error(e))?;
+        }
+        *subscribed = next;
+        Ok(())
+    }
+
     async fn write(&self, message: &Message) -> Result<(), BusError> {
         let mut w = self.writer.lock().await;
-        let Writer { half, buf } = &mut *w;
+        let Writer { half, buf, .. } = &mut *w;
         buf.clear();
         message.emit(buf);
         half.write_all(buf).await.map_err(|e| self.io_error(e))
@@ -194,7 +249,7 @@ impl SocketcandRx {
                 timestamp: UNIX_EPOCH + timestamp,
                 description: format!("socketcand error frame, class 0x{class:08X}"),
             })),
-            Message::Echo => None,
+            Message::Echo | Message::Ok => None,
             Message::Error { text } => {
                 stats.skipped_messages.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!(addr = %self.addr, "socketcand server reports an error: {text}");

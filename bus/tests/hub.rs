@@ -477,3 +477,124 @@ async fn a_zero_limit_receive_takes_what_has_arrived_and_loses_nothing() {
     assert_eq!(got, sent);
     assert!(b.try_recv().unwrap().is_none());
 }
+
+/// socketcand's BCM mode as a raw TCP client speaks it: after `< open >`,
+/// subscriptions instead of `< rawmode >`.
+#[tokio::test]
+async fn a_bcm_mode_client_receives_only_what_it_subscribed_to() {
+    let hub = start_hub(HubConfig::default()).await;
+    let a = client(hub.local_addr(), "can0").await;
+    let mut s = TcpStream::connect(hub.local_addr()).await.unwrap();
+    assert_eq!(read_messages(&mut s, 1).await, ["< hi >"]);
+    s.write_all(b"< open can1 >").await.unwrap();
+    assert_eq!(read_messages(&mut s, 1).await, ["< ok >"]);
+    // One digit is an identifier too (socketcand reads it with %x); a
+    // throttled subscription is refused, not half done.
+    s.write_all(b"< subscribe 0 0 181 >< subscribe 0 0 0 >< subscribe 1 0 080 >< echo >")
+        .await
+        .unwrap();
+    let answers = read_messages(&mut s, 2).await;
+    assert!(answers[0].starts_with("< error throttled"), "{answers:?}");
+    assert_eq!(answers[1], "< echo >");
+    let send = |id: u16, n: u8| a.send(Frame::from_array(CanId::Standard(id), [n]));
+    for (id, n) in [(0x080, 1), (0x181, 2), (0x182, 3), (0x000, 4)] {
+        send(id, n).await.unwrap();
+    }
+    let got = read_messages(&mut s, 2).await;
+    assert!(
+        got[0].starts_with("< frame 181 ") && got[0].ends_with(" 02 >"),
+        "{got:?}"
+    );
+    assert!(
+        got[1].starts_with("< frame 000 ") && got[1].ends_with(" 04 >"),
+        "{got:?}"
+    );
+    // Changes in order with the frames; rawmode answers < ok > and then
+    // everything comes.
+    s.write_all(b"< unsubscribe 181 >< subscribe 0 0 182 >< echo >")
+        .await
+        .unwrap();
+    assert_eq!(read_messages(&mut s, 1).await, ["< echo >"]);
+    for (id, n) in [(0x181, 5), (0x182, 6)] {
+        send(id, n).await.unwrap();
+    }
+    let got = read_messages(&mut s, 1).await;
+    assert!(got[0].starts_with("< frame 182 "), "{got:?}");
+    s.write_all(b"< rawmode >").await.unwrap();
+    assert_eq!(read_messages(&mut s, 1).await, ["< ok >"]);
+    for (id, n) in [(0x181, 7), (0x700, 8)] {
+        send(id, n).await.unwrap();
+    }
+    let got = read_messages(&mut s, 2).await;
+    assert!(
+        got[0].starts_with("< frame 181 ") && got[1].starts_with("< frame 700 "),
+        "{got:?}"
+    );
+    // ... where subscriptions are not understood.
+    s.write_all(b"< subscribe 0 0 181 >").await.unwrap();
+    let mut rest = Vec::new();
+    tokio::time::timeout(WAIT, s.read_to_end(&mut rest))
+        .await
+        .unwrap()
+        .ok();
+    let stats = hub.shutdown().await.unwrap();
+    assert_eq!(stats.clients_refused, 1, "{stats:?}");
+}
+
+/// The client API: a filter set on one endpoint, over the hub and over the
+/// in-process bus; frames outside it never arrive, `All` brings them back.
+#[tokio::test]
+async fn a_receive_filter_spares_an_endpoint_the_other_identifiers() {
+    let hub = start_hub(HubConfig::default()).await;
+    let mem = bus::mem::MemBus::new();
+    let pairs = [
+        (
+            client(hub.local_addr(), "can0").await,
+            client(hub.local_addr(), "can0").await,
+        ),
+        (mem.endpoint(), mem.endpoint()),
+    ];
+    for (mut a, mut b) in pairs {
+        let only = bus::ReceiveFilter::only([CanId::Standard(0x080), CanId::Standard(0x201)]);
+        b.set_receive_filter(&only).await.unwrap();
+        // Setting the same filter again changes nothing on the wire.
+        b.set_receive_filter(&only).await.unwrap();
+        let f = |id: u16, n: u8| Frame::from_array(CanId::Standard(id), [n]);
+        let batch = [
+            f(0x181, 1),
+            f(0x080, 2),
+            f(0x281, 3),
+            f(0x201, 4),
+            f(0x182, 5),
+        ];
+        a.send_all(&batch).await.unwrap();
+        assert_eq!(recv(&mut b).await, f(0x080, 2));
+        assert_eq!(recv(&mut b).await, f(0x201, 4));
+        b.set_receive_filter(&bus::ReceiveFilter::only([CanId::Standard(0x182)]))
+            .await
+            .unwrap();
+        // b's change reaches the hub before anything b sends after it.
+        b.send(f(0x581, 0)).await.unwrap();
+        assert_eq!(recv(&mut a).await, f(0x581, 0));
+        a.send_all(&[f(0x201, 6), f(0x182, 7)]).await.unwrap();
+        assert_eq!(recv(&mut b).await, f(0x182, 7));
+        b.set_receive_filter(&bus::ReceiveFilter::All)
+            .await
+            .unwrap();
+        b.send(f(0x582, 0)).await.unwrap();
+        a.send_all(&[f(0x181, 8)]).await.unwrap();
+        assert_eq!(recv(&mut b).await, f(0x181, 8));
+        assert!(
+            b.recv_timeout(Duration::from_millis(50))
+                .await
+                .unwrap()
+                .is_none()
+        );
+        assert_eq!(
+            b.stats().skipped_messages,
+            0,
+            "the < ok > is taken silently"
+        );
+    }
+    hub.shutdown().await.unwrap();
+}

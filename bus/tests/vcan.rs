@@ -153,3 +153,38 @@ async fn error_frames_are_a_distinct_event_and_counted() {
     }
     assert_eq!(b.stats().error_frames, 2);
 }
+
+#[tokio::test]
+async fn a_receive_filter_is_the_sockets_can_raw_filter() {
+    let a = open().await;
+    let mut b = open().await;
+    // Identifiers no other test of this file sends.
+    let only = bus::ReceiveFilter::only([CanId::Standard(0x5A1), CanId::Extended(0x05A2)]);
+    b.set_receive_filter(&only).await.unwrap();
+    let sent = [
+        Frame::from_array(CanId::Standard(0x5A0), [1]),
+        Frame::from_array(CanId::Standard(0x5A1), [2]),
+        // the same number as an extended identifier is another identifier
+        Frame::from_array(CanId::Extended(0x05A1), [3]),
+        Frame::from_array(CanId::Extended(0x05A2), [4]),
+        Frame::remote(CanId::Standard(0x5A1), 2).unwrap(),
+    ];
+    for f in sent {
+        a.send(f).await.unwrap();
+    }
+    let mut got = Vec::new();
+    while let Some(r) = b.recv_timeout(Duration::from_millis(200)).await.unwrap() {
+        got.push(r.frame);
+    }
+    assert_eq!(got, [sent[1], sent[3], sent[4]]);
+    b.set_receive_filter(&bus::ReceiveFilter::All)
+        .await
+        .unwrap();
+    a.send(sent[0]).await.unwrap();
+    let r = b
+        .recv_timeout(WAIT)
+        .await
+        .unwrap()
+        .expect("frame within 5 s");
+    assert_eq!(r.frame, sent[0]);
+}

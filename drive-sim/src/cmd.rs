@@ -83,6 +83,10 @@ pub struct DriveArgs {
     /// of the built-in one ($NODEID = --node); see drive_sim::drive::from_eds.
     #[arg(long, value_name = "FILE", conflicts_with = "profile")]
     pub eds: Option<PathBuf>,
+    /// Take every frame on the bus instead of only the identifiers the
+    /// drive consumes (its receive filter, drive_sim::drive::Drive::poll_receive_filter).
+    #[arg(long)]
+    pub receive_all: bool,
 }
 
 /// `drive-sim calibration-data`: the mechanical calibration data of a seed.
@@ -165,6 +169,7 @@ pub async fn drive(args: DriveArgs) -> anyhow::Result<()> {
             faults: args.fault,
             fault_seed: args.fault_seed,
             profile: args.profile,
+            receive_all: args.receive_all,
         },
         dictionary,
     )

@@ -75,6 +75,10 @@ pub struct UpArgs {
     /// (`drive --eds FILE`, $NODEID = each drive's node-ID).
     #[arg(long, value_name = "FILE", conflicts_with = "quirky")]
     pub eds: Option<PathBuf>,
+    /// Every drive takes every frame on the bus (`drive --receive-all`)
+    /// instead of only what it consumes.
+    #[arg(long)]
+    pub receive_all: bool,
     /// The ideal world: the rigid model plant and exact sensors (passed to
     /// the plant; see `[world]` in the configuration).
     #[arg(long)]
@@ -299,6 +303,9 @@ pub async fn run(args: UpArgs) -> anyhow::Result<()> {
         }
         if let Some(e) = &args.eds {
             a.extend(["--eds".to_owned(), e.display().to_string()]);
+        }
+        if args.receive_all {
+            a.push("--receive-all".to_owned());
         }
         for f in args.fault.iter().filter(|f| f.node == n) {
             a.extend(["--fault".to_owned(), f.spec.clone()]);

@@ -140,6 +140,7 @@ impl Bench {
             faults,
             fault_seed: 0,
             profile: Default::default(),
+            receive_all: false,
         }));
         loop {
             let r = timeout(Duration::from_secs(20), rx.recv())

@@ -56,6 +56,7 @@ async fn start(dir: &Path, name: &str, seed: u64, drives: &[u8], max_cycles: u64
             faults: Vec::new(),
             fault_seed: 0,
             profile: Default::default(),
+            receive_all: false,
         })));
     }
     // wait for the boot-ups

@@ -354,6 +354,7 @@ async fn run_mem(args: &Args, config: &Path) -> anyhow::Result<(Trace, anyhow::R
                 faults: Vec::new(),
                 fault_seed: 0,
                 profile: drive_sim::drive::profile::DriveProfile::Default,
+                receive_all: false,
             })
         })
         .collect::<anyhow::Result<Vec<_>>>()?;

@@ -85,7 +85,7 @@ use protocol::pdo::{
 use protocol::sdo::SdoServer;
 use protocol::sync::SyncMessage;
 use protocol::{CanId, CobId, Frame, Index, NodeId, SubIndex, Timestamp};
-use std::collections::VecDeque;
+use std::collections::{BTreeSet, VecDeque};
 use std::f64::consts::TAU;
 use std::time::Duration;
 
@@ -188,6 +188,9 @@ pub struct Drive {
     tx: VecDeque<Frame>,
     tpdo: [Option<Tpdo>; 2],
     rpdo: [Option<Rpdo>; 2],
+    /// The identifiers last given out by [`Drive::poll_receive_filter`],
+    /// and whether the dictionary may have changed them since.
+    receive_filter: (Option<BTreeSet<CanId>>, bool),
     power: PowerState,
     prev_cw: Controlword,
     mode: i8,
@@ -299,6 +302,7 @@ impl Drive {
             tx: VecDeque::new(),
             tpdo: [None, None],
             rpdo: [None, None],
+            receive_filter: (None, true),
             power: PowerState::NotReadyToSwitchOn,
             prev_cw: Controlword(0),
             mode: 0,
@@ -515,6 +519,45 @@ impl Drive {
         .into_iter()
         .flatten()
         .min()
+    }
+
+    /// The identifiers this drive takes from the bus, when they differ from
+    /// what it said last (the acceptance filter of its CAN controller):
+    /// NMT, its SYNC (0x1005), its SDO requests, its valid RPDOs (0x1400,
+    /// 0x1401 :1, whatever the NMT state, so that they are in place before
+    /// the master starts the node) and the heartbeat 0x1016:1 consumes.
+    /// Changes come from the dictionary (an SDO download, an NMT reset):
+    /// ask after every input and apply the answer before sending what
+    /// [`Drive::poll_transmit`] gives, so that the filter is in place before
+    /// the SDO response that confirms the write.
+    pub fn poll_receive_filter(&mut self) -> Option<BTreeSet<CanId>> {
+        let (last, dirty) = &mut self.receive_filter;
+        if !std::mem::take(dirty) {
+            return None;
+        }
+        let od = self.sdo.od();
+        let sync = od
+            .get_u32(Index(idx::COB_ID_SYNC), SubIndex(0))
+            .unwrap_or(0x80)
+            & 0x7FF;
+        let mut ids = BTreeSet::from([
+            CanId::Standard(CobId::NMT.raw()),
+            CanId::Standard(sync as u16),
+            CanId::Standard(CobId::sdo_rx(self.node).raw()),
+        ]);
+        ids.extend(self.rpdo.iter().flatten().map(|r| r.cob));
+        let master = od
+            .get_u32(Index(idx::CONSUMER_HEARTBEAT), SubIndex(1))
+            .ok()
+            .and_then(ConsumerEntry::from_raw);
+        if let Some(e) = master {
+            ids.insert(CanId::Standard(CobId::heartbeat(e.node).raw()));
+        }
+        if last.as_ref() == Some(&ids) {
+            return None;
+        }
+        *last = Some(ids.clone());
+        Some(ids)
     }
 
     /// The next frame to send.
@@ -1072,6 +1115,7 @@ impl Drive {
     /// 0x1016:1 into the consumer of the master's heartbeat (an entry with
     /// node-ID or time 0 monitors nothing).
     fn configure_master_hb(&mut self) {
+        self.receive_filter.1 = true;
         let raw = self
             .sdo
             .od()
@@ -1437,6 +1481,9 @@ impl Drive {
     fn drain_sdo(&mut self, now: Timestamp) {
         let mut cw_written = false;
         while let Some(w) = self.sdo.poll_event() {
+            if w.index.0 == idx::COB_ID_SYNC {
+                self.receive_filter.1 = true;
+            }
             match w.index.0 {
                 idx::HEARTBEAT => {
                     let ms = self.sdo.od().get_u16(w.index, w.sub).unwrap_or(0);
@@ -1481,6 +1528,7 @@ impl Drive {
     }
 
     fn reload_pdos(&mut self) {
+        self.receive_filter.1 = true;
         let od = self.sdo.od();
         for k in 0..2u16 {
             let n = k + 1;
@@ -1596,6 +1644,65 @@ mod tests {
             out.extend(drain(d).into_iter().map(|f| (t, f)));
         }
         out
+    }
+
+    #[test]
+    fn the_receive_filter_follows_the_dictionary_and_changes_before_the_sdo_answer() {
+        let node = NodeId::new(1).unwrap();
+        let mut d = Drive::new(node, &Config::default_config(), at_ms(0));
+        let ids = |v: &[u16]| {
+            v.iter()
+                .map(|i| CanId::Standard(*i))
+                .collect::<BTreeSet<_>>()
+        };
+        let sdo = |d: &mut Drive, t: u64, index: u16, sub: u8, value: u32| {
+            let [i0, i1] = index.to_le_bytes();
+            let [v0, v1, v2, v3] = value.to_le_bytes();
+            d.handle_frame(
+                at_ms(t),
+                &frame(0x601, &[0x23, i0, i1, sub, v0, v1, v2, v3]),
+            );
+        };
+        // NMT, SYNC, SDO requests and the two default RPDOs, before boot-up
+        assert_eq!(
+            d.poll_receive_filter(),
+            Some(ids(&[0x000, 0x080, 0x201, 0x301, 0x601]))
+        );
+        d.boot(at_ms(0));
+        drain(&mut d);
+        assert_eq!(d.poll_receive_filter(), None, "nothing changed");
+        // the master's heartbeat once 0x1016:1 watches node 127
+        sdo(&mut d, 10, 0x1016, 1, 0x007F_012C);
+        assert_eq!(
+            d.poll_receive_filter(),
+            Some(ids(&[0x000, 0x080, 0x201, 0x301, 0x601, 0x77F]))
+        );
+        assert_eq!(
+            drain(&mut d).len(),
+            1,
+            "the SDO answer, sent after the filter"
+        );
+        // RPDO1 invalid, then moved to 0x211
+        sdo(&mut d, 20, 0x1400, 1, 0x8000_0201);
+        assert_eq!(
+            d.poll_receive_filter(),
+            Some(ids(&[0x000, 0x080, 0x301, 0x601, 0x77F]))
+        );
+        sdo(&mut d, 30, 0x1400, 1, 0x0000_0211);
+        assert_eq!(
+            d.poll_receive_filter(),
+            Some(ids(&[0x000, 0x080, 0x211, 0x301, 0x601, 0x77F]))
+        );
+        // a write elsewhere in the dictionary changes nothing
+        sdo(&mut d, 40, 0x1017, 0, 100);
+        assert_eq!(d.poll_receive_filter(), None);
+        drain(&mut d);
+        // reset communication: the defaults again
+        d.handle_frame(at_ms(50), &frame(0x000, &[0x82, 0x01]));
+        assert_eq!(
+            d.poll_receive_filter(),
+            Some(ids(&[0x000, 0x080, 0x201, 0x301, 0x601]))
+        );
     }
 
     #[test]

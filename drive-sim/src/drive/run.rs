@@ -17,7 +17,7 @@ use super::faults::{FaultKind, FaultPlan, FaultSpec};
 use crate::config::Config;
 use crate::link::{self, LINK_VERSION, OwnClock, ToDrive, ToPlant};
 use anyhow::{Context as _, bail};
-use bus::Bus;
+use bus::{Bus, ReceiveFilter};
 use protocol::od::ObjectDictionary;
 use protocol::{Frame, NodeId, Timestamp};
 use std::collections::VecDeque;
@@ -51,6 +51,8 @@ pub struct DriveOptions {
     pub fault_seed: u64,
     /// Which drive to play ([`super::profile`]).
     pub profile: super::profile::DriveProfile,
+    /// Take every frame instead of setting the drive's receive filter.
+    pub receive_all: bool,
 }
 
 /// Run one drive until the future is dropped or the bus fails.
@@ -150,6 +152,15 @@ pub async fn run_with_dictionary(
         }
         // What the drive has to send goes out in one write (TPDO1 and TPDO2
         // of a cycle together: one wake-up at the hub and its readers).
+        // Before what the drive sends: its filter is in place before the
+        // boot-up and before the SDO response that confirms a change.
+        if let Some(ids) = drive.poll_receive_filter()
+            && !opts.receive_all
+        {
+            tx.set_receive_filter(&ReceiveFilter::Only(ids))
+                .await
+                .context("setting the receive filter")?;
+        }
         outgoing.clear();
         while let Some(f) = drive.poll_transmit() {
             match sdo_delay {
