@@ -337,6 +337,8 @@ impl Master {
         match &msg {
             Some(Message::SdoResponse { node, .. }) => {
                 self.sdo.handle_response(now, *node, frame);
+                // a touch-probe read the open cycle waits for (lockstep)
+                self.close_if_complete(now);
             }
             Some(Message::Heartbeat { node, .. }) => {
                 let _ = self.heartbeat.handle_frame(now, frame);
@@ -536,8 +538,29 @@ impl Master {
             x.deadline = x.deadline.min(now + x.settings.grace);
         }
         x.got[k][which] = true;
+        self.close_if_complete(now);
+    }
+
+    /// Close the open cycle once every awaited TPDO has come and, in
+    /// lockstep, every touch-probe read that an earlier cycle started has
+    /// its answer too: a latched value then reaches the sequence in the
+    /// cycle after the one whose status showed it, however long the SDO
+    /// round trip took in wall time (the lockstep world waits, as it waits
+    /// for the TPDOs; docs/ARCHITECTURE.md, "Time model"). Past the cycle's
+    /// deadline it closes anyway ([`Master::handle_timeout`]) and the value
+    /// comes a cycle later.
+    fn close_if_complete(&mut self, now: Timestamp) {
+        let Some(x) = self.exchange.as_ref().filter(|x| x.open) else {
+            return;
+        };
         let every_sync = x.settings.tpdo2_every_sync;
-        if x.got.iter().all(|g| g[0] && (g[1] || !every_sync)) {
+        let tpdos = x.got.iter().all(|g| g[0] && (g[1] || !every_sync));
+        let reads = !x.settings.lockstep
+            || x.pending_read
+                .iter()
+                .zip(&self.nodes)
+                .all(|(read, node)| read.is_none() || !self.sdo.busy(*node));
+        if tpdos && reads {
             self.close_cycle(now);
         }
     }

@@ -1447,3 +1447,75 @@ fn store_writes_save_last_and_a_drive_that_refuses_it_fails_bring_up() {
     assert!(r.is_ok());
     assert_eq!(p.requests(1, 0x1010), 0);
 }
+
+/// In lockstep a touch-probe value reaches the sequence in the cycle after
+/// the one whose status showed it, however late in that cycle the drive's
+/// SDO answer comes: the cycle waits for it as for a TPDO (up to its
+/// deadline), so that the run does not depend on the wall clock.
+#[test]
+fn in_lockstep_a_cycle_waits_for_the_touch_probe_read_it_started() {
+    use protocol::process_data::{TouchProbeStatus, Tpdo2};
+    let cfg = gateway_config();
+    let mut p = cycling(&cfg, true);
+    let (first, _) = cycle(&mut p);
+    // node 1's TPDO2 says: probe 1, positive edge stored (0x60B9 bits 0, 1)
+    let stored = Tpdo2 {
+        statusword: protocol::cia402::Statusword(first.drives[0].statusword),
+        digital_inputs: 0,
+        touch_probe_status: TouchProbeStatus(0x0003),
+    };
+    let now = p.now;
+    p.master.begin_cycle(now).expect("cycling");
+    let _ = p.master.handle_frame(now, &stored.frame(node(1)));
+    let closed = |p: &mut Pair| loop {
+        match p.master.poll_event() {
+            Some(MasterEvent::CycleInputs { inputs, .. }) => break Some(inputs),
+            Some(_) => {}
+            None => break None,
+        }
+    };
+    assert!(p.run_until(Duration::from_secs(1), |p| closed(p).is_some()));
+    // the read of 0x60BA goes out with the next SYNC; its answer is held
+    // back until after that cycle's TPDOs
+    let held = hold_back(&mut p, CobId::sdo_tx(node(1)));
+    let now = p.now;
+    p.master.begin_cycle(now).expect("cycling");
+    let early = p.run_until(Duration::from_millis(5), |p| closed(p).is_some());
+    assert!(!early, "closed without the probe's answer");
+    let read = |f: &Frame| f.standard_id() == Some(0x601) && f.data()[1..3] == [0xBA, 0x60];
+    assert_eq!(
+        p.sent.iter().filter(|f| read(f)).count(),
+        1,
+        "the read of 0x60BA"
+    );
+    assert_eq!(held.borrow().len(), 1, "the answer, held");
+    p.uplink = Box::new(|_| true);
+    deliver(&mut p, &held);
+    let inputs = closed(&mut p).expect("the answer closes the cycle");
+    assert!(
+        inputs.drives[0].probe_values[0].is_some(),
+        "{:?}",
+        inputs.drives[0]
+    );
+    // not in lockstep (realtime pace) the cycle does not wait: the value
+    // comes when it comes
+    let mut p = cycling(&cfg, false);
+    cycle(&mut p);
+    let now = p.now;
+    p.master.begin_cycle(now).expect("cycling");
+    let _ = p.master.handle_frame(now, &stored.frame(node(1)));
+    assert!(p.run_until(Duration::from_secs(1), |p| closed(p).is_some()));
+    let held = hold_back(&mut p, CobId::sdo_tx(node(1)));
+    let now = p.now;
+    p.master.begin_cycle(now).expect("cycling");
+    let inputs = {
+        let mut got = None;
+        assert!(p.run_until(Duration::from_millis(50), |p| {
+            got = closed(p);
+            got.is_some()
+        }));
+        got.expect("inputs")
+    };
+    assert_eq!(inputs.drives[0].probe_values[0], None);
+    assert_eq!(held.borrow().len(), 1);
+}
