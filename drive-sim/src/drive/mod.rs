@@ -399,7 +399,12 @@ impl Drive {
             );
         }
         self.limits = (neg, pos);
-        self.publish();
+        // The objects now (an SDO read sees them), the event-driven TPDOs
+        // on the next SYNC, before its TPDO1: a change of sample k+1 then
+        // reaches the master with TPDO1 of k+1 whatever the order of the
+        // plant's answer and the master's cycle in wall time
+        // (docs/ARCHITECTURE.md, "Time model").
+        self.publish_objects();
     }
 
     /// Simulated time: the sum of the 0x1006 periods of the SYNCs processed.
@@ -1271,7 +1276,15 @@ impl Drive {
     }
 
     /// Write the drive's outputs into its dictionary.
+    /// The published objects and the event-driven TPDOs whose values changed.
     fn publish(&mut self) {
+        self.publish_objects();
+        self.offer_event_tpdos();
+    }
+
+    /// The objects the drive publishes (statusword, position, inputs, touch
+    /// probes, …), from its state now.
+    fn publish_objects(&mut self) {
         let pos = self.position();
         let mark = self.home_switch();
         let (neg, posl) = self.limits;
@@ -1329,7 +1342,6 @@ impl Drive {
                 self.touch.value(usize::from(k)).into(),
             );
         }
-        self.offer_event_tpdos();
     }
 
     /// Event-driven TPDOs (types 254/255) whose mapped values changed, in
@@ -1644,6 +1656,53 @@ mod tests {
             out.extend(drain(d).into_iter().map(|f| (t, f)));
         }
         out
+    }
+
+    #[test]
+    fn a_sensor_change_goes_in_the_event_tpdo2_of_the_next_sync_before_tpdo1() {
+        let node = NodeId::new(1).unwrap();
+        let cfg = Config::default_config();
+        let mut d = Drive::new(node, &cfg, at_ms(0));
+        let mut sensors = Sensors {
+            cycle: 0,
+            motor_angle_rad: 0.0,
+            motor_velocity_rad_s: 0.0,
+            mark: false,
+            limit_negative: false,
+            limit_positive: false,
+            edges: Vec::new(),
+        };
+        d.power_on(&sensors);
+        d.boot(at_ms(0));
+        // TPDO2 event-driven (0x1801:2 := 255), then NMT start
+        d.handle_frame(
+            at_ms(1),
+            &frame(0x601, &[0x2F, 0x01, 0x18, 2, 0xFF, 0, 0, 0]),
+        );
+        assert_eq!(
+            drain(&mut d).last().map(|f| f.data()[0]),
+            Some(0x60),
+            "download confirmed"
+        );
+        d.handle_frame(at_ms(2), &frame(0x000, &[0x01, 0x01]));
+        let sync = |d: &mut Drive, ms: u64| {
+            d.handle_frame(at_ms(ms), &frame(0x080, &[]));
+            drain(d)
+        };
+        for k in 0..10 {
+            sync(&mut d, 4 + 2 * k);
+        }
+        // the mark goes high in sample k+1: nothing is sent on the sensors
+        sensors.cycle = 11;
+        sensors.mark = true;
+        d.handle_sensors(at_ms(23), &sensors);
+        assert!(drain(&mut d).is_empty(), "no TPDO2 between SYNCs");
+        // on SYNC k+1: TPDO2 with the mark, then TPDO1
+        let ids: Vec<u16> = sync(&mut d, 24)
+            .iter()
+            .filter_map(Frame::standard_id)
+            .collect();
+        assert_eq!(ids, [0x281, 0x181], "{ids:x?}");
     }
 
     #[test]
