@@ -60,6 +60,7 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinSet;
 
+use crate::ReceiveFilter;
 use crate::codec::{Decoder, Message};
 use crate::hub_faults::{FaultConfig, FaultCounters, FaultInjector, Pending};
 use crate::socketcand::read_message;
@@ -404,7 +405,7 @@ enum ToRouter {
     Join {
         id: u64,
         queue: mpsc::Sender<Bytes>,
-        filter: Filter,
+        filter: ReceiveFilter,
     },
     /// A BCM-mode command or mode switch of client `id` (answered, where
     /// socketcand answers, through its queue in order with the frames).
@@ -428,27 +429,11 @@ struct Slot {
     id: u64,
     queue: mpsc::Sender<Bytes>,
     dropped: u64,
-    filter: Filter,
+    filter: ReceiveFilter,
 }
 
-/// What a client receives: everything (rawmode) or its BCM-mode
-/// subscriptions.
-#[derive(Debug, Clone, PartialEq, Eq)]
-enum Filter {
-    Raw,
-    Bcm(BTreeSet<CanId>),
-}
-
-impl Filter {
-    fn accepts(&self, id: CanId) -> bool {
-        match self {
-            Filter::Raw => true,
-            Filter::Bcm(ids) => ids.contains(&id),
-        }
-    }
-}
-
-/// A change of a client's [`Filter`].
+/// A change of a client's filter: rawmode is [`ReceiveFilter::All`], BCM
+/// mode [`ReceiveFilter::Only`] its subscriptions.
 #[derive(Debug)]
 enum FilterChange {
     /// `< rawmode >`: everything, answered `< ok >`.
@@ -523,21 +508,21 @@ async fn route(
                 if let Some(s) = table.slots.iter_mut().find(|s| s.id == id) {
                     let answer = match change {
                         FilterChange::RawMode => {
-                            s.filter = Filter::Raw;
+                            s.filter = ReceiveFilter::All;
                             true
                         }
                         FilterChange::BcmMode => {
-                            s.filter = Filter::Bcm(BTreeSet::new());
+                            s.filter = ReceiveFilter::Only(BTreeSet::new());
                             true
                         }
                         FilterChange::Subscribe(cob) => {
-                            if let Filter::Bcm(ids) = &mut s.filter {
+                            if let ReceiveFilter::Only(ids) = &mut s.filter {
                                 ids.insert(cob);
                             }
                             false
                         }
                         FilterChange::Unsubscribe(cob) => {
-                            if let Filter::Bcm(ids) = &mut s.filter {
+                            if let ReceiveFilter::Only(ids) = &mut s.filter {
                                 ids.remove(&cob);
                             }
                             false
@@ -902,7 +887,8 @@ impl Client {
         let (mut raw, mut first) = match start {
             Start::Raw => (true, None),
             Start::Bcm(first) => {
-                self.join(&mut queue, Filter::Bcm(BTreeSet::new())).await?;
+                self.join(&mut queue, ReceiveFilter::Only(BTreeSet::new()))
+                    .await?;
                 (false, first)
             }
         };
@@ -913,13 +899,13 @@ impl Client {
                 Some(m) => m,
                 None => tokio::select! {
                     () = &mut grace, if queue.is_some() => {
-                        self.join(&mut queue, Filter::Raw).await?;
+                        self.join(&mut queue, ReceiveFilter::All).await?;
                         continue;
                     }
                     m = next(rd, decoder) => m?,
                 },
             };
-            self.join(&mut queue, Filter::Raw).await?;
+            self.join(&mut queue, ReceiveFilter::All).await?;
             let mode = if raw { "rawmode" } else { "BCM mode" };
             let to_router = match message {
                 Message::Send { frame } => ToRouter::Frame {
@@ -979,7 +965,7 @@ impl Client {
     async fn join(
         &self,
         queue: &mut Option<mpsc::Sender<Bytes>>,
-        filter: Filter,
+        filter: ReceiveFilter,
     ) -> Result<(), End> {
         if let Some(queue) = queue.take() {
             self.router

@@ -188,9 +188,10 @@ pub struct Drive {
     tx: VecDeque<Frame>,
     tpdo: [Option<Tpdo>; 2],
     rpdo: [Option<Rpdo>; 2],
-    /// The identifiers last given out by [`Drive::poll_receive_filter`],
-    /// and whether the dictionary may have changed them since.
-    receive_filter: (Option<BTreeSet<CanId>>, bool),
+    /// The identifiers last given out by [`Drive::poll_receive_filter`].
+    receive_filter: Option<BTreeSet<CanId>>,
+    /// Whether the dictionary may have changed them since.
+    filter_dirty: bool,
     power: PowerState,
     prev_cw: Controlword,
     mode: i8,
@@ -302,7 +303,8 @@ impl Drive {
             tx: VecDeque::new(),
             tpdo: [None, None],
             rpdo: [None, None],
-            receive_filter: (None, true),
+            receive_filter: None,
+            filter_dirty: true,
             power: PowerState::NotReadyToSwitchOn,
             prev_cw: Controlword(0),
             mode: 0,
@@ -536,8 +538,7 @@ impl Drive {
     /// [`Drive::poll_transmit`] gives, so that the filter is in place before
     /// the SDO response that confirms the write.
     pub fn poll_receive_filter(&mut self) -> Option<BTreeSet<CanId>> {
-        let (last, dirty) = &mut self.receive_filter;
-        if !std::mem::take(dirty) {
+        if !std::mem::take(&mut self.filter_dirty) {
             return None;
         }
         let od = self.sdo.od();
@@ -558,10 +559,10 @@ impl Drive {
         if let Some(e) = master {
             ids.insert(CanId::Standard(CobId::heartbeat(e.node).raw()));
         }
-        if last.as_ref() == Some(&ids) {
+        if self.receive_filter.as_ref() == Some(&ids) {
             return None;
         }
-        *last = Some(ids.clone());
+        self.receive_filter = Some(ids.clone());
         Some(ids)
     }
 
@@ -1120,7 +1121,7 @@ impl Drive {
     /// 0x1016:1 into the consumer of the master's heartbeat (an entry with
     /// node-ID or time 0 monitors nothing).
     fn configure_master_hb(&mut self) {
-        self.receive_filter.1 = true;
+        self.filter_dirty = true;
         let raw = self
             .sdo
             .od()
@@ -1494,7 +1495,7 @@ impl Drive {
         let mut cw_written = false;
         while let Some(w) = self.sdo.poll_event() {
             if w.index.0 == idx::COB_ID_SYNC {
-                self.receive_filter.1 = true;
+                self.filter_dirty = true;
             }
             match w.index.0 {
                 idx::HEARTBEAT => {
@@ -1540,7 +1541,7 @@ impl Drive {
     }
 
     fn reload_pdos(&mut self) {
-        self.receive_filter.1 = true;
+        self.filter_dirty = true;
         let od = self.sdo.od();
         for k in 0..2u16 {
             let n = k + 1;
