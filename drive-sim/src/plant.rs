@@ -11,12 +11,14 @@
 //! at a simulated time ([`crate::world::Jam`]), logged and in the truth log
 //! from that cycle on.
 //!
-//! Guarantees: a drive that sends garbage, disconnects or stalls is dropped and
-//! counts as unpowered (zero torque); the others go on. Does not do: CAN.
+//! Guarantees: a drive that sends garbage, disconnects, stalls or stops
+//! reading its link (a full socket buffer: [`crate::link::Link`]) is dropped
+//! and counts as unpowered (zero torque); the others go on. The plant never
+//! waits to send. Does not do: CAN.
 
 use crate::calibration::{self, CalibrationData};
 use crate::config::Config;
-use crate::link::{self, LINK_VERSION, ToDrive, ToPlant};
+use crate::link::{LINK_VERSION, Link, LinkWriter, ToDrive, ToPlant};
 use crate::lockstep::{Lockstep, Report};
 use crate::world::{InitialPose, Jam, World};
 use anyhow::Context as _;
@@ -63,7 +65,7 @@ pub struct PlantOptions {
 }
 
 enum Event {
-    Hello(u64, u8, u16, mpsc::UnboundedSender<ToDrive>),
+    Hello(u64, u8, u16, LinkWriter),
     Msg(u64, ToPlant),
     Gone(u64),
 }
@@ -133,7 +135,9 @@ async fn serve(
     }
     let default_period = Duration::from_micros(u64::from(opts.config.drive.cycle_period_us));
     let (ev_tx, mut ev_rx) = mpsc::unbounded_channel::<Event>();
-    let mut conns: BTreeMap<u64, (u8, mpsc::UnboundedSender<ToDrive>)> = BTreeMap::new();
+    // Each connection's reader is a task of its own; the main loop sends
+    // (link::Link: never awaited, a drive that stops reading is dropped).
+    let mut conns: BTreeMap<u64, (u8, LinkWriter)> = BTreeMap::new();
     let mut by_node: BTreeMap<u8, u64> = BTreeMap::new();
     let mut next_conn = 0u64;
     let mut jam = opts.jam;
@@ -154,8 +158,13 @@ async fn serve(
                     "no master clocks the world and a drive is stopping: the plant ticks it"
                 );
             }
-            for (_, tx) in conns.values() {
-                let _ = tx.send(ToDrive::Tick { cycle });
+            let deaf: Vec<u64> = conns
+                .iter()
+                .filter(|(_, (_, w))| w.send(&ToDrive::Tick { cycle }).is_err())
+                .map(|(id, _)| *id)
+                .collect();
+            for id in deaf {
+                drop_deaf(&mut conns, &mut by_node, &mut lockstep, id);
             }
         }
         let deadline = lockstep
@@ -173,25 +182,29 @@ async fn serve(
             }
             Some(ev) = ev_rx.recv() => match ev {
                 Event::Hello(id, node, version, tx) => {
+                    // (a refused drive's writer is dropped here: the link closes)
                     if version != LINK_VERSION {
-                        let _ = tx.send(ToDrive::Refused { reason: format!("link version {version}, plant speaks {LINK_VERSION}") });
+                        let _ = tx.send(&ToDrive::Refused { reason: format!("link version {version}, plant speaks {LINK_VERSION}") });
                         continue;
                     }
                     match lockstep.connect(node) {
                         Ok(()) => {
                             let leg = usize::from(node) - 1;
-                            let _ = tx.send(ToDrive::Welcome { sensors: world.sensors(leg), lead_m: world.leg(leg).screw.lead_m });
-                            tracing::info!(node, cycle = lockstep.cycle(), "drive connected");
-                            conns.insert(id, (node, tx));
-                            by_node.insert(node, id);
+                            if tx.send(&ToDrive::Welcome { sensors: world.sensors(leg), lead_m: world.leg(leg).screw.lead_m }).is_ok() {
+                                tracing::info!(node, cycle = lockstep.cycle(), "drive connected");
+                                conns.insert(id, (node, tx));
+                                by_node.insert(node, id);
+                            } else {
+                                lockstep.disconnect(node);
+                            }
                         }
                         Err(e) => {
-                            let _ = tx.send(ToDrive::Refused { reason: e.to_string() });
+                            let _ = tx.send(&ToDrive::Refused { reason: e.to_string() });
                         }
                     }
                 }
                 Event::Msg(id, msg) => {
-                    let Some((node, _)) = conns.get(&id).map(|(n, t)| (*n, t.clone())) else { continue };
+                    let Some(node) = conns.get(&id).map(|(n, _)| *n) else { continue };
                     match msg {
                         ToPlant::Report { cycle, torque_nm, period_us } => {
                             let torque_nm = if torque_nm.is_finite() { torque_nm } else { 0.0 };
@@ -293,8 +306,11 @@ async fn serve(
             let sensors = world.step(torques, period);
             for node in step.reports.keys() {
                 let leg = usize::from(*node).saturating_sub(1).min(3);
-                if let Some((_, tx)) = by_node.get(node).and_then(|id| conns.get(id)) {
-                    let _ = tx.send(ToDrive::Sensors(sensors[leg].clone()));
+                if let Some(&id) = by_node.get(node)
+                    && let Some((_, w)) = conns.get(&id)
+                    && w.send(&ToDrive::Sensors(sensors[leg].clone())).is_err()
+                {
+                    drop_deaf(&mut conns, &mut by_node, &mut lockstep, id);
                 }
             }
             if opts.max_cycles.is_some_and(|m| world.cycle() >= m) {
@@ -309,7 +325,7 @@ async fn serve(
 }
 
 fn drop_conn(
-    conns: &mut BTreeMap<u64, (u8, mpsc::UnboundedSender<ToDrive>)>,
+    conns: &mut BTreeMap<u64, (u8, LinkWriter)>,
     by_node: &mut BTreeMap<u8, u64>,
     lockstep: &mut Lockstep,
     id: u64,
@@ -320,11 +336,33 @@ fn drop_conn(
     }
 }
 
+/// Drop a drive whose link did not take a message: it has stopped reading
+/// (a full socket buffer) or is gone.
+fn drop_deaf(
+    conns: &mut BTreeMap<u64, (u8, LinkWriter)>,
+    by_node: &mut BTreeMap<u8, u64>,
+    lockstep: &mut Lockstep,
+    id: u64,
+) {
+    if let Some((node, _)) = conns.get(&id) {
+        tracing::warn!(
+            node,
+            cycle = lockstep.cycle(),
+            "dropping drive: it does not read its link; unpowered from now on"
+        );
+    }
+    drop_conn(conns, by_node, lockstep, id);
+}
+
 async fn connection(id: u64, stream: UnixStream, events: mpsc::UnboundedSender<Event>) {
-    let (rd, mut wr) = stream.into_split();
-    // Buffered: a message (length prefix and body) is one read, not two.
-    let mut rd = tokio::io::BufReader::new(rd);
-    let hello: Option<ToPlant> = match link::read_msg(&mut rd).await {
+    let mut link = match stream.into_std().and_then(Link::new) {
+        Ok(l) => l,
+        Err(e) => {
+            tracing::warn!("link: {e}");
+            return;
+        }
+    };
+    let hello: Option<ToPlant> = match link.recv().await {
         Ok(m) => m,
         Err(e) => {
             tracing::warn!("link: {e}");
@@ -334,20 +372,14 @@ async fn connection(id: u64, stream: UnixStream, events: mpsc::UnboundedSender<E
     let Some(ToPlant::Hello { node, version }) = hello else {
         return;
     };
-    let (tx, mut rx) = mpsc::unbounded_channel::<ToDrive>();
-    if events.send(Event::Hello(id, node, version, tx)).is_err() {
+    if events
+        .send(Event::Hello(id, node, version, link.writer()))
+        .is_err()
+    {
         return;
     }
-    let writer = tokio::spawn(async move {
-        while let Some(m) = rx.recv().await {
-            let refused = matches!(m, ToDrive::Refused { .. });
-            if link::write_msg(&mut wr, &m).await.is_err() || refused {
-                break;
-            }
-        }
-    });
     loop {
-        match link::read_msg::<_, ToPlant>(&mut rd).await {
+        match link.recv::<ToPlant>().await {
             Ok(Some(m)) => {
                 if events.send(Event::Msg(id, m)).is_err() {
                     break;
@@ -361,5 +393,4 @@ async fn connection(id: u64, stream: UnixStream, events: mpsc::UnboundedSender<E
         }
     }
     let _ = events.send(Event::Gone(id));
-    writer.abort();
 }

@@ -15,7 +15,7 @@
 use super::Drive;
 use super::faults::{FaultKind, FaultPlan, FaultSpec};
 use crate::config::Config;
-use crate::link::{self, LINK_VERSION, OwnClock, ToDrive, ToPlant};
+use crate::link::{LINK_VERSION, Link, OwnClock, ToDrive, ToPlant, TryRecv};
 use anyhow::{Context as _, bail};
 use bus::{Bus, ReceiveFilter};
 use protocol::od::ObjectDictionary;
@@ -23,9 +23,6 @@ use protocol::{Frame, NodeId, Timestamp};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::Duration;
-use tokio::net::UnixStream;
-use tokio::net::unix::OwnedWriteHalf;
-use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 /// What a drive logs once its boot-up message (CiA 301 §7.2.8.3.2.2) is on
@@ -72,19 +69,13 @@ pub async fn run_with_dictionary(
     let node = opts.node;
 
     // 1. The plant: connect, identify, receive the power-on sensors.
-    let stream = connect(&opts.link, opts.connect_timeout).await?;
-    let (rd, mut wr) = stream.into_split();
-    // Buffered: a message (length prefix and body) is one read, not two.
-    let mut rd = tokio::io::BufReader::new(rd);
-    link::write_msg(
-        &mut wr,
-        &ToPlant::Hello {
-            node: node.get(),
-            version: LINK_VERSION,
-        },
-    )
-    .await?;
-    let welcome = tokio::time::timeout(opts.connect_timeout, link::read_msg::<_, ToDrive>(&mut rd))
+    // Read in the drive's own loop, never awaited for writing (see Link).
+    let mut link = connect(&opts.link, opts.connect_timeout).await?;
+    link.send(&ToPlant::Hello {
+        node: node.get(),
+        version: LINK_VERSION,
+    })?;
+    let welcome = tokio::time::timeout(opts.connect_timeout, link.recv::<ToDrive>())
         .await
         .context("the plant did not answer the Hello")??;
     let sensors = match welcome {
@@ -93,23 +84,6 @@ pub async fn run_with_dictionary(
         Some(other) => bail!("unexpected first message from the plant: {other:?}"),
         None => bail!("the plant closed the link"),
     };
-    let (link_tx, mut link_rx) = mpsc::unbounded_channel::<Option<ToDrive>>();
-    let reader = tokio::spawn(async move {
-        loop {
-            match link::read_msg::<_, ToDrive>(&mut rd).await {
-                Ok(Some(m)) => {
-                    if link_tx.send(Some(m)).is_err() {
-                        break;
-                    }
-                }
-                Ok(None) | Err(_) => {
-                    let _ = link_tx.send(None);
-                    break;
-                }
-            }
-        }
-    });
-
     // 2. The bus.
     let bus = Bus::open_str(&opts.bus)
         .await
@@ -123,11 +97,17 @@ pub async fn run_with_dictionary(
     };
     drive.power_on(&sensors);
     drive.boot(now());
-    let mut cycle = sensors.cycle;
-    let mut plant: Option<OwnedWriteHalf> = Some(wr);
-    let plant_timeout = Duration::from_millis(opts.config.drive.plant_timeout_ms);
-    let mut awaiting: Option<Instant> = None;
-    let mut queue: VecDeque<Frame> = VecDeque::new();
+    let mut ps = PlantSide {
+        link: Some(link),
+        cycle: sensors.cycle,
+        awaiting: None,
+        queue: VecDeque::new(),
+        timeout: Duration::from_millis(opts.config.drive.plant_timeout_ms),
+        node,
+    };
+    // When the bus was last heard: the link is listened to after LINK_IDLE
+    // of silence (see PlantSide).
+    let mut last_bus = Instant::now();
     let mut plan = FaultPlan::new(&opts.faults, opts.fault_seed);
     let mut sdo_delay: Option<Duration> = None;
     let mut delayed: VecDeque<(Instant, Frame)> = VecDeque::new();
@@ -140,12 +120,12 @@ pub async fn run_with_dictionary(
     loop {
         let clock = drive.own_clock();
         if told_clock != Some(clock)
-            && let Some(w) = plant.as_mut()
+            && let Some(l) = ps.link.as_ref()
         {
-            if link::write_msg(w, &ToPlant::Clock(clock)).await.is_ok() {
+            if l.send(&ToPlant::Clock(clock)).is_ok() {
                 told_clock = Some(clock);
             } else {
-                plant = None;
+                ps.link = None;
                 drive.plant_lost(now());
                 continue;
             }
@@ -187,9 +167,8 @@ pub async fn run_with_dictionary(
             match kind {
                 FaultKind::Crash => bail!("node {node}: injected crash at simulated time {t:?}"),
                 FaultKind::Freeze => {
-                    reader.abort();
                     // hold the bus and the plant link open, answer nothing
-                    let _keep = (tx, rx, plant);
+                    let _keep = (tx, rx, ps);
                     return std::future::pending().await;
                 }
                 FaultKind::Emcy(code) => drive.inject_fault(now(), code),
@@ -204,6 +183,12 @@ pub async fn run_with_dictionary(
         }
         let timer = drive.poll_timeout().map(|t| epoch + t.since_epoch());
         let sdo_due = delayed.front().map(|(t, _)| *t);
+        let quiet_at = last_bus + LINK_IDLE;
+        let listen = !ps.queue.is_empty() || Instant::now() >= quiet_at;
+        if !listen && let Some(l) = ps.link.as_mut() {
+            l.stop_listening();
+        }
+        let deadline = ps.awaiting;
         tokio::select! {
             _ = sleep_until(sdo_due) => {
                 while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
@@ -214,6 +199,10 @@ pub async fn run_with_dictionary(
             }
             r = rx.recv() => {
                 let r = r.context("receiving from the bus")?;
+                last_bus = Instant::now();
+                // What the plant sent while the drive did not listen comes
+                // before the frame, as if the drive had been listening.
+                ps.drain(&mut drive, now());
                 // Heartbeats (of the master, which 0x1016 watches) are
                 // consumed at once, also while the drive waits for the
                 // plant: they carry no cycle, and a world that stalls for
@@ -223,54 +212,20 @@ pub async fn run_with_dictionary(
                     .frame
                     .standard_id()
                     .is_some_and(|id| (0x701..=0x77F).contains(&id));
-                if awaiting.is_some() && !heartbeat {
-                    queue.push_back(r.frame);
+                if ps.awaiting.is_some() && !heartbeat {
+                    ps.queue.push_back(r.frame);
                 } else {
-                    process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, r.frame, plant_timeout, now()).await;
+                    ps.process(&mut drive, r.frame, now());
                 }
             }
-            m = link_rx.recv() => {
-                match m.flatten() {
-                    Some(ToDrive::Sensors(s)) if s.cycle == cycle + 1 && awaiting.is_some() => {
-                        cycle = s.cycle;
-                        awaiting = None;
-                        drive.handle_sensors(now(), &s);
-                        while awaiting.is_none() {
-                            let Some(f) = queue.pop_front() else { break };
-                            process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
-                        }
-                    }
-                    Some(ToDrive::Tick { cycle: c }) => {
-                        // a tick for a cycle the drive has already reported
-                        // (a SYNC came first) is answered by that report
-                        if c == cycle && awaiting.is_none() {
-                            let report = drive.handle_tick(now());
-                            send_report(&mut drive, &mut plant, &mut awaiting, cycle, report, plant_timeout, now()).await;
-                        }
-                    }
-                    Some(other) => {
-                        tracing::warn!(node = node.get(), "unexpected message from the plant: {other:?}");
-                    }
-                    None => {
-                        if plant.take().is_some() {
-                            tracing::error!(node = node.get(), "plant link lost");
-                            drive.plant_lost(now());
-                        }
-                        awaiting = None;
-                        while let Some(f) = queue.pop_front() {
-                            process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
-                        }
-                    }
-                }
-            }
-            _ = sleep_until(awaiting) => {
-                tracing::error!(node = node.get(), cycle, "no answer from the plant in time: plant lost");
-                plant = None;
-                reader.abort();
-                drive.plant_lost(now());
-                awaiting = None;
-                while let Some(f) = queue.pop_front() {
-                    process(&mut drive, &mut plant, &mut awaiting, &mut queue, cycle, f, plant_timeout, now()).await;
+            m = ps.recv(), if listen => ps.on_message(&mut drive, m, now()),
+            // the bus has gone quiet: listen to the plant from now on
+            _ = tokio::time::sleep_until(quiet_at), if !listen => {}
+            _ = sleep_until(deadline) => {
+                ps.drain(&mut drive, now());
+                if ps.awaiting.is_some() {
+                    tracing::error!(node = node.get(), cycle = ps.cycle, "no answer from the plant in time: plant lost");
+                    ps.lose(&mut drive, now());
                 }
             }
             _ = sleep_until(timer) => {
@@ -280,44 +235,137 @@ pub async fn run_with_dictionary(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-async fn process(
-    drive: &mut Drive,
-    plant: &mut Option<OwnedWriteHalf>,
-    awaiting: &mut Option<Instant>,
-    _queue: &mut VecDeque<Frame>,
+/// How long the bus must be silent before a drive listens to the plant
+/// while nothing waits for it (see [`PlantSide`]).
+const LINK_IDLE: Duration = Duration::from_millis(1);
+
+/// The drive's side of the lockstep with the plant (docs/ARCHITECTURE.md,
+/// "Time model"): after a SYNC (or a tick) the drive reports its torque and
+/// processes no further frame, heartbeats apart, until the plant's sensors
+/// for the next cycle have come; frames meanwhile wait in `queue`, in order.
+///
+/// The link is read without a wake-up of its own when it can be: the
+/// plant's answer to SYNC k usually comes before SYNC k+1, and is then taken
+/// when that frame wakes the drive ([`PlantSide::drain`]), one wake-up a
+/// cycle instead of two. The drive listens to the link only while a frame
+/// waits for the sensors, or once the bus has been silent for
+/// [`LINK_IDLE`] (the plant's ticks without a master; a plant that closed).
+/// Either way a message from the plant is handled before any frame that
+/// came after it was read, so the order of events, and with it the run,
+/// is the same.
+struct PlantSide {
+    /// `None` once the plant is lost.
+    link: Option<Link>,
+    /// The plant's cycle the drive is at.
     cycle: u64,
-    frame: Frame,
-    plant_timeout: Duration,
-    now: Timestamp,
-) {
-    let Some(report) = drive.handle_frame(now, &frame) else {
-        return;
-    };
-    send_report(drive, plant, awaiting, cycle, report, plant_timeout, now).await;
+    /// Reported, the sensors not yet in: the deadline for them.
+    awaiting: Option<Instant>,
+    /// Frames that came while awaiting.
+    queue: VecDeque<Frame>,
+    /// How long the plant may take to answer.
+    timeout: Duration,
+    node: NodeId,
 }
 
-/// Report the torque of `cycle` to the plant and wait for its answer.
-async fn send_report(
-    drive: &mut Drive,
-    plant: &mut Option<OwnedWriteHalf>,
-    awaiting: &mut Option<Instant>,
-    cycle: u64,
-    report: super::SyncReport,
-    plant_timeout: Duration,
-    now: Timestamp,
-) {
-    if let Some(w) = plant.as_mut() {
+impl PlantSide {
+    /// The next message from the plant, listening; `None` once the link has
+    /// failed or closed (logged here), and never anything without a link.
+    async fn recv(&mut self) -> Option<ToDrive> {
+        let Some(l) = self.link.as_mut() else {
+            return std::future::pending().await;
+        };
+        match l.recv().await {
+            Ok(Some(m)) => Some(m),
+            Ok(None) => self.gone("the plant closed it"),
+            Err(e) => self.gone(e),
+        }
+    }
+
+    /// Handle what the plant has sent, without waiting for more.
+    fn drain(&mut self, drive: &mut Drive, now: Timestamp) {
+        while let Some(l) = self.link.as_mut() {
+            let m = match l.try_recv() {
+                Ok(TryRecv::Message(m)) => Some(m),
+                Ok(TryRecv::Empty) => return,
+                Ok(TryRecv::Closed) => self.gone("the plant closed it"),
+                Err(e) => self.gone(e),
+            };
+            self.on_message(drive, m, now);
+        }
+    }
+
+    /// Log why the link is gone: the `None` that [`PlantSide::on_message`]
+    /// takes for it.
+    fn gone(&self, why: impl std::fmt::Display) -> Option<ToDrive> {
+        tracing::error!(node = self.node.get(), "plant link lost: {why}");
+        None
+    }
+
+    /// A message from the plant; `None`: the link failed or closed.
+    fn on_message(&mut self, drive: &mut Drive, m: Option<ToDrive>, now: Timestamp) {
+        match m {
+            Some(ToDrive::Sensors(s)) if s.cycle == self.cycle + 1 && self.awaiting.is_some() => {
+                self.cycle = s.cycle;
+                self.awaiting = None;
+                drive.handle_sensors(now, &s);
+                while self.awaiting.is_none() {
+                    let Some(f) = self.queue.pop_front() else {
+                        break;
+                    };
+                    self.process(drive, f, now);
+                }
+            }
+            Some(ToDrive::Tick { cycle: c }) => {
+                // a tick for a cycle the drive has already reported (a SYNC
+                // came first) is answered by that report
+                if c == self.cycle && self.awaiting.is_none() {
+                    let report = drive.handle_tick(now);
+                    self.send_report(drive, report, now);
+                }
+            }
+            Some(other) => {
+                tracing::warn!(
+                    node = self.node.get(),
+                    "unexpected message from the plant: {other:?}"
+                );
+            }
+            None => self.lose(drive, now),
+        }
+    }
+
+    /// The plant is lost: the drive faults and goes on without it, the
+    /// frames that waited for it handled now.
+    fn lose(&mut self, drive: &mut Drive, now: Timestamp) {
+        if self.link.take().is_some() {
+            drive.plant_lost(now);
+        }
+        self.awaiting = None;
+        while let Some(f) = self.queue.pop_front() {
+            self.process(drive, f, now);
+        }
+    }
+
+    fn process(&mut self, drive: &mut Drive, frame: Frame, now: Timestamp) {
+        if let Some(report) = drive.handle_frame(now, &frame) {
+            self.send_report(drive, report, now);
+        }
+    }
+
+    /// Report the torque of the cycle to the plant and wait for its answer.
+    fn send_report(&mut self, drive: &mut Drive, report: super::SyncReport, now: Timestamp) {
+        let Some(l) = self.link.as_ref() else { return };
         let msg = ToPlant::Report {
-            cycle,
+            cycle: self.cycle,
             torque_nm: report.torque_nm,
             period_us: report.period_us,
         };
-        if link::write_msg(w, &msg).await.is_ok() {
-            *awaiting = Some(Instant::now() + plant_timeout);
-        } else {
-            *plant = None;
-            drive.plant_lost(now);
+        match l.send(&msg) {
+            Ok(()) => self.awaiting = Some(Instant::now() + self.timeout),
+            Err(e) => {
+                tracing::error!(node = self.node.get(), "plant link: {e}");
+                self.link = None;
+                drive.plant_lost(now);
+            }
         }
     }
 }
@@ -329,10 +377,10 @@ async fn sleep_until(t: Option<Instant>) {
     }
 }
 
-async fn connect(path: &std::path::Path, timeout: Duration) -> anyhow::Result<UnixStream> {
+async fn connect(path: &std::path::Path, timeout: Duration) -> anyhow::Result<Link> {
     let deadline = Instant::now() + timeout;
     loop {
-        match UnixStream::connect(path).await {
+        match Link::connect(path).await {
             Ok(s) => return Ok(s),
             Err(e) if Instant::now() >= deadline => {
                 return Err(e)
