@@ -216,38 +216,20 @@ impl Link {
     /// Take a connected socket (set non-blocking here), listening.
     pub fn new(stream: UnixStream) -> std::io::Result<Self> {
         stream.set_nonblocking(true)?;
-        let mut link = Link {
-            sock: Arc::new(stream),
-            reg: None,
+        let sock = Arc::new(stream);
+        Ok(Link {
+            reg: Some(register(&sock)?),
+            sock,
             buf: vec![0; 8 * 1024],
             start: 0,
             end: 0,
-        };
-        link.listen()?;
-        Ok(link)
+        })
     }
 
     /// Connect to the socket at `path`.
     pub async fn connect(path: &std::path::Path) -> std::io::Result<Self> {
         let stream = tokio::net::UnixStream::connect(path).await?;
         Link::new(stream.into_std()?)
-    }
-
-    #[allow(unsafe_code)]
-    fn listen(&mut self) -> std::io::Result<&AsyncFd<Arc<UnixStream>>> {
-        if self.reg.is_none() {
-            // SAFETY: the AsyncFd holds a clone of the Arc that owns the
-            // socket, so its file descriptor stays open, and `as_raw_fd`
-            // gives the same one, until the AsyncFd is dropped.
-            let fd = unsafe {
-                AsyncFd::register_with_interest(Arc::clone(&self.sock), Interest::READABLE)
-            }
-            .map_err(std::io::Error::from)?;
-            self.reg = Some(fd);
-        }
-        self.reg
-            .as_ref()
-            .ok_or_else(|| std::io::Error::other("link not registered"))
     }
 
     /// Stop waking this process for what the peer sends, until the next
@@ -283,15 +265,17 @@ impl Link {
                 return Ok(Some(m));
             }
             self.make_room();
-            self.listen()?;
             let Link {
+                sock,
                 reg,
                 buf,
                 start,
                 end,
-                ..
             } = self;
-            let Some(fd) = reg.as_ref() else { continue };
+            let fd = match reg {
+                Some(fd) => fd,
+                None => reg.insert(register(sock)?),
+            };
             let mut guard = fd.readable().await?;
             match guard.try_io(|s| fill(s.get_ref(), buf, end)) {
                 Ok(Ok(Filled::More)) => {}
@@ -352,6 +336,16 @@ impl Link {
         self.start += 4 + n;
         Ok(Some(msg))
     }
+}
+
+/// Register the socket with the runtime, for readability only.
+#[allow(unsafe_code)]
+fn register(sock: &Arc<UnixStream>) -> std::io::Result<AsyncFd<Arc<UnixStream>>> {
+    // SAFETY: the AsyncFd holds a clone of the Arc that owns the socket, so
+    // its file descriptor stays open, and `as_raw_fd` gives the same one,
+    // until the AsyncFd is dropped.
+    unsafe { AsyncFd::register_with_interest(Arc::clone(sock), Interest::READABLE) }
+        .map_err(std::io::Error::from)
 }
 
 /// One read from the socket into `buf[*end..]`.
