@@ -14,7 +14,9 @@
 //! - An EMCY fault from a drive during homing: the same, measured from the
 //!   EMCY frame.
 //! - A drive whose heartbeat stops (it still answers PDOs and SDOs): the
-//!   same, within two heartbeat periods of the heartbeat that did not come.
+//!   same, within the consumer time of the heartbeat that did not come, in
+//!   fast pace and in realtime pace (the one test run that way: the
+//!   heartbeat supervision of real drives).
 //! - The hub reordering and delaying 5 % of the frames each (seeded): the run
 //!   succeeds; bring-up armed every drive's RPDO event timer (0x1400:5).
 //! - Garbage, half lines and a flood from other clients of the hub during a
@@ -154,12 +156,22 @@ impl World {
     fn gateway_home_with(
         &self,
         extra: &[&str],
+        poke: impl FnMut(u32, &str) -> bool,
+    ) -> (ExitStatus, Summary, String) {
+        self.gateway_home_paced("fast", extra, poke)
+    }
+
+    /// As [`World::gateway_home_with`], with `--pace PACE`.
+    fn gateway_home_paced(
+        &self,
+        pace: &str,
+        extra: &[&str],
         mut poke: impl FnMut(u32, &str) -> bool,
     ) -> (ExitStatus, Summary, String) {
         let report = self.dir.join("report");
         let log = self.dir.join("gateway.log");
         let gw = Command::new(self.bins.join("gateway"))
-            .args(["home", "--bus", &self.bus, "--pace", "fast"])
+            .args(["home", "--bus", &self.bus, "--pace", pace])
             .arg("--report-dir")
             .arg(&report)
             .args(extra)
@@ -630,8 +642,19 @@ fn hub_survives_garbage_half_lines_and_a_flood_while_the_run_goes_on() {
 
 #[test]
 fn lost_heartbeat_during_homing_stops_all_drives_and_names_the_node() {
-    let mut w = World::start("hbstop", &[], &["1:heartbeat-stop@300ms"]);
-    let (status, s, stderr) = w.gateway_home();
+    lost_heartbeat_stops_all_drives("fast");
+}
+
+#[test]
+fn lost_heartbeat_in_realtime_pace_stops_all_drives_within_the_consumer_time() {
+    lost_heartbeat_stops_all_drives("realtime");
+}
+
+/// Node 1's heartbeat stops 300 ms of simulated time (150 SYNCs) into the
+/// run, during homing; the run in `pace`.
+fn lost_heartbeat_stops_all_drives(pace: &str) {
+    let mut w = World::start(&format!("hbstop-{pace}"), &[], &["1:heartbeat-stop@300ms"]);
+    let (status, s, stderr) = w.gateway_home_paced(pace, &[], |_, _| false);
     let (frames, _hub) = w.stop_hub();
     assert!(
         !status.success(),
@@ -646,32 +669,57 @@ fn lost_heartbeat_during_homing_stops_all_drives_and_names_the_node() {
     assert!(!stderr.contains("panicked"), "no panic");
     let cycles = s.run.cycles;
     w.check_logs(cycles);
-    // heartbeats of node 1 are 100 ms apart (0x1017 from the gateway's
-    // configuration); the fault is the first one that did not come
+    // the producer heartbeat time bring-up wrote to node 1 (SDO expedited
+    // download of 0x1017:0, two bytes, CiA 301 §7.5.2.32)
+    let period = frames
+        .iter()
+        .filter(|l| id(l) == 0x601)
+        .find_map(|l| match l.frame.data() {
+            [0x2B, 0x17, 0x10, 0x00, lo, hi, ..] => Some(u16::from_le_bytes([*lo, *hi])),
+            _ => None,
+        })
+        .map(|ms| Duration::from_millis(u64::from(ms)))
+        .expect("bring-up wrote node 1's 0x1017");
+    assert!(!period.is_zero(), "node 1's heartbeat is on");
+    // Operational heartbeats of node 1. Bring-up enables no drive before
+    // each heartbeat has said Operational, so there is at least one; the
+    // heartbeats run on the drive's wall clock and the fault on its SYNCs,
+    // so in fast pace 150 SYNCs may pass before a second one (a few tens of
+    // ms on a fast host); in realtime pace 300 ms of wall time pass.
     let hb: Vec<Duration> = frames
         .iter()
         .filter(|l| id(l) == 0x701 && l.frame.data() == [0x05])
         .map(|l| l.timestamp)
         .collect();
-    assert!(hb.len() >= 2, "node 1 sent heartbeats before the stop");
-    let period = hb[hb.len() - 1] - hb[hb.len() - 2];
+    let least = if pace == "realtime" { 2 } else { 1 };
     assert!(
-        period > Duration::from_millis(60) && period < Duration::from_millis(140),
-        "heartbeat period {period:?}"
+        hb.len() >= least,
+        "node 1 sent {} operational heartbeats before the stop, at least {least}",
+        hb.len()
     );
+    for pair in hb.windows(2) {
+        let gap = pair[1] - pair[0];
+        assert!(
+            gap > period * 6 / 10 && gap < period * 14 / 10,
+            "node 1's heartbeats {gap:?} apart, configured {period:?}"
+        );
+    }
+    // the fault is the first heartbeat that did not come
     let fault_at = hb[hb.len() - 1] + period;
     let reaction = check_quick_stops(&frames, fault_at, &[1, 2, 3, 4]);
     eprintln!(
-        "MEASURED heartbeat stop: missing heartbeat of node 1 → last quick-stop command {:.1} ms \
-         (heartbeat period {:.1} ms)",
+        "MEASURED heartbeat stop ({pace} pace): missing heartbeat of node 1 → last quick-stop \
+         command {:.1} ms (heartbeat period {:.1} ms, {} operational heartbeats seen)",
         reaction.as_secs_f64() * 1e3,
-        period.as_secs_f64() * 1e3
+        period.as_secs_f64() * 1e3,
+        hb.len()
     );
     // Heartbeats run on the drive's wall clock, so this reaction is wall
     // time and printed above; the bound asserted is the guarantee, not a
     // typical value: the consumer time (2.5 periods from the last heartbeat,
     // 1.5 from the one that did not come), then in fast pace 10 more SYNCs
-    // or at most 1 s without one (the master's LOCKSTEP_FALLBACK).
+    // or at most 1 s without one (the master's LOCKSTEP_FALLBACK), in
+    // realtime pace at once (1 s of slack for a loaded host).
     assert!(
         reaction <= period * 3 / 2 + Duration::from_secs(1),
         "consumer time + the lockstep fallback ({period:?}): {reaction:?}"
