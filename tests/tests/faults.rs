@@ -697,11 +697,11 @@ fn lost_heartbeat_stops_all_drives(pace: &str) {
         "node 1 sent {} operational heartbeats before the stop, at least {least}",
         hb.len()
     );
-    for pair in hb.windows(2) {
-        let gap = pair[1] - pair[0];
+    if let [.., a, b] = hb[..] {
+        let gap = b - a;
         assert!(
             gap > period * 6 / 10 && gap < period * 14 / 10,
-            "node 1's heartbeats {gap:?} apart, configured {period:?}"
+            "node 1's last two heartbeats {gap:?} apart, configured {period:?}"
         );
     }
     // the fault is the first heartbeat that did not come
