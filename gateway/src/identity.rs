@@ -148,6 +148,10 @@ pub struct Present {
     /// 0x1016 consumer heartbeat time with sub-index 1 (0x1016:0 is at
     /// least 1): the drive can watch the gateway's heartbeat.
     pub heartbeat_consumer: bool,
+    /// 0x6007 abort connection option code read as 0 (no action), or not
+    /// as an INTEGER16: bring-up sets it to 3 (quick stop), or the drive's
+    /// watchdogs could find a lost gateway and do nothing.
+    pub set_abort_connection: bool,
 }
 
 fn hex_bytes<S: serde::Serializer>(b: &[u8], s: S) -> Result<S::Ok, S::Error> {

@@ -1,8 +1,8 @@
 //! System test of the real-drive profiles (docs/REAL-DRIVES.md): the real
 //! `drive-sim up --quirky 2,4` (nodes 2 and 4 play another drive family:
 //! bit 30 fixed in the PDO COB-IDs, no 0x607C, no 0x1006, homing methods
-//! 7/11/23/27/37 only, rated torque 0.8 N·m, product code 0x403) over the
-//! hub, and the real `gateway`:
+//! 7/11/23/27/37 only, rated torque 0.8 N·m, product code 0x403, 0x6007 = 0:
+//! no action on a lost master) over the hub, and the real `gateway`:
 //! - `--dry-run` prints the planned SDO writes (bit 30 preserved on the
 //!   quirky nodes) and, in the hub's candump log, sends no SDO download, no
 //!   NMT, no SYNC and no PDO;
@@ -151,6 +151,12 @@ fn a_mixed_set_of_default_and_quirky_drives() {
     );
     assert!(out.contains("would write node 1 0x1006:0"), "{out}");
     assert!(!out.contains("would write node 2 0x1006"), "{out}");
+    // the quirky drive's 0x6007 = 0 (no action) becomes a quick stop
+    assert!(
+        out.contains("would write node 2 0x6007:0 = 0x0003"),
+        "{out}"
+    );
+    assert!(!out.contains("would write node 1 0x6007"), "{out}");
     // 1 N·m limit in ‰ of 0.8 N·m on the quirky node, of 1 N·m on the others
     assert!(
         out.contains("would write node 2 0x6072:0 = 0x04e2"),
@@ -309,6 +315,25 @@ fn a_mixed_set_of_default_and_quirky_drives() {
             .find(|o| o["object"] == "0x1800:1")
             .expect("0x1800:1 checked");
         assert_eq!(tpdo1["found"], format!("0x{:08x}", 0x4000_0180 + i + 1));
+        // the quirky drive boots with 0x6007 = 0 (no action on a lost
+        // gateway): bring-up sets a quick stop; the default drive's 3 is kept
+        let abort = objects
+            .iter()
+            .find(|o| o["object"] == "0x6007")
+            .expect("0x6007 checked");
+        let (found, handling) = if quirky {
+            ("0", "no action: set to 3")
+        } else {
+            ("3", "quick stop")
+        };
+        assert_eq!(abort["found"], found, "node {}: {abort}", i + 1);
+        assert!(
+            abort["handling"]
+                .as_str()
+                .is_some_and(|h| h.starts_with(handling)),
+            "node {}: {abort}",
+            i + 1
+        );
     }
     assert_eq!(s.tracking_success, Some(true), "{}", s.tracking);
     for c in [

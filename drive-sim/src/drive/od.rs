@@ -200,7 +200,7 @@ pub fn build_profile(node: NodeId, cfg: &Config, profile: DriveProfile) -> Objec
         .var(
             0x6007,
             "Abort connection option code",
-            Entry::i16(3).range(0i16, 3i16),
+            Entry::i16(profile.abort_connection_at_boot()).range(0i16, 3i16),
         )
         .var(0x603F, "Error code", Entry::u16(0).ro().mappable())
         .var(0x6040, "Controlword", Entry::u16(0).mappable())
@@ -576,6 +576,9 @@ mod tests {
         assert_eq!(od.get_u32(Index(0x6076), SubIndex(0)), Ok(800));
         assert_eq!(od.get_u16(Index(0x6072), SubIndex(0)), Ok(3750));
         assert_eq!(od.get_u16(Index(0x1017), SubIndex(0)), Ok(0));
+        assert_eq!(od.get_i16(Index(0x6007), SubIndex(0)), Ok(0), "no action");
+        let default = build_profile(n, &cfg, DriveProfile::Default);
+        assert_eq!(default.get_i16(Index(0x6007), SubIndex(0)), Ok(3));
         assert_eq!(
             od.get_u32(Index(0x1018), SubIndex(2)),
             Ok(super::super::profile::QUIRKY_PRODUCT_CODE)

@@ -14,7 +14,10 @@
 //! - 0x60E3 lists only the methods [`QUIRKY_HOMING_METHODS`];
 //! - 0x6076 motor rated torque [`QUIRKY_RATED_TORQUE_NM`] (0x6071 and 0x6072
 //!   are ‰ of it), the same physical motor;
-//! - heartbeat off (0x1017 = 0) until the master sets it, as the default.
+//! - heartbeat off (0x1017 = 0) until the master sets it, as the default;
+//! - 0x6007 abort connection option code 0 (no action) at boot: its
+//!   watchdogs (RPDO1's event timer, 0x1016) find a lost master and do
+//!   nothing until the master sets a reaction (the default drive: 3, quick stop).
 //!
 //! Does not do: methods 7, 11, 23 and 27 are listed but not run by the
 //! simulated homing (it runs 35/37, 19–22, 33, 34; anything else is a
@@ -61,6 +64,14 @@ impl DriveProfile {
                 index,
                 super::od::idx::HOME_OFFSET | super::od::idx::CYCLE_PERIOD
             ))
+    }
+
+    /// 0x6007 at boot: 3 (quick stop), the quirky drive 0 (no action).
+    pub fn abort_connection_at_boot(self) -> i16 {
+        match self {
+            DriveProfile::Default => 3,
+            DriveProfile::Quirky => 0,
+        }
     }
 
     /// Bit 30 of the PDO COB-IDs is fixed at 1 (no RTR support).

@@ -119,6 +119,7 @@ pub const READS: &[ObjectRead] = &[
     read(0x1400, 0, Need::Optional),
     read(0x1801, 0, Need::Optional),
     read(0x1016, 0, Need::Optional),
+    read(0x6007, 0, Need::Optional),
 ];
 
 /// What the identification's uploads found at one node: the bytes of every
@@ -244,6 +245,68 @@ pub fn evaluate(
         bringup: rec,
     })
 }
+/// 0x6007 abort connection option code (CiA 402-2, INTEGER16):
+/// what the drive does when its watchdogs (RPDO1's event timer, 0x1016)
+/// find the gateway lost. 1 (fault: the 0x605E fault reaction), 2 (disable
+/// voltage) and 3 (quick stop) stop the motion and are kept; 0 (no action)
+/// would leave an enabled drive on its last set-point, so bring-up sets 3,
+/// as it does when the answer is not two bytes; a negative
+/// (manufacturer-specific) code is the drive's own and kept.
+/// Absent: the drive's reaction is its manufacturer's, recorded as a
+/// work-around when it has a watchdog.
+fn judge_abort_connection(
+    r: &Readings,
+    watched: bool,
+    rec: &mut NodeBringup,
+    present: &mut Present,
+) {
+    let Some(d) = r.get(0x6007, 0) else {
+        present.set_abort_connection = false;
+        if watched {
+            workaround(
+                rec,
+                "0x6007",
+                "no abort connection option code: the drive's reaction to a lost gateway is \
+                 its manufacturer's (see its manual)",
+            );
+        } else {
+            check(rec, "0x6007", ABSENT.to_owned(), "no watchdog to react");
+        }
+        return;
+    };
+    let (found, handling, set) = match *d {
+        [lo, hi] => {
+            let code = i16::from_le_bytes([lo, hi]);
+            let (handling, set) = match code {
+                0 => (
+                    "no action: set to 3 (quick stop), or a lost gateway would leave the \
+                     drive on its last set-point",
+                    true,
+                ),
+                1 => (
+                    "fault signal: the fault reaction (0x605E) stops the drive",
+                    false,
+                ),
+                2 => ("disable voltage: the drive coasts to a stop", false),
+                3 => ("quick stop: the drive ramps to a stop (0x605A)", false),
+                c if c < 0 => (
+                    "manufacturer-specific: kept (see the drive's manual)",
+                    false,
+                ),
+                _ => ("reserved by CiA 402: kept", false),
+            };
+            (code.to_string(), handling, set)
+        }
+        _ => (
+            format!("{} byte(s), not an INTEGER16", d.len()),
+            "not understood: set to 3 (quick stop)",
+            true,
+        ),
+    };
+    present.set_abort_connection = set;
+    check(rec, "0x6007", found, handling);
+}
+
 /// 0x1018 against the profile and the bus: the identity (vendor, product,
 /// revision, serial).
 fn judge_identity(
@@ -602,12 +665,13 @@ fn judge_optional(
         guard,
         if timer || consumer {
             "the drive detects a lost gateway by itself and reacts as its 0x6007 abort \
-             connection option code says (not read here; CiA 402 default: quick stop)"
+             connection option code says (below)"
         } else {
             "the drive has no watchdog of its own: only the gateway's quick stop and the \
              drives' heartbeat loss guard the run"
         },
     );
+    judge_abort_connection(r, timer || consumer, rec, present);
     // TPDO2's highest sub-index: an event-driven TPDO2 needs its inhibit
     // time (sub-index 3) and event timer (sub-index 5).
     let tpdo2_highest = r.get(0x1801, 0).and_then(|d| d.first().copied());
@@ -1033,6 +1097,14 @@ fn gateway_writes(cfg: &Config, w: &mut Writer, rec: &NodeBringup) {
                 "consumer heartbeat time: the gateway's heartbeat (node {}), {} ms",
                 entry.node, entry.time_ms
             ),
+        );
+    }
+    if p.set_abort_connection {
+        w.write(
+            0x6007,
+            0,
+            &3i16.to_le_bytes(),
+            "abort connection option code: 3, quick stop on a lost gateway",
         );
     }
     if p.cycle_period {

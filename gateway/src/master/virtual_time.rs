@@ -506,6 +506,82 @@ fn a_drive_without_rpdo1s_event_timer_is_brought_up_without_writing_it() {
 }
 
 #[test]
+fn an_abort_connection_code_of_no_action_is_set_to_quick_stop() {
+    let cfg = gateway_config();
+    // 0x6007:0 uploads (CiA 402-2, INTEGER16): node 2 says 0 (no action),
+    // node 3 says 1 (fault signal), node 4 has no such object; node 1 is
+    // the simulated drive as it is (3, quick stop)
+    let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+        if !(is_request(f, n, 0x6007) && f.data()[0] == 0x40) {
+            return Action::Pass;
+        }
+        match n.get() {
+            2 | 3 => {
+                let code = if n.get() == 2 { 0 } else { 1 };
+                let d = [0x4B, 0x07, 0x60, 0x00, code, 0, 0, 0];
+                Action::Answer(Frame::new(CobId::sdo_tx(n), &d).unwrap())
+            }
+            4 => Action::Answer(abort_of(n, f, SdoAbort::ObjectDoesNotExist)),
+            _ => Action::Pass,
+        }
+    });
+    let (r, _) = p.bring_up(&cfg, opts());
+    let ids = r.expect("bring-up succeeds");
+    let downloads = |n: u8| -> Vec<Vec<u8>> {
+        p.sent
+            .iter()
+            .filter(|f| is_request(f, node(n), 0x6007) && f.data()[0] & 0xE0 == 0x20)
+            .map(|f| f.data().to_vec())
+            .collect()
+    };
+    assert_eq!(
+        downloads(2),
+        vec![vec![0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0]],
+        "node 2's no action becomes a quick stop"
+    );
+    for n in [1, 3, 4] {
+        assert!(downloads(n).is_empty(), "node {n}'s 0x6007 is kept");
+    }
+    let record = |k: usize| {
+        ids[k]
+            .bringup
+            .objects
+            .iter()
+            .find(|c| c.object == "0x6007")
+            .map(|c| (c.found.clone(), c.handling.clone()))
+            .unwrap_or_default()
+    };
+    assert_eq!(record(0).0, "3");
+    assert!(record(0).1.starts_with("quick stop"), "{:?}", record(0));
+    assert_eq!(record(1).0, "0");
+    assert!(
+        record(1).1.starts_with("no action: set to 3"),
+        "{:?}",
+        record(1)
+    );
+    assert_eq!(record(2).0, "1");
+    assert!(record(2).1.starts_with("fault signal"), "{:?}", record(2));
+    assert!(
+        ids[3]
+            .bringup
+            .workarounds
+            .iter()
+            .any(|w| w.starts_with("0x6007: no abort connection option code")),
+        "{:?}",
+        ids[3].bringup.workarounds
+    );
+    assert!(
+        !ids[0]
+            .bringup
+            .workarounds
+            .iter()
+            .any(|w| w.starts_with("0x6007")),
+        "{:?}",
+        ids[0].bringup.workarounds
+    );
+}
+
+#[test]
 fn the_quirky_drive_is_brought_up_with_its_workarounds() {
     let mut cfg = gateway_config();
     // the profiles of the quirky family, as docs/REAL-DRIVES.md writes them
