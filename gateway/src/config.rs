@@ -111,6 +111,12 @@ pub struct BusConfig {
     pub sdo_timeout_ms: u64,
     /// Attempts per SDO exchange.
     pub sdo_attempts: u32,
+    /// `--store`: waiting for the drive to confirm 0x1010:1 "save", ms (one
+    /// attempt: a repeated request would be a second save). A drive writes
+    /// its flash before it answers, which takes longer than an ordinary SDO
+    /// exchange; at least `sdo_timeout_ms`. Optional, default 5000.
+    #[serde(default = "default_store_timeout_ms")]
+    pub store_timeout_ms: u64,
     /// Waiting for the TPDOs of one SYNC, ms: in fast pace for the first
     /// of them (the lockstep world steps first); in realtime pace the wait
     /// is three quarters of the SYNC period, at most this.
@@ -194,6 +200,10 @@ impl BusConfig {
     pub fn sdo_timeout(&self) -> Duration {
         Duration::from_millis(self.sdo_timeout_ms)
     }
+    /// `store_timeout_ms`.
+    pub fn store_timeout(&self) -> Duration {
+        Duration::from_millis(self.store_timeout_ms)
+    }
     /// `tpdo_timeout_ms`.
     pub fn tpdo_timeout(&self) -> Duration {
         Duration::from_millis(self.tpdo_timeout_ms)
@@ -252,6 +262,10 @@ impl BusConfig {
 
 /// The default CAN bit rate, 1 Mbit/s.
 pub const DEFAULT_BITRATE_BPS: u32 = 1_000_000;
+
+fn default_store_timeout_ms() -> u64 {
+    5000
+}
 
 fn default_bitrate_bps() -> u32 {
     DEFAULT_BITRATE_BPS
@@ -1213,6 +1227,7 @@ impl Config {
         for (f, v) in [
             ("bus.boot_timeout_ms", self.bus.boot_timeout_ms),
             ("bus.sdo_timeout_ms", self.bus.sdo_timeout_ms),
+            ("bus.store_timeout_ms", self.bus.store_timeout_ms),
             ("bus.enable_timeout_ms", self.bus.enable_timeout_ms),
             ("bus.tpdo_timeout_ms", self.bus.tpdo_timeout_ms),
         ] {
@@ -1222,6 +1237,13 @@ impl Config {
                     &format!("expected 1 ms to {:e} ms", MAX_SECONDS * 1e3),
                 ));
             }
+        }
+        if self.bus.store_timeout_ms < self.bus.sdo_timeout_ms {
+            return Err(bad(
+                "bus.store_timeout_ms",
+                "expected at least bus.sdo_timeout_ms (a save answers no sooner than an \
+                 ordinary SDO exchange)",
+            ));
         }
         positive("limits.torque_limit_nm", self.limits.torque_limit_nm)?;
         if self.limits.torque_limit_nm > self.robot.dynamics.peak_torque_nm {
@@ -1790,11 +1812,17 @@ mod tests {
         for t in [
             "boot_timeout_ms = 3000",
             "sdo_timeout_ms = 300",
+            "store_timeout_ms = 5000",
             "enable_timeout_ms = 2000",
         ] {
             let f = t.split(' ').next().unwrap();
             assert_eq!(field(t, &format!("{f} = 0")), Some(format!("bus.{f}")));
         }
+        // a save waited for less than an ordinary SDO answer
+        assert_eq!(
+            field("store_timeout_ms = 5000", "store_timeout_ms = 299"),
+            Some("bus.store_timeout_ms".into())
+        );
         assert_eq!(
             field(
                 "friction_feedforward_nm = 0.035",

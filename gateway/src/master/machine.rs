@@ -377,10 +377,30 @@ impl Master {
     ) -> Result<(), MasterError> {
         self.sdo
             .start(now, node, (Index(index), SubIndex(sub)), data, attempts)
-            .map_err(|e| match e {
-                StartError::UnknownNode => MasterError::UnknownNode(node.get()),
-                StartError::Busy => MasterError::SdoBusy { node: node.get() },
-            })
+            .map_err(|e| start_error(node, e))
+    }
+
+    /// As [`Master::start_sdo`], each attempt waiting `timeout` for the
+    /// answer (`--store`'s save: `bus.store_timeout_ms`).
+    pub fn start_sdo_waiting(
+        &mut self,
+        now: Timestamp,
+        node: NodeId,
+        (index, sub): (u16, u8),
+        data: Option<&[u8]>,
+        attempts: u32,
+        timeout: Duration,
+    ) -> Result<(), MasterError> {
+        self.sdo
+            .start_waiting(
+                now,
+                node,
+                (Index(index), SubIndex(sub)),
+                data,
+                attempts,
+                timeout,
+            )
+            .map_err(|e| start_error(node, e))
     }
 
     /// Whether an SDO exchange with `node` is in flight.
@@ -1133,14 +1153,15 @@ impl Bringup {
             }
         }
         if let Some(w) = writes.pop_front() {
-            // "save" once: a drive busy writing its flash may answer late,
-            // and a repeated request would be a second save
-            let attempts = if w.origin == WriteOrigin::Store {
-                1
+            // "save" once, waiting bus.store_timeout_ms: a drive writes its
+            // flash before it answers, and a repeated request would be a
+            // second save
+            if w.origin == WriteOrigin::Store {
+                let wait = cfg.bus.store_timeout();
+                m.start_sdo_waiting(now, node, (w.index, w.sub), Some(&w.bytes), 1, wait)?;
             } else {
-                attempts
-            };
-            m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
+                m.start_sdo(now, node, w.index, w.sub, Some(&w.bytes), attempts)?;
+            }
             *current = Some(w);
             return Ok(false);
         }
@@ -1388,6 +1409,14 @@ fn u32_of(d: &[u8]) -> u32 {
         b[i] = *x;
     }
     u32::from_le_bytes(b)
+}
+
+/// Why an SDO exchange with `node` could not start, as the master's error.
+fn start_error(node: NodeId, e: StartError) -> MasterError {
+    match e {
+        StartError::UnknownNode => MasterError::UnknownNode(node.get()),
+        StartError::Busy => MasterError::SdoBusy { node: node.get() },
+    }
 }
 
 /// A finished transfer as the master's result: a timeout names the node and

@@ -48,6 +48,8 @@ struct Job {
     data: Option<Vec<u8>>,
     attempt: u32,
     attempts: u32,
+    /// Each attempt's wait for the answer.
+    timeout: Duration,
 }
 
 /// SDO clients for a set of nodes.
@@ -57,6 +59,8 @@ pub struct SdoPool {
     clients: Vec<SdoClient>,
     jobs: Vec<Option<Job>>,
     done: Vec<Option<Finished>>,
+    /// The wait for an answer of an exchange started with [`SdoPool::start`].
+    timeout: Duration,
 }
 
 impl SdoPool {
@@ -74,6 +78,7 @@ impl SdoPool {
                 .collect(),
             jobs: vec![None; nodes.len()],
             done: vec![None; nodes.len()],
+            timeout,
         }
     }
 
@@ -84,9 +89,24 @@ impl SdoPool {
         &mut self,
         now: Timestamp,
         node: NodeId,
+        object: (Index, SubIndex),
+        data: Option<&[u8]>,
+        attempts: u32,
+    ) -> Result<(), StartError> {
+        self.start_waiting(now, node, object, data, attempts, self.timeout)
+    }
+
+    /// As [`SdoPool::start`], each attempt waiting `timeout` for the answer
+    /// instead of the pool's (a drive that writes its flash before it
+    /// confirms a save); the exchanges after it wait the pool's again.
+    pub fn start_waiting(
+        &mut self,
+        now: Timestamp,
+        node: NodeId,
         (index, sub): (Index, SubIndex),
         data: Option<&[u8]>,
         attempts: u32,
+        timeout: Duration,
     ) -> Result<(), StartError> {
         let k = self.index_of(node).ok_or(StartError::UnknownNode)?;
         if self.jobs[k].is_some() || self.clients[k].is_busy() {
@@ -99,6 +119,7 @@ impl SdoPool {
             data: data.map(<[u8]>::to_vec),
             attempt: 1,
             attempts: attempts.max(1),
+            timeout,
         };
         self.begin(now, k, &job)?;
         self.jobs[k] = Some(job);
@@ -174,6 +195,7 @@ impl SdoPool {
     }
 
     fn begin(&mut self, now: Timestamp, k: usize, job: &Job) -> Result<(), StartError> {
+        self.clients[k].set_timeout(job.timeout);
         let started = match &job.data {
             None => self.clients[k].start_upload(now, job.index, job.sub),
             Some(b) => self.clients[k].start_download(now, job.index, job.sub, b),
@@ -275,6 +297,53 @@ mod tests {
         let f = p.take(node(2)).unwrap();
         assert_eq!(f.result, Err(SdoError::Transport(TransportError::Timeout)));
         assert!(!p.busy(node(2)));
+    }
+
+    #[test]
+    fn an_exchange_may_wait_longer_than_the_pool_and_the_next_waits_the_pools() {
+        let mut p = SdoPool::new(&[node(1)], Duration::from_millis(10));
+        let save = (Index(0x1010), SubIndex(1));
+        p.start_waiting(
+            t(0),
+            node(1),
+            save,
+            Some(b"save"),
+            1,
+            Duration::from_millis(500),
+        )
+        .unwrap();
+        while p.poll_transmit().is_some() {}
+        assert_eq!(p.poll_timeout(), Some(t(500)));
+        p.handle_timeout(t(11));
+        assert!(p.busy(node(1)), "not timed out at the pool's 10 ms");
+        let done = [0x60, 0x10, 0x10, 0x01, 0, 0, 0, 0];
+        let done = Frame::from_array(protocol::CanId::Standard(0x581), done);
+        p.handle_response(t(400), node(1), &done);
+        let f = p.take(node(1)).unwrap();
+        assert!(f.result.is_ok(), "{f:?}");
+        // the next exchange waits the pool's 10 ms again
+        p.start(t(400), node(1), (Index(0x1000), SubIndex(0)), None, 1)
+            .unwrap();
+        while p.poll_transmit().is_some() {}
+        assert_eq!(p.poll_timeout(), Some(t(410)));
+        // and a long wait that runs out is a timeout, after its own time
+        p.handle_timeout(t(410));
+        let _ = p.take(node(1));
+        p.start_waiting(
+            t(500),
+            node(1),
+            save,
+            Some(b"save"),
+            1,
+            Duration::from_millis(500),
+        )
+        .unwrap();
+        while p.poll_transmit().is_some() {}
+        p.handle_timeout(t(999));
+        assert!(p.take(node(1)).is_none());
+        p.handle_timeout(t(1000));
+        let f = p.take(node(1)).unwrap();
+        assert_eq!(f.result, Err(SdoError::Transport(TransportError::Timeout)));
     }
 
     #[test]

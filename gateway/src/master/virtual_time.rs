@@ -1471,6 +1471,45 @@ fn an_eds_that_lacks_what_bring_up_writes_refuses_it_before_any_write() {
 }
 
 #[test]
+fn a_save_is_waited_for_bus_store_timeout_ms_once() {
+    // node 1 never confirms its save: bring-up fails on it after
+    // bus.store_timeout_ms, not bus.sdo_timeout_ms, with one request
+    let store = BringupOptions {
+        store: true,
+        ..BringupOptions::default()
+    };
+    let run = |store_ms: u64| {
+        let mut cfg = gateway_config();
+        cfg.bus.store_timeout_ms = store_ms;
+        let mut p = Pair::all_default(&cfg).with_filter(|n, f| {
+            if is_request(f, n, 0x1010) {
+                return Action::Drop;
+            }
+            Action::Pass
+        });
+        let (r, took) = p.bring_up(&cfg, store);
+        let e = r.expect_err("no answer to the save");
+        assert_eq!(
+            e.to_string(),
+            "--store: node 1: SDO 0x1010:1 timed out",
+            "{e}"
+        );
+        assert_eq!(p.requests(1, 0x1010), 1, "saved once");
+        took
+    };
+    let cfg = gateway_config();
+    assert_eq!(cfg.bus.store_timeout_ms, 5000, "the default");
+    let long = run(5000);
+    let short = run(cfg.bus.sdo_timeout_ms);
+    let waited_more = long - short;
+    let expected = Duration::from_millis(5000 - cfg.bus.sdo_timeout_ms);
+    assert!(
+        waited_more >= expected && waited_more <= expected + HOP * 2,
+        "the save waited {waited_more:?} longer, expected {expected:?}"
+    );
+}
+
+#[test]
 fn store_writes_save_last_and_a_drive_that_refuses_it_fails_bring_up() {
     let cfg = gateway_config();
     let store = BringupOptions {
