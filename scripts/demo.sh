@@ -55,7 +55,7 @@ else
 fi
 
 echo "demo: seed $seed, unknown start pose chosen at random by the simulator"
-"$bin/drive-sim" up --bus "$bus" --seed "$seed" --initial-pose random \
+"$bin/drive-sim" up --sched-batch --bus "$bus" --seed "$seed" --initial-pose random \
     --truth "$out/truth.csv" --calibration "$out/calibration.toml" "${candump_opt[@]}" \
     > "$out/drive-sim.log" 2>&1 &
 sim=$!

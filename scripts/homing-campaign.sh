@@ -67,7 +67,7 @@ run_seed() {
     for attempt in 1 2 3; do
         port=$(free_port)
         bus="socketcand://127.0.0.1:$port/can0"
-        "$BIN/drive-sim" up --bus "$bus" --seed "$seed" --initial-pose random \
+        "$BIN/drive-sim" up --sched-batch --bus "$bus" --seed "$seed" --initial-pose random \
             --truth "$d/truth.csv" --calibration "$d/calibration.toml" "${world[@]}" >"$d/drive-sim.log" 2>&1 &
         sim=$!
         for _ in $(seq 150); do

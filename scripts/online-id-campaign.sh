@@ -42,7 +42,7 @@ one() { # seed mode
     local port
     port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')"
     local bus="socketcand://127.0.0.1:$port/can0"
-    "$BIN/drive-sim" up --bus "$bus" --seed "$1" --truth "$d/truth.csv" \
+    "$BIN/drive-sim" up --sched-batch --bus "$bus" --seed "$1" --truth "$d/truth.csv" \
         --calibration "$d/calibration.toml" > "$d/drive-sim.log" 2>&1 &
     local up=$!
     for _ in $(seq 200); do [ -f "$d/calibration.toml" ] && break; sleep 0.05; done
@@ -68,7 +68,7 @@ if [ -n "$series" ]; then
         port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')"
         bus="socketcand://127.0.0.1:$port/can0"
         extra=(); [ -n "$fault" ] && extra=(--fault "$fault")
-        "$BIN/drive-sim" up --bus "$bus" --seed "$series" --initial-pose "$pose" "${extra[@]}" \
+        "$BIN/drive-sim" up --sched-batch --bus "$bus" --seed "$series" --initial-pose "$pose" "${extra[@]}" \
             --truth "$r/truth.csv" --calibration "$r/calibration.toml" > "$r/drive-sim.log" 2>&1 &
         up=$!
         for _ in $(seq 200); do [ -f "$r/calibration.toml" ] && break; sleep 0.05; done

@@ -23,7 +23,7 @@ for seed in "$@"; do
     dir="$out/seed-$seed"; rm -rf "$dir"; mkdir -p "$dir"
     port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1]); s.close()')
     bus="socketcand://127.0.0.1:$port/can0"
-    "$bin/drive-sim" up --bus "$bus" --seed "$seed" --initial-pose random \
+    "$bin/drive-sim" up --sched-batch --bus "$bus" --seed "$seed" --initial-pose random \
         --truth "$dir/truth.csv" --calibration "$dir/calibration.toml" "${world[@]}" \
         > "$dir/drive-sim.log" 2>&1 &
     sim=$!

@@ -39,6 +39,7 @@ pub mod filter;
 pub mod hub;
 pub mod hub_faults;
 pub mod mem;
+pub mod sched;
 pub mod spec;
 
 #[cfg(target_os = "linux")]

@@ -9,6 +9,7 @@
 
 mod hub_cmd;
 
+use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
@@ -18,6 +19,13 @@ use tracing_subscriber::EnvFilter;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Run under the kernel's SCHED_BATCH policy, and so every process
+    /// `up` starts: a process woken by a frame does not preempt the one
+    /// that sent it. For worlds driven by `gateway --pace fast` (which sets
+    /// it for itself), about a quarter faster there (BENCHMARKS.md); not for
+    /// `--pace realtime`, whose drives have deadlines.
+    #[arg(long, global = true)]
+    sched_batch: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -48,6 +56,10 @@ fn main() -> anyhow::Result<()> {
         // Colour only on a terminal: log files get plain text.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    // before the runtime: its threads, and `up`'s children, inherit it
+    if cli.sched_batch {
+        bus::sched::set_batch().context("--sched-batch: setting SCHED_BATCH")?;
+    }
     // One thread per process: the hub's, the plant's and a drive's tasks
     // hand frames to each other many times a cycle, and on one thread those
     // hand-overs are function calls, not cross-thread wake-ups (futex
@@ -76,6 +88,17 @@ mod tests {
     #[test]
     fn cli_is_consistent() {
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn sched_batch_goes_before_or_after_the_subcommand_and_is_off_by_default() {
+        for args in [
+            &["drive-sim", "--sched-batch", "hub"][..],
+            &["drive-sim", "up", "--sched-batch", "--bus", "mem"][..],
+        ] {
+            assert!(Cli::try_parse_from(args).unwrap().sched_batch, "{args:?}");
+        }
+        assert!(!Cli::try_parse_from(["drive-sim", "hub"]).unwrap().sched_batch);
     }
 
     #[test]

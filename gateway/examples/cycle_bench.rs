@@ -431,6 +431,13 @@ async fn run_hub(args: &Args, config: &Path) -> anyhow::Result<(Trace, anyhow::R
     let sim = Command::new(bins.join("drive-sim"))
         .args(["up", "--bus", &bus, "--seed", &args.seed.to_string()])
         .args(["--initial-pose", "random"])
+        // a lockstepped world under SCHED_BATCH, as the gateway in fast pace
+        // (bus::sched); realtime pace keeps the default policy
+        .args(if args.pace == Pace::Fast {
+            &["--sched-batch"][..]
+        } else {
+            &[]
+        })
         .arg("--truth")
         .arg(&truth)
         .arg("--calibration")

@@ -359,7 +359,24 @@ fn main() -> ExitCode {
         enable_motion: args.enable_motion,
         store: args.store,
     };
+    fast_pace_scheduling(opts.pace);
     on_runtime(gateway::master::run(opts), |()| {})
+}
+
+/// With `--pace fast` the gateway is one of a lockstepped world's processes
+/// and runs under SCHED_BATCH (`bus::sched`: a woken process does not
+/// preempt the running one; the run is the same, faster). Set before the
+/// runtime, so that every thread has it; a failure is logged, not fatal.
+fn fast_pace_scheduling(pace: Pace) {
+    if pace != Pace::Fast {
+        return;
+    }
+    match bus::sched::set_batch() {
+        Ok(()) => tracing::debug!("--pace fast: SCHED_BATCH"),
+        Err(e) => {
+            tracing::warn!("--pace fast: SCHED_BATCH not set ({e}); the run is the same, slower")
+        }
+    }
 }
 
 /// `gateway axis …`: the motion gate, then the move; its result line on
@@ -373,6 +390,7 @@ fn axis(cmd: gateway::axis::AxisCommand) -> ExitCode {
         eprintln!("gateway: {e:#}");
         return Exit::of_error(&e).into();
     }
+    fast_pace_scheduling(common.pace);
     on_runtime(gateway::axis::run(cmd), |line| println!("{line}"))
 }
 

@@ -399,6 +399,8 @@ fn session(
     let log = std::fs::File::create(dir.join("drive-sim.log"))?;
     let mut sim = Command::new(&opts.drive_sim)
         .arg("up")
+        // a fast-pace world (docs/ARCHITECTURE.md, bus::sched)
+        .arg("--sched-batch")
         .args([
             "--bus",
             &bus,

@@ -96,6 +96,8 @@ impl World {
         let bus = format!("socketcand://127.0.0.1:{port}/can0");
         let hub = Command::new(bins.join("drive-sim"))
             .args(["hub", "--listen", &format!("127.0.0.1:{port}")])
+            // a fast-pace world, as scripts/demo.sh runs it (bus::sched)
+            .arg("--sched-batch")
             .args(hub_flags)
             .arg("--candump")
             .arg(dir.join("bus.log"))
@@ -111,7 +113,8 @@ impl World {
         }
         let cal = dir.join("calibration.toml");
         let mut sim = Command::new(bins.join("drive-sim"));
-        sim.args(["up", "--bus", &bus, "--seed", seed, "--initial-pose", pose])
+        sim.args(["up", "--sched-batch", "--bus", &bus, "--seed", seed])
+            .args(["--initial-pose", pose])
             .arg("--truth")
             .arg(dir.join("truth.csv"))
             .arg("--calibration")
