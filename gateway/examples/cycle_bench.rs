@@ -145,6 +145,13 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let config = write_config(&args)?;
+    // Over the hub this process reads every frame (the trace): in fast pace
+    // it is one of the world's processes and runs, as they do, under
+    // SCHED_BATCH (bus::sched); a default-policy reader woken by each frame
+    // would preempt the hub and undo the batching.
+    if args.transport == Transport::Hub && args.pace == Pace::Fast {
+        bus::sched::set_batch().context("SCHED_BATCH")?;
+    }
     let rt = if args.transport == Transport::Mem && args.threads > 0 {
         tokio::runtime::Builder::new_multi_thread()
             .worker_threads(args.threads)
