@@ -9,7 +9,6 @@
 
 mod hub_cmd;
 
-use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
@@ -22,8 +21,9 @@ struct Cli {
     /// Run under the kernel's SCHED_BATCH policy, and so every process
     /// `up` starts: a process woken by a frame does not preempt the one
     /// that sent it. For worlds driven by `gateway --pace fast` (which sets
-    /// it for itself), about a quarter faster there (BENCHMARKS.md); not for
-    /// `--pace realtime`, whose drives have deadlines.
+    /// it for itself), about a fifth faster there (BENCHMARKS.md); not for
+    /// `--pace realtime`, whose drives have deadlines. A host that refuses
+    /// the policy gets a warning and the same run.
     #[arg(long, global = true)]
     sched_batch: bool,
 }
@@ -57,8 +57,11 @@ fn main() -> anyhow::Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     // before the runtime: its threads, and `up`'s children, inherit it
-    if cli.sched_batch {
-        bus::sched::set_batch().context("--sched-batch: setting SCHED_BATCH")?;
+    // (a host that refuses it runs the same world, slower: said, not fatal)
+    if cli.sched_batch
+        && let Err(e) = bus::sched::set_batch()
+    {
+        tracing::warn!("--sched-batch: SCHED_BATCH not set ({e}); the run is the same, slower");
     }
     // One thread per process: the hub's, the plant's and a drive's tasks
     // hand frames to each other many times a cycle, and on one thread those
@@ -98,7 +101,11 @@ mod tests {
         ] {
             assert!(Cli::try_parse_from(args).unwrap().sched_batch, "{args:?}");
         }
-        assert!(!Cli::try_parse_from(["drive-sim", "hub"]).unwrap().sched_batch);
+        assert!(
+            !Cli::try_parse_from(["drive-sim", "hub"])
+                .unwrap()
+                .sched_batch
+        );
     }
 
     #[test]
