@@ -38,6 +38,18 @@ pub fn set_batch() -> std::io::Result<()> {
     Ok(())
 }
 
+/// [`set_batch`] for `what` (a command line's option), said in the log: a
+/// host that refuses the policy runs the same world, slower, so a refusal
+/// is a warning, not a failure.
+pub fn set_batch_or_warn(what: &str) {
+    match set_batch() {
+        Ok(()) => tracing::debug!("{what}: SCHED_BATCH"),
+        Err(e) => {
+            tracing::warn!("{what}: SCHED_BATCH not set ({e}); the run is the same, slower");
+        }
+    }
+}
+
 /// `sched_setscheduler(tid, SCHED_BATCH, {0})`.
 #[cfg(target_os = "linux")]
 #[allow(unsafe_code)]

@@ -57,11 +57,8 @@ fn main() -> anyhow::Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     // before the runtime: its threads, and `up`'s children, inherit it
-    // (a host that refuses it runs the same world, slower: said, not fatal)
-    if cli.sched_batch
-        && let Err(e) = bus::sched::set_batch()
-    {
-        tracing::warn!("--sched-batch: SCHED_BATCH not set ({e}); the run is the same, slower");
+    if cli.sched_batch {
+        bus::sched::set_batch_or_warn("--sched-batch");
     }
     // One thread per process: the hub's, the plant's and a drive's tasks
     // hand frames to each other many times a cycle, and on one thread those

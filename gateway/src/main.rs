@@ -366,16 +366,10 @@ fn main() -> ExitCode {
 /// With `--pace fast` the gateway is one of a lockstepped world's processes
 /// and runs under SCHED_BATCH (`bus::sched`: a woken process does not
 /// preempt the running one; the run is the same, faster). Set before the
-/// runtime, so that every thread has it; a failure is logged, not fatal.
+/// runtime, so that every thread has it; a refusal is a warning.
 fn fast_pace_scheduling(pace: Pace) {
-    if pace != Pace::Fast {
-        return;
-    }
-    match bus::sched::set_batch() {
-        Ok(()) => tracing::debug!("--pace fast: SCHED_BATCH"),
-        Err(e) => {
-            tracing::warn!("--pace fast: SCHED_BATCH not set ({e}); the run is the same, slower")
-        }
+    if pace == Pace::Fast {
+        bus::sched::set_batch_or_warn("--pace fast");
     }
 }
 

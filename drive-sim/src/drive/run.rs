@@ -122,12 +122,13 @@ pub async fn run_with_dictionary(
         if told_clock != Some(clock)
             && let Some(l) = ps.link.as_ref()
         {
-            if l.send(&ToPlant::Clock(clock)).is_ok() {
-                told_clock = Some(clock);
-            } else {
-                ps.link = None;
-                drive.plant_lost(now());
-                continue;
+            match l.send(&ToPlant::Clock(clock)) {
+                Ok(()) => told_clock = Some(clock),
+                Err(e) => {
+                    tracing::error!(node = node.get(), "plant link: {e}");
+                    ps.cut(&mut drive, now());
+                    continue;
+                }
             }
         }
         // What the drive has to send goes out in one write (TPDO1 and TPDO2
@@ -336,12 +337,17 @@ impl PlantSide {
     /// The plant is lost: the drive faults and goes on without it, the
     /// frames that waited for it handled now.
     fn lose(&mut self, drive: &mut Drive, now: Timestamp) {
-        if self.link.take().is_some() {
-            drive.plant_lost(now);
-        }
+        self.cut(drive, now);
         self.awaiting = None;
         while let Some(f) = self.queue.pop_front() {
             self.process(drive, f, now);
+        }
+    }
+
+    /// Give the link up (once): the drive counts its plant lost.
+    fn cut(&mut self, drive: &mut Drive, now: Timestamp) {
+        if self.link.take().is_some() {
+            drive.plant_lost(now);
         }
     }
 
@@ -363,8 +369,7 @@ impl PlantSide {
             Ok(()) => self.awaiting = Some(Instant::now() + self.timeout),
             Err(e) => {
                 tracing::error!(node = self.node.get(), "plant link: {e}");
-                self.link = None;
-                drive.plant_lost(now);
+                self.cut(drive, now);
             }
         }
     }

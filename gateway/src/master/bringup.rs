@@ -245,6 +245,7 @@ pub fn evaluate(
         bringup: rec,
     })
 }
+
 /// 0x6007 abort connection option code (CiA 402-2, INTEGER16):
 /// what the drive does when its watchdogs (RPDO1's event timer, 0x1016)
 /// find the gateway lost. 1 (fault: the 0x605E fault reaction), 2 (disable
@@ -253,15 +254,9 @@ pub fn evaluate(
 /// as it does when the answer is not two bytes; a negative
 /// (manufacturer-specific) code is the drive's own and kept.
 /// Absent: the drive's reaction is its manufacturer's, recorded as a
-/// work-around when it has a watchdog.
-fn judge_abort_connection(
-    r: &Readings,
-    watched: bool,
-    rec: &mut NodeBringup,
-    present: &mut Present,
-) {
+/// work-around when it has a watchdog. True: bring-up writes 3.
+fn judge_abort_connection(r: &Readings, watched: bool, rec: &mut NodeBringup) -> bool {
     let Some(d) = r.get(0x6007, 0) else {
-        present.set_abort_connection = false;
         if watched {
             workaround(
                 rec,
@@ -272,7 +267,7 @@ fn judge_abort_connection(
         } else {
             check(rec, "0x6007", ABSENT.to_owned(), "no watchdog to react");
         }
-        return;
+        return false;
     };
     let (found, handling, set) = match *d {
         [lo, hi] => {
@@ -303,8 +298,8 @@ fn judge_abort_connection(
             true,
         ),
     };
-    present.set_abort_connection = set;
     check(rec, "0x6007", found, handling);
+    set
 }
 
 /// 0x1018 against the profile and the bus: the identity (vendor, product,
@@ -671,7 +666,7 @@ fn judge_optional(
              drives' heartbeat loss guard the run"
         },
     );
-    judge_abort_connection(r, timer || consumer, rec, present);
+    present.set_abort_connection = judge_abort_connection(r, timer || consumer, rec);
     // TPDO2's highest sub-index: an event-driven TPDO2 needs its inhibit
     // time (sub-index 3) and event timer (sub-index 5).
     let tpdo2_highest = r.get(0x1801, 0).and_then(|d| d.first().copied());
